@@ -1,0 +1,308 @@
+//! KITTI calibration: velodyne <-> camera rect <-> image of camera 2.
+//!
+//! A KITTI object calib file has lines `KEY: v1 v2 ...` for `P0`..`P3` (3x4, row-major),
+//! `R0_rect` (3x3) and `Tr_velo_to_cam` (3x4), and usually `Tr_imu_to_velo`. `cu` needs
+//! `P2`, `R0_rect` and `Tr_velo_to_cam`:
+//!
+//! ```text
+//! p_rect  = R0_rect * (Tr_velo_to_cam * [p_velo; 1])
+//! [u v 1] ~ P2 * [p_rect; 1]
+//! ```
+
+use crate::box3::{Box3, Vec3};
+use crate::error::{CoreError, Result};
+use nalgebra::{Matrix3, Matrix3x4, Matrix4, Vector4};
+use std::path::Path;
+
+/// An axis-aligned image rectangle in pixels: `x1 <= x2`, `y1 <= y2` (KITTI's 2D box).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Rect {
+    /// Left, px.
+    pub x1: f64,
+    /// Top, px.
+    pub y1: f64,
+    /// Right, px.
+    pub x2: f64,
+    /// Bottom, px.
+    pub y2: f64,
+}
+
+impl Rect {
+    /// Width `x2 - x1` (no "+1 pixel"), px.
+    pub fn width(&self) -> f64 {
+        self.x2 - self.x1
+    }
+    /// Height `y2 - y1`, px: what KITTI's difficulty levels threshold.
+    pub fn height(&self) -> f64 {
+        self.y2 - self.y1
+    }
+    /// Area, px^2 (0 for an empty or inverted rectangle).
+    pub fn area(&self) -> f64 {
+        self.width().max(0.0) * self.height().max(0.0)
+    }
+}
+
+/// Width and height of KITTI's colour images in pixels (most frames; a few are 1224-1241 px
+/// wide).
+pub const KITTI_IMAGE_SIZE: (f64, f64) = (1242.0, 375.0);
+
+/// The calibration of one KITTI frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Calib {
+    /// Projection of camera 2 (left colour), 3x4, applied to rect coordinates.
+    pub p2: Matrix3x4<f64>,
+    /// Rectifying rotation of camera 0.
+    pub r0_rect: Matrix3<f64>,
+    /// Rigid transform velodyne -> camera 0 (unrectified), 3x4.
+    pub tr_velo_to_cam: Matrix3x4<f64>,
+    velo_to_rect: Matrix4<f64>,
+    rect_to_velo: Matrix4<f64>,
+}
+
+fn to4(m: &Matrix3x4<f64>) -> Matrix4<f64> {
+    let mut r = Matrix4::identity();
+    r.fixed_view_mut::<3, 4>(0, 0).copy_from(m);
+    r
+}
+
+impl Calib {
+    /// Builds a calibration from its three matrices. Fails if the velodyne -> rect
+    /// transform is not invertible or has non-finite entries.
+    pub fn new(
+        p2: Matrix3x4<f64>,
+        r0_rect: Matrix3<f64>,
+        tr_velo_to_cam: Matrix3x4<f64>,
+    ) -> Result<Self> {
+        let mut r0 = Matrix4::identity();
+        r0.fixed_view_mut::<3, 3>(0, 0).copy_from(&r0_rect);
+        let velo_to_rect = r0 * to4(&tr_velo_to_cam);
+        let all_finite = p2.iter().chain(velo_to_rect.iter()).all(|v| v.is_finite());
+        let rect_to_velo = velo_to_rect
+            .try_inverse()
+            .filter(|_| all_finite)
+            .ok_or_else(|| {
+                CoreError::Invalid("calibration matrices are singular or not finite".into())
+            })?;
+        Ok(Self {
+            p2,
+            r0_rect,
+            tr_velo_to_cam,
+            velo_to_rect,
+            rect_to_velo,
+        })
+    }
+
+    /// Parses the text of a KITTI calib file; `path` only names the file in errors.
+    /// Tolerates CRLF, blank lines and unknown keys; requires `P2`, `R0_rect` and
+    /// `Tr_velo_to_cam` (the raw-data name `Tr_velo_cam` is accepted too).
+    pub fn parse(text: &str, path: &Path) -> Result<Self> {
+        let mut p2 = None;
+        let mut r0 = None;
+        let mut tr = None;
+        for (i, raw) in text.lines().enumerate() {
+            let line = raw.trim();
+            if line.is_empty() {
+                continue;
+            }
+            let Some((key, vals)) = line.split_once(':') else {
+                return Err(CoreError::Parse {
+                    path: path.into(),
+                    line: i + 1,
+                    msg: "expected `KEY: values`".into(),
+                });
+            };
+            let parse_vals = |n: usize| -> Result<Vec<f64>> {
+                let v: Vec<f64> = vals
+                    .split_whitespace()
+                    .map(str::parse::<f64>)
+                    .collect::<std::result::Result<_, _>>()
+                    .map_err(|e| CoreError::Parse {
+                        path: path.into(),
+                        line: i + 1,
+                        msg: format!("{key}: not a number ({e})"),
+                    })?;
+                if v.len() != n || v.iter().any(|x| !x.is_finite()) {
+                    return Err(CoreError::Parse {
+                        path: path.into(),
+                        line: i + 1,
+                        msg: format!("{key}: expected {n} finite numbers, found {}", v.len()),
+                    });
+                }
+                Ok(v)
+            };
+            match key.trim() {
+                "P2" => p2 = Some(Matrix3x4::from_row_slice(&parse_vals(12)?)),
+                "R0_rect" | "R_rect" => r0 = Some(Matrix3::from_row_slice(&parse_vals(9)?)),
+                "Tr_velo_to_cam" | "Tr_velo_cam" => {
+                    tr = Some(Matrix3x4::from_row_slice(&parse_vals(12)?))
+                }
+                _ => {}
+            }
+        }
+        let missing = |k: &str| CoreError::Format {
+            path: path.into(),
+            msg: format!("calib has no {k}"),
+        };
+        let calib = Self::new(
+            p2.ok_or_else(|| missing("P2"))?,
+            r0.ok_or_else(|| missing("R0_rect"))?,
+            tr.ok_or_else(|| missing("Tr_velo_to_cam"))?,
+        );
+        calib.map_err(|e| CoreError::Format {
+            path: path.into(),
+            msg: e.to_string(),
+        })
+    }
+
+    /// Reads and parses a KITTI calib file.
+    pub fn from_file(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| CoreError::io("read", path, e))?;
+        Self::parse(&text, path)
+    }
+
+    /// Writes the calibration in KITTI's format (P0, P1, P3 copied from P2 since `cu`
+    /// keeps only camera 2; `Tr_imu_to_velo` as identity).
+    pub fn to_kitti_string(&self) -> String {
+        let fmt = |vals: &[f64]| {
+            vals.iter()
+                .map(|v| format!("{v:.12e}"))
+                .collect::<Vec<_>>()
+                .join(" ")
+        };
+        let row3x4 = |m: &Matrix3x4<f64>| {
+            let mut v = Vec::with_capacity(12);
+            for r in 0..3 {
+                for c in 0..4 {
+                    v.push(m[(r, c)]);
+                }
+            }
+            v
+        };
+        let mut r0 = Vec::with_capacity(9);
+        for r in 0..3 {
+            for c in 0..3 {
+                r0.push(self.r0_rect[(r, c)]);
+            }
+        }
+        let p2 = fmt(&row3x4(&self.p2));
+        let ident = fmt(&row3x4(&Matrix3x4::identity()));
+        format!(
+            "P0: {p2}\nP1: {p2}\nP2: {p2}\nP3: {p2}\nR0_rect: {}\nTr_velo_to_cam: {}\nTr_imu_to_velo: {ident}\n",
+            fmt(&r0),
+            fmt(&row3x4(&self.tr_velo_to_cam)),
+        )
+    }
+
+    /// Velodyne point (x forward, y left, z up) to camera rect coordinates.
+    pub fn velo_to_rect(&self, p: &Vec3) -> Vec3 {
+        (self.velo_to_rect * Vector4::new(p.x, p.y, p.z, 1.0)).xyz()
+    }
+
+    /// Camera rect point to velodyne coordinates (inverse of [`Self::velo_to_rect`]).
+    pub fn rect_to_velo(&self, p: &Vec3) -> Vec3 {
+        (self.rect_to_velo * Vector4::new(p.x, p.y, p.z, 1.0)).xyz()
+    }
+
+    /// The 4x4 homogeneous transform velodyne -> rect.
+    pub fn velo_to_rect_matrix(&self) -> &Matrix4<f64> {
+        &self.velo_to_rect
+    }
+
+    /// Projects a rect point into image 2: `(u, v, depth)`, where depth is the homogeneous
+    /// coordinate (> 0 in front of the camera). `u, v` are meaningless for depth <= 0.
+    pub fn project(&self, p: &Vec3) -> (f64, f64, f64) {
+        let q = self.p2 * Vector4::new(p.x, p.y, p.z, 1.0);
+        (q.x / q.z, q.y / q.z, q.z)
+    }
+
+    /// The 2D box of a 3D box: the bounding rectangle of its 8 projected corners, clipped to
+    /// an image of `image_size` (width, height) px. `None` if a corner is behind the camera
+    /// (depth < 0.1 m), as KITTI labels only boxes in front of it.
+    pub fn box_to_rect(&self, b: &Box3, image_size: (f64, f64)) -> Option<Rect> {
+        let mut r = self.box_to_rect_unclipped(b)?;
+        r.x1 = r.x1.clamp(0.0, image_size.0 - 1.0);
+        r.x2 = r.x2.clamp(0.0, image_size.0 - 1.0);
+        r.y1 = r.y1.clamp(0.0, image_size.1 - 1.0);
+        r.y2 = r.y2.clamp(0.0, image_size.1 - 1.0);
+        Some(r)
+    }
+
+    /// The bounding rectangle of the 8 projected corners without clipping; `None` if a
+    /// corner is behind the camera (depth < 0.1 m).
+    pub fn box_to_rect_unclipped(&self, b: &Box3) -> Option<Rect> {
+        let mut r = Rect {
+            x1: f64::INFINITY,
+            y1: f64::INFINITY,
+            x2: f64::NEG_INFINITY,
+            y2: f64::NEG_INFINITY,
+        };
+        for c in b.corners() {
+            let (u, v, d) = self.project(&c);
+            if d < 0.1 {
+                return None;
+            }
+            r.x1 = r.x1.min(u);
+            r.y1 = r.y1.min(v);
+            r.x2 = r.x2.max(u);
+            r.y2 = r.y2.max(v);
+        }
+        Some(r)
+    }
+
+    /// True if the rect point projects inside an image of `image_size` px and lies in front
+    /// of the camera (depth > 0).
+    pub fn in_image(&self, p: &Vec3, image_size: (f64, f64)) -> bool {
+        let (u, v, d) = self.project(p);
+        d > 0.0 && u >= 0.0 && u < image_size.0 && v >= 0.0 && v < image_size.1
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use approx::assert_relative_eq;
+
+    const SAMPLE: &str = "P0: 7.215377e+02 0 6.095593e+02 0 0 7.215377e+02 1.728540e+02 0 0 0 1 0\r\n\
+P2: 7.215377e+02 0 6.095593e+02 4.485728e+01 0 7.215377e+02 1.728540e+02 2.163791e-01 0 0 1 2.745884e-03\r\n\
+R0_rect: 9.999239e-01 9.837760e-03 -7.445048e-03 -9.869795e-03 9.999421e-01 -4.278459e-03 7.402527e-03 4.351614e-03 9.999631e-01\r\n\
+Tr_velo_to_cam: 7.533745e-03 -9.999714e-01 -6.166020e-04 -4.069766e-03 1.480249e-02 7.280733e-04 -9.998902e-01 -7.631618e-02 9.998621e-01 7.523790e-03 1.480755e-02 -2.717806e-01\r\n\r\n";
+
+    #[test]
+    fn parses_crlf_and_roundtrips_points() {
+        let c = Calib::parse(SAMPLE, Path::new("x.txt")).unwrap();
+        let p = Vec3::new(10.0, 2.0, -1.0);
+        let r = c.velo_to_rect(&p);
+        // Velodyne forward is camera forward (z), left is camera -x, up is camera -y.
+        assert!(r.z > 9.5 && r.x < -1.5 && r.y > 0.5);
+        assert_relative_eq!(c.rect_to_velo(&r), p, epsilon = 1e-9);
+        let again = Calib::parse(&c.to_kitti_string(), Path::new("y.txt")).unwrap();
+        assert_relative_eq!(again.velo_to_rect(&p), r, epsilon = 1e-9);
+    }
+
+    #[test]
+    fn missing_p2_is_an_error_naming_the_file() {
+        let text = SAMPLE.replace("P2:", "P9:");
+        let e = Calib::parse(&text, Path::new("calib/000007.txt")).unwrap_err();
+        let msg = e.to_string();
+        assert!(
+            msg.contains("P2") && msg.ends_with("calib/000007.txt"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn bad_number_names_the_line() {
+        let text = SAMPLE.replace("2.163791e-01", "nope");
+        let msg = Calib::parse(&text, Path::new("c.txt"))
+            .unwrap_err()
+            .to_string();
+        assert!(msg.ends_with("c.txt:2"), "{msg}");
+    }
+
+    #[test]
+    fn box_behind_camera_has_no_rect() {
+        let c = Calib::parse(SAMPLE, Path::new("x.txt")).unwrap();
+        let b = Box3::from_kitti(1.5, 1.6, 3.9, 0.0, 1.7, -5.0, 0.0);
+        assert!(c.box_to_rect(&b, KITTI_IMAGE_SIZE).is_none());
+    }
+}

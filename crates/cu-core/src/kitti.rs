@@ -1,0 +1,427 @@
+//! KITTI object files: labels and results (`label_2/*.txt`), velodyne scans
+//! (`velodyne/*.bin`), split lists (`ImageSets/*.txt`), and an atomic writer.
+//!
+//! Parsing is strict: a wrong field count, a non-number or a non-finite value is an error
+//! naming the file and the 1-based line. CRLF line endings and blank lines are tolerated.
+
+use crate::box3::Box3;
+use crate::calib::Rect;
+use crate::error::{CoreError, Result};
+use std::fmt;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// The object classes of KITTI's label files.
+#[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum ObjectType {
+    /// `Car`.
+    Car,
+    /// `Van` (the neighbour class ignored when evaluating Car).
+    Van,
+    /// `Truck`.
+    Truck,
+    /// `Pedestrian`.
+    Pedestrian,
+    /// `Person_sitting` (the neighbour class ignored when evaluating Pedestrian).
+    PersonSitting,
+    /// `Cyclist`.
+    Cyclist,
+    /// `Tram`.
+    Tram,
+    /// `Misc`.
+    Misc,
+    /// `DontCare`: a region whose objects were not labelled.
+    DontCare,
+    /// Any other name (a user's own dataset may have more classes); kept as written.
+    Other(String),
+}
+
+impl ObjectType {
+    /// Parses a type name case-insensitively, as the devkit compares class names.
+    pub fn parse(name: &str) -> Self {
+        match name.to_ascii_lowercase().as_str() {
+            "car" => Self::Car,
+            "van" => Self::Van,
+            "truck" => Self::Truck,
+            "pedestrian" => Self::Pedestrian,
+            "person_sitting" => Self::PersonSitting,
+            "cyclist" => Self::Cyclist,
+            "tram" => Self::Tram,
+            "misc" => Self::Misc,
+            "dontcare" => Self::DontCare,
+            _ => Self::Other(name.to_string()),
+        }
+    }
+
+    /// KITTI's spelling of the name.
+    pub fn as_str(&self) -> &str {
+        match self {
+            Self::Car => "Car",
+            Self::Van => "Van",
+            Self::Truck => "Truck",
+            Self::Pedestrian => "Pedestrian",
+            Self::PersonSitting => "Person_sitting",
+            Self::Cyclist => "Cyclist",
+            Self::Tram => "Tram",
+            Self::Misc => "Misc",
+            Self::DontCare => "DontCare",
+            Self::Other(s) => s,
+        }
+    }
+}
+
+impl fmt::Display for ObjectType {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// One line of a KITTI label or result file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Object {
+    /// Class.
+    pub kind: ObjectType,
+    /// Truncation in [0, 1] (share of the object outside the image); -1 for DontCare.
+    pub truncated: f64,
+    /// Occlusion level: 0 fully visible, 1 partly, 2 largely occluded, 3 unknown; -1 for
+    /// DontCare.
+    pub occluded: i32,
+    /// Observation angle, radians, in [-pi, pi].
+    pub alpha: f64,
+    /// 2D box in image 2, px.
+    pub bbox: Rect,
+    /// 3D box in the camera rect frame (see [`Box3`]).
+    pub box3: Box3,
+    /// Detection score (result files only, the 16th field).
+    pub score: Option<f64>,
+}
+
+fn parse_err(path: &Path, line: usize, msg: impl Into<String>) -> CoreError {
+    CoreError::Parse {
+        path: path.into(),
+        line,
+        msg: msg.into(),
+    }
+}
+
+impl Object {
+    /// Parses one line (15 fields, or 16 with a score). `path` and `line` name it in errors.
+    pub fn parse_line(text: &str, path: &Path, line: usize) -> Result<Self> {
+        let f: Vec<&str> = text.split_whitespace().collect();
+        if f.len() != 15 && f.len() != 16 {
+            return Err(parse_err(
+                path,
+                line,
+                format!("expected 15 or 16 fields, found {}", f.len()),
+            ));
+        }
+        let mut v = [0.0f64; 15];
+        for (i, s) in f.iter().enumerate().skip(1) {
+            let x: f64 = s.parse().map_err(|_| {
+                parse_err(
+                    path,
+                    line,
+                    format!("field {} is not a number: {s:?}", i + 1),
+                )
+            })?;
+            if !x.is_finite() {
+                return Err(parse_err(
+                    path,
+                    line,
+                    format!("field {} is not finite: {s:?}", i + 1),
+                ));
+            }
+            if i < 15 {
+                v[i] = x;
+            }
+        }
+        let occ = v[2];
+        if occ.fract() != 0.0 {
+            return Err(parse_err(
+                path,
+                line,
+                format!("occlusion must be an integer, found {}", f[2]),
+            ));
+        }
+        let score = if f.len() == 16 {
+            let s: f64 = f[15]
+                .parse()
+                .map_err(|_| parse_err(path, line, "score is not a number"))?;
+            if !s.is_finite() {
+                return Err(parse_err(path, line, "score is not finite"));
+            }
+            Some(s)
+        } else {
+            None
+        };
+        Ok(Self {
+            kind: ObjectType::parse(f[0]),
+            truncated: v[1],
+            occluded: occ as i32,
+            alpha: v[3],
+            bbox: Rect {
+                x1: v[4],
+                y1: v[5],
+                x2: v[6],
+                y2: v[7],
+            },
+            box3: Box3::from_kitti(v[8], v[9], v[10], v[11], v[12], v[13], v[14]),
+            score,
+        })
+    }
+
+    /// Formats the object as a KITTI line (no newline): 2 decimals as KITTI's own labels,
+    /// and the score, when there is one, with 4.
+    pub fn to_line(&self) -> String {
+        let b = &self.box3;
+        let mut s = format!(
+            "{} {:.2} {} {:.2} {:.2} {:.2} {:.2} {:.2} {:.2} {:.2} {:.2} {:.2} {:.2} {:.2} {:.2}",
+            self.kind,
+            self.truncated,
+            self.occluded,
+            self.alpha,
+            self.bbox.x1,
+            self.bbox.y1,
+            self.bbox.x2,
+            self.bbox.y2,
+            b.h,
+            b.w,
+            b.l,
+            b.x,
+            b.y,
+            b.z,
+            b.ry
+        );
+        if let Some(score) = self.score {
+            s.push_str(&format!(" {score:.4}"));
+        }
+        s
+    }
+}
+
+/// Parses the text of a label or result file; `path` names the file in errors.
+pub fn parse_objects(text: &str, path: &Path) -> Result<Vec<Object>> {
+    text.lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, l)| Object::parse_line(l, path, i + 1))
+        .collect()
+}
+
+/// Reads a label or result file.
+pub fn read_objects(path: &Path) -> Result<Vec<Object>> {
+    let text = std::fs::read_to_string(path).map_err(|e| CoreError::io("read", path, e))?;
+    parse_objects(&text, path)
+}
+
+/// Formats objects as the text of a label or result file (one line each, `\n` endings).
+pub fn format_objects(objects: &[Object]) -> String {
+    let mut s = String::new();
+    for o in objects {
+        s.push_str(&o.to_line());
+        s.push('\n');
+    }
+    s
+}
+
+/// One velodyne return: x forward, y left, z up (metres), reflectance in [0, 1].
+pub type VeloPoint = [f32; 4];
+
+/// Decodes a velodyne scan (little-endian float32 x y z reflectance, 16 bytes a point).
+/// Fails if the size is not a multiple of 16 or a value is not finite.
+pub fn parse_velodyne(bytes: &[u8], path: &Path) -> Result<Vec<VeloPoint>> {
+    if bytes.len() % 16 != 0 {
+        return Err(CoreError::Format {
+            path: path.into(),
+            msg: format!(
+                "velodyne scan size {} is not a multiple of 16 bytes (float32 x y z r)",
+                bytes.len()
+            ),
+        });
+    }
+    let mut out = Vec::with_capacity(bytes.len() / 16);
+    for (i, chunk) in bytes.chunks_exact(16).enumerate() {
+        let mut p = [0.0f32; 4];
+        for (k, b) in chunk.chunks_exact(4).enumerate() {
+            p[k] = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+        }
+        if p.iter().any(|v| !v.is_finite()) {
+            return Err(CoreError::Format {
+                path: path.into(),
+                msg: format!("point {i} has a non-finite value {p:?}"),
+            });
+        }
+        out.push(p);
+    }
+    Ok(out)
+}
+
+/// Reads a velodyne scan (see [`parse_velodyne`]).
+pub fn read_velodyne(path: &Path) -> Result<Vec<VeloPoint>> {
+    let bytes = std::fs::read(path).map_err(|e| CoreError::io("read", path, e))?;
+    parse_velodyne(&bytes, path)
+}
+
+/// Encodes a velodyne scan as KITTI's .bin bytes.
+pub fn encode_velodyne(points: &[VeloPoint]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(points.len() * 16);
+    for p in points {
+        for v in p {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    out
+}
+
+/// Parses a split list (one frame id a line, e.g. `000123`). Ids must be non-empty, free
+/// of whitespace and path separators, and unique.
+pub fn parse_split(text: &str, path: &Path) -> Result<Vec<String>> {
+    let mut ids = Vec::new();
+    let mut seen = std::collections::HashSet::new();
+    for (i, raw) in text.lines().enumerate() {
+        let id = raw.trim();
+        if id.is_empty() {
+            continue;
+        }
+        if id.contains(|c: char| c.is_whitespace() || c == '/' || c == '\\') || id == ".." {
+            return Err(parse_err(path, i + 1, format!("not a frame id: {id:?}")));
+        }
+        if !seen.insert(id.to_string()) {
+            return Err(parse_err(path, i + 1, format!("duplicate frame id {id}")));
+        }
+        ids.push(id.to_string());
+    }
+    Ok(ids)
+}
+
+/// Reads a split list (see [`parse_split`]).
+pub fn read_split(path: &Path) -> Result<Vec<String>> {
+    let text = std::fs::read_to_string(path).map_err(|e| CoreError::io("read", path, e))?;
+    parse_split(&text, path)
+}
+
+/// Writes `bytes` to `path` atomically: into a temporary file in the same directory, then
+/// renamed over `path`, so that a reader never sees a half-written file and an existing
+/// file is replaced whole or not at all.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    let name = path
+        .file_name()
+        .ok_or_else(|| CoreError::Invalid(format!("not a file path: {}", path.display())))?;
+    let tmp = dir.join(format!(
+        ".{}.tmp{}",
+        name.to_string_lossy(),
+        std::process::id()
+    ));
+    let write = || -> std::io::Result<()> {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_data()?;
+        std::fs::rename(&tmp, path)
+    };
+    write().map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        CoreError::io("write", path, e)
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const LABEL: &str = "Car 0.00 0 1.85 387.63 181.54 423.81 203.12 1.67 1.87 3.69 -16.53 2.39 58.49 1.57\r\n\
+DontCare -1 -1 -10 503.89 169.71 590.61 190.13 -1 -1 -1 -1000 -1000 -1000 -10\r\n\r\n";
+
+    #[test]
+    fn parses_label_lines_with_crlf() {
+        let objs = parse_objects(LABEL, Path::new("l.txt")).unwrap();
+        assert_eq!(objs.len(), 2);
+        assert_eq!(objs[0].kind, ObjectType::Car);
+        assert_eq!(objs[0].box3.l, 3.69);
+        assert_eq!(objs[0].box3.z, 58.49);
+        assert_eq!(objs[1].kind, ObjectType::DontCare);
+        assert_eq!(objs[1].occluded, -1);
+        assert_eq!(objs[0].score, None);
+        let again = parse_objects(&format_objects(&objs), Path::new("l.txt")).unwrap();
+        assert_eq!(again, objs);
+    }
+
+    #[test]
+    fn case_insensitive_types() {
+        assert_eq!(ObjectType::parse("car"), ObjectType::Car);
+        assert_eq!(
+            ObjectType::parse("PERSON_SITTING"),
+            ObjectType::PersonSitting
+        );
+        assert_eq!(ObjectType::parse("Bus"), ObjectType::Other("Bus".into()));
+    }
+
+    #[test]
+    fn errors_name_file_and_line() {
+        let bad = "Car 0 0 0 1 2 3 4 1 1 1 1 1 1\n";
+        let e = parse_objects(&format!("{}{bad}", LABEL), Path::new("label_2/000001.txt"));
+        let msg = e.unwrap_err().to_string();
+        assert!(
+            msg.contains("found 14") && msg.ends_with("label_2/000001.txt:4"),
+            "{msg}"
+        );
+        let nan = LABEL.replace("58.49", "NaN");
+        let msg = parse_objects(&nan, Path::new("a.txt"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            msg.contains("not finite") && msg.ends_with("a.txt:1"),
+            "{msg}"
+        );
+        let occ = LABEL.replace("Car 0.00 0", "Car 0.00 0.5");
+        assert!(parse_objects(&occ, Path::new("a.txt")).is_err());
+    }
+
+    #[test]
+    fn result_lines_carry_a_score() {
+        let line = "Car -1 -1 -1.5 10 20 30 40 1.5 1.6 3.9 1 2 30 0.1 0.8765";
+        let o = Object::parse_line(line, Path::new("r.txt"), 1).unwrap();
+        assert_eq!(o.score, Some(0.8765));
+        assert!(o.to_line().ends_with(" 0.8765"));
+    }
+
+    #[test]
+    fn velodyne_roundtrip_and_errors() {
+        let pts = vec![[1.0f32, 2.0, 3.0, 0.5], [-4.0, 5.0, -6.0, 0.0]];
+        let bytes = encode_velodyne(&pts);
+        assert_eq!(parse_velodyne(&bytes, Path::new("v.bin")).unwrap(), pts);
+        let msg = parse_velodyne(&bytes[..20], Path::new("v.bin"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            msg.contains("multiple of 16") && msg.ends_with("v.bin"),
+            "{msg}"
+        );
+        let mut nan = pts.clone();
+        nan[1][2] = f32::NAN;
+        assert!(parse_velodyne(&encode_velodyne(&nan), Path::new("v.bin")).is_err());
+    }
+
+    #[test]
+    fn split_lists() {
+        let ids = parse_split("000001\r\n000002\n\n", Path::new("val.txt")).unwrap();
+        assert_eq!(ids, ["000001", "000002"]);
+        assert!(parse_split("000001\n000001\n", Path::new("val.txt")).is_err());
+        assert!(parse_split("../etc\n", Path::new("val.txt")).is_err());
+    }
+
+    #[test]
+    fn atomic_write_replaces_whole() {
+        let dir = std::env::temp_dir().join(format!("cu-core-aw-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("a.txt");
+        write_atomic(&p, b"one").unwrap();
+        write_atomic(&p, b"two").unwrap();
+        assert_eq!(std::fs::read(&p).unwrap(), b"two");
+        assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 1);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

@@ -1,0 +1,21 @@
+//! `cu-core`: the geometry, uncertainty maths and KITTI file formats that every part of `cu`
+//! shares.
+//!
+//! - [`box3`]: the one box type ([`Box3`], KITTI camera-rect convention) and its corner order.
+//! - [`calib`]: KITTI calibration, velodyne <-> camera rect <-> image.
+//! - [`iou`]: rotated IoU (2D image boxes, bird's-eye view and 3D) in f64.
+//! - [`points`]: which points lie in a box.
+//! - [`kitti`]: label / result / velodyne / split-list files.
+//!
+//! cu-core depends on no other crate of the workspace and never on `ort`, `clap` or `rerun`.
+
+pub mod box3;
+pub mod calib;
+pub mod error;
+pub mod iou;
+pub mod kitti;
+pub mod points;
+
+pub use box3::{Box3, CenteredBox, Corners, Vec3};
+pub use calib::Calib;
+pub use error::{CoreError, Result};

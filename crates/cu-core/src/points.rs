@@ -1,0 +1,112 @@
+//! Which points lie in a box (camera rect frame).
+
+use crate::box3::{Box3, Vec3};
+
+/// Tests many points against one box, optionally enlarged, with the box's transform
+/// computed once.
+///
+/// A point is inside when, in the box's local frame (origin at the bottom centre, see
+/// [`Box3::to_local`]), `|x| <= l/2 + m`, `|z| <= w/2 + m` and `-h - m <= y <= m` for the
+/// margin `m` (0 for the tight box; PointRCNN's ROI pooling uses an extra width of 1 m).
+#[derive(Debug, Clone, Copy)]
+pub struct BoxTest {
+    loc: Vec3,
+    sin: f64,
+    cos: f64,
+    half_l: f64,
+    half_w: f64,
+    y_min: f64,
+    y_max: f64,
+}
+
+impl BoxTest {
+    /// The test for `b` enlarged by `margin` metres on every side.
+    pub fn new(b: &Box3, margin: f64) -> Self {
+        let (sin, cos) = b.ry.sin_cos();
+        Self {
+            loc: b.location(),
+            sin,
+            cos,
+            half_l: b.l / 2.0 + margin,
+            half_w: b.w / 2.0 + margin,
+            y_min: -b.h - margin,
+            y_max: margin,
+        }
+    }
+
+    /// True if `p` (camera rect, metres) is in the (enlarged) box.
+    #[inline]
+    pub fn contains(&self, p: &Vec3) -> bool {
+        let (dx, dy, dz) = (p.x - self.loc.x, p.y - self.loc.y, p.z - self.loc.z);
+        if dy < self.y_min || dy > self.y_max {
+            return false;
+        }
+        let lx = self.cos * dx - self.sin * dz;
+        let lz = self.sin * dx + self.cos * dz;
+        lx.abs() <= self.half_l && lz.abs() <= self.half_w
+    }
+}
+
+/// Appends to `out` the indices of the points inside `b` enlarged by `margin` metres, in
+/// index order. `out` is caller-owned so that a hot loop reuses one buffer.
+pub fn points_in_box(b: &Box3, margin: f64, points: &[Vec3], out: &mut Vec<usize>) {
+    let t = BoxTest::new(b, margin);
+    out.extend(
+        points
+            .iter()
+            .enumerate()
+            .filter(|(_, p)| t.contains(p))
+            .map(|(i, _)| i),
+    );
+}
+
+/// Number of points inside `b` enlarged by `margin` metres.
+pub fn count_points_in_box(b: &Box3, margin: f64, points: &[Vec3]) -> usize {
+    let t = BoxTest::new(b, margin);
+    points.iter().filter(|p| t.contains(p)).count()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::f64::consts::PI;
+
+    #[test]
+    fn corners_and_centre_are_inside_and_outside_points_are_not() {
+        let b = Box3::from_kitti(1.5, 1.6, 3.9, 2.0, 1.7, 15.0, 0.7);
+        let mut pts: Vec<Vec3> = b
+            .corners()
+            .iter()
+            .map(|c| b.center() + (c - b.center()) * 0.999)
+            .collect();
+        pts.push(b.center());
+        let n_in = pts.len();
+        pts.extend(
+            b.corners()
+                .iter()
+                .map(|c| b.center() + (c - b.center()) * 1.01),
+        );
+        let mut idx = Vec::new();
+        points_in_box(&b, 0.0, &pts, &mut idx);
+        assert_eq!(idx, (0..n_in).collect::<Vec<_>>());
+        assert_eq!(count_points_in_box(&b, 0.2, &pts), pts.len());
+    }
+
+    #[test]
+    fn agrees_with_local_frame_transform() {
+        let b = Box3::from_kitti(2.0, 1.0, 4.0, -3.0, 1.0, 20.0, -2.5);
+        let t = BoxTest::new(&b, 0.0);
+        for i in 0..2000 {
+            let a = i as f64 * 0.37;
+            let p = b.center()
+                + Vec3::new(
+                    2.5 * a.sin(),
+                    1.2 * (1.3 * a).cos(),
+                    2.5 * (0.7 * a + PI).cos(),
+                );
+            let l = b.to_local(&p);
+            let expect = l.x.abs() <= 2.0 && l.z.abs() <= 0.5 && l.y <= 0.0 && l.y >= -2.0;
+            assert_eq!(t.contains(&p), expect, "{p:?}");
+        }
+    }
+}
