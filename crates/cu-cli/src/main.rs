@@ -1,1 +1,25 @@
-fn main() {}
+//! The `cu` command: flags are parsed into [`args::Cli`], validated into a per-command
+//! config, handed to one library call, and the result rendered. Every error is printed once,
+//! here, and mapped to an exit code: 0 success, 2 bad input or failure.
+
+mod args;
+mod eval;
+mod progress;
+mod render;
+
+use clap::Parser;
+use std::process::ExitCode;
+
+fn main() -> ExitCode {
+    let cli = args::Cli::parse();
+    let result = match cli.command {
+        args::Command::Eval(a) => eval::run(a),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("cu: error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}

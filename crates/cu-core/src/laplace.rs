@@ -1,4 +1,4 @@
-//! The univariate Laplace distribution of the paper's uncertainty model (Section III, eq. 3-4).
+//! The univariate Laplace distribution of the paper's uncertainty model (Section III, eq. 2-3).
 //!
 //! Every one of the 24 corner components (corner `k` in the order of [`crate::box3`],
 //! component `j` = camera-rect x, y, z) is modelled as an independent Laplace variable with
@@ -249,7 +249,7 @@ mod tests {
         // b = 0.5, residual 0: ln 1 = 0.
         assert_relative_eq!(nll(7.0, 7.0, -LN_2), 0.0, epsilon = 1e-15);
         // Equals -ln pdf.
-        let (x, mu, b) = (0.3, -0.2, 0.7);
+        let (x, mu, b) = (0.3, -0.2, 0.7f64);
         assert_relative_eq!(nll(x, mu, b.ln()), -pdf(x, mu, b).ln(), epsilon = 1e-14);
     }
 
@@ -262,14 +262,19 @@ mod tests {
             }
         }
         // s = -50: 1e6 * e^50 = 5.18470552858707e27.
-        assert_relative_eq!(nll(1e6, 0.0, -50.0), 1e6 * 50f64.exp(), max_relative = 1e-14);
+        assert_relative_eq!(
+            nll(1e6, 0.0, -50.0),
+            1e6 * 50f64.exp(),
+            max_relative = 1e-14
+        );
         // Beyond the range of exp(-s): no 0 * inf, no spurious overflow.
         assert_relative_eq!(nll(0.0, 0.0, -800.0), -800.0 + LN_2);
         let v = nll(1e-300, 0.0, -800.0); // 1e-300 * e^800 = e^(800 - 690.78)
         assert!(v.is_finite() && v > 1e47);
         assert_relative_eq!(nll(5.0, 0.0, 800.0), 800.0 + LN_2);
         // Only an exact overflow is infinite.
-        assert_eq!(nll(1e300, 0.0, -50.0), f64::INFINITY);
+        let v = nll(1e300, 0.0, -50.0);
+        assert!(v.is_infinite() && v > 0.0);
     }
 
     #[test]
@@ -297,17 +302,25 @@ mod tests {
         assert_relative_eq!(pdf(0.0, 0.0, 1.0), 0.5);
         assert_relative_eq!(pdf(2.0, 1.0, 0.5), (-2f64).exp(), epsilon = 1e-15);
         assert_relative_eq!(cdf(0.0, 0.0, 1.0), 0.5);
-        assert_relative_eq!(cdf(1.0, 0.0, 1.0), 1.0 - 0.5 * (-1f64).exp(), epsilon = 1e-15);
+        assert_relative_eq!(
+            cdf(1.0, 0.0, 1.0),
+            1.0 - 0.5 * (-1f64).exp(),
+            epsilon = 1e-15
+        );
         assert_relative_eq!(cdf(-2.0, 0.0, 2.0), 0.5 * (-1f64).exp(), epsilon = 1e-15);
         // Symmetry.
-        assert_relative_eq!(cdf(1.3, 0.4, 0.7) + cdf(-0.5, 0.4, 0.7), 1.0, epsilon = 1e-15);
+        assert_relative_eq!(
+            cdf(1.3, 0.4, 0.7) + cdf(-0.5, 0.4, 0.7),
+            1.0,
+            epsilon = 1e-15
+        );
     }
 
     #[test]
     fn coverage_and_half_width() {
         // P(|X - mu| <= b) = 1 - 1/e.
         assert_relative_eq!(coverage(0.3, 0.3), 1.0 - (-1f64).exp(), epsilon = 1e-15);
-        assert_eq!(coverage(-1.0, 1.0), 0.0);
+        assert_relative_eq!(coverage(-1.0, 1.0), 0.0);
         // Agrees with the CDF.
         let (mu, b, t) = (2.0, 0.4, 0.9);
         assert_relative_eq!(

@@ -6,6 +6,9 @@
 //! - [`iou`]: rotated IoU (2D image boxes, bird's-eye view and 3D) in f64.
 //! - [`points`]: which points lie in a box.
 //! - [`kitti`]: label / result / velodyne / split-list files.
+//! - [`laplace`]: the Laplace corner-uncertainty model (NLL, CDF, quantiles, intervals).
+//! - [`recovery`]: uncertainty of the 7 box parameters from the 24 corner scales.
+//! - [`kld`]: the paper's KLD-UD / KLD-R statistics of the corner uncertainties.
 //!
 //! cu-core depends on no other crate of the workspace and never on `ort`, `clap` or `rerun`.
 
@@ -14,8 +17,12 @@ pub mod calib;
 pub mod error;
 pub mod iou;
 pub mod kitti;
+pub mod kld;
+pub mod laplace;
 pub mod points;
+pub mod recovery;
 
 pub use box3::{Box3, CenteredBox, Corners, Vec3};
 pub use calib::Calib;
 pub use error::{CoreError, Result};
+pub use laplace::{CornerScales, Laplace};

@@ -1,1 +1,14 @@
-//! KITTI evaluation.
+//! `cu-eval`: KITTI object-detection evaluation with the semantics of the official devkit.
+//!
+//! - [`kitti_ap`]: the AP computation itself (2D bbox, BEV, 3D, AOS; R11 and R40), on
+//!   in-memory frames.
+//! - [`dataset`]: loading a split's labels and result files from a KITTI object root.
+//! - [`report`]: the typed report ([`EvalReport`]) that the CLI renders as a table or JSON.
+
+pub mod dataset;
+pub mod kitti_ap;
+pub mod report;
+
+pub use dataset::{EvalError, load_frames, resolve_split};
+pub use kitti_ap::{Class, FrameData, Metric, evaluate_frames};
+pub use report::{ApValues, EvalReport, evaluate};

@@ -1,0 +1,46 @@
+# The two commands a new user runs (see README.md):
+#   make demo   set up and run cu on the embedded default data
+#   make test   set up and pass every test, formatting, lint and dependency check
+#
+# Builds go to a target directory outside the clone so CI runs can reuse them.
+CARGO_TARGET_DIR ?= $(HOME)/.cache/cu/target
+export CARGO_TARGET_DIR
+CU := $(CARGO_TARGET_DIR)/release/cu
+DEMO := demo-out
+
+.PHONY: all setup build test lint demo bench-eval bench-iou clean-demo
+
+all: build
+
+setup:
+	@command -v cargo >/dev/null || { echo "cargo not found: install Rust with rustup (https://rustup.rs), then rerun"; exit 2; }
+	@# rust-toolchain.toml pins the toolchain and its components; rustup installs them on first use.
+	@rustup show active-toolchain >/dev/null 2>&1 || rustup toolchain install
+	@rustup component add rustfmt clippy >/dev/null 2>&1 || true
+
+build: setup
+	cargo build --release --locked -p cu-cli
+
+lint: setup
+	cargo fmt --all --check
+	cargo clippy --workspace --all-targets --locked -- -D warnings
+	scripts/check_deps.sh
+
+test: lint
+	cargo test --workspace --locked
+
+demo: build
+	@rm -rf $(DEMO) && mkdir -p $(DEMO)
+	$(CU) eval --data crates/cu-eval/tests/data/eval_fixture --split val \
+	    --pred crates/cu-eval/tests/data/eval_fixture/pred --json $(DEMO)/eval.json
+	@echo "demo: wrote $(DEMO)/eval.json"
+
+# Speed of `cu eval` on a KITTI-val-sized split; set KITTI_DEVKIT to compare with the devkit.
+bench-eval: build
+	CU=$(CU) scripts/bench_eval.sh
+
+bench-iou: setup
+	cargo bench -p cu-core --bench iou
+
+clean-demo:
+	rm -rf $(DEMO)

@@ -1,0 +1,112 @@
+//! cu-core on the 15 real KITTI frames: labels, calibrations and scans parse, and the
+//! projection of each labelled 3D box agrees with its annotated alpha and 2D box.
+//!
+//! `cargo test -p cu-core --test kitti_sample -- --nocapture` prints the agreement figures.
+#![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
+
+use cu_core::calib::{KITTI_IMAGE_SIZE, Rect};
+use cu_core::iou::iou_2d;
+use cu_core::kitti::{ObjectType, read_objects, read_split, read_velodyne};
+use cu_core::{Calib, Vec3};
+use std::path::{Path, PathBuf};
+
+fn committed() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/data/kitti-sample")
+}
+
+/// The full sample with velodyne scans: `CU_KITTI_SAMPLE`, else `../shared/kitti-sample`
+/// beside the clone.
+fn full_sample() -> Option<PathBuf> {
+    let p = std::env::var_os("CU_KITTI_SAMPLE")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| {
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/kitti-sample")
+        });
+    p.join("training/velodyne").is_dir().then_some(p)
+}
+
+fn quantile(v: &mut [f64], q: f64) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    v[((v.len() - 1) as f64 * q).round() as usize]
+}
+
+#[test]
+fn labels_and_calibs_agree_with_projection() {
+    let root = committed();
+    let ids = read_split(&root.join("ImageSets/val.txt")).unwrap();
+    assert_eq!(ids.len(), 15);
+    let mut alpha_err = Vec::new();
+    let mut ious = Vec::new();
+    let mut edge_err = Vec::new();
+    let mut n_objects = 0;
+    for id in &ids {
+        let calib = Calib::from_file(&root.join(format!("training/calib/{id}.txt"))).unwrap();
+        let objs = read_objects(&root.join(format!("training/label_2/{id}.txt"))).unwrap();
+        for o in objs.iter().filter(|o| o.kind != ObjectType::DontCare) {
+            n_objects += 1;
+            let d = cu_core::box3::wrap_angle(o.box3.alpha() - o.alpha).abs();
+            alpha_err.push(d.min(2.0 * std::f64::consts::PI - d));
+            let r = calib.box_to_rect(&o.box3, KITTI_IMAGE_SIZE).unwrap();
+            // Labels are annotated on the image, whose width varies slightly by frame:
+            // compare with the annotation clipped the same way.
+            let a = Rect {
+                x2: o.bbox.x2.min(KITTI_IMAGE_SIZE.0 - 1.0),
+                ..o.bbox
+            };
+            ious.push(iou_2d(&r, &a));
+            if o.truncated < 0.1 && o.occluded == 0 {
+                for (p, q) in [(r.x1, a.x1), (r.y1, a.y1), (r.x2, a.x2), (r.y2, a.y2)] {
+                    edge_err.push((p - q).abs());
+                }
+            }
+        }
+    }
+    let max_alpha = alpha_err.iter().cloned().fold(0.0, f64::max);
+    let med_iou = quantile(&mut ious.clone(), 0.5);
+    let p10_iou = quantile(&mut ious, 0.1);
+    let med_edge = quantile(&mut edge_err.clone(), 0.5);
+    let p90_edge = quantile(&mut edge_err, 0.9);
+    println!("15 real frames, {n_objects} labelled objects:");
+    println!("  |alpha(label) - (ry - atan2(x, z))|: max {max_alpha:.4} rad");
+    println!(
+        "  IoU(projected 3D box, annotated 2D box): median {med_iou:.3}, 10th percentile {p10_iou:.3}"
+    );
+    println!(
+        "  edge error (untruncated, unoccluded): median {med_edge:.2} px, 90th percentile {p90_edge:.2} px"
+    );
+    // alpha is stored with 2 decimals, and KITTI computes it from the camera-2 centre, not
+    // the rect origin: a few hundredths of a radian.
+    assert!(max_alpha < 0.05, "alpha disagrees by {max_alpha}");
+    assert!(
+        med_iou > 0.85 && p10_iou > 0.6,
+        "2D boxes disagree: median IoU {med_iou}"
+    );
+}
+
+#[test]
+fn velodyne_scans_parse_and_land_in_front_of_the_camera() {
+    let Some(root) = full_sample() else {
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "the KITTI sample with velodyne scans is missing (../shared/kitti-sample)"
+        );
+        eprintln!("skipped: no ../shared/kitti-sample beside the clone");
+        return;
+    };
+    let ids = read_split(&root.join("ImageSets/val.txt")).unwrap();
+    for id in &ids {
+        let pts = read_velodyne(&root.join(format!("training/velodyne/{id}.bin"))).unwrap();
+        let calib = Calib::from_file(&root.join(format!("training/calib/{id}.txt"))).unwrap();
+        assert!(pts.len() > 100_000, "{id}: {} points", pts.len());
+        let in_view = pts
+            .iter()
+            .filter(|p| {
+                let r = calib.velo_to_rect(&Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64));
+                calib.in_image(&r, KITTI_IMAGE_SIZE)
+            })
+            .count();
+        let share = in_view as f64 / pts.len() as f64;
+        // SOURCES.md: about 14-18 % of each full scan falls in image_2's field of view.
+        assert!((0.10..0.25).contains(&share), "{id}: {share:.3} in view");
+    }
+}

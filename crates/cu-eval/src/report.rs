@@ -1,0 +1,89 @@
+//! The typed evaluation report.
+
+use crate::kitti_ap::{Class, ClassCurves, FrameData, Metric, ap_r11, ap_r40, evaluate_frames};
+use serde::Serialize;
+use std::collections::BTreeMap;
+
+/// AP of one class and metric for easy, moderate and hard, in percent.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct ApValues {
+    /// 11-recall-point AP (the original KITTI metric).
+    #[serde(rename = "R11")]
+    pub r11: [f64; 3],
+    /// 40-recall-point AP (the official metric since 2019).
+    #[serde(rename = "R40")]
+    pub r40: [f64; 3],
+}
+
+/// The result of an evaluation. Serialises as
+/// `{"ap": {"<class>": {"<metric>": {"R11": [e, m, h], "R40": [e, m, h]}}}, "frames": N, ...}`
+/// with metric in `bbox`, `bev`, `3d`, `aos` and values in percent.
+#[derive(Debug, Clone, Serialize)]
+pub struct EvalReport {
+    /// AP by class name and metric name.
+    pub ap: BTreeMap<String, BTreeMap<String, ApValues>>,
+    /// Number of frames evaluated.
+    pub frames: usize,
+    /// Non-ignored GT boxes per class, `[easy, moderate, hard]`.
+    pub gt: BTreeMap<String, [usize; 3]>,
+    /// Detections of each evaluated class over all frames.
+    pub detections: BTreeMap<String, usize>,
+    /// The classes in evaluation order (the devkit's: Car, Pedestrian, Cyclist).
+    #[serde(skip)]
+    pub classes: Vec<Class>,
+    /// The 41-point precision curves, `[class][metric][difficulty]`.
+    #[serde(skip)]
+    pub curves: Vec<ClassCurves>,
+}
+
+/// Evaluates `frames` for `classes` (see [`crate::kitti_ap`]) into a report.
+pub fn evaluate(frames: &[FrameData], classes: &[Class]) -> EvalReport {
+    let mut classes = classes.to_vec();
+    classes.sort();
+    classes.dedup();
+    let curves = evaluate_frames(frames, &classes);
+    let mut ap = BTreeMap::new();
+    let mut gt = BTreeMap::new();
+    let mut detections = BTreeMap::new();
+    for cc in &curves {
+        let mut per_metric = BTreeMap::new();
+        for m in Metric::ALL {
+            let cs = &cc.curves[m as usize];
+            per_metric.insert(
+                m.name().to_string(),
+                ApValues {
+                    r11: [0, 1, 2].map(|d| ap_r11(&cs[d].precision)),
+                    r40: [0, 1, 2].map(|d| ap_r40(&cs[d].precision)),
+                },
+            );
+            if m == Metric::Bbox
+                && let [Some(e), Some(mo), Some(h)] = [0, 1, 2].map(|d| cs[d].aos.as_ref())
+            {
+                per_metric.insert(
+                    "aos".to_string(),
+                    ApValues {
+                        r11: [ap_r11(e), ap_r11(mo), ap_r11(h)],
+                        r40: [ap_r40(e), ap_r40(mo), ap_r40(h)],
+                    },
+                );
+            }
+        }
+        let name = cc.class.name().to_string();
+        gt.insert(name.clone(), [0, 1, 2].map(|d| cc.curves[0][d].n_gt));
+        let target = cu_core::kitti::ObjectType::parse(cc.class.name());
+        let n_det = frames
+            .iter()
+            .map(|f| f.det.iter().filter(|d| d.kind == target).count())
+            .sum();
+        detections.insert(name.clone(), n_det);
+        ap.insert(name, per_metric);
+    }
+    EvalReport {
+        ap,
+        frames: frames.len(),
+        gt,
+        detections,
+        classes,
+        curves,
+    }
+}

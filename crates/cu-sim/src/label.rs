@@ -1,0 +1,395 @@
+//! KITTI labels of the simulated objects: the tight box in the camera rect frame, its 2D
+//! box, truncation, ray-traced occlusion, DontCare regions and optional annotation noise.
+
+use crate::actors::gauss;
+use crate::error::SimError;
+use crate::scene::{Actor, Scene};
+use crate::sensor::{RayCaster, direction};
+use cu_core::box3::{Box3, Vec3, wrap_angle};
+use cu_core::calib::{Calib, KITTI_IMAGE_SIZE, Rect};
+use cu_core::kitti::{Object, ObjectType};
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+/// Annotation jitter added to labelled boxes (all zero by default: exact labels).
+///
+/// Each labelled box gets independent Gaussian noise: its bottom centre moves by
+/// `position` metres (standard deviation) in x and z and half that in y, each dimension
+/// changes by `size` metres, and `ry` by `heading` radians. The 2D box, alpha and
+/// truncation are recomputed from the noisy box, as an annotator's tool would.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct LabelNoise {
+    /// Standard deviation of the position jitter, metres.
+    pub position: f64,
+    /// Standard deviation of the size jitter, metres.
+    pub size: f64,
+    /// Standard deviation of the heading jitter, radians.
+    pub heading: f64,
+}
+
+impl LabelNoise {
+    /// The noise of `cu synth --label-noise SIGMA`: position `sigma` m, size `sigma / 2` m,
+    /// heading `sigma / 2` rad.
+    pub fn from_sigma(sigma: f64) -> Self {
+        Self {
+            position: sigma,
+            size: sigma / 2.0,
+            heading: sigma / 2.0,
+        }
+    }
+
+    /// True if every component is zero.
+    pub fn is_zero(&self) -> bool {
+        self.position == 0.0 && self.size == 0.0 && self.heading == 0.0
+    }
+}
+
+/// How objects become label lines.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LabelConfig {
+    /// Image size (width, height) px for 2D boxes and truncation.
+    pub image_size: (f64, f64),
+    /// Objects farther than this (ground range from the camera, metres) become DontCare.
+    pub max_range: f64,
+    /// Objects whose 2D box is lower than this (px) become DontCare.
+    pub min_height_px: f64,
+    /// Objects with fewer LiDAR returns than this become DontCare.
+    pub min_points: usize,
+    /// Objects truncated more than this become DontCare.
+    pub max_truncation: f64,
+    /// Visible share of the surface at or above which the occlusion level is 0.
+    pub visible_fully: f64,
+    /// Visible share at or above which the level is 1 (below it: 2).
+    pub visible_partly: f64,
+    /// Occlusion rays per object: azimuth x elevation samples over its angular extent.
+    pub occlusion_grid: (usize, usize),
+    /// Annotation noise.
+    pub noise: LabelNoise,
+}
+
+impl Default for LabelConfig {
+    fn default() -> Self {
+        Self {
+            image_size: KITTI_IMAGE_SIZE,
+            max_range: 72.0,
+            min_height_px: 12.0,
+            min_points: 3,
+            max_truncation: 0.9,
+            visible_fully: 0.8,
+            visible_partly: 0.4,
+            occlusion_grid: (24, 12),
+            noise: LabelNoise::default(),
+        }
+    }
+}
+
+impl LabelConfig {
+    /// KITTI occlusion level of an object of which `visible` (share in [0, 1]) is seen.
+    pub fn occlusion_level(&self, visible: f64) -> i32 {
+        if visible >= self.visible_fully {
+            0
+        } else if visible >= self.visible_partly {
+            1
+        } else {
+            2
+        }
+    }
+}
+
+/// What became of an actor in the label file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum LabelStatus {
+    /// Labelled with its class; the index of its line in the label file.
+    Labelled(usize),
+    /// Its 2D box is a DontCare region (too far, too small, too few points, hidden or too
+    /// truncated); the index of its line.
+    DontCare(usize),
+    /// Outside the camera's view or behind it: not in the label file.
+    OutOfView,
+}
+
+/// The ground truth of one actor.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ActorTruth {
+    /// The exact tight box in the camera rect frame (no rounding, no annotation noise).
+    pub box3: Box3,
+    /// LiDAR returns on the actor in the written scan.
+    pub returns: usize,
+    /// Occlusion rays that hit the actor when it is alone in the scene.
+    pub unoccluded_rays: usize,
+    /// Of those, the rays whose first hit in the full scene is the actor.
+    pub visible_rays: usize,
+    /// `visible_rays / unoccluded_rays` (0 when no ray hits it).
+    pub visible_fraction: f64,
+    /// Truncation of the exact box (share of its projected 2D box outside the image).
+    pub truncation: f64,
+    /// What became of it.
+    pub status: LabelStatus,
+}
+
+/// The tight box of an actor in the camera rect frame.
+///
+/// The bottom centre is mapped with `calib.velo_to_rect`, and `ry` from the heading vector
+/// `(cos yaw, sin yaw, 0)` mapped by the rotation of velo -> rect (`ry = atan2(-d_z, d_x)`,
+/// since KITTI's heading at `ry` is `(cos ry, 0, -sin ry)`).
+pub fn actor_box(actor: &Actor, calib: &Calib) -> Box3 {
+    let [x, y, z] = actor.bottom_center;
+    let loc = calib.velo_to_rect(&Vec3::new(x, y, z));
+    let m = calib.velo_to_rect_matrix().fixed_view::<3, 3>(0, 0).into_owned();
+    let d = m * Vec3::new(actor.yaw.cos(), actor.yaw.sin(), 0.0);
+    let [h, w, l] = actor.dims;
+    Box3::from_kitti(h, w, l, loc.x, loc.y, loc.z, wrap_angle((-d.z).atan2(d.x)))
+}
+
+/// Corners of an actor's tight box in the LiDAR frame (bottom four, then top four).
+pub fn actor_corners_velo(actor: &Actor) -> [[f64; 3]; 8] {
+    let [h, w, l] = actor.dims;
+    let (s, c) = actor.yaw.sin_cos();
+    let [x, y, z] = actor.bottom_center;
+    let mut out = [[0.0; 3]; 8];
+    for (k, o) in out.iter_mut().enumerate() {
+        let lx = if k & 1 == 0 { l / 2.0 } else { -l / 2.0 };
+        let ly = if k & 2 == 0 { w / 2.0 } else { -w / 2.0 };
+        let lz = if k & 4 == 0 { 0.0 } else { h };
+        *o = [x + c * lx - s * ly, y + s * lx + c * ly, z + lz];
+    }
+    out
+}
+
+/// Rounds every field of a box to 2 decimals, as KITTI's label files hold them.
+pub fn round_box(b: &Box3) -> Box3 {
+    let r = |v: f64| (v * 100.0).round() / 100.0;
+    Box3::from_kitti(r(b.h), r(b.w), r(b.l), r(b.x), r(b.y), r(b.z), r(b.ry))
+}
+
+/// The bounding rectangle of the projection of a box's visible part in front of the camera:
+/// its 12 edges are clipped at depth `near` (metres) before projecting with P2. Equals
+/// [`Calib::box_to_rect_unclipped`] when every corner is in front of the near plane.
+/// `None` if the box lies entirely behind it.
+pub fn projected_rect(calib: &Calib, b: &Box3, near: f64) -> Option<Rect> {
+    if let Some(r) = calib.box_to_rect_unclipped(b) {
+        return Some(r);
+    }
+    let c = b.corners();
+    let depth = |p: &Vec3| calib.project(p).2;
+    const EDGES: [(usize, usize); 12] = [
+        (0, 1),
+        (1, 2),
+        (2, 3),
+        (3, 0),
+        (4, 5),
+        (5, 6),
+        (6, 7),
+        (7, 4),
+        (0, 4),
+        (1, 5),
+        (2, 6),
+        (3, 7),
+    ];
+    let mut r = Rect {
+        x1: f64::INFINITY,
+        y1: f64::INFINITY,
+        x2: f64::NEG_INFINITY,
+        y2: f64::NEG_INFINITY,
+    };
+    let mut any = false;
+    let mut add = |p: &Vec3| {
+        let (u, v, _) = calib.project(p);
+        r.x1 = r.x1.min(u);
+        r.y1 = r.y1.min(v);
+        r.x2 = r.x2.max(u);
+        r.y2 = r.y2.max(v);
+        any = true;
+    };
+    for (i, j) in EDGES {
+        let (a, bb) = (c[i], c[j]);
+        let (da, db) = (depth(&a), depth(&bb));
+        if da >= near {
+            add(&a);
+        }
+        if (da >= near) != (db >= near) {
+            let t = (near - da) / (db - da);
+            add(&(a + (bb - a) * t));
+        }
+    }
+    any.then_some(r)
+}
+
+/// Clips a rectangle to an image the way [`Calib::box_to_rect`] does.
+pub fn clip_rect(r: &Rect, image_size: (f64, f64)) -> Rect {
+    Rect {
+        x1: r.x1.clamp(0.0, image_size.0 - 1.0),
+        x2: r.x2.clamp(0.0, image_size.0 - 1.0),
+        y1: r.y1.clamp(0.0, image_size.1 - 1.0),
+        y2: r.y2.clamp(0.0, image_size.1 - 1.0),
+    }
+}
+
+/// 2D box (clipped) and truncation of a box; `None` when it is not in the image at all.
+pub fn image_box(calib: &Calib, b: &Box3, image_size: (f64, f64)) -> Option<(Rect, f64)> {
+    let full = projected_rect(calib, b, 0.1)?;
+    let (w, h) = image_size;
+    if full.x2 < 0.0 || full.y2 < 0.0 || full.x1 > w - 1.0 || full.y1 > h - 1.0 {
+        return None;
+    }
+    let clipped = clip_rect(&full, image_size);
+    if clipped.area() <= 0.0 {
+        return None;
+    }
+    let trunc = if full.area() > 0.0 {
+        (1.0 - clipped.area() / full.area()).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    Some((clipped, trunc))
+}
+
+/// Ray-traced visibility of actor `k`: rays from the sensor on an azimuth x elevation grid
+/// over the actor's angular extent; returns `(visible, unoccluded)` where `unoccluded`
+/// counts the rays that hit the actor alone and `visible` those whose first hit in the full
+/// scene is the actor.
+pub fn visibility(
+    scene: &Scene,
+    scene_caster: &RayCaster,
+    k: usize,
+    grid: (usize, usize),
+    max_range: f64,
+) -> Result<(usize, usize), SimError> {
+    let Some(actor) = scene.actors.get(k) else {
+        return Ok((0, 0));
+    };
+    let alone = RayCaster::new(&actor_mesh(scene, actor))?;
+    let corners = actor_corners_velo(actor);
+    let az0 = actor.bottom_center[1].atan2(actor.bottom_center[0]);
+    let (mut a_lo, mut a_hi, mut e_lo, mut e_hi) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    for p in &corners {
+        let a = wrap_angle(p[1].atan2(p[0]) - az0);
+        let e = p[2].atan2(p[0].hypot(p[1]));
+        a_lo = a_lo.min(a);
+        a_hi = a_hi.max(a);
+        e_lo = e_lo.min(e);
+        e_hi = e_hi.max(e);
+    }
+    let (na, ne) = (grid.0.max(1), grid.1.max(1));
+    let (mut visible, mut total) = (0, 0);
+    for i in 0..na {
+        let a = az0 + a_lo + (a_hi - a_lo) * (i as f64 + 0.5) / na as f64;
+        for j in 0..ne {
+            let e = e_lo + (e_hi - e_lo) * (j as f64 + 0.5) / ne as f64;
+            let dir = direction(a, e);
+            if alone.cast(dir, max_range).is_none() {
+                continue;
+            }
+            total += 1;
+            if let Some(hit) = scene_caster.cast(dir, max_range)
+                && scene.owner.get(hit.tri as usize) == Some(&(k as u32))
+            {
+                visible += 1;
+            }
+        }
+    }
+    Ok((visible, total))
+}
+
+/// The triangles of one actor as a mesh of their own.
+pub fn actor_mesh(scene: &Scene, actor: &Actor) -> crate::mesh::MeshBuilder {
+    let mut m = crate::mesh::MeshBuilder::new();
+    let range = actor.tri_start..actor.tri_end;
+    m.tris = scene.mesh.tris[range.clone()].to_vec();
+    m.mats = scene.mesh.mats[range].to_vec();
+    let mut map = std::collections::HashMap::new();
+    for t in &mut m.tris {
+        for i in t.iter_mut() {
+            let next = m.verts.len() as u32;
+            let slot = *map.entry(*i).or_insert(next);
+            if slot == next {
+                m.verts.push(scene.mesh.verts[*i as usize]);
+            }
+            *i = slot;
+        }
+    }
+    m
+}
+
+/// A DontCare line for the 2D region `bbox`.
+pub fn dont_care(bbox: Rect) -> Object {
+    Object {
+        kind: ObjectType::DontCare,
+        truncated: -1.0,
+        occluded: -1,
+        alpha: -10.0,
+        bbox,
+        box3: Box3::from_kitti(-1.0, -1.0, -1.0, -1000.0, -1000.0, -1000.0, -10.0),
+        score: None,
+    }
+}
+
+/// Adds annotation noise to a box.
+pub fn jitter<R: Rng>(b: &Box3, noise: &LabelNoise, rng: &mut R) -> Box3 {
+    let mut o = *b;
+    o.x += noise.position * gauss(rng);
+    o.y += 0.5 * noise.position * gauss(rng);
+    o.z += noise.position * gauss(rng);
+    o.h = (o.h + noise.size * gauss(rng)).max(0.1);
+    o.w = (o.w + noise.size * gauss(rng)).max(0.1);
+    o.l = (o.l + noise.size * gauss(rng)).max(0.1);
+    o.ry = wrap_angle(o.ry + noise.heading * gauss(rng));
+    o
+}
+
+/// The label line of a box that is labelled: 2D box, truncation and alpha from the rounded
+/// box, so that the file is self-consistent. `None` if the rounded box left the image.
+pub fn object_line(
+    kind: ObjectType,
+    b: &Box3,
+    occluded: i32,
+    calib: &Calib,
+    image_size: (f64, f64),
+) -> Option<Object> {
+    let b = round_box(b);
+    let (bbox, trunc) = image_box(calib, &b, image_size)?;
+    Some(Object {
+        kind,
+        truncated: (trunc * 100.0).round() / 100.0,
+        occluded,
+        alpha: b.alpha(),
+        bbox,
+        box3: b,
+        score: None,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::Path;
+
+    fn calib() -> Calib {
+        Calib::parse(crate::KITTI_CALIB, Path::new("embedded")).unwrap()
+    }
+
+    #[test]
+    fn projected_rect_matches_cu_core_in_front_and_clips_behind() {
+        let c = calib();
+        let b = Box3::from_kitti(1.5, 1.6, 3.9, 2.0, 1.7, 15.0, 0.3);
+        assert_eq!(projected_rect(&c, &b, 0.1), c.box_to_rect_unclipped(&b));
+        let (r, t) = image_box(&c, &b, KITTI_IMAGE_SIZE).unwrap();
+        assert_eq!(Some(r), c.box_to_rect(&b, KITTI_IMAGE_SIZE));
+        assert!(t.abs() < 1e-12);
+        // A car beside the camera, half behind it: heavily truncated but in view.
+        let side = Box3::from_kitti(1.5, 1.6, 3.9, -3.0, 1.7, 0.8, 0.0);
+        assert!(c.box_to_rect_unclipped(&side).is_none());
+        let (_, t) = image_box(&c, &side, KITTI_IMAGE_SIZE).unwrap();
+        assert!(t > 0.5, "{t}");
+        let behind = Box3::from_kitti(1.5, 1.6, 3.9, 0.0, 1.7, -10.0, 0.0);
+        assert!(image_box(&c, &behind, KITTI_IMAGE_SIZE).is_none());
+    }
+
+    #[test]
+    fn occlusion_levels_follow_thresholds() {
+        let cfg = LabelConfig::default();
+        assert_eq!(cfg.occlusion_level(1.0), 0);
+        assert_eq!(cfg.occlusion_level(0.5), 1);
+        assert_eq!(cfg.occlusion_level(0.1), 2);
+    }
+}

@@ -1,0 +1,392 @@
+//! `cu-sim`: a synthetic LiDAR dataset in KITTI layout.
+//!
+//! Procedural street scenes ([`scene`]) of triangle meshes (buildings, poles, trees, a
+//! ground with curbs, slope and bumps; cars and vans with bodies, cabins and wheels;
+//! pedestrians and cyclists with limbs, [`actors`]) are scanned by a simulated Velodyne
+//! HDL-64E ([`sensor`]: parry3d BVH ray casting, beams in parallel with rayon, range noise,
+//! dropout, reflectance from incidence angle and material). Labels ([`label`]) are the
+//! exact tight boxes in the camera rect frame of a real KITTI calibration, with 2D boxes,
+//! truncation, ray-traced occlusion levels and DontCare regions.
+//!
+//! Entry points: [`generate_frame`] builds one frame in memory, [`synthesize`] writes a
+//! dataset:
+//!
+//! ```text
+//! ROOT/training/velodyne/NNNNNN.bin   float32 x y z r, LiDAR frame, full 360 degrees
+//! ROOT/training/label_2/NNNNNN.txt    KITTI labels (camera rect frame)
+//! ROOT/training/calib/NNNNNN.txt      the calibration used
+//! ROOT/ImageSets/{train,val,trainval}.txt
+//! ```
+//!
+//! Every random number derives from `(seed, frame index)` (ChaCha8 for the scene, a
+//! counter-based generator per ray for the sensor), so the files are byte-identical for any
+//! thread count.
+
+pub mod actors;
+pub mod error;
+pub mod label;
+pub mod mesh;
+pub mod realism;
+pub mod scene;
+pub mod sensor;
+
+pub use actors::ActorKind;
+pub use error::SimError;
+pub use label::{ActorTruth, LabelConfig, LabelNoise, LabelStatus};
+pub use scene::{Actor, Scene};
+pub use sensor::{Scan, SensorConfig};
+
+use cu_core::calib::Calib;
+use cu_core::kitti::{self, Object, ObjectType};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+/// The default calibration: KITTI object training frame 000001's calib file, verbatim.
+pub const KITTI_CALIB: &str = include_str!("../data/kitti_calib_000001.txt");
+
+/// The default calibration, parsed ([`KITTI_CALIB`]).
+pub fn default_calib() -> Result<Calib, SimError> {
+    Ok(Calib::parse(KITTI_CALIB, Path::new("cu-sim/data/kitti_calib_000001.txt"))?)
+}
+
+/// Everything that determines a synthetic dataset.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SynthConfig {
+    /// Dataset root to write (`ROOT` in the crate docs).
+    pub out: PathBuf,
+    /// Number of frames, >= 1.
+    pub frames: usize,
+    /// Master seed.
+    pub seed: u64,
+    /// Share of frames in `val.txt`, in [0, 1]; the others are in `train.txt`.
+    pub val_fraction: f64,
+    /// Write into a non-empty `out` (files of the same names are replaced atomically).
+    pub overwrite: bool,
+    /// The LiDAR.
+    pub sensor: SensorConfig,
+    /// Labelling rules and annotation noise.
+    pub labels: LabelConfig,
+    /// Calibration; `None` for [`KITTI_CALIB`] (written verbatim).
+    pub calib: Option<Calib>,
+    /// Half size of the static scene around the sensor, metres.
+    pub scene_extent: f64,
+}
+
+impl SynthConfig {
+    /// Defaults: 100 frames, seed 0, half of them in val, no overwrite, KITTI's sensor and
+    /// calibration, exact labels.
+    pub fn new(out: impl Into<PathBuf>) -> Self {
+        Self {
+            out: out.into(),
+            frames: 100,
+            seed: 0,
+            val_fraction: 0.5,
+            overwrite: false,
+            sensor: SensorConfig::hdl64(),
+            labels: LabelConfig::default(),
+            calib: None,
+            scene_extent: 100.0,
+        }
+    }
+
+    /// Checks the documented ranges.
+    pub fn validate(&self) -> Result<(), SimError> {
+        self.sensor.validate()?;
+        let n = &self.labels.noise;
+        if self.frames == 0 {
+            return Err(SimError::Config("frames must be at least 1".into()));
+        }
+        if !(0.0..=1.0).contains(&self.val_fraction) {
+            return Err(SimError::Config(format!(
+                "val fraction must be in [0, 1], got {}",
+                self.val_fraction
+            )));
+        }
+        if ![n.position, n.size, n.heading]
+            .iter()
+            .all(|v| v.is_finite() && *v >= 0.0)
+        {
+            return Err(SimError::Config(format!(
+                "label noise must be finite and >= 0, got {n:?}"
+            )));
+        }
+        if !(self.scene_extent.is_finite() && self.scene_extent >= 20.0) {
+            return Err(SimError::Config(format!(
+                "scene extent must be at least 20 m, got {}",
+                self.scene_extent
+            )));
+        }
+        Ok(())
+    }
+
+    /// True if frame `index` belongs to the val split: `round(frames * val_fraction)`
+    /// frames, spread evenly.
+    pub fn is_val(&self, index: usize) -> bool {
+        let f = self.val_fraction;
+        ((index + 1) as f64 * f).floor() > (index as f64 * f).floor()
+    }
+}
+
+/// The seed of frame `index` of a dataset with master seed `seed`.
+pub fn frame_seed(seed: u64, index: usize) -> u64 {
+    sensor::splitmix(seed ^ sensor::splitmix(index as u64 ^ 0x00c0_ffee_0000_0000))
+}
+
+/// One simulated frame in memory.
+#[derive(Debug, Clone)]
+pub struct Frame {
+    /// Frame index.
+    pub index: usize,
+    /// The scene that was scanned.
+    pub scene: Scene,
+    /// The scan.
+    pub scan: Scan,
+    /// Ground truth per actor (same order as `scene.actors`).
+    pub truth: Vec<ActorTruth>,
+    /// The label file's lines, in order.
+    pub objects: Vec<Object>,
+}
+
+/// Builds frame `index` of the dataset `cfg` (scene, scan, labels); writes nothing.
+pub fn generate_frame(cfg: &SynthConfig, index: usize) -> Result<Frame, SimError> {
+    let calib = match &cfg.calib {
+        Some(c) => c.clone(),
+        None => default_calib()?,
+    };
+    generate_frame_with(cfg, &calib, index)
+}
+
+fn generate_frame_with(cfg: &SynthConfig, calib: &Calib, index: usize) -> Result<Frame, SimError> {
+    let seed = frame_seed(cfg.seed, index);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let scene = scene::build_scene(&mut rng, cfg.sensor.height, cfg.scene_extent);
+    let caster = sensor::RayCaster::new(&scene.mesh)?;
+    let scan = sensor::scan(&cfg.sensor, &scene, &caster, seed);
+    let mut returns = vec![0usize; scene.actors.len()];
+    for &o in &scan.owners {
+        if let Some(r) = returns.get_mut(o as usize) {
+            *r += 1;
+        }
+    }
+    let lc = &cfg.labels;
+    // Which actors the camera sees (cheap), then ray-traced visibility for those only.
+    let boxes: Vec<_> = scene
+        .actors
+        .iter()
+        .map(|a| label::actor_box(a, calib))
+        .collect();
+    let in_view: Vec<Option<(cu_core::calib::Rect, f64)>> = boxes
+        .iter()
+        .map(|b| label::image_box(calib, b, lc.image_size))
+        .collect();
+    let vis: Vec<(usize, usize)> = (0..scene.actors.len())
+        .into_par_iter()
+        .map(|k| {
+            if in_view[k].is_some() {
+                label::visibility(&scene, &caster, k, lc.occlusion_grid, cfg.sensor.max_range)
+            } else {
+                Ok((0, 0))
+            }
+        })
+        .collect::<Result<_, _>>()?;
+    let mut noise_rng = ChaCha8Rng::seed_from_u64(seed ^ 0x6e6f_6973_6500_0000);
+    let mut labelled = Vec::new();
+    let mut dont_care = Vec::new();
+    let mut truth = Vec::with_capacity(scene.actors.len());
+    for (k, a) in scene.actors.iter().enumerate() {
+        let (visible, total) = vis[k];
+        let frac = if total > 0 {
+            visible as f64 / total as f64
+        } else {
+            0.0
+        };
+        let mut trunc = 0.0;
+        if let Some((rect, t)) = in_view[k] {
+            trunc = t;
+            let far = boxes[k].ground_range() > lc.max_range;
+            let small = rect.height() < lc.min_height_px;
+            let sparse = returns[k] < lc.min_points || visible == 0;
+            let cut = t > lc.max_truncation;
+            let line = if far || small || sparse || cut {
+                None
+            } else {
+                let b = if lc.noise.is_zero() {
+                    boxes[k]
+                } else {
+                    label::jitter(&boxes[k], &lc.noise, &mut noise_rng)
+                };
+                label::object_line(
+                    a.kind.object_type(),
+                    &b,
+                    lc.occlusion_level(frac),
+                    calib,
+                    lc.image_size,
+                )
+            };
+            match line {
+                Some(o) => labelled.push((k, o)),
+                None => dont_care.push((k, label::dont_care(round_rect(&rect)))),
+            }
+        }
+        truth.push(ActorTruth {
+            box3: boxes[k],
+            returns: returns[k],
+            unoccluded_rays: total,
+            visible_rays: visible,
+            visible_fraction: frac,
+            truncation: trunc,
+            status: LabelStatus::OutOfView,
+        });
+    }
+    let mut objects = Vec::with_capacity(labelled.len() + dont_care.len());
+    for (k, o) in labelled {
+        truth[k].status = LabelStatus::Labelled(objects.len());
+        objects.push(o);
+    }
+    for (k, o) in dont_care {
+        truth[k].status = LabelStatus::DontCare(objects.len());
+        objects.push(o);
+    }
+    Ok(Frame {
+        index,
+        scene,
+        scan,
+        truth,
+        objects,
+    })
+}
+
+fn round_rect(r: &cu_core::calib::Rect) -> cu_core::calib::Rect {
+    let f = |v: f64| (v * 100.0).round() / 100.0;
+    cu_core::calib::Rect {
+        x1: f(r.x1),
+        y1: f(r.y1),
+        x2: f(r.x2),
+        y2: f(r.y2),
+    }
+}
+
+/// What [`synthesize`] wrote.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SynthReport {
+    /// The dataset root.
+    pub out: PathBuf,
+    /// Frames written.
+    pub frames: usize,
+    /// Frames in `train.txt`.
+    pub train: usize,
+    /// Frames in `val.txt`.
+    pub val: usize,
+    /// LiDAR points written in all.
+    pub points: usize,
+    /// Label lines per KITTI type (DontCare included), over all frames.
+    pub objects: BTreeMap<String, usize>,
+}
+
+/// The file name stem of frame `index` (`000042`).
+pub fn frame_id(index: usize) -> String {
+    format!("{index:06}")
+}
+
+fn ensure_dir(p: &Path) -> Result<(), SimError> {
+    std::fs::create_dir_all(p).map_err(|e| SimError::io("create directory", p, e))
+}
+
+/// Writes the dataset of `cfg` (frames in parallel on the current rayon pool) and calls
+/// `progress(done, total)` after each frame. Refuses a non-empty `cfg.out` unless
+/// `cfg.overwrite`; every file is written atomically.
+pub fn synthesize(
+    cfg: &SynthConfig,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<SynthReport, SimError> {
+    cfg.validate()?;
+    let calib = match &cfg.calib {
+        Some(c) => c.clone(),
+        None => default_calib()?,
+    };
+    let calib_text = match &cfg.calib {
+        Some(c) => c.to_kitti_string(),
+        None => KITTI_CALIB.to_string(),
+    };
+    if cfg.out.exists() && !cfg.overwrite {
+        let mut entries =
+            std::fs::read_dir(&cfg.out).map_err(|e| SimError::io("read directory", &cfg.out, e))?;
+        if entries.next().is_some() {
+            return Err(SimError::NotEmpty {
+                path: cfg.out.clone(),
+            });
+        }
+    }
+    let training = cfg.out.join("training");
+    let dirs = [
+        training.join("velodyne"),
+        training.join("label_2"),
+        training.join("calib"),
+        cfg.out.join("ImageSets"),
+    ];
+    for d in &dirs {
+        ensure_dir(d)?;
+    }
+    let done = AtomicUsize::new(0);
+    let per_frame: Vec<(usize, Vec<ObjectType>)> = (0..cfg.frames)
+        .into_par_iter()
+        .map(|i| {
+            let f = generate_frame_with(cfg, &calib, i)?;
+            let id = frame_id(i);
+            kitti::write_atomic(
+                &dirs[0].join(format!("{id}.bin")),
+                &kitti::encode_velodyne(&f.scan.points),
+            )?;
+            kitti::write_atomic(
+                &dirs[1].join(format!("{id}.txt")),
+                kitti::format_objects(&f.objects).as_bytes(),
+            )?;
+            kitti::write_atomic(&dirs[2].join(format!("{id}.txt")), calib_text.as_bytes())?;
+            let n = done.fetch_add(1, Ordering::Relaxed) + 1;
+            progress(n, cfg.frames);
+            Ok((
+                f.scan.points.len(),
+                f.objects.into_iter().map(|o| o.kind).collect(),
+            ))
+        })
+        .collect::<Result<_, SimError>>()?;
+    let mut train = String::new();
+    let mut val = String::new();
+    let mut all = String::new();
+    let (mut n_train, mut n_val) = (0, 0);
+    for i in 0..cfg.frames {
+        let line = format!("{}\n", frame_id(i));
+        if cfg.is_val(i) {
+            val.push_str(&line);
+            n_val += 1;
+        } else {
+            train.push_str(&line);
+            n_train += 1;
+        }
+        all.push_str(&line);
+    }
+    for (name, text) in [("train.txt", &train), ("val.txt", &val), ("trainval.txt", &all)] {
+        kitti::write_atomic(&dirs[3].join(name), text.as_bytes())?;
+    }
+    let mut objects = BTreeMap::new();
+    let mut points = 0;
+    for (n, kinds) in per_frame {
+        points += n;
+        for k in kinds {
+            *objects.entry(k.as_str().to_string()).or_insert(0) += 1;
+        }
+    }
+    Ok(SynthReport {
+        out: cfg.out.clone(),
+        frames: cfg.frames,
+        train: n_train,
+        val: n_val,
+        points,
+        objects,
+    })
+}

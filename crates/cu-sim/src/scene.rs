@@ -1,0 +1,651 @@
+//! Procedural street scenes in the LiDAR frame (x forward, y left, z up, origin at the
+//! sensor, which is mounted [`crate::SensorConfig::height`] above the ground).
+//!
+//! A scene is a straight street along x: lanes in both directions (traffic drives on the
+//! right: +x for y < road centre), optional parking lanes, curbs and sidewalks raised by
+//! 15 cm, building blocks, walls and open lots behind them, poles and trees on the
+//! sidewalk, on a ground with a gentle slope, curvature and bumps. Cars and vans drive in
+//! the lanes and are parked along the curbs (some turned at odd angles, some in
+//! perpendicular rows in open lots); pedestrians walk on the sidewalks and sometimes cross;
+//! cyclists ride near the curb.
+
+use crate::actors::{self, ActorKind, LM_CLOTH, LM_GLASS, LM_METAL, LM_PAINT, LM_RUBBER, LM_SKIN};
+use crate::actors::gauss;
+use crate::mesh::{MatId, MeshBuilder};
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+use std::f64::consts::{FRAC_PI_2, PI};
+
+/// How a surface returns laser light.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Material {
+    /// Diffuse reflectivity in [0, 1] at normal incidence.
+    pub albedo: f64,
+    /// Probability that a return from this surface is lost (on top of the sensor's base
+    /// dropout), in [0, 1].
+    pub dropout: f64,
+    /// Extra range noise (standard deviation, metres) of this surface, e.g. foliage.
+    pub range_noise: f64,
+}
+
+/// Material of the road surface.
+pub const M_ASPHALT: MatId = 0;
+/// Material of sidewalks and curbs.
+pub const M_CONCRETE: MatId = 1;
+/// Material of the ground beyond the sidewalks.
+pub const M_GRASS: MatId = 2;
+/// Material of poles.
+pub const M_POLE: MatId = 3;
+/// Material of tree trunks.
+pub const M_TRUNK: MatId = 4;
+/// Material of tree crowns.
+pub const M_FOLIAGE: MatId = 5;
+/// Material of vehicle windows.
+pub const M_GLASS: MatId = 6;
+/// Material of tyres.
+pub const M_RUBBER: MatId = 7;
+/// Material of clothing.
+pub const M_CLOTH: MatId = 8;
+/// Material of skin and hair.
+pub const M_SKIN: MatId = 9;
+/// Material of bicycle frames.
+pub const M_METAL: MatId = 10;
+/// Material of low walls.
+pub const M_WALL: MatId = 11;
+
+fn base_materials() -> Vec<Material> {
+    let m = |albedo, dropout, range_noise| Material {
+        albedo,
+        dropout,
+        range_noise,
+    };
+    vec![
+        m(0.22, 0.02, 0.0),  // asphalt
+        m(0.32, 0.0, 0.0),   // concrete
+        m(0.28, 0.05, 0.01), // grass
+        m(0.45, 0.0, 0.0),   // pole
+        m(0.25, 0.0, 0.0),   // trunk
+        m(0.30, 0.35, 0.08), // foliage: leaves let part of the beam through
+        m(0.06, 0.45, 0.0),  // glass: mostly transmits or mirrors away
+        m(0.05, 0.1, 0.0),   // rubber
+        m(0.30, 0.02, 0.0),  // cloth
+        m(0.35, 0.0, 0.0),   // skin
+        m(0.50, 0.2, 0.0),   // thin metal tubes
+        m(0.30, 0.0, 0.0),   // wall
+    ]
+}
+
+/// One labelled-class object of a scene, with its tight box in the LiDAR frame.
+#[derive(Debug, Clone)]
+pub struct Actor {
+    /// Class.
+    pub kind: ActorKind,
+    /// Centre of the bottom face of the tight box, LiDAR frame, metres.
+    pub bottom_center: [f64; 3],
+    /// Tight box dimensions `[h, w, l]`, metres (l along the heading).
+    pub dims: [f64; 3],
+    /// Heading about the LiDAR z axis, radians (0 = along +x).
+    pub yaw: f64,
+    /// True for moving traffic, false for parked or standing objects.
+    pub moving: bool,
+    /// First triangle of this actor in [`Scene::mesh`].
+    pub tri_start: usize,
+    /// One past the last triangle of this actor in [`Scene::mesh`].
+    pub tri_end: usize,
+}
+
+/// Street layout needed after the scene is built (lane markings' reflectance).
+#[derive(Debug, Clone)]
+pub struct RoadLayout {
+    /// y of the road's centre line, metres.
+    pub center_y: f64,
+    /// Half width of the carriageway including parking lanes, metres.
+    pub half_width: f64,
+    /// Lane width, metres.
+    pub lane_width: f64,
+    /// Lanes per direction.
+    pub lanes: usize,
+}
+
+/// A built scene: one triangle soup, the owner of each triangle and the actors.
+#[derive(Debug, Clone)]
+pub struct Scene {
+    /// All triangles, static and actors, LiDAR frame.
+    pub mesh: MeshBuilder,
+    /// Per triangle: the index of its actor in [`Self::actors`], or [`STATIC`].
+    pub owner: Vec<u32>,
+    /// Material table indexed by [`MeshBuilder::mats`].
+    pub materials: Vec<Material>,
+    /// The objects of labelled classes.
+    pub actors: Vec<Actor>,
+    /// The road, for lane markings.
+    pub road: RoadLayout,
+}
+
+/// The owner id of static-scene triangles.
+pub const STATIC: u32 = u32::MAX;
+
+impl Scene {
+    /// Albedo at a hit point on material `mat` (adds lane markings to asphalt).
+    pub fn albedo_at(&self, mat: MatId, p: [f64; 3]) -> f64 {
+        let base = self
+            .materials
+            .get(mat as usize)
+            .map_or(0.2, |m| m.albedo);
+        if mat != M_ASPHALT {
+            return base;
+        }
+        let r = &self.road;
+        let v = p[1] - r.center_y;
+        // Solid centre line, dashed lane lines (3 m of 9 m), solid edge lines.
+        let line = |c: f64| (v - c).abs() < 0.07;
+        let dashed = p[0].rem_euclid(9.0) < 3.0;
+        let edge = r.lanes as f64 * r.lane_width;
+        let mut marked = line(0.0) || line(edge) || line(-edge);
+        for k in 1..r.lanes {
+            let c = k as f64 * r.lane_width;
+            marked |= dashed && (line(c) || line(-c));
+        }
+        if marked { 0.6 } else { base }
+    }
+}
+
+/// Ground height model: z of the ground (LiDAR frame) without curbs.
+#[derive(Debug, Clone)]
+struct Ground {
+    z0: f64,
+    slope_x: f64,
+    slope_y: f64,
+    curv: f64,
+    bumps: Vec<(f64, f64, f64, f64)>, // amplitude, kx, ky, phase
+    curb: f64,
+}
+
+impl Ground {
+    fn bump(&self, x: f64, y: f64) -> f64 {
+        self.bumps
+            .iter()
+            .map(|&(a, kx, ky, ph)| a * (kx * x + ky * y + ph).sin())
+            .sum()
+    }
+    fn base(&self, x: f64, y: f64) -> f64 {
+        self.z0 + self.slope_x * x + self.slope_y * y + self.curv * x * x + self.bump(x, y)
+            - self.bump(0.0, 0.0)
+    }
+}
+
+/// An oriented rectangle in the ground plane for overlap tests.
+#[derive(Debug, Clone, Copy)]
+struct Footprint {
+    c: [f64; 2],
+    half: [f64; 2],
+    yaw: f64,
+}
+
+impl Footprint {
+    fn axes(&self) -> [[f64; 2]; 2] {
+        let (s, c) = self.yaw.sin_cos();
+        [[c, s], [-s, c]]
+    }
+    fn radius_on(&self, axis: [f64; 2]) -> f64 {
+        let a = self.axes();
+        self.half[0] * (a[0][0] * axis[0] + a[0][1] * axis[1]).abs()
+            + self.half[1] * (a[1][0] * axis[0] + a[1][1] * axis[1]).abs()
+    }
+    /// Separating-axis test.
+    fn overlaps(&self, o: &Footprint) -> bool {
+        let d = [o.c[0] - self.c[0], o.c[1] - self.c[1]];
+        for axis in self.axes().into_iter().chain(o.axes()) {
+            let dist = (d[0] * axis[0] + d[1] * axis[1]).abs();
+            if dist > self.radius_on(axis) + o.radius_on(axis) {
+                return false;
+            }
+        }
+        true
+    }
+}
+
+struct Builder<'a, R: Rng> {
+    rng: &'a mut R,
+    mesh: MeshBuilder,
+    owner: Vec<u32>,
+    materials: Vec<Material>,
+    actors: Vec<Actor>,
+    taken: Vec<Footprint>,
+    ground: Ground,
+    road: RoadLayout,
+}
+
+impl<R: Rng> Builder<'_, R> {
+    fn is_sidewalk(&self, y: f64) -> bool {
+        (y - self.road.center_y).abs() > self.road.half_width
+    }
+
+    fn ground_z(&self, x: f64, y: f64) -> f64 {
+        self.ground.base(x, y) + if self.is_sidewalk(y) { self.ground.curb } else { 0.0 }
+    }
+
+    fn push_static(&mut self, m: &MeshBuilder) {
+        self.mesh.append_posed(m, 0.0, [0.0; 3], |k| k);
+        self.owner.resize(self.mesh.len(), STATIC);
+    }
+
+    fn add_ground(&mut self, extent: f64, sidewalk_w: f64) {
+        let mut xs = Vec::new();
+        let mut x = -extent;
+        while x < extent {
+            xs.push(x);
+            x += if x.abs() < 30.0 { 2.0 } else { 5.0 };
+        }
+        xs.push(extent);
+        let (yc, hw) = (self.road.center_y, self.road.half_width);
+        // Columns: (y, on sidewalk side). Curbs are two columns at the same y.
+        let mut cols: Vec<(f64, bool, u8)> = Vec::new();
+        let mut y = -extent;
+        while y <= extent {
+            let near_curb = (y - (yc - hw)).abs() < 0.4 || (y - (yc + hw)).abs() < 0.4;
+            if !near_curb {
+                cols.push((y, self.is_sidewalk(y), 1));
+            }
+            y += if (y - yc).abs() < hw + sidewalk_w + 5.0 { 1.5 } else { 4.0 };
+        }
+        cols.push((yc - hw, true, 0));
+        cols.push((yc - hw, false, 2));
+        cols.push((yc + hw, false, 0));
+        cols.push((yc + hw, true, 2));
+        cols.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.2.cmp(&b.2)));
+        let mut m = MeshBuilder::new();
+        let nc = cols.len() as u32;
+        for &x in &xs {
+            for &(y, side, _) in &cols {
+                let z = self.ground.base(x, y) + if side { self.ground.curb } else { 0.0 };
+                m.verts.push([x, y, z]);
+            }
+        }
+        for i in 0..xs.len() as u32 - 1 {
+            for j in 0..nc - 1 {
+                let (ya, sa, _) = cols[j as usize];
+                let (yb, sb, _) = cols[j as usize + 1];
+                let v_mid = ((ya + yb) / 2.0 - yc).abs();
+                let mat = if sa != sb {
+                    M_CONCRETE
+                } else if !sa {
+                    M_ASPHALT
+                } else if v_mid < hw + sidewalk_w {
+                    M_CONCRETE
+                } else {
+                    M_GRASS
+                };
+                let a = i * nc + j;
+                m.quad_idx(a, a + 1, a + nc + 1, a + nc, mat);
+            }
+        }
+        self.push_static(&m);
+    }
+
+    fn new_material(&mut self, albedo: f64, dropout: f64) -> MatId {
+        self.materials.push(Material {
+            albedo,
+            dropout,
+            range_noise: 0.0,
+        });
+        (self.materials.len() - 1) as MatId
+    }
+
+    /// Buildings, walls and open lots on one side (`side` = -1 right, +1 left); returns the
+    /// x ranges of open lots.
+    fn add_frontage(&mut self, side: f64, facade_v: f64, extent: f64) -> Vec<(f64, f64)> {
+        let mut lots = Vec::new();
+        let mut x = -extent;
+        let yc = self.road.center_y;
+        while x < extent {
+            let len = self.rng.random_range(8.0..40.0);
+            let kind = self.rng.random::<f64>();
+            let setback = self.rng.random_range(0.0..3.0);
+            let v0 = facade_v + setback;
+            let z = self.ground_z(x + len / 2.0, yc + side * v0) - 0.3;
+            let mut m = MeshBuilder::new();
+            if kind < 0.62 {
+                let h = self.rng.random_range(3.5..20.0);
+                let depth = self.rng.random_range(8.0..16.0);
+                let albedo = self.rng.random_range(0.12..0.5);
+                let mat = self.new_material(albedo, 0.0);
+                let (ya, yb) = (yc + side * v0, yc + side * (v0 + depth));
+                m.add_box([x, ya.min(yb), z], [x + len, ya.max(yb), z + h + 0.3], mat);
+            } else if kind < 0.8 {
+                let h = self.rng.random_range(0.8..2.5);
+                let ya = yc + side * v0;
+                m.add_box([x, ya - 0.15, z], [x + len, ya + 0.15, z + h + 0.3], M_WALL);
+            } else {
+                lots.push((x, x + len));
+            }
+            self.push_static(&m);
+            x += len + self.rng.random_range(0.0..6.0);
+        }
+        lots
+    }
+
+    fn add_poles_and_trees(&mut self, side: f64, sidewalk_w: f64, extent: f64, trees: bool) {
+        let yc = self.road.center_y;
+        let hw = self.road.half_width;
+        let mut x = -extent + self.rng.random_range(0.0..20.0);
+        while x < extent {
+            let y = yc + side * (hw + 0.45);
+            let z = self.ground_z(x, y);
+            let h = self.rng.random_range(4.5..8.0);
+            let mut m = MeshBuilder::new();
+            m.add_tube([x, y, z - 0.1], [x, y, z + h], 0.09, 6, M_POLE);
+            self.push_static(&m);
+            self.taken.push(Footprint {
+                c: [x, y],
+                half: [0.25, 0.25],
+                yaw: 0.0,
+            });
+            x += self.rng.random_range(18.0..40.0);
+        }
+        if !trees || sidewalk_w < 2.2 {
+            return;
+        }
+        let mut x = -extent + self.rng.random_range(0.0..10.0);
+        while x < extent {
+            let y = yc + side * (hw + 1.1);
+            let z = self.ground_z(x, y);
+            let trunk = self.rng.random_range(1.8..3.2);
+            let r = self.rng.random_range(1.2..2.6);
+            let mut m = MeshBuilder::new();
+            m.add_tube([x, y, z - 0.1], [x, y, z + trunk + 0.3], 0.16, 6, M_TRUNK);
+            let rz = r * self.rng.random_range(0.8..1.3);
+            m.add_ellipsoid([x, y, z + trunk + rz * 0.8], [r, r, rz], 10, 6, M_FOLIAGE);
+            self.push_static(&m);
+            self.taken.push(Footprint {
+                c: [x, y],
+                half: [0.35, 0.35],
+                yaw: 0.0,
+            });
+            x += self.rng.random_range(7.0..16.0);
+        }
+    }
+
+    /// Places an actor at footprint centre `(x, y)` with heading `yaw` unless it overlaps
+    /// another; returns true if placed.
+    fn try_place(&mut self, kind: ActorKind, x: f64, y: f64, yaw: f64, moving: bool) -> bool {
+        let dims = actors::sample_dims(kind, self.rng);
+        let local = actors::build_mesh(kind, dims, self.rng);
+        let Some((lo, hi)) = local.bounds() else {
+            return false;
+        };
+        let fp = Footprint {
+            c: [x, y],
+            half: [(hi[0] - lo[0]) / 2.0 + 0.25, (hi[1] - lo[1]) / 2.0 + 0.25],
+            yaw,
+        };
+        if self.taken.iter().any(|t| t.overlaps(&fp)) {
+            return false;
+        }
+        // Local mesh origin sits on the ground at (x, y); the tight box follows the bounds.
+        let z = self.ground_z(x, y);
+        let paint_albedo = match kind {
+            ActorKind::Car | ActorKind::Van => {
+                // Dark to white paints; KITTI cars return 0.0-0.5 mostly.
+                0.05 + 0.6 * self.rng.random::<f64>().powi(2)
+            }
+            _ => 0.3,
+        };
+        let paint = self.new_material(paint_albedo, 0.0);
+        let tri_start = self.mesh.len();
+        self.mesh.append_posed(&local, yaw, [x, y, z], |m| match m {
+            LM_PAINT => paint,
+            LM_GLASS => M_GLASS,
+            LM_RUBBER => M_RUBBER,
+            LM_CLOTH => M_CLOTH,
+            LM_SKIN => M_SKIN,
+            LM_METAL => M_METAL,
+            _ => M_CONCRETE,
+        });
+        let idx = self.actors.len() as u32;
+        self.owner.resize(self.mesh.len(), idx);
+        let (s, c) = yaw.sin_cos();
+        let (cx, cy) = ((lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0);
+        self.actors.push(Actor {
+            kind,
+            bottom_center: [x + c * cx - s * cy, y + s * cx + c * cy, z + lo[2]],
+            dims: [hi[2] - lo[2], hi[1] - lo[1], hi[0] - lo[0]],
+            yaw,
+            moving,
+            tri_start,
+            tri_end: self.mesh.len(),
+        });
+        self.taken.push(fp);
+        true
+    }
+
+    fn vehicle_kind(&mut self) -> ActorKind {
+        if self.rng.random::<f64>() < 0.1 {
+            ActorKind::Van
+        } else {
+            ActorKind::Car
+        }
+    }
+}
+
+/// Builds a random scene whose static part reaches `extent` metres from the sensor, with
+/// the ground `sensor_height` metres below it.
+pub fn build_scene<R: Rng>(rng: &mut R, sensor_height: f64, extent: f64) -> Scene {
+    let lanes = if rng.random::<f64>() < 0.55 { 1 } else { 2 };
+    let lane_width = rng.random_range(3.0..3.6);
+    let parking = [rng.random::<f64>() < 0.75, rng.random::<f64>() < 0.6];
+    let ego_lane = rng.random_range(0..lanes);
+    let center_y = (ego_lane as f64 + 0.5) * lane_width + rng.random_range(-0.3..0.3);
+    let park_w = 2.2;
+    // Carriageway half width: lanes plus the wider parking lane (both sides symmetric).
+    let half_width = lanes as f64 * lane_width + if parking[0] || parking[1] { park_w } else { 0.3 };
+    let ground = Ground {
+        z0: -sensor_height,
+        slope_x: rng.random_range(-0.012..0.012),
+        slope_y: rng.random_range(-0.004..0.004),
+        curv: rng.random_range(-1.5e-4..1.5e-4),
+        bumps: (0..3)
+            .map(|k| {
+                let wl = 12.0 + 10.0 * k as f64 + rng.random_range(0.0..8.0);
+                let dir = rng.random_range(0.0..PI);
+                let kk = std::f64::consts::TAU / wl;
+                (
+                    rng.random_range(0.01..0.04),
+                    kk * dir.cos(),
+                    kk * dir.sin(),
+                    rng.random_range(0.0..std::f64::consts::TAU),
+                )
+            })
+            .collect(),
+        curb: 0.15,
+    };
+    let road = RoadLayout {
+        center_y,
+        half_width,
+        lane_width,
+        lanes,
+    };
+    let mut b = Builder {
+        rng,
+        mesh: MeshBuilder::new(),
+        owner: Vec::new(),
+        materials: base_materials(),
+        actors: Vec::new(),
+        // The ego vehicle.
+        taken: vec![Footprint {
+            c: [0.0, 0.0],
+            half: [3.0, 1.2],
+            yaw: 0.0,
+        }],
+        ground,
+        road,
+    };
+    let sidewalk_w = [b.rng.random_range(1.8..5.0), b.rng.random_range(1.8..5.0)];
+    b.add_ground(extent, sidewalk_w[0].max(sidewalk_w[1]));
+    let mut lots = Vec::new();
+    let trees = b.rng.random::<f64>() < 0.6;
+    for (i, side) in [-1.0, 1.0].into_iter().enumerate() {
+        let facade = half_width + sidewalk_w[i];
+        lots.push(b.add_frontage(side, facade, extent));
+        b.add_poles_and_trees(side, sidewalk_w[i], extent, trees);
+    }
+    let range = 75.0_f64.min(extent - 5.0);
+    // Parked rows along the curbs.
+    for (i, side) in [-1.0, 1.0].into_iter().enumerate() {
+        if !parking[i] {
+            continue;
+        }
+        let v = side * (lanes as f64 * lane_width + park_w / 2.0);
+        let mut x = -range + b.rng.random_range(0.0..5.0);
+        let flow = if side < 0.0 { 0.0 } else { PI };
+        while x < range {
+            let kind = b.vehicle_kind();
+            let step = if kind == ActorKind::Van { 6.0 } else { 4.5 };
+            if b.rng.random::<f64>() > 0.3 {
+                let mut yaw = flow + 0.03 * gauss(b.rng);
+                if b.rng.random::<f64>() < 0.08 {
+                    yaw += PI;
+                }
+                let mut off = 0.15 * gauss(b.rng);
+                if b.rng.random::<f64>() < 0.1 {
+                    // Badly parked: turned out of the row.
+                    yaw += b.rng.random_range(0.15..0.5) * if b.rng.random() { 1.0 } else { -1.0 };
+                    off += side * 0.3;
+                }
+                b.try_place(kind, x, center_y + v + off, yaw, false);
+            }
+            x += step + b.rng.random_range(0.5..3.5);
+        }
+    }
+    // Perpendicular rows in open lots.
+    for (i, side) in [-1.0, 1.0].into_iter().enumerate() {
+        let v = side * (half_width + sidewalk_w[i] + 3.5);
+        for &(x0, x1) in &lots[i] {
+            if x1 - x0 < 8.0 || b.rng.random::<f64>() < 0.3 {
+                continue;
+            }
+            let mut x = x0 + 1.5;
+            while x < x1 - 1.5 {
+                if b.rng.random::<f64>() < 0.75 {
+                    let yaw = side * FRAC_PI_2
+                        + if b.rng.random() { 0.0 } else { PI }
+                        + b.rng.random_range(-0.35..0.35);
+                    let kind = b.vehicle_kind();
+                    b.try_place(kind, x, center_y + v, yaw, false);
+                }
+                x += b.rng.random_range(2.6..3.4);
+            }
+        }
+    }
+    // Moving traffic in both directions.
+    for side in [-1.0, 1.0] {
+        for k in 0..lanes {
+            let v = side * (k as f64 + 0.5) * lane_width;
+            let flow = if side < 0.0 { 0.0 } else { PI };
+            let mut x = -range + b.rng.random_range(0.0..20.0);
+            while x < range {
+                let kind = b.vehicle_kind();
+                let mut yaw = flow + 0.02 * gauss(b.rng);
+                if b.rng.random::<f64>() < 0.08 {
+                    // Changing lanes or turning.
+                    yaw += b.rng.random_range(0.2..0.8) * if b.rng.random() { 1.0 } else { -1.0 };
+                }
+                let y = center_y + v + 0.25 * gauss(b.rng);
+                b.try_place(kind, x, y, yaw, true);
+                x += b.rng.random_range(10.0..45.0);
+            }
+        }
+    }
+    // Pedestrians on the sidewalks, some crossing.
+    let n_ped = b.rng.random_range(0..8u32);
+    for _ in 0..n_ped {
+        let crossing = b.rng.random::<f64>() < 0.15;
+        let x = b.rng.random_range(-40.0..60.0);
+        let side = if b.rng.random() { 1.0 } else { -1.0 };
+        let (v, yaw) = if crossing {
+            (
+                b.rng.random_range(-half_width..half_width),
+                side * FRAC_PI_2 + 0.2 * gauss(b.rng),
+            )
+        } else {
+            let i = usize::from(side > 0.0);
+            let v = side * (half_width + b.rng.random_range(0.4..(sidewalk_w[i] - 0.2).max(0.5)));
+            let yaw = if b.rng.random::<f64>() < 0.25 {
+                b.rng.random_range(-PI..PI)
+            } else {
+                (if b.rng.random() { 0.0 } else { PI }) + 0.15 * gauss(b.rng)
+            };
+            (v, yaw)
+        };
+        b.try_place(ActorKind::Pedestrian, x, center_y + v, yaw, true);
+    }
+    // Cyclists near the curb of either direction.
+    let n_cyc = b.rng.random_range(0..3u32);
+    for _ in 0..n_cyc {
+        let side = if b.rng.random() { 1.0 } else { -1.0 };
+        let x = b.rng.random_range(-40.0..60.0);
+        let v = side * (lanes as f64 * lane_width - 0.7);
+        let yaw = if side < 0.0 { 0.0 } else { PI } + 0.05 * gauss(b.rng);
+        b.try_place(ActorKind::Cyclist, x, center_y + v, yaw, true);
+    }
+    Scene {
+        mesh: b.mesh,
+        owner: b.owner,
+        materials: b.materials,
+        actors: b.actors,
+        road: b.road,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn footprints_overlap_by_separating_axes() {
+        let a = Footprint {
+            c: [0.0, 0.0],
+            half: [2.0, 1.0],
+            yaw: 0.0,
+        };
+        let b = Footprint {
+            c: [3.5, 0.0],
+            half: [2.0, 1.0],
+            yaw: 0.0,
+        };
+        assert!(a.overlaps(&b));
+        let c = Footprint {
+            c: [0.0, 2.5],
+            half: [2.0, 1.0],
+            yaw: 0.0,
+        };
+        assert!(!a.overlaps(&c));
+        let d = Footprint {
+            yaw: FRAC_PI_2,
+            ..c
+        };
+        assert!(a.overlaps(&d));
+    }
+
+    #[test]
+    fn scenes_have_actors_that_do_not_overlap_and_stand_on_the_ground() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let s = build_scene(&mut rng, 1.73, 100.0);
+        assert_eq!(s.owner.len(), s.mesh.len());
+        assert_eq!(s.mats_len(), s.mesh.len());
+        assert!(s.actors.len() > 5, "{}", s.actors.len());
+        for a in &s.actors {
+            let z = a.bottom_center[2];
+            assert!((z + 1.73).abs() < 1.5, "{z}");
+            assert!(a.dims.iter().all(|d| *d > 0.2));
+        }
+    }
+
+    impl Scene {
+        fn mats_len(&self) -> usize {
+            self.mesh.mats.len()
+        }
+    }
+}
