@@ -19,6 +19,23 @@ pub enum Command {
     /// KITTI AP (2D bbox, BEV, 3D, AOS; R11 and R40) of result files over a dataset split,
     /// exactly as the official devkit computes it.
     Eval(EvalArgs),
+    /// Checks that every file of a split (labels, calibrations, velodyne scans) parses, and
+    /// prints what the split holds.
+    Check(CheckArgs),
+}
+
+/// Flags of `cu check`.
+#[derive(Debug, Args)]
+pub struct CheckArgs {
+    /// KITTI object root (with training/{label_2,calib,velodyne} and ImageSets/).
+    #[arg(long, value_name = "ROOT")]
+    pub data: PathBuf,
+    /// Split name (ROOT/ImageSets/<SPLIT>.txt) or a path to an id list.
+    #[arg(long, default_value = "val")]
+    pub split: String,
+    /// Print no progress bar.
+    #[arg(long, short)]
+    pub quiet: bool,
 }
 
 /// Flags of `cu eval`.

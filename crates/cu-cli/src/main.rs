@@ -3,6 +3,7 @@
 //! here, and mapped to an exit code: 0 success, 2 bad input or failure.
 
 mod args;
+mod check;
 mod eval;
 mod progress;
 mod render;
@@ -14,6 +15,7 @@ fn main() -> ExitCode {
     let cli = args::Cli::parse();
     let result = match cli.command {
         args::Command::Eval(a) => eval::run(a),
+        args::Command::Check(a) => check::run(a),
     };
     match result {
         Ok(code) => code,

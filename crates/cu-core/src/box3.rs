@@ -299,9 +299,9 @@ mod tests {
         let b = sample();
         let (a, f) = (b.corners(), b.flipped().corners());
         // Turning by pi maps corner k to corner (k + 2) % 4 on each face.
-        for k in 0..8 {
+        for (k, ak) in a.iter().enumerate() {
             let j = (k / 4) * 4 + (k % 4 + 2) % 4;
-            assert_relative_eq!(a[k], f[j], epsilon = 1e-12);
+            assert_relative_eq!(*ak, f[j], epsilon = 1e-12);
         }
     }
 

@@ -230,7 +230,7 @@ pub type VeloPoint = [f32; 4];
 /// Decodes a velodyne scan (little-endian float32 x y z reflectance, 16 bytes a point).
 /// Fails if the size is not a multiple of 16 or a value is not finite.
 pub fn parse_velodyne(bytes: &[u8], path: &Path) -> Result<Vec<VeloPoint>> {
-    if bytes.len() % 16 != 0 {
+    if !bytes.len().is_multiple_of(16) {
         return Err(CoreError::Format {
             path: path.into(),
             msg: format!(

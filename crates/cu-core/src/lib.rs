@@ -11,6 +11,7 @@
 //! - [`kld`]: the paper's KLD-UD / KLD-R statistics of the corner uncertainties.
 //!
 //! cu-core depends on no other crate of the workspace and never on `ort`, `clap` or `rerun`.
+#![cfg_attr(test, allow(clippy::float_cmp))]
 
 pub mod box3;
 pub mod calib;

@@ -2,7 +2,12 @@
 //! projection of each labelled 3D box agrees with its annotated alpha and 2D box.
 //!
 //! `cargo test -p cu-core --test kitti_sample -- --nocapture` prints the agreement figures.
-#![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
+#![allow(
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::float_cmp,
+    missing_docs
+)]
 
 use cu_core::calib::{KITTI_IMAGE_SIZE, Rect};
 use cu_core::iou::iou_2d;

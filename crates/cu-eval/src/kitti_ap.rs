@@ -513,6 +513,13 @@ pub struct ClassCurves {
     pub curves: [[Curve; 3]; 3],
 }
 
+/// The devkit marks a missing orientation with alpha = -10 (compared exactly, as it does;
+/// KITTI files carry it as the literal `-10`).
+#[allow(clippy::float_cmp)]
+fn is_invalid_alpha(alpha: f64) -> bool {
+    alpha == -10.0
+}
+
 /// Computes every curve for `classes` over `frames`, in parallel.
 ///
 /// AOS is computed (from the 2D pass) only when no detection has the devkit's "invalid"
@@ -521,7 +528,7 @@ pub fn evaluate_frames(frames: &[FrameData], classes: &[Class]) -> Vec<ClassCurv
     let overlaps: Vec<FrameOverlaps> = frames.par_iter().map(FrameOverlaps::new).collect();
     let aos_valid = frames
         .iter()
-        .all(|f| f.det.iter().all(|d| d.alpha != -10.0));
+        .all(|f| f.det.iter().all(|d| !is_invalid_alpha(d.alpha)));
     let jobs: Vec<(Class, Metric, usize)> = classes
         .iter()
         .flat_map(|&c| {

@@ -4,6 +4,7 @@
 //!   in-memory frames.
 //! - [`dataset`]: loading a split's labels and result files from a KITTI object root.
 //! - [`report`]: the typed report ([`EvalReport`]) that the CLI renders as a table or JSON.
+#![cfg_attr(test, allow(clippy::float_cmp))]
 
 pub mod dataset;
 pub mod kitti_ap;

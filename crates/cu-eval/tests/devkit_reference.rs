@@ -1,7 +1,12 @@
 //! `cu-eval` against the official KITTI C++ devkit: AP (R11 and R40) and the 41-point
 //! curves equal the devkit's on generated fixtures that exercise every rule of the
 //! evaluation (see `tests/data/README.md` for how the reference numbers were made).
-#![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
+#![allow(
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::float_cmp,
+    missing_docs
+)]
 
 use cu_eval::kitti_ap::{Class, Metric};
 use cu_eval::{EvalReport, evaluate, load_frames};

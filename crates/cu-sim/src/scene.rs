@@ -480,7 +480,7 @@ pub fn build_scene<R: Rng>(rng: &mut R, sensor_height: f64, extent: f64) -> Scen
         ground,
         road,
     };
-    let sidewalk_w = [b.rng.random_range(1.8..5.0), b.rng.random_range(1.8..5.0)];
+    let sidewalk_w: [f64; 2] = [b.rng.random_range(1.8..5.0), b.rng.random_range(1.8..5.0)];
     b.add_ground(extent, sidewalk_w[0].max(sidewalk_w[1]));
     let mut lots = Vec::new();
     let trees = b.rng.random::<f64>() < 0.6;

@@ -1,0 +1,83 @@
+//! `cu check`: every file of a split parses; a summary of what it holds.
+
+use crate::args::CheckArgs;
+use crate::progress::bar;
+use anyhow::{Result, bail};
+use cu_core::Calib;
+use cu_core::kitti::{ObjectType, read_objects, read_split, read_velodyne};
+use rayon::prelude::*;
+use std::collections::BTreeMap;
+use std::process::ExitCode;
+
+struct FrameSummary {
+    points: usize,
+    objects: Vec<ObjectType>,
+}
+
+/// Runs `cu check`: all frames are read (in parallel); every bad file is reported, and the
+/// exit code is 2 if any was bad.
+pub fn run(args: CheckArgs) -> Result<ExitCode> {
+    let split_file = cu_eval::resolve_split(&args.data, &args.split);
+    if !split_file.is_file() {
+        bail!(
+            "split {:?} not found: neither a file nor {}",
+            args.split,
+            split_file.display()
+        );
+    }
+    let ids = read_split(&split_file)?;
+    let t = args.data.join("training");
+    let pb = bar(ids.len(), "checking", args.quiet);
+    let results: Vec<Result<FrameSummary, cu_core::CoreError>> = ids
+        .par_iter()
+        .map(|id| {
+            let objects = read_objects(&t.join("label_2").join(format!("{id}.txt")))?;
+            Calib::from_file(&t.join("calib").join(format!("{id}.txt")))?;
+            let points = read_velodyne(&t.join("velodyne").join(format!("{id}.bin")))?.len();
+            pb.inc(1);
+            Ok(FrameSummary {
+                points,
+                objects: objects.into_iter().map(|o| o.kind).collect(),
+            })
+        })
+        .collect();
+    pb.finish_and_clear();
+    let mut bad = 0;
+    let mut points = 0usize;
+    let mut classes: BTreeMap<String, usize> = BTreeMap::new();
+    for r in &results {
+        match r {
+            Ok(f) => {
+                points += f.points;
+                for k in &f.objects {
+                    *classes.entry(k.to_string()).or_default() += 1;
+                }
+            }
+            Err(e) => {
+                bad += 1;
+                eprintln!("cu: error: {e}");
+            }
+        }
+    }
+    let good = ids.len() - bad;
+    println!(
+        "{good} of {} frames read: {}",
+        ids.len(),
+        split_file.display()
+    );
+    if good > 0 {
+        println!(
+            "points per scan: {:.0} on average",
+            points as f64 / good as f64
+        );
+    }
+    for (k, n) in &classes {
+        println!("  {k:<15} {n:>7}");
+    }
+    Ok(if bad == 0 {
+        ExitCode::SUCCESS
+    } else {
+        eprintln!("cu: {bad} frame(s) failed");
+        ExitCode::from(2)
+    })
+}

@@ -1,0 +1,212 @@
+//! `cu eval` as a user runs it.
+
+use cu_tests::{TempDir, copy_tree, cu, run, workspace};
+use serde_json::Value;
+use std::path::PathBuf;
+
+fn fixture() -> PathBuf {
+    workspace().join("crates/cu-eval/tests/data/eval_fixture")
+}
+
+fn sample() -> PathBuf {
+    workspace().join("tests/data/kitti-sample")
+}
+
+#[test]
+fn eval_prints_the_table_and_writes_json_equal_to_the_devkit() {
+    let tmp = TempDir::new("eval-json");
+    let json = tmp.path().join("report.json");
+    let f = fixture();
+    let out = run(cu()
+        .args(["eval", "--split", "val", "--data"])
+        .arg(&f)
+        .arg("--pred")
+        .arg(f.join("pred"))
+        .arg("--json")
+        .arg(&json));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let table = String::from_utf8(out.stdout).unwrap();
+    assert!(table.contains("Car AP R40 @0.70"), "{table}");
+    assert!(table.contains("Cyclist AP R11 @0.50"), "{table}");
+    let got: Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    let want: Value =
+        serde_json::from_slice(&std::fs::read(f.join("reference.json")).unwrap()).unwrap();
+    assert_eq!(got["frames"], 200);
+    for class in ["Car", "Pedestrian", "Cyclist"] {
+        for metric in ["bbox", "bev", "3d", "aos"] {
+            for method in ["R11", "R40"] {
+                for d in 0..3 {
+                    let (g, w) = (
+                        got["ap"][class][metric][method][d].as_f64().unwrap(),
+                        want["ap"][class][metric][method][d].as_f64().unwrap(),
+                    );
+                    assert!(
+                        (g - w).abs() < 0.01,
+                        "{class} {metric} {method} {d}: {g} vs {w}"
+                    );
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn real_labels_against_themselves() {
+    // The 15 real frames' labels as results (score 1): every hit is a true positive; AP is
+    // 100 at every recall point the devkit's curve reaches.
+    let tmp = TempDir::new("eval-self");
+    let pred = tmp.path().join("pred");
+    std::fs::create_dir_all(&pred).unwrap();
+    for e in std::fs::read_dir(sample().join("training/label_2")).unwrap() {
+        let e = e.unwrap();
+        let text = std::fs::read_to_string(e.path()).unwrap();
+        let with_score: String = text
+            .lines()
+            .filter(|l| !l.trim().is_empty() && !l.starts_with("DontCare"))
+            .map(|l| format!("{} 1.0\n", l.trim_end()))
+            .collect();
+        std::fs::write(pred.join(e.file_name()), with_score).unwrap();
+    }
+    let json = tmp.path().join("r.json");
+    let out = run(cu()
+        .args(["eval", "--data"])
+        .arg(sample())
+        .arg("--pred")
+        .arg(&pred)
+        .arg("--json")
+        .arg(&json));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r: Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    assert_eq!(r["frames"], 15);
+    for class in ["Car", "Pedestrian", "Cyclist"] {
+        for d in 0..3 {
+            let n = r["gt"][class][d].as_u64().unwrap();
+            for metric in ["bbox", "bev", "3d", "aos"] {
+                let r40 = r["ap"][class][metric]["R40"][d].as_f64().unwrap();
+                // With n GT boxes matched at one score, the devkit's curve has min(n, 41)
+                // points of precision 1: R40 = (min(n, 41) - 1) / 40.
+                let want = if n == 0 {
+                    0.0
+                } else {
+                    (n.min(41) as f64 - 1.0) / 40.0 * 100.0
+                };
+                assert!(
+                    (r40 - want).abs() < 1e-6,
+                    "{class} {metric} d{d} n={n}: {r40} vs {want}"
+                );
+            }
+        }
+    }
+}
+
+fn expect_error(args: &[&str], root: &std::path::Path, pred: &std::path::Path, needle: &str) {
+    let out = run(cu()
+        .arg("eval")
+        .arg("--data")
+        .arg(root)
+        .arg("--pred")
+        .arg(pred)
+        .args(args));
+    assert_eq!(
+        out.status.code(),
+        Some(2),
+        "stdout: {}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains(needle), "stderr {err:?} lacks {needle:?}");
+    assert!(!err.contains("panicked"), "{err}");
+}
+
+#[test]
+fn bad_input_is_a_clear_error_with_exit_code_2() {
+    let tmp = TempDir::new("eval-bad");
+    let root = tmp.path().join("root");
+    copy_tree(&fixture(), &root);
+    let pred = root.join("pred");
+    // Unknown class.
+    expect_error(
+        &["--classes", "Car,Bus"],
+        &root,
+        &pred,
+        "unknown class \"Bus\"",
+    );
+    // Missing split.
+    expect_error(
+        &["--split", "nope"],
+        &root,
+        &pred,
+        "split \"nope\" not found",
+    );
+    // Wrong field count in a result file: names file and line.
+    let bad = pred.join("000003.txt");
+    let mut text = std::fs::read_to_string(&bad).unwrap();
+    text.push_str("Car 1 2 3\n");
+    std::fs::write(&bad, &text).unwrap();
+    let line = text.lines().count();
+    expect_error(
+        &[],
+        &root,
+        &pred,
+        &format!(
+            "expected 15 or 16 fields, found 4: {}:{line}",
+            bad.display()
+        ),
+    );
+    // NaN in a label.
+    std::fs::write(&bad, "").unwrap();
+    let label = root.join("training/label_2/000005.txt");
+    let lt = std::fs::read_to_string(&label).unwrap();
+    let first = lt.lines().next().unwrap().to_string();
+    let mut fields: Vec<&str> = first.split_whitespace().collect();
+    fields[13] = "nan";
+    std::fs::write(&label, format!("{}\n", fields.join(" "))).unwrap();
+    expect_error(
+        &[],
+        &root,
+        &pred,
+        &format!("not finite: \"nan\": {}:1", label.display()),
+    );
+    // Missing label file.
+    std::fs::remove_file(&label).unwrap();
+    expect_error(&[], &root, &pred, "000005.txt");
+    // Result line without a score.
+    std::fs::write(&label, format!("{first}\n")).unwrap();
+    std::fs::write(&bad, format!("{first}\n")).unwrap();
+    expect_error(&[], &root, &pred, "16th (the score) is required");
+}
+
+#[test]
+fn split_may_be_a_path_and_missing_result_files_mean_no_detections() {
+    let tmp = TempDir::new("eval-split");
+    let ids = tmp.path().join("ids.txt");
+    std::fs::write(&ids, "000000\n000001\n").unwrap();
+    let empty = tmp.path().join("pred");
+    std::fs::create_dir_all(&empty).unwrap();
+    let json = tmp.path().join("r.json");
+    let out = run(cu()
+        .args(["eval", "--data"])
+        .arg(fixture())
+        .arg("--split")
+        .arg(&ids)
+        .arg("--pred")
+        .arg(&empty)
+        .arg("--json")
+        .arg(&json));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r: Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    assert_eq!(r["frames"], 2);
+    assert_eq!(r["ap"]["Car"]["3d"]["R40"][1], 0.0);
+}

@@ -1,0 +1,10 @@
+//! End-to-end tests of the `cu` binary, one module per command.
+#![allow(
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::float_cmp,
+    missing_docs
+)]
+
+mod check;
+mod eval;
