@@ -27,13 +27,19 @@ lint: setup
 	scripts/check_deps.sh
 
 test: lint
+	cargo build --locked -p cu-cli
 	cargo test --workspace --locked
 
 demo: build
 	@rm -rf $(DEMO) && mkdir -p $(DEMO)
+	@echo "== cu synth: 20 synthetic KITTI-layout frames (the embedded default data)"
+	$(CU) synth --out $(DEMO)/synth --frames 20 --seed 1
+	@echo "== cu check: every file of the synthetic val split parses"
+	$(CU) check --data $(DEMO)/synth --split val
+	@echo "== cu eval: the committed evaluation fixture (detection is not built yet)"
 	$(CU) eval --data crates/cu-eval/tests/data/eval_fixture --split val \
 	    --pred crates/cu-eval/tests/data/eval_fixture/pred --json $(DEMO)/eval.json
-	@echo "demo: wrote $(DEMO)/eval.json"
+	@echo "demo: wrote $(DEMO)/synth and $(DEMO)/eval.json"
 
 # Speed of `cu eval` on a KITTI-val-sized split; set KITTI_DEVKIT to compare with the devkit.
 bench-eval: build

@@ -22,6 +22,36 @@ pub enum Command {
     /// Checks that every file of a split (labels, calibrations, velodyne scans) parses, and
     /// prints what the split holds.
     Check(CheckArgs),
+    /// Generates a synthetic KITTI-layout dataset: HDL-64E-like full scans of procedural
+    /// streets, exact labels (deterministic for given arguments on any machine).
+    Synth(SynthArgs),
+}
+
+/// Flags of `cu synth`.
+#[derive(Debug, Args)]
+pub struct SynthArgs {
+    /// Dataset root to write (ROOT/training/{velodyne,label_2,calib}, ROOT/ImageSets).
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// Number of frames.
+    #[arg(long, default_value_t = 100)]
+    pub frames: usize,
+    /// Master seed.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Annotation noise: position jitter SIGMA m, size SIGMA/2 m, heading SIGMA/2 rad (0: exact
+    /// labels).
+    #[arg(long, default_value_t = 0.0, value_name = "SIGMA")]
+    pub label_noise: f64,
+    /// Share of frames listed in ImageSets/val.txt (the rest in train.txt).
+    #[arg(long, default_value_t = 0.5, value_name = "F")]
+    pub val_fraction: f64,
+    /// Write into a non-empty directory (files of the same names are replaced).
+    #[arg(long)]
+    pub overwrite: bool,
+    /// Print no progress bar.
+    #[arg(long, short)]
+    pub quiet: bool,
 }
 
 /// Flags of `cu check`.

@@ -7,6 +7,7 @@ mod check;
 mod eval;
 mod progress;
 mod render;
+mod synth;
 
 use clap::Parser;
 use std::process::ExitCode;
@@ -16,6 +17,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         args::Command::Eval(a) => eval::run(a),
         args::Command::Check(a) => check::run(a),
+        args::Command::Synth(a) => synth::run(a),
     };
     match result {
         Ok(code) => code,

@@ -77,16 +77,18 @@ pub struct Box3 {
 /// The corners of a box in the fixed order of the [module docs](self).
 pub type Corners = [Vec3; 8];
 
-/// Local-frame signs of the 8 corners: (x / (l/2), is_top, z / (w/2)).
-const CORNER_SIGNS: [(f64, bool, f64); 8] = [
-    (1.0, false, 1.0),
-    (1.0, false, -1.0),
-    (-1.0, false, -1.0),
-    (-1.0, false, 1.0),
-    (1.0, true, 1.0),
-    (1.0, true, -1.0),
-    (-1.0, true, -1.0),
-    (-1.0, true, 1.0),
+/// Local-frame coefficients of the 8 corners, `(sx, top, sz)`: corner `k` is
+/// `R(ry) (sx l/2, -top h, sz w/2) + location` (`top` is 0 for the bottom face, 1 for the
+/// top face), in the order of the [module docs](self).
+pub const CORNER_SIGNS: [(f64, f64, f64); 8] = [
+    (1.0, 0.0, 1.0),
+    (1.0, 0.0, -1.0),
+    (-1.0, 0.0, -1.0),
+    (-1.0, 0.0, 1.0),
+    (1.0, 1.0, 1.0),
+    (1.0, 1.0, -1.0),
+    (-1.0, 1.0, -1.0),
+    (-1.0, 1.0, 1.0),
 ];
 
 /// Rotation about the camera y axis by `ry`: `[[c, 0, s], [0, 1, 0], [-s, 0, c]]`.
@@ -148,11 +150,7 @@ impl Box3 {
         let r = rot_y(self.ry);
         let loc = self.location();
         CORNER_SIGNS.map(|(sx, top, sz)| {
-            let local = Vec3::new(
-                sx * self.l / 2.0,
-                if top { -self.h } else { 0.0 },
-                sz * self.w / 2.0,
-            );
+            let local = Vec3::new(sx * self.l / 2.0, -top * self.h, sz * self.w / 2.0);
             r * local + loc
         })
     }
@@ -243,11 +241,7 @@ impl CenteredBox {
         let (s, c) = self.psi.sin_cos();
         let m = Matrix3::new(s, 0.0, c, 0.0, 1.0, 0.0, -c, 0.0, s);
         CORNER_SIGNS.map(|(sx, top, sz)| {
-            let local = Vec3::new(
-                sx * self.l / 2.0,
-                if top { -self.h / 2.0 } else { self.h / 2.0 },
-                sz * self.w / 2.0,
-            );
+            let local = Vec3::new(sx * self.l / 2.0, (0.5 - top) * self.h, sz * self.w / 2.0);
             m * local + self.center
         })
     }

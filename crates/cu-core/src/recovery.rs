@@ -22,7 +22,7 @@
 //!
 //! Parameter order of every vector and matrix here: [`PARAM_NAMES`] = `x, y, z, h, w, l, ry`.
 
-use crate::box3::{Box3, Corners, Vec3, wrap_angle};
+use crate::box3::{Box3, CORNER_SIGNS, Corners, Vec3, wrap_angle};
 use crate::error::{CoreError, Result};
 use crate::laplace::{self, CornerScales};
 use nalgebra::{SMatrix, SVector};
@@ -30,19 +30,6 @@ use serde::{Deserialize, Serialize};
 
 /// Names of the 7 box parameters in the order used by every vector and matrix of this module.
 pub const PARAM_NAMES: [&str; 7] = ["x", "y", "z", "h", "w", "l", "ry"];
-
-/// Local-frame signs of the corners, `(sx, top, sz)`: corner `k` is
-/// `R(ry) (sx l/2, -top h, sz w/2) + location` (the order of [`crate::box3`]).
-const SIGNS: [(f64, f64, f64); 8] = [
-    (1.0, 0.0, 1.0),
-    (1.0, 0.0, -1.0),
-    (-1.0, 0.0, -1.0),
-    (-1.0, 0.0, 1.0),
-    (1.0, 1.0, 1.0),
-    (1.0, 1.0, -1.0),
-    (-1.0, 1.0, -1.0),
-    (-1.0, 1.0, 1.0),
-];
 
 /// The 4 edges parallel to the heading, `(front, back)` corner indices: they measure the yaw
 /// (paper's eq. 9, the direction of `c_front - c_back` in the x-z plane) and the length `l`
@@ -303,7 +290,7 @@ pub type CornerJacobian = SMatrix<f64, 24, 7>;
 /// + z)`.
 fn corner_rows(b: &Box3, k: usize) -> [[f64; 7]; 3] {
     let (s, c) = b.ry.sin_cos();
-    let (sx, top, sz) = SIGNS[k];
+    let (sx, top, sz) = CORNER_SIGNS[k];
     let (hl, hw) = (b.l / 2.0, b.w / 2.0);
     [
         [
@@ -511,7 +498,7 @@ mod tests {
     fn signs_match_box3_corners() {
         let b = car();
         for (k, p) in b.corners().iter().enumerate() {
-            let (sx, top, sz) = SIGNS[k];
+            let (sx, top, sz) = CORNER_SIGNS[k];
             let local = b.to_local(p);
             assert_relative_eq!(
                 local,

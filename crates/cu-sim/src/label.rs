@@ -4,7 +4,7 @@
 use crate::actors::gauss;
 use crate::error::SimError;
 use crate::scene::{Actor, Scene};
-use crate::sensor::{RayCaster, direction};
+use crate::sensor::{RayCaster, SceneCaster, direction};
 use cu_core::box3::{Box3, Vec3, wrap_angle};
 use cu_core::calib::{Calib, KITTI_IMAGE_SIZE, Rect};
 use cu_core::kitti::{Object, ObjectType};
@@ -250,7 +250,7 @@ pub fn image_box(calib: &Calib, b: &Box3, image_size: (f64, f64)) -> Option<(Rec
 /// scene is the actor.
 pub fn visibility(
     scene: &Scene,
-    scene_caster: &RayCaster,
+    scene_caster: &SceneCaster,
     k: usize,
     grid: (usize, usize),
     max_range: f64,
@@ -293,22 +293,7 @@ pub fn visibility(
 
 /// The triangles of one actor as a mesh of their own.
 pub fn actor_mesh(scene: &Scene, actor: &Actor) -> crate::mesh::MeshBuilder {
-    let mut m = crate::mesh::MeshBuilder::new();
-    let range = actor.tri_start..actor.tri_end;
-    m.tris = scene.mesh.tris[range.clone()].to_vec();
-    m.mats = scene.mesh.mats[range].to_vec();
-    let mut map = std::collections::HashMap::new();
-    for t in &mut m.tris {
-        for i in t.iter_mut() {
-            let next = m.verts.len() as u32;
-            let slot = *map.entry(*i).or_insert(next);
-            if slot == next {
-                m.verts.push(scene.mesh.verts[*i as usize]);
-            }
-            *i = slot;
-        }
-    }
-    m
+    scene.mesh.submesh(actor.tri_start..actor.tri_end)
 }
 
 /// A DontCare line for the 2D region `bbox`.

@@ -165,7 +165,7 @@ fn generate_frame_with(cfg: &SynthConfig, calib: &Calib, index: usize) -> Result
     let seed = frame_seed(cfg.seed, index);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let scene = scene::build_scene(&mut rng, cfg.sensor.height, cfg.scene_extent);
-    let caster = sensor::RayCaster::new(&scene.mesh)?;
+    let caster = sensor::SceneCaster::new(&scene)?;
     let scan = sensor::scan(&cfg.sensor, &scene, &caster, seed);
     let mut returns = vec![0usize; scene.actors.len()];
     for &o in &scan.owners {

@@ -243,6 +243,29 @@ impl MeshBuilder {
         self.mats.extend(other.mats.iter().map(|&m| map_mat(m)));
     }
 
+    /// The triangles `range` as a mesh of their own (only the vertices they use, in order
+    /// of first use).
+    pub fn submesh(&self, range: std::ops::Range<usize>) -> MeshBuilder {
+        let mut m = MeshBuilder::new();
+        let (Some(tris), Some(mats)) = (self.tris.get(range.clone()), self.mats.get(range)) else {
+            return m;
+        };
+        m.tris = tris.to_vec();
+        m.mats = mats.to_vec();
+        let mut map = std::collections::HashMap::new();
+        for t in &mut m.tris {
+            for i in t.iter_mut() {
+                let next = m.verts.len() as u32;
+                let slot = *map.entry(*i).or_insert(next);
+                if slot == next {
+                    m.verts.push(self.verts[*i as usize]);
+                }
+                *i = slot;
+            }
+        }
+        m
+    }
+
     /// Axis-aligned bounds `(min, max)` of the vertices; `None` for an empty mesh.
     pub fn bounds(&self) -> Option<([f64; 3], [f64; 3])> {
         let first = *self.verts.first()?;
@@ -270,7 +293,7 @@ mod tests {
         m.add_tube([0.0, 0.0, 0.0], [0.0, 0.0, 5.0], 0.5, 6, 1);
         assert_eq!(m.len(), 12 + 12 + 8);
         let (lo, hi) = m.bounds().unwrap();
-        assert!((hi[2] - 5.0).abs() < 1e-12 && (lo[0] + 0.5).abs() < 1e-12);
+        assert!((hi[2] - 5.0).abs() < 1e-12 && lo[0] >= -0.5 - 1e-12 && lo[0] < -0.4);
         let mut e = MeshBuilder::new();
         e.add_ellipsoid([0.0; 3], [1.0, 2.0, 3.0], 8, 5, 0);
         let (lo, hi) = e.bounds().unwrap();

@@ -66,7 +66,7 @@ fn base_materials() -> Vec<Material> {
         m(0.45, 0.0, 0.0),   // pole
         m(0.25, 0.0, 0.0),   // trunk
         m(0.30, 0.35, 0.08), // foliage: leaves let part of the beam through
-        m(0.06, 0.45, 0.0),  // glass: mostly transmits or mirrors away
+        m(0.06, 0.3, 0.0),   // glass: mostly transmits or mirrors away
         m(0.05, 0.1, 0.0),   // rubber
         m(0.30, 0.02, 0.0),  // cloth
         m(0.35, 0.0, 0.0),   // skin
@@ -120,6 +120,8 @@ pub struct Scene {
     pub actors: Vec<Actor>,
     /// The road, for lane markings.
     pub road: RoadLayout,
+    /// The ground is triangles `0..ground_tris` of [`Self::mesh`].
+    pub ground_tris: usize,
 }
 
 /// The owner id of static-scene triangles.
@@ -420,7 +422,7 @@ impl<R: Rng> Builder<'_, R> {
     }
 
     fn vehicle_kind(&mut self) -> ActorKind {
-        if self.rng.random::<f64>() < 0.1 {
+        if self.rng.random::<f64>() < 0.08 {
             ActorKind::Van
         } else {
             ActorKind::Car
@@ -433,7 +435,7 @@ impl<R: Rng> Builder<'_, R> {
 pub fn build_scene<R: Rng>(rng: &mut R, sensor_height: f64, extent: f64) -> Scene {
     let lanes = if rng.random::<f64>() < 0.55 { 1 } else { 2 };
     let lane_width = rng.random_range(3.0..3.6);
-    let parking = [rng.random::<f64>() < 0.75, rng.random::<f64>() < 0.6];
+    let parking = [rng.random::<f64>() < 0.6, rng.random::<f64>() < 0.45];
     let ego_lane = rng.random_range(0..lanes);
     let center_y = (ego_lane as f64 + 0.5) * lane_width + rng.random_range(-0.3..0.3);
     let park_w = 2.2;
@@ -482,6 +484,7 @@ pub fn build_scene<R: Rng>(rng: &mut R, sensor_height: f64, extent: f64) -> Scen
     };
     let sidewalk_w: [f64; 2] = [b.rng.random_range(1.8..5.0), b.rng.random_range(1.8..5.0)];
     b.add_ground(extent, sidewalk_w[0].max(sidewalk_w[1]));
+    let ground_tris = b.mesh.len();
     let mut lots = Vec::new();
     let trees = b.rng.random::<f64>() < 0.6;
     for (i, side) in [-1.0, 1.0].into_iter().enumerate() {
@@ -496,12 +499,13 @@ pub fn build_scene<R: Rng>(rng: &mut R, sensor_height: f64, extent: f64) -> Scen
             continue;
         }
         let v = side * (lanes as f64 * lane_width + park_w / 2.0);
+        let occupancy = b.rng.random_range(0.05..0.45);
         let mut x = -range + b.rng.random_range(0.0..5.0);
         let flow = if side < 0.0 { 0.0 } else { PI };
         while x < range {
             let kind = b.vehicle_kind();
             let step = if kind == ActorKind::Van { 6.0 } else { 4.5 };
-            if b.rng.random::<f64>() > 0.3 {
+            if b.rng.random::<f64>() < occupancy {
                 let mut yaw = flow + 0.03 * gauss(b.rng);
                 if b.rng.random::<f64>() < 0.08 {
                     yaw += PI;
@@ -521,12 +525,12 @@ pub fn build_scene<R: Rng>(rng: &mut R, sensor_height: f64, extent: f64) -> Scen
     for (i, side) in [-1.0, 1.0].into_iter().enumerate() {
         let v = side * (half_width + sidewalk_w[i] + 3.5);
         for &(x0, x1) in &lots[i] {
-            if x1 - x0 < 8.0 || b.rng.random::<f64>() < 0.3 {
+            if x1 - x0 < 8.0 || b.rng.random::<f64>() < 0.75 {
                 continue;
             }
             let mut x = x0 + 1.5;
             while x < x1 - 1.5 {
-                if b.rng.random::<f64>() < 0.75 {
+                if b.rng.random::<f64>() < 0.5 {
                     let yaw = side * FRAC_PI_2
                         + if b.rng.random() { 0.0 } else { PI }
                         + b.rng.random_range(-0.35..0.35);
@@ -552,12 +556,12 @@ pub fn build_scene<R: Rng>(rng: &mut R, sensor_height: f64, extent: f64) -> Scen
                 }
                 let y = center_y + v + 0.25 * gauss(b.rng);
                 b.try_place(kind, x, y, yaw, true);
-                x += b.rng.random_range(10.0..45.0);
+                x += b.rng.random_range(25.0..110.0);
             }
         }
     }
     // Pedestrians on the sidewalks, some crossing.
-    let n_ped = b.rng.random_range(0..8u32);
+    let n_ped = b.rng.random_range(0..4u32);
     for _ in 0..n_ped {
         let crossing = b.rng.random::<f64>() < 0.15;
         let x = b.rng.random_range(-40.0..60.0);
@@ -580,7 +584,7 @@ pub fn build_scene<R: Rng>(rng: &mut R, sensor_height: f64, extent: f64) -> Scen
         b.try_place(ActorKind::Pedestrian, x, center_y + v, yaw, true);
     }
     // Cyclists near the curb of either direction.
-    let n_cyc = b.rng.random_range(0..3u32);
+    let n_cyc = b.rng.random_range(0..2u32);
     for _ in 0..n_cyc {
         let side = if b.rng.random() { 1.0 } else { -1.0 };
         let x = b.rng.random_range(-40.0..60.0);
@@ -594,6 +598,7 @@ pub fn build_scene<R: Rng>(rng: &mut R, sensor_height: f64, extent: f64) -> Scen
         materials: b.materials,
         actors: b.actors,
         road: b.road,
+        ground_tris,
     }
 }
 

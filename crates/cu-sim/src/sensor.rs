@@ -17,8 +17,8 @@ use serde::{Deserialize, Serialize};
 ///
 /// The defaults ([`SensorConfig::hdl64`]) follow the HDL-64E S2 of KITTI: 64 beams from
 /// +2.0 to -24.8 degrees elevation in two blocks (the upper 32 lasers 1/3 degree apart down
-/// to -8.33 degrees, the lower 32 about 1/2 degree apart), 2000 firings per revolution
-/// (0.18 degrees, KITTI's ~120k points per scan at 10 Hz), 1.73 m above the ground, range
+/// to -8.33 degrees, the lower 32 about 1/2 degree apart), 2080 firings per revolution
+/// (0.17 degrees, which gives KITTI's ~120k points per scan at 10 Hz), 1.73 m above the ground, range
 /// noise 2 cm (the data sheet's accuracy), 120 m maximum range.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SensorConfig {
@@ -57,7 +57,7 @@ impl SensorConfig {
     pub fn hdl64() -> Self {
         Self {
             beams: 64,
-            columns: 2000,
+            columns: 2080,
             elevation_max_deg: 2.0,
             elevation_min_deg: -24.8,
             elevation_split_deg: -8.33,
@@ -141,10 +141,16 @@ fn v(p: [f64; 3]) -> Vector {
     Vector::new(p[0], p[1], p[2])
 }
 
-/// A bounding-volume hierarchy over a triangle mesh for rays from the origin.
+/// A bounding-volume hierarchy (parry3d's [`TriMesh`] BVH) over a triangle mesh.
+///
+/// Traversal uses parry's best-first [`parry3d_f64::partitioning::Bvh::find_best`] with
+/// a slab test on a precomputed inverse direction and a Moller-Trumbore triangle test
+/// (both about twice as fast in f64 as parry's generic ray casts, which
+/// [`Self::cast_reference`] keeps for checking).
 pub struct RayCaster {
     mesh: TriMesh,
     normals: Vec<[f64; 3]>,
+    corners: Vec<[[f64; 3]; 3]>,
 }
 
 impl std::fmt::Debug for RayCaster {
@@ -167,42 +173,223 @@ pub struct Hit {
     pub normal: [f64; 3],
 }
 
+struct FastRay {
+    o: [f64; 3],
+    d: [f64; 3],
+    inv: [f64; 3],
+}
+
+impl FastRay {
+    fn new(o: [f64; 3], d: [f64; 3]) -> Self {
+        Self {
+            o,
+            d,
+            inv: [1.0 / d[0], 1.0 / d[1], 1.0 / d[2]],
+        }
+    }
+
+    /// Entry distance into a node's box, or `f64::MAX` if the ray misses it before `best`.
+    #[inline(always)]
+    fn slab(&self, node: &parry3d_f64::partitioning::BvhNode, best: f64) -> f64 {
+        let (mn, mx) = (node.mins(), node.maxs());
+        let t1 = [
+            (mn.x - self.o[0]) * self.inv[0],
+            (mn.y - self.o[1]) * self.inv[1],
+            (mn.z - self.o[2]) * self.inv[2],
+        ];
+        let t2 = [
+            (mx.x - self.o[0]) * self.inv[0],
+            (mx.y - self.o[1]) * self.inv[1],
+            (mx.z - self.o[2]) * self.inv[2],
+        ];
+        let tmin = t1[0].min(t2[0]).max(t1[1].min(t2[1])).max(t1[2].min(t2[2])).max(0.0);
+        let tmax = t1[0].max(t2[0]).min(t1[1].max(t2[1])).min(t1[2].max(t2[2])).min(best);
+        if tmin <= tmax { tmin } else { f64::MAX }
+    }
+
+    /// Moller-Trumbore, two-sided: the distance to the triangle if in (0, best).
+    #[inline(always)]
+    fn triangle(&self, t: &[[f64; 3]; 3], best: f64) -> Option<f64> {
+        let e1 = [t[1][0] - t[0][0], t[1][1] - t[0][1], t[1][2] - t[0][2]];
+        let e2 = [t[2][0] - t[0][0], t[2][1] - t[0][1], t[2][2] - t[0][2]];
+        let d = self.d;
+        let p = [
+            d[1] * e2[2] - d[2] * e2[1],
+            d[2] * e2[0] - d[0] * e2[2],
+            d[0] * e2[1] - d[1] * e2[0],
+        ];
+        let det = e1[0] * p[0] + e1[1] * p[1] + e1[2] * p[2];
+        if det.abs() < 1e-14 {
+            return None;
+        }
+        let inv = 1.0 / det;
+        let s = [self.o[0] - t[0][0], self.o[1] - t[0][1], self.o[2] - t[0][2]];
+        let u = (s[0] * p[0] + s[1] * p[1] + s[2] * p[2]) * inv;
+        if !(0.0..=1.0).contains(&u) {
+            return None;
+        }
+        let q = [
+            s[1] * e1[2] - s[2] * e1[1],
+            s[2] * e1[0] - s[0] * e1[2],
+            s[0] * e1[1] - s[1] * e1[0],
+        ];
+        let v = (d[0] * q[0] + d[1] * q[1] + d[2] * q[2]) * inv;
+        if v < 0.0 || u + v > 1.0 {
+            return None;
+        }
+        let toi = (e2[0] * q[0] + e2[1] * q[1] + e2[2] * q[2]) * inv;
+        (toi > 0.0 && toi < best).then_some(toi)
+    }
+}
+
 impl RayCaster {
     /// Builds the BVH over the triangles of `m` (which must not be empty).
     pub fn new(m: &MeshBuilder) -> Result<Self, SimError> {
         let verts: Vec<Vector> = m.verts.iter().map(|p| v(*p)).collect();
-        let normals = m
+        let corners: Vec<[[f64; 3]; 3]> = m
             .tris
             .iter()
-            .map(|t| {
-                triangle_normal(
-                    m.verts[t[0] as usize],
-                    m.verts[t[1] as usize],
-                    m.verts[t[2] as usize],
-                )
-            })
+            .map(|t| t.map(|i| m.verts[i as usize]))
+            .collect();
+        let normals = corners
+            .iter()
+            .map(|c| triangle_normal(c[0], c[1], c[2]))
             .collect();
         let mesh = TriMesh::new(verts, m.tris.clone())
             .map_err(|e| SimError::Mesh(format!("{e:?}")))?;
-        Ok(Self { mesh, normals })
+        Ok(Self {
+            mesh,
+            normals,
+            corners,
+        })
+    }
+
+    fn hit(&self, tri: u32, range: f64) -> Hit {
+        Hit {
+            tri,
+            range,
+            normal: self.normals.get(tri as usize).copied().unwrap_or([0.0, 0.0, 1.0]),
+        }
+    }
+
+    /// First hit of the ray from `origin` along the unit direction `dir` within
+    /// `max_range`, by parry's own `TriMesh` ray cast (slower; the reference that the fast
+    /// traversal is tested against).
+    pub fn cast_reference(&self, origin: [f64; 3], dir: [f64; 3], max_range: f64) -> Option<Hit> {
+        let ray = Ray::new(v(origin), v(dir));
+        let (tri, range) = CompositeShapeRef(&self.mesh).cast_local_ray(&ray, max_range, true)?;
+        Some(self.hit(tri, range))
     }
 
     /// First hit of the ray from `origin` along the unit direction `dir` within `max_range`.
     #[inline]
     pub fn cast_from(&self, origin: [f64; 3], dir: [f64; 3], max_range: f64) -> Option<Hit> {
-        let ray = Ray::new(v(origin), v(dir));
-        let (tri, range) = CompositeShapeRef(&self.mesh).cast_local_ray(&ray, max_range, true)?;
-        Some(Hit {
-            tri,
-            range,
-            normal: self.normals.get(tri as usize).copied().unwrap_or([0.0, 0.0, 1.0]),
-        })
+        self.cast_fast(&FastRay::new(origin, dir), max_range, None)
+    }
+
+    #[inline]
+    fn cast_fast(&self, ray: &FastRay, max_range: f64, hint: Option<u32>) -> Option<Hit> {
+        let guess = hint.and_then(|t| {
+            let c = self.corners.get(t as usize)?;
+            ray.triangle(c, max_range).map(|toi| (t, toi))
+        });
+        let bound = guess.map_or(max_range, |(_, toi)| toi);
+        let best = self
+            .mesh
+            .bvh()
+            .find_best(
+                bound,
+                |node, best| ray.slab(node, best),
+                |prim, best| {
+                    self.corners
+                        .get(prim as usize)
+                        .and_then(|c| ray.triangle(c, best))
+                },
+            )
+            .or(guess)?;
+        Some(self.hit(best.0, best.1))
     }
 
     /// First hit of the ray from the sensor (the origin) along the unit direction `dir`.
     #[inline]
     pub fn cast(&self, dir: [f64; 3], max_range: f64) -> Option<Hit> {
         self.cast_from([0.0; 3], dir, max_range)
+    }
+
+    /// Like [`Self::cast`], with a guess of the triangle hit (the previous ray's, in a scan
+    /// line): if the ray hits it at `t`, the BVH only has to look for a closer hit, which
+    /// prunes most of the tree. The result is the first hit either way.
+    #[inline]
+    pub fn cast_with_hint(&self, dir: [f64; 3], max_range: f64, hint: Option<u32>) -> Option<Hit> {
+        self.cast_fast(&FastRay::new([0.0; 3], dir), max_range, hint)
+    }
+}
+
+/// The ray caster of a scene: one BVH for the ground and one for everything on it.
+///
+/// Two trees are faster than one: the ground's boxes stay flat, so a ray skims over them
+/// until it comes down, and the bound given by the ground hit prunes most of the other
+/// tree. Hits are reported with triangle indices of [`Scene::mesh`].
+#[derive(Debug)]
+pub struct SceneCaster {
+    ground: Option<RayCaster>,
+    rest: Option<RayCaster>,
+    split: u32,
+}
+
+/// Per-scan-line guesses of the triangles hit, for [`SceneCaster::cast_with_hints`].
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Hints {
+    ground: Option<u32>,
+    rest: Option<u32>,
+}
+
+impl SceneCaster {
+    /// Builds the two trees of `scene`.
+    pub fn new(scene: &Scene) -> Result<Self, SimError> {
+        let n = scene.mesh.len();
+        let split = scene.ground_tris.min(n);
+        let build = |r: std::ops::Range<usize>| -> Result<Option<RayCaster>, SimError> {
+            if r.is_empty() {
+                Ok(None)
+            } else {
+                RayCaster::new(&scene.mesh.submesh(r)).map(Some)
+            }
+        };
+        Ok(Self {
+            ground: build(0..split)?,
+            rest: build(split..n)?,
+            split: split as u32,
+        })
+    }
+
+    /// First hit of the ray from the sensor along the unit direction `dir`.
+    pub fn cast(&self, dir: [f64; 3], max_range: f64) -> Option<Hit> {
+        self.cast_with_hints(dir, max_range, &mut Hints::default())
+    }
+
+    /// First hit, using and updating the previous ray's triangles as guesses.
+    #[inline]
+    pub fn cast_with_hints(&self, dir: [f64; 3], max_range: f64, hints: &mut Hints) -> Option<Hit> {
+        let g = self
+            .ground
+            .as_ref()
+            .and_then(|c| c.cast_with_hint(dir, max_range, hints.ground));
+        hints.ground = g.map(|h| h.tri);
+        let bound = g.map_or(max_range, |h| h.range);
+        let r = self
+            .rest
+            .as_ref()
+            .and_then(|c| c.cast_with_hint(dir, bound, hints.rest))
+            .filter(|h| h.range < bound);
+        if let Some(h) = r {
+            hints.rest = Some(h.tri);
+            return Some(Hit {
+                tri: h.tri + self.split,
+                ..h
+            });
+        }
+        g
     }
 }
 
@@ -252,8 +439,11 @@ pub struct Scan {
 ///
 /// Points come out beam by beam, top beam first, each beam in azimuth order, whatever the
 /// thread count.
-pub fn scan(sensor: &SensorConfig, scene: &Scene, caster: &RayCaster, seed: u64) -> Scan {
+pub fn scan(sensor: &SensorConfig, scene: &Scene, caster: &SceneCaster, seed: u64) -> Scan {
     let elev = sensor.elevations();
+    let azimuths: Vec<(f64, f64)> = (0..sensor.columns)
+        .map(|c| sensor.azimuth(c).sin_cos())
+        .collect();
     let beams: Vec<(Vec<VeloPoint>, Vec<u32>)> = elev
         .par_iter()
         .enumerate()
@@ -262,9 +452,11 @@ pub fn scan(sensor: &SensorConfig, scene: &Scene, caster: &RayCaster, seed: u64)
             let gain = 0.85 + 0.3 * RayRng::new(0x5eed, b as u64).uniform();
             let mut pts = Vec::with_capacity(sensor.columns);
             let mut own = Vec::with_capacity(sensor.columns);
-            for c in 0..sensor.columns {
-                let dir = direction(sensor.azimuth(c), el);
-                let Some(hit) = caster.cast(dir, sensor.max_range) else {
+            let (se, ce) = el.sin_cos();
+            let mut hints = Hints::default();
+            for (c, &(sa, ca)) in azimuths.iter().enumerate() {
+                let dir = [ce * ca, ce * sa, se];
+                let Some(hit) = caster.cast_with_hints(dir, sensor.max_range, &mut hints) else {
                     continue;
                 };
                 let mut rng = RayRng::new(seed, (b * sensor.columns + c) as u64);
@@ -370,5 +562,36 @@ mod tests {
         assert!((h.normal[0].abs() - 1.0).abs() < 1e-9);
         assert!(c.cast(direction(std::f64::consts::PI, 0.0), 100.0).is_none());
         assert!(c.cast(direction(0.0, 0.0), 9.0).is_none());
+    }
+
+    /// The fast traversal finds the same first hit as parry's own ray cast, on a scene.
+    #[test]
+    fn fast_traversal_matches_parry_on_a_scene() {
+        use rand::SeedableRng;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let scene = crate::scene::build_scene(&mut rng, 1.73, 100.0);
+        let c = RayCaster::new(&scene.mesh).unwrap();
+        let split = SceneCaster::new(&scene).unwrap();
+        let mut hits = 0;
+        for i in 0..3000u64 {
+            let mut r = RayRng::new(1, i);
+            let dir = direction(
+                std::f64::consts::TAU * r.uniform(),
+                (2.0 - 27.0 * r.uniform()).to_radians(),
+            );
+            let a = c.cast_reference([0.0; 3], dir, 120.0);
+            let b = c.cast(dir, 120.0);
+            let s = split.cast(dir, 120.0);
+            match (a, b, s) {
+                (None, None, None) => {}
+                (Some(a), Some(b), Some(s)) => {
+                    assert!((a.range - b.range).abs() < 1e-9, "{a:?} {b:?}");
+                    assert!((a.range - s.range).abs() < 1e-9, "{a:?} {s:?}");
+                    hits += 1;
+                }
+                other => panic!("ray {i}: {other:?}"),
+            }
+        }
+        assert!(hits > 2000);
     }
 }

@@ -2,7 +2,7 @@
 
 use cu_tests::{TempDir, copy_tree, cu, run, workspace};
 use serde_json::Value;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 fn fixture() -> PathBuf {
     workspace().join("crates/cu-eval/tests/data/eval_fixture")
@@ -10,6 +10,26 @@ fn fixture() -> PathBuf {
 
 fn sample() -> PathBuf {
     workspace().join("tests/data/kitti-sample")
+}
+
+/// Runs `cu eval --data ROOT --pred PRED [extra] --json <tmp>`, asserts success and returns
+/// the JSON report.
+fn eval_json(tmp: &TempDir, root: &Path, pred: &Path, extra: &[&std::ffi::OsStr]) -> Value {
+    let json = tmp.path().join("report.json");
+    let out = run(cu()
+        .args(["eval", "--data"])
+        .arg(root)
+        .arg("--pred")
+        .arg(pred)
+        .args(extra)
+        .arg("--json")
+        .arg(&json));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap()
 }
 
 #[test]
@@ -71,20 +91,7 @@ fn real_labels_against_themselves() {
             .collect();
         std::fs::write(pred.join(e.file_name()), with_score).unwrap();
     }
-    let json = tmp.path().join("r.json");
-    let out = run(cu()
-        .args(["eval", "--data"])
-        .arg(sample())
-        .arg("--pred")
-        .arg(&pred)
-        .arg("--json")
-        .arg(&json));
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let r: Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    let r = eval_json(&tmp, &sample(), &pred, &[]);
     assert_eq!(r["frames"], 15);
     for class in ["Car", "Pedestrian", "Cyclist"] {
         for d in 0..3 {
@@ -191,22 +198,12 @@ fn split_may_be_a_path_and_missing_result_files_mean_no_detections() {
     std::fs::write(&ids, "000000\n000001\n").unwrap();
     let empty = tmp.path().join("pred");
     std::fs::create_dir_all(&empty).unwrap();
-    let json = tmp.path().join("r.json");
-    let out = run(cu()
-        .args(["eval", "--data"])
-        .arg(fixture())
-        .arg("--split")
-        .arg(&ids)
-        .arg("--pred")
-        .arg(&empty)
-        .arg("--json")
-        .arg(&json));
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let r = eval_json(
+        &tmp,
+        &fixture(),
+        &empty,
+        &["--split".as_ref(), ids.as_os_str()],
     );
-    let r: Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
     assert_eq!(r["frames"], 2);
     assert_eq!(r["ap"]["Car"]["3d"]["R40"][1], 0.0);
 }

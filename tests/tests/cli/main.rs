@@ -8,3 +8,4 @@
 
 mod check;
 mod eval;
+mod synth;

@@ -1,0 +1,41 @@
+//! `cu synth`: flags -> `cu_sim::SynthConfig` -> `cu_sim::synthesize`.
+
+use crate::args::SynthArgs;
+use crate::progress::bar;
+use anyhow::Result;
+use cu_sim::{LabelNoise, SynthConfig, synthesize};
+use std::process::ExitCode;
+use std::time::Instant;
+
+/// Runs `cu synth`.
+pub fn run(a: SynthArgs) -> Result<ExitCode> {
+    let mut cfg = SynthConfig::new(&a.out);
+    cfg.frames = a.frames;
+    cfg.seed = a.seed;
+    cfg.val_fraction = a.val_fraction;
+    cfg.overwrite = a.overwrite;
+    cfg.labels.noise = LabelNoise::from_sigma(a.label_noise);
+    cfg.validate()?;
+    let start = Instant::now();
+    let pb = bar(cfg.frames, "synth", a.quiet);
+    let report = synthesize(&cfg, &|done, _| pb.set_position(done as u64))?;
+    pb.finish_and_clear();
+    let secs = start.elapsed().as_secs_f64();
+    println!(
+        "wrote {} frames ({} train, {} val) to {} in {:.1} s ({:.1} frames/s)",
+        report.frames,
+        report.train,
+        report.val,
+        report.out.display(),
+        secs,
+        report.frames as f64 / secs.max(1e-9)
+    );
+    println!(
+        "{:.0} points per scan on average",
+        report.points as f64 / report.frames.max(1) as f64
+    );
+    for (k, n) in &report.objects {
+        println!("  {k:<15} {n:>7}");
+    }
+    Ok(ExitCode::SUCCESS)
+}

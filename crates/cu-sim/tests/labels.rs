@@ -1,0 +1,270 @@
+//! Label correctness, determinism and dataset layout of cu-sim, on small scans (fewer
+//! azimuth columns than the HDL-64E default) so that the tests stay fast in debug builds.
+
+use cu_core::box3::Vec3;
+use cu_core::calib::KITTI_IMAGE_SIZE;
+use cu_core::kitti::{self, ObjectType};
+use cu_core::points::BoxTest;
+use cu_sim::label::{actor_mesh, clip_rect, projected_rect};
+use cu_sim::sensor::{RayCaster, direction};
+use cu_sim::{Frame, LabelNoise, LabelStatus, SimError, SynthConfig, default_calib, generate_frame};
+use std::path::Path;
+
+fn small_config(out: &Path) -> SynthConfig {
+    let mut c = SynthConfig::new(out);
+    c.frames = 3;
+    c.seed = 11;
+    c.sensor.columns = 600;
+    c
+}
+
+fn frames(cfg: &SynthConfig, n: usize) -> Vec<Frame> {
+    (0..n).map(|i| generate_frame(cfg, i).unwrap()).collect()
+}
+
+/// The label file of a frame, written and parsed back as a reader of the dataset sees it.
+fn parsed_labels(f: &Frame) -> Vec<kitti::Object> {
+    kitti::parse_objects(&kitti::format_objects(&f.objects), Path::new("label.txt")).unwrap()
+}
+
+#[test]
+fn every_labelled_objects_returns_lie_in_its_box() {
+    let cfg = small_config(Path::new("unused"));
+    let calib = default_calib().unwrap();
+    let mut checked = 0;
+    for f in frames(&cfg, 3) {
+        let labels = parsed_labels(&f);
+        for (k, t) in f.truth.iter().enumerate() {
+            let LabelStatus::Labelled(i) = t.status else {
+                continue;
+            };
+            let b = &labels[i].box3;
+            // Noise: 2 cm range noise (3 sigma), 5 mm rounding, the velodyne's tilt against
+            // the rect frame over a car's height.
+            let test = BoxTest::new(b, 0.1);
+            let mut n = 0;
+            for (p, &o) in f.scan.points.iter().zip(&f.scan.owners) {
+                if o as usize != k {
+                    continue;
+                }
+                let r = calib.velo_to_rect(&Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64));
+                assert!(test.contains(&r), "frame {} actor {k}: {r:?} outside {b:?}", f.index);
+                n += 1;
+            }
+            assert_eq!(n, t.returns);
+            assert!(n >= cfg.labels.min_points);
+            checked += 1;
+        }
+    }
+    assert!(checked >= 5, "only {checked} labelled objects");
+}
+
+#[test]
+fn two_d_boxes_are_the_clipped_projections_of_the_3d_boxes() {
+    let cfg = small_config(Path::new("unused"));
+    let calib = default_calib().unwrap();
+    let mut n = 0;
+    for f in frames(&cfg, 3) {
+        for o in parsed_labels(&f) {
+            if o.kind == ObjectType::DontCare {
+                continue;
+            }
+            let expect = match calib.box_to_rect(&o.box3, KITTI_IMAGE_SIZE) {
+                Some(r) => r,
+                None => clip_rect(&projected_rect(&calib, &o.box3, 0.1).unwrap(), KITTI_IMAGE_SIZE),
+            };
+            for (a, b) in [
+                (o.bbox.x1, expect.x1),
+                (o.bbox.y1, expect.y1),
+                (o.bbox.x2, expect.x2),
+                (o.bbox.y2, expect.y2),
+            ] {
+                assert!((a - b).abs() <= 0.006, "{o:?} vs {expect:?}");
+            }
+            assert!((o.alpha - o.box3.alpha()).abs() < 0.006);
+            assert!((0.0..=1.0).contains(&o.truncated));
+            n += 1;
+        }
+    }
+    assert!(n >= 5);
+}
+
+#[test]
+fn occlusion_levels_agree_with_visible_return_counts() {
+    let cfg = small_config(Path::new("unused"));
+    let mut checked = 0;
+    for f in frames(&cfg, 3) {
+        let labels = parsed_labels(&f);
+        let scene_caster = RayCaster::new(&f.scene.mesh).unwrap();
+        let elev = cfg.sensor.elevations();
+        for (k, t) in f.truth.iter().enumerate() {
+            let LabelStatus::Labelled(i) = t.status else {
+                continue;
+            };
+            // Over the sensor's own rays: those that would hit the object alone, and those
+            // whose first hit in the scene is the object.
+            let alone = RayCaster::new(&actor_mesh(&f.scene, &f.scene.actors[k])).unwrap();
+            let (mut unoccluded, mut first) = (0usize, 0usize);
+            for &el in &elev {
+                for c in 0..cfg.sensor.columns {
+                    let d = direction(cfg.sensor.azimuth(c), el);
+                    if alone.cast(d, cfg.sensor.max_range).is_none() {
+                        continue;
+                    }
+                    unoccluded += 1;
+                    if let Some(h) = scene_caster.cast(d, cfg.sensor.max_range)
+                        && f.scene.owner[h.tri as usize] == k as u32
+                    {
+                        first += 1;
+                    }
+                }
+            }
+            // Returns are the visible rays less dropout and range clipping.
+            assert!(t.returns <= first, "{} > {first}", t.returns);
+            assert!(t.returns as f64 >= 0.4 * first as f64, "{} << {first}", t.returns);
+            if unoccluded < 40 {
+                continue;
+            }
+            let share = first as f64 / unoccluded as f64;
+            assert!(
+                (share - t.visible_fraction).abs() < 0.2,
+                "frame {} actor {k}: scan share {share:.2}, label share {:.2}",
+                f.index,
+                t.visible_fraction
+            );
+            let level = cfg.labels.occlusion_level(share);
+            assert!((level - labels[i].occluded).abs() <= 1);
+            if (share - cfg.labels.visible_fully).abs() > 0.1
+                && (share - cfg.labels.visible_partly).abs() > 0.1
+            {
+                assert_eq!(level, labels[i].occluded, "share {share:.2}");
+            }
+            checked += 1;
+        }
+    }
+    assert!(checked >= 3, "only {checked} objects checked");
+}
+
+fn read_tree(root: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![root.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                let rel = p.strip_prefix(root).unwrap().to_string_lossy().into_owned();
+                out.push((rel, std::fs::read(&p).unwrap()));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+#[test]
+fn output_is_byte_identical_on_one_and_two_threads() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut trees = Vec::new();
+    for threads in [1, 2] {
+        let out = tmp.path().join(format!("t{threads}"));
+        let mut cfg = small_config(&out);
+        cfg.labels.noise = LabelNoise::from_sigma(0.1);
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| cu_sim::synthesize(&cfg, &|_, _| {})).unwrap();
+        trees.push(read_tree(&out));
+    }
+    assert_eq!(trees[0].len(), 3 * 3 + 3);
+    assert!(trees[0] == trees[1], "files differ between 1 and 2 threads");
+}
+
+#[test]
+fn dataset_layout_parses_back_with_cu_core() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("ds");
+    let mut cfg = small_config(&out);
+    cfg.frames = 4;
+    let calls = std::sync::atomic::AtomicUsize::new(0);
+    let report = cu_sim::synthesize(&cfg, &|done, total| {
+        assert!(done <= total && total == 4);
+        calls.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    })
+    .unwrap();
+    assert_eq!(calls.into_inner(), 4);
+    assert_eq!((report.frames, report.train, report.val), (4, 2, 2));
+    let split = |n: &str| kitti::read_split(&out.join("ImageSets").join(n)).unwrap();
+    assert_eq!(split("trainval.txt"), ["000000", "000001", "000002", "000003"]);
+    assert_eq!(split("val.txt").len() + split("train.txt").len(), 4);
+    let mut points = 0;
+    let mut lines = 0;
+    for id in split("trainval.txt") {
+        let t = out.join("training");
+        let pts = kitti::read_velodyne(&t.join(format!("velodyne/{id}.bin"))).unwrap();
+        assert!(pts.len() > 10_000);
+        assert!(pts.iter().all(|p| (0.0..=1.0).contains(&p[3])));
+        // Full 360 degrees: points behind the sensor too.
+        assert!(pts.iter().filter(|p| p[0] < 0.0).count() > pts.len() / 5);
+        points += pts.len();
+        lines += kitti::read_objects(&t.join(format!("label_2/{id}.txt")))
+            .unwrap()
+            .len();
+        let c = cu_core::Calib::from_file(&t.join(format!("calib/{id}.txt"))).unwrap();
+        assert_eq!(c, default_calib().unwrap());
+    }
+    assert_eq!(points, report.points);
+    assert_eq!(lines, report.objects.values().sum::<usize>());
+}
+
+#[test]
+fn refuses_a_non_empty_directory_unless_told_to_overwrite() {
+    let tmp = tempfile::tempdir().unwrap();
+    std::fs::write(tmp.path().join("keep.txt"), b"mine").unwrap();
+    let mut cfg = small_config(tmp.path());
+    cfg.frames = 1;
+    let err = cu_sim::synthesize(&cfg, &|_, _| {}).unwrap_err();
+    assert!(matches!(err, SimError::NotEmpty { .. }));
+    assert!(err.to_string().ends_with(&tmp.path().display().to_string()));
+    cfg.overwrite = true;
+    cu_sim::synthesize(&cfg, &|_, _| {}).unwrap();
+    assert_eq!(std::fs::read(tmp.path().join("keep.txt")).unwrap(), b"mine");
+    assert!(tmp.path().join("training/velodyne/000000.bin").exists());
+}
+
+#[test]
+fn label_noise_moves_boxes_but_not_the_scan() {
+    let mut cfg = small_config(Path::new("unused"));
+    let exact = generate_frame(&cfg, 1).unwrap();
+    cfg.labels.noise = LabelNoise::from_sigma(0.2);
+    let noisy = generate_frame(&cfg, 1).unwrap();
+    assert_eq!(exact.scan.points, noisy.scan.points);
+    let mut moved = 0;
+    for (t, n) in exact.truth.iter().zip(&noisy.truth) {
+        if let (LabelStatus::Labelled(a), LabelStatus::Labelled(b)) = (t.status, n.status) {
+            let (ea, nb) = (&exact.objects[a].box3, &noisy.objects[b].box3);
+            let d = (ea.location() - nb.location()).norm();
+            assert!(d < 2.0, "{d}");
+            moved += usize::from(d > 0.0);
+        }
+    }
+    assert!(moved > 0);
+}
+
+#[test]
+fn invalid_configurations_are_refused() {
+    let mut cfg = small_config(Path::new("unused"));
+    cfg.val_fraction = 1.5;
+    assert!(matches!(cfg.validate(), Err(SimError::Config(_))));
+    let mut cfg = small_config(Path::new("unused"));
+    cfg.frames = 0;
+    assert!(cfg.validate().is_err());
+    let mut cfg = small_config(Path::new("unused"));
+    cfg.labels.noise.position = -1.0;
+    assert!(cfg.validate().is_err());
+    let mut cfg = small_config(Path::new("unused"));
+    cfg.sensor.beams = 1;
+    assert!(cfg.validate().is_err());
+}
