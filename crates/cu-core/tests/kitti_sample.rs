@@ -50,7 +50,7 @@ fn labels_and_calibs_agree_with_projection() {
         for o in objs.iter().filter(|o| o.kind != ObjectType::DontCare) {
             n_objects += 1;
             let d = cu_core::box3::wrap_angle(o.box3.alpha() - o.alpha).abs();
-            alpha_err.push(d.min(2.0 * std::f64::consts::PI - d));
+            alpha_err.push((d.min(2.0 * std::f64::consts::PI - d), o.truncated));
             let r = calib.box_to_rect(&o.box3, KITTI_IMAGE_SIZE).unwrap();
             // Labels are annotated on the image, whose width varies slightly by frame:
             // compare with the annotation clipped the same way.
@@ -66,22 +66,33 @@ fn labels_and_calibs_agree_with_projection() {
             }
         }
     }
-    let max_alpha = alpha_err.iter().cloned().fold(0.0, f64::max);
+    let max_alpha = alpha_err.iter().map(|a| a.0).fold(0.0, f64::max);
+    let max_alpha_untrunc = alpha_err
+        .iter()
+        .filter(|a| a.1 < 0.5)
+        .map(|a| a.0)
+        .fold(0.0, f64::max);
     let med_iou = quantile(&mut ious.clone(), 0.5);
     let p10_iou = quantile(&mut ious, 0.1);
     let med_edge = quantile(&mut edge_err.clone(), 0.5);
     let p90_edge = quantile(&mut edge_err, 0.9);
     println!("15 real frames, {n_objects} labelled objects:");
-    println!("  |alpha(label) - (ry - atan2(x, z))|: max {max_alpha:.4} rad");
+    println!(
+        "  |alpha(label) - (ry - atan2(x, z))|: max {max_alpha:.4} rad (truncation < 0.5: {max_alpha_untrunc:.4} rad)"
+    );
     println!(
         "  IoU(projected 3D box, annotated 2D box): median {med_iou:.3}, 10th percentile {p10_iou:.3}"
     );
     println!(
         "  edge error (untruncated, unoccluded): median {med_edge:.2} px, 90th percentile {p90_edge:.2} px"
     );
-    // alpha is stored with 2 decimals, and KITTI computes it from the camera-2 centre, not
-    // the rect origin: a few hundredths of a radian.
-    assert!(max_alpha < 0.05, "alpha disagrees by {max_alpha}");
+    // alpha is stored with 2 decimals; the worst cases are heavily truncated objects 3 m
+    // from the camera, whose annotation is rough.
+    assert!(max_alpha < 0.06, "alpha disagrees by {max_alpha}");
+    assert!(
+        max_alpha_untrunc < 0.03,
+        "alpha disagrees by {max_alpha_untrunc}"
+    );
     assert!(
         med_iou > 0.85 && p10_iou > 0.6,
         "2D boxes disagree: median IoU {med_iou}"

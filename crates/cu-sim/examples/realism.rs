@@ -49,7 +49,10 @@ fn row(name: &str, a: String, b: String) {
 }
 
 fn print_table(real: &Summary, syn: &Summary) {
-    println!("| statistic | real KITTI ({} frames) | cu-sim ({} frames) |", real.frames, syn.frames);
+    println!(
+        "| statistic | real KITTI ({} frames) | cu-sim ({} frames) |",
+        real.frames, syn.frames
+    );
     println!("|---|---|---|");
     row(
         "points per scan",
@@ -63,7 +66,10 @@ fn print_table(real: &Summary, syn: &Summary) {
     );
     for (r, s) in real.car_points.iter().zip(&syn.car_points) {
         let name = if r.to.is_finite() {
-            format!("points on a Car, {:.0}-{:.0} m (cars; mean / median)", r.from, r.to)
+            format!(
+                "points on a Car, {:.0}-{:.0} m (cars; mean / median)",
+                r.from, r.to
+            )
         } else {
             format!("points on a Car, >= {:.0} m (cars; mean / median)", r.from)
         };
@@ -108,7 +114,11 @@ fn print_table(real: &Summary, syn: &Summary) {
             .collect::<Vec<_>>()
             .join(" / ")
     };
-    row("occlusion 0 / 1 / 2 / 3 (%)", pct(&real.occlusion), pct(&syn.occlusion));
+    row(
+        "occlusion 0 / 1 / 2 / 3 (%)",
+        pct(&real.occlusion),
+        pct(&syn.occlusion),
+    );
     row(
         "truncation 0 / <=0.15 / <=0.5 / >0.5 (%)",
         pct(&real.truncation),
@@ -118,7 +128,10 @@ fn print_table(real: &Summary, syn: &Summary) {
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let root = PathBuf::from(args.first().ok_or("usage: realism KITTI_ROOT [FRAMES] [SEED]")?);
+    let root = PathBuf::from(
+        args.first()
+            .ok_or("usage: realism KITTI_ROOT [FRAMES] [SEED]")?,
+    );
     let frames: usize = args.get(1).map_or(Ok(100), |s| s.parse())?;
     let seed: u64 = args.get(2).map_or(Ok(0), |s| s.parse())?;
     let real = summarize(&real_stats(&root)?);

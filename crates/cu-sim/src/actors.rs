@@ -144,7 +144,13 @@ fn car<R: Rng>(dims: [f64; 3], style: u8, rng: &mut R) -> MeshBuilder {
         [roof_rear, h],
     ];
     let yc = 0.42 * w;
-    m.add_profile_y(&cabin, -yc, yc, &[LM_PAINT, LM_GLASS, LM_PAINT, LM_GLASS], LM_GLASS);
+    m.add_profile_y(
+        &cabin,
+        -yc,
+        yc,
+        &[LM_PAINT, LM_GLASS, LM_PAINT, LM_GLASS],
+        LM_GLASS,
+    );
     m
 }
 
@@ -263,7 +269,13 @@ fn cyclist<R: Rng>(dims: [f64; 3], rng: &mut R) -> MeshBuilder {
     }
     let bar = (w / 2.0 - 0.02).min(0.3);
     let bar_z = 1.02 * sz;
-    m.add_tube([0.42 * sx, -bar, bar_z], [0.42 * sx, bar, bar_z], 0.02, 4, LM_METAL);
+    m.add_tube(
+        [0.42 * sx, -bar, bar_z],
+        [0.42 * sx, bar, bar_z],
+        0.02,
+        4,
+        LM_METAL,
+    );
     // Rider.
     let lean = rng.random_range(-0.05..0.05);
     let hip = p(-0.2, 0.0, 0.98);
@@ -280,13 +292,22 @@ fn cyclist<R: Rng>(dims: [f64; 3], rng: &mut R) -> MeshBuilder {
     );
     let pedal_phase = rng.random_range(0.0..std::f64::consts::TAU);
     for side in [-1.0f64, 1.0] {
-        let a = pedal_phase + if side > 0.0 { 0.0 } else { std::f64::consts::PI };
+        let a = pedal_phase
+            + if side > 0.0 {
+                0.0
+            } else {
+                std::f64::consts::PI
+            };
         let pedal = [
             crank[0] + 0.16 * a.cos() * sx,
             side * 0.12,
             (crank[2] + 0.16 * a.sin() * sz).max(0.05),
         ];
-        let knee = [0.12 * sx, side * 0.13, (0.5 * (hip[2] + pedal[2]) + 0.2 * sz).min(h * 0.8)];
+        let knee = [
+            0.12 * sx,
+            side * 0.13,
+            (0.5 * (hip[2] + pedal[2]) + 0.2 * sz).min(h * 0.8),
+        ];
         m.add_tube([hip[0], side * 0.1, hip[2]], knee, 0.065, 5, LM_CLOTH);
         m.add_tube(knee, pedal, 0.055, 5, LM_CLOTH);
         m.add_tube(
@@ -323,7 +344,10 @@ mod tests {
                 let (lo, hi) = m.bounds().unwrap();
                 let [h, w, l] = d;
                 let tol = 0.12;
-                assert!(lo[2] >= -1e-9 && hi[2] <= h + 1e-9, "{kind:?} z {lo:?} {hi:?} {d:?}");
+                assert!(
+                    lo[2] >= -1e-9 && hi[2] <= h + 1e-9,
+                    "{kind:?} z {lo:?} {hi:?} {d:?}"
+                );
                 assert!(hi[0] - lo[0] <= l + tol, "{kind:?} l {lo:?} {hi:?} {d:?}");
                 assert!(hi[1] - lo[1] <= w + tol, "{kind:?} w {lo:?} {hi:?} {d:?}");
                 assert!(hi[2] - lo[2] >= 0.9 * h, "{kind:?} h");

@@ -135,7 +135,10 @@ pub struct ActorTruth {
 pub fn actor_box(actor: &Actor, calib: &Calib) -> Box3 {
     let [x, y, z] = actor.bottom_center;
     let loc = calib.velo_to_rect(&Vec3::new(x, y, z));
-    let m = calib.velo_to_rect_matrix().fixed_view::<3, 3>(0, 0).into_owned();
+    let m = calib
+        .velo_to_rect_matrix()
+        .fixed_view::<3, 3>(0, 0)
+        .into_owned();
     let d = m * Vec3::new(actor.yaw.cos(), actor.yaw.sin(), 0.0);
     let [h, w, l] = actor.dims;
     Box3::from_kitti(h, w, l, loc.x, loc.y, loc.z, wrap_angle((-d.z).atan2(d.x)))

@@ -51,7 +51,10 @@ pub const KITTI_CALIB: &str = include_str!("../data/kitti_calib_000001.txt");
 
 /// The default calibration, parsed ([`KITTI_CALIB`]).
 pub fn default_calib() -> Result<Calib, SimError> {
-    Ok(Calib::parse(KITTI_CALIB, Path::new("cu-sim/data/kitti_calib_000001.txt"))?)
+    Ok(Calib::parse(
+        KITTI_CALIB,
+        Path::new("cu-sim/data/kitti_calib_000001.txt"),
+    )?)
 }
 
 /// Everything that determines a synthetic dataset.
@@ -370,7 +373,11 @@ pub fn synthesize(
         }
         all.push_str(&line);
     }
-    for (name, text) in [("train.txt", &train), ("val.txt", &val), ("trainval.txt", &all)] {
+    for (name, text) in [
+        ("train.txt", &train),
+        ("val.txt", &val),
+        ("trainval.txt", &all),
+    ] {
         kitti::write_atomic(&dirs[3].join(name), text.as_bytes())?;
     }
     let mut objects = BTreeMap::new();

@@ -228,12 +228,13 @@ impl MeshBuilder {
     ) {
         let (s, c) = yaw.sin_cos();
         let base = self.verts.len() as u32;
-        self.verts.extend(
-            other
-                .verts
-                .iter()
-                .map(|p| [c * p[0] - s * p[1] + t[0], s * p[0] + c * p[1] + t[1], p[2] + t[2]]),
-        );
+        self.verts.extend(other.verts.iter().map(|p| {
+            [
+                c * p[0] - s * p[1] + t[0],
+                s * p[0] + c * p[1] + t[1],
+                p[2] + t[2],
+            ]
+        }));
         self.tris.extend(
             other
                 .tris

@@ -56,7 +56,10 @@ pub fn frame_stats(
         .iter()
         .map(|p| calib.velo_to_rect(&Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64)))
         .collect();
-    let fov_points = rect.iter().filter(|p| calib.in_image(p, image_size)).count();
+    let fov_points = rect
+        .iter()
+        .filter(|p| calib.in_image(p, image_size))
+        .count();
     let mut out = Vec::new();
     let mut dont_care = 0;
     for o in objects {
@@ -219,14 +222,17 @@ mod tests {
             dont_care: 2,
         };
         let s = summarize(&[f.clone(), f]);
-        assert_eq!(s.points_per_scan, 100.0);
+        assert!((s.points_per_scan - 100.0).abs() < 1e-12);
         assert!((s.fov_share - 0.2).abs() < 1e-12);
         assert_eq!(s.car_points[0].cars, 4);
-        assert_eq!(s.car_points[0].mean, 750.0);
-        assert_eq!(s.car_points[4].median, 30.0);
-        assert_eq!(s.objects_per_frame, vec![("Car".into(), 3.0), ("Pedestrian".into(), 1.0)]);
+        assert!((s.car_points[0].mean - 750.0).abs() < 1e-12);
+        assert!((s.car_points[4].median - 30.0).abs() < 1e-12);
+        assert_eq!(
+            s.objects_per_frame,
+            vec![("Car".into(), 3.0), ("Pedestrian".into(), 1.0)]
+        );
         assert!((s.occlusion[0] - 0.5).abs() < 1e-12);
         assert!((s.truncation[2] - 0.25).abs() < 1e-12);
-        assert_eq!(s.dont_care_per_frame, 2.0);
+        assert!((s.dont_care_per_frame - 2.0).abs() < 1e-12);
     }
 }

@@ -9,8 +9,8 @@
 //! perpendicular rows in open lots); pedestrians walk on the sidewalks and sometimes cross;
 //! cyclists ride near the curb.
 
-use crate::actors::{self, ActorKind, LM_CLOTH, LM_GLASS, LM_METAL, LM_PAINT, LM_RUBBER, LM_SKIN};
 use crate::actors::gauss;
+use crate::actors::{self, ActorKind, LM_CLOTH, LM_GLASS, LM_METAL, LM_PAINT, LM_RUBBER, LM_SKIN};
 use crate::mesh::{MatId, MeshBuilder};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -130,10 +130,7 @@ pub const STATIC: u32 = u32::MAX;
 impl Scene {
     /// Albedo at a hit point on material `mat` (adds lane markings to asphalt).
     pub fn albedo_at(&self, mat: MatId, p: [f64; 3]) -> f64 {
-        let base = self
-            .materials
-            .get(mat as usize)
-            .map_or(0.2, |m| m.albedo);
+        let base = self.materials.get(mat as usize).map_or(0.2, |m| m.albedo);
         if mat != M_ASPHALT {
             return base;
         }
@@ -224,7 +221,12 @@ impl<R: Rng> Builder<'_, R> {
     }
 
     fn ground_z(&self, x: f64, y: f64) -> f64 {
-        self.ground.base(x, y) + if self.is_sidewalk(y) { self.ground.curb } else { 0.0 }
+        self.ground.base(x, y)
+            + if self.is_sidewalk(y) {
+                self.ground.curb
+            } else {
+                0.0
+            }
     }
 
     fn push_static(&mut self, m: &MeshBuilder) {
@@ -249,7 +251,11 @@ impl<R: Rng> Builder<'_, R> {
             if !near_curb {
                 cols.push((y, self.is_sidewalk(y), 1));
             }
-            y += if (y - yc).abs() < hw + sidewalk_w + 5.0 { 1.5 } else { 4.0 };
+            y += if (y - yc).abs() < hw + sidewalk_w + 5.0 {
+                1.5
+            } else {
+                4.0
+            };
         }
         cols.push((yc - hw, true, 0));
         cols.push((yc - hw, false, 2));
@@ -440,7 +446,12 @@ pub fn build_scene<R: Rng>(rng: &mut R, sensor_height: f64, extent: f64) -> Scen
     let center_y = (ego_lane as f64 + 0.5) * lane_width + rng.random_range(-0.3..0.3);
     let park_w = 2.2;
     // Carriageway half width: lanes plus the wider parking lane (both sides symmetric).
-    let half_width = lanes as f64 * lane_width + if parking[0] || parking[1] { park_w } else { 0.3 };
+    let half_width = lanes as f64 * lane_width
+        + if parking[0] || parking[1] {
+            park_w
+        } else {
+            0.3
+        };
     let ground = Ground {
         z0: -sensor_height,
         slope_x: rng.random_range(-0.012..0.012),

@@ -91,7 +91,12 @@ impl SensorConfig {
             }
         };
         for k in 0..upper {
-            out.push(lin(self.elevation_max_deg, self.elevation_split_deg, k, upper));
+            out.push(lin(
+                self.elevation_max_deg,
+                self.elevation_split_deg,
+                k,
+                upper,
+            ));
         }
         let upper_gap = if upper > 1 {
             (self.elevation_max_deg - self.elevation_split_deg) / (upper - 1) as f64
@@ -125,7 +130,9 @@ impl SensorConfig {
         if ok {
             Ok(())
         } else {
-            Err(SimError::Config(format!("invalid sensor configuration {self:?}")))
+            Err(SimError::Config(format!(
+                "invalid sensor configuration {self:?}"
+            )))
         }
     }
 }
@@ -202,8 +209,16 @@ impl FastRay {
             (mx.y - self.o[1]) * self.inv[1],
             (mx.z - self.o[2]) * self.inv[2],
         ];
-        let tmin = t1[0].min(t2[0]).max(t1[1].min(t2[1])).max(t1[2].min(t2[2])).max(0.0);
-        let tmax = t1[0].max(t2[0]).min(t1[1].max(t2[1])).min(t1[2].max(t2[2])).min(best);
+        let tmin = t1[0]
+            .min(t2[0])
+            .max(t1[1].min(t2[1]))
+            .max(t1[2].min(t2[2]))
+            .max(0.0);
+        let tmax = t1[0]
+            .max(t2[0])
+            .min(t1[1].max(t2[1]))
+            .min(t1[2].max(t2[2]))
+            .min(best);
         if tmin <= tmax { tmin } else { f64::MAX }
     }
 
@@ -223,7 +238,11 @@ impl FastRay {
             return None;
         }
         let inv = 1.0 / det;
-        let s = [self.o[0] - t[0][0], self.o[1] - t[0][1], self.o[2] - t[0][2]];
+        let s = [
+            self.o[0] - t[0][0],
+            self.o[1] - t[0][1],
+            self.o[2] - t[0][2],
+        ];
         let u = (s[0] * p[0] + s[1] * p[1] + s[2] * p[2]) * inv;
         if !(0.0..=1.0).contains(&u) {
             return None;
@@ -255,8 +274,8 @@ impl RayCaster {
             .iter()
             .map(|c| triangle_normal(c[0], c[1], c[2]))
             .collect();
-        let mesh = TriMesh::new(verts, m.tris.clone())
-            .map_err(|e| SimError::Mesh(format!("{e:?}")))?;
+        let mesh =
+            TriMesh::new(verts, m.tris.clone()).map_err(|e| SimError::Mesh(format!("{e:?}")))?;
         Ok(Self {
             mesh,
             normals,
@@ -268,7 +287,11 @@ impl RayCaster {
         Hit {
             tri,
             range,
-            normal: self.normals.get(tri as usize).copied().unwrap_or([0.0, 0.0, 1.0]),
+            normal: self
+                .normals
+                .get(tri as usize)
+                .copied()
+                .unwrap_or([0.0, 0.0, 1.0]),
         }
     }
 
@@ -401,7 +424,9 @@ pub struct RayRng(u64);
 impl RayRng {
     /// The generator of ray `index` in the frame with seed `seed`.
     pub fn new(seed: u64, index: u64) -> Self {
-        Self(splitmix(seed ^ splitmix(index.wrapping_add(0x9e37_79b9_7f4a_7c15))))
+        Self(splitmix(
+            seed ^ splitmix(index.wrapping_add(0x9e37_79b9_7f4a_7c15)),
+        ))
     }
     /// Next uniform number in [0, 1).
     pub fn uniform(&mut self) -> f64 {
@@ -487,13 +512,15 @@ fn shade(
     rng: &mut RayRng,
 ) -> Option<(VeloPoint, f64)> {
     let mat_id = scene.mesh.mats.get(hit.tri as usize).copied().unwrap_or(0);
-    let mat = scene.materials.get(mat_id as usize).copied().unwrap_or(
-        crate::scene::Material {
+    let mat = scene
+        .materials
+        .get(mat_id as usize)
+        .copied()
+        .unwrap_or(crate::scene::Material {
             albedo: 0.2,
             dropout: 0.0,
             range_noise: 0.0,
-        },
-    );
+        });
     let cos = (hit.normal[0] * dir[0] + hit.normal[1] * dir[1] + hit.normal[2] * dir[2]).abs();
     let ideal = [dir[0] * hit.range, dir[1] * hit.range, dir[2] * hit.range];
     let albedo = scene.albedo_at(mat_id, ideal);
@@ -537,17 +564,20 @@ mod tests {
         assert!(e.windows(2).all(|w| w[0] > w[1]));
         let upper_gap = e[0] - e[1];
         let lower_gap = e[40] - e[41];
-        assert!(upper_gap < 0.36 && lower_gap > 0.45, "{upper_gap} {lower_gap}");
+        assert!(
+            upper_gap < 0.36 && lower_gap > 0.45,
+            "{upper_gap} {lower_gap}"
+        );
         s.validate().unwrap();
     }
 
     #[test]
     fn ray_rng_is_a_function_of_seed_and_index() {
         let a: Vec<f64> = (0..4).map(|_| RayRng::new(1, 2).uniform()).collect();
-        assert!(a.windows(2).all(|w| w[0] == w[1]));
+        assert!(a.windows(2).all(|w| w[0].to_bits() == w[1].to_bits()));
         let mut r = RayRng::new(1, 2);
         let (x, y) = (r.uniform(), r.uniform());
-        assert!(x != y && (0.0..1.0).contains(&x));
+        assert!(x.to_bits() != y.to_bits() && (0.0..1.0).contains(&x));
         let mean: f64 = (0..20000).map(|i| RayRng::new(9, i).gauss()).sum::<f64>() / 20000.0;
         assert!(mean.abs() < 0.03);
     }
@@ -560,7 +590,10 @@ mod tests {
         let h = c.cast(direction(0.0, 0.0), 100.0).unwrap();
         assert!((h.range - 10.0).abs() < 1e-9);
         assert!((h.normal[0].abs() - 1.0).abs() < 1e-9);
-        assert!(c.cast(direction(std::f64::consts::PI, 0.0), 100.0).is_none());
+        assert!(
+            c.cast(direction(std::f64::consts::PI, 0.0), 100.0)
+                .is_none()
+        );
         assert!(c.cast(direction(0.0, 0.0), 9.0).is_none());
     }
 

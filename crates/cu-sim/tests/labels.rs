@@ -1,13 +1,18 @@
 //! Label correctness, determinism and dataset layout of cu-sim, on small scans (fewer
 //! azimuth columns than the HDL-64E default) so that the tests stay fast in debug builds.
 
+// Test helpers may panic: unwrap is allowed in tests (clippy.toml), helpers included.
+#![allow(clippy::unwrap_used)]
+
 use cu_core::box3::Vec3;
 use cu_core::calib::KITTI_IMAGE_SIZE;
 use cu_core::kitti::{self, ObjectType};
 use cu_core::points::BoxTest;
 use cu_sim::label::{actor_mesh, clip_rect, projected_rect};
 use cu_sim::sensor::{RayCaster, direction};
-use cu_sim::{Frame, LabelNoise, LabelStatus, SimError, SynthConfig, default_calib, generate_frame};
+use cu_sim::{
+    Frame, LabelNoise, LabelStatus, SimError, SynthConfig, default_calib, generate_frame,
+};
 use std::path::Path;
 
 fn small_config(out: &Path) -> SynthConfig {
@@ -48,7 +53,11 @@ fn every_labelled_objects_returns_lie_in_its_box() {
                     continue;
                 }
                 let r = calib.velo_to_rect(&Vec3::new(p[0] as f64, p[1] as f64, p[2] as f64));
-                assert!(test.contains(&r), "frame {} actor {k}: {r:?} outside {b:?}", f.index);
+                assert!(
+                    test.contains(&r),
+                    "frame {} actor {k}: {r:?} outside {b:?}",
+                    f.index
+                );
                 n += 1;
             }
             assert_eq!(n, t.returns);
@@ -71,7 +80,10 @@ fn two_d_boxes_are_the_clipped_projections_of_the_3d_boxes() {
             }
             let expect = match calib.box_to_rect(&o.box3, KITTI_IMAGE_SIZE) {
                 Some(r) => r,
-                None => clip_rect(&projected_rect(&calib, &o.box3, 0.1).unwrap(), KITTI_IMAGE_SIZE),
+                None => clip_rect(
+                    &projected_rect(&calib, &o.box3, 0.1).unwrap(),
+                    KITTI_IMAGE_SIZE,
+                ),
             };
             for (a, b) in [
                 (o.bbox.x1, expect.x1),
@@ -121,7 +133,11 @@ fn occlusion_levels_agree_with_visible_return_counts() {
             }
             // Returns are the visible rays less dropout and range clipping.
             assert!(t.returns <= first, "{} > {first}", t.returns);
-            assert!(t.returns as f64 >= 0.4 * first as f64, "{} << {first}", t.returns);
+            assert!(
+                t.returns as f64 >= 0.4 * first as f64,
+                "{} << {first}",
+                t.returns
+            );
             if unoccluded < 40 {
                 continue;
             }
@@ -175,7 +191,8 @@ fn output_is_byte_identical_on_one_and_two_threads() {
             .num_threads(threads)
             .build()
             .unwrap();
-        pool.install(|| cu_sim::synthesize(&cfg, &|_, _| {})).unwrap();
+        pool.install(|| cu_sim::synthesize(&cfg, &|_, _| {}))
+            .unwrap();
         trees.push(read_tree(&out));
     }
     assert_eq!(trees[0].len(), 3 * 3 + 3);
@@ -197,7 +214,10 @@ fn dataset_layout_parses_back_with_cu_core() {
     assert_eq!(calls.into_inner(), 4);
     assert_eq!((report.frames, report.train, report.val), (4, 2, 2));
     let split = |n: &str| kitti::read_split(&out.join("ImageSets").join(n)).unwrap();
-    assert_eq!(split("trainval.txt"), ["000000", "000001", "000002", "000003"]);
+    assert_eq!(
+        split("trainval.txt"),
+        ["000000", "000001", "000002", "000003"]
+    );
     assert_eq!(split("val.txt").len() + split("train.txt").len(), 4);
     let mut points = 0;
     let mut lines = 0;
