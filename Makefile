@@ -10,6 +10,8 @@ DEMO := demo-out
 
 .PHONY: all setup build test lint demo bench-eval bench-iou clean-demo
 
+include mk/models.mk
+
 all: build
 
 setup:
@@ -26,7 +28,7 @@ lint: setup
 	cargo clippy --workspace --all-targets --locked -- -D warnings
 	scripts/check_deps.sh
 
-test: lint
+test: lint test-models
 	cargo build --locked -p cu-cli
 	cargo test --workspace --locked
 

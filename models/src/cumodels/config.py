@@ -1,0 +1,58 @@
+"""Network configurations live in files (models/configs/*.json), never in code.
+
+``load_config("lite")`` reads the packaged ``configs/lite.json`` next to this repository's
+``models/`` folder, or any path to a JSON file.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+from pathlib import Path
+
+CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
+
+
+def config_path(name_or_path: str | Path) -> Path:
+    p = Path(name_or_path)
+    if p.suffix == ".json" and p.exists():
+        return p
+    cand = CONFIG_DIR / f"{name_or_path}.json"
+    if cand.exists():
+        return cand
+    known = sorted(q.stem for q in CONFIG_DIR.glob("*.json"))
+    raise FileNotFoundError(f"no config {name_or_path!r}: give a .json path or one of {known}")
+
+
+def load_config(name_or_path: str | Path | dict) -> dict:
+    """The config as a plain dict (a deep copy when a dict is given)."""
+    if isinstance(name_or_path, dict):
+        return copy.deepcopy(name_or_path)
+    with open(config_path(name_or_path)) as f:
+        cfg = json.load(f)
+    validate(cfg)
+    return cfg
+
+
+def validate(cfg: dict) -> None:
+    rpn, rcnn = cfg["rpn"], cfg["rcnn"]
+    if len(rpn["fp"]) != len(rpn["sa"]):
+        raise ValueError("rpn.fp needs one entry per SA level")
+    n = cfg["points"]["num_points"]
+    for sa in rpn["sa"]:
+        if not (len(sa["radius"]) == len(sa["nsample"]) == len(sa["mlps"])):
+            raise ValueError("each rpn SA level needs as many radii, nsample and mlps")
+        if sa["npoint"] > n:
+            raise ValueError("rpn SA npoint must not grow")
+        n = sa["npoint"]
+    if n < 3:
+        raise ValueError("the last rpn SA level needs >= 3 points (three-NN)")
+    if rcnn["sa"][-1]["npoint"] != -1:
+        raise ValueError("the last rcnn SA layer must be global (npoint -1)")
+
+
+def reg_channels(cfg: dict) -> int:
+    """Channels of the RPN's bin-based box output."""
+    r = cfg["rpn"]
+    per_loc = int(round(r["loc_scope"] / r["loc_bin_size"])) * 2
+    return per_loc * 4 + 1 + r["num_head_bin"] * 2 + 3

@@ -1,0 +1,78 @@
+"""Glue between frames, index ops and the torch modules (what cu-infer does in Rust).
+
+RPN indices are computed on the frame's sampled points (camera rect, float32). RCNN indices are
+computed per ROI on the pooled points' *camera-frame* coordinates (FPS and ball query depend only
+on distances, which the canonical transform preserves).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from . import index_ops
+
+
+def rpn_indices(cfg: dict, xyz: np.ndarray) -> dict:
+    """Index inputs of the RPN for one frame's points ``[N, 3]``."""
+    out: dict = {"sa": [], "fp": []}
+    levels = [np.asarray(xyz, dtype=np.float32)]
+    for sa in cfg["rpn"]["sa"]:
+        cur = levels[-1]
+        c = index_ops.fps(cur, sa["npoint"])
+        new = cur[c]
+        groups = [index_ops.ball_query(cur, new, r, k) for r, k in zip(sa["radius"], sa["nsample"])]
+        out["sa"].append((c, groups))
+        levels.append(new)
+    for k in range(len(cfg["rpn"]["fp"])):
+        out["fp"].append(index_ops.three_nn(levels[k], levels[k + 1]))
+    return out
+
+
+def collate_rpn(idx_list: list[dict], device="cpu"):
+    """Stacks per-frame RPN indices into batched tensors (sa_idx, fp_idx)."""
+    t = lambda a: torch.as_tensor(np.stack(a), device=device)  # noqa: E731
+    n_sa = len(idx_list[0]["sa"])
+    sa_idx = []
+    for l in range(n_sa):
+        c = t([d["sa"][l][0] for d in idx_list])
+        gs = [t([d["sa"][l][1][s] for d in idx_list]) for s in range(len(idx_list[0]["sa"][l][1]))]
+        sa_idx.append((c, gs))
+    fp_idx = []
+    for k in range(len(idx_list[0]["fp"])):
+        fp_idx.append((t([d["fp"][k][0] for d in idx_list]), t([d["fp"][k][1] for d in idx_list])))
+    return sa_idx, fp_idx
+
+
+def rcnn_indices(cfg: dict, pooled_xyz: np.ndarray) -> list:
+    """Index inputs of the RCNN's SA layers for pooled points ``[R, P, 3]`` (batched over R)."""
+    out = []
+    cur = np.asarray(pooled_xyz, dtype=np.float32)
+    for sa in cfg["rcnn"]["sa"]:
+        if sa["npoint"] == -1:
+            break
+        c = index_ops.fps(cur, sa["npoint"])
+        new = np.take_along_axis(cur, c[..., None], axis=1)
+        g = index_ops.ball_query(cur, new, sa["radius"], sa["nsample"])
+        out.append((c, g))
+        cur = new
+    return out
+
+
+def rcnn_inputs(cfg: dict, points: np.ndarray, rois: np.ndarray):
+    """Pooling + SA indices for ROIs of one frame: (pooled_idx [R,P], empty [R], sa_idx)."""
+    r = cfg["rcnn"]
+    pooled, empty = index_ops.roi_pool_many(points, rois, r["pool_extra_width"], r["num_points"])
+    sa = rcnn_indices(cfg, np.asarray(points, dtype=np.float32)[pooled])
+    return pooled, empty, sa
+
+
+def sample_points(n_in: int, n: int, rng: np.random.Generator | None) -> np.ndarray:
+    """Point budget: random without replacement (training, ``rng`` given; padded with a random
+    choice with replacement when short) or ``index_ops.subsample_points`` (inference)."""
+    if rng is None:
+        return index_ops.subsample_points(n_in, n)
+    if n_in >= n:
+        return np.sort(rng.choice(n_in, n, replace=False))
+    extra = rng.choice(n_in, n - n_in, replace=True)
+    return np.concatenate([np.arange(n_in), extra])

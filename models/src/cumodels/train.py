@@ -1,0 +1,453 @@
+"""Training: ``python -m cumodels.train --data ROOT --config lite --loss corner-laplace --out RUN``.
+
+Stages: ``--stage rpn`` trains the RPN (focal foreground + bin boxes); ``--stage rcnn`` trains the
+RCNN on a *frozen* RPN (``--rpn RUN_DIR`` or ``RUN/rpn.pt``), so the four stage-2 losses can share
+one RPN as in the paper's ablation. ``--stage both`` runs one after the other.
+
+Run directory: ``config.json``, ``meta.json`` (data, loss, seeds, command), ``log.jsonl`` (one
+JSON line per logged step / epoch), ``ckpt_<stage>.pt`` (latest, with optimiser and RNG state;
+``--resume`` continues from it), ``rpn.pt`` / ``rcnn.pt`` (final weights), ``val/<id>.txt``
+(KITTI results, 16 fields) and ``val/eval.json`` when ``--cu PATH`` is given.
+
+Several processes: ``torchrun --nproc_per_node K -m cumodels.train ...`` (WORLD_SIZE set):
+DistributedDataParallel (gloo on CPU, nccl on CUDA); frames are sharded by rank, rank 0 writes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from . import geometry, index_ops, pipeline
+from .config import load_config
+from .data import Frame, KittiDataset, augment, write_kitti_results
+from .losses import (
+    STAGE2_LOSSES,
+    decode_rpn,
+    encode_rpn_targets,
+    rpn_reg_loss,
+    sigmoid_focal,
+    stage2_reg_loss,
+)
+from .network import RCNN, RPN
+
+
+# ----------------------------------------------------------------------------- models
+
+
+def build_models(cfg: dict):
+    rpn = RPN(cfg)
+    return rpn, RCNN(cfg, rpn.cout)
+
+
+def mean_hwl(cfg: dict) -> torch.Tensor:
+    return torch.tensor(cfg["mean_size_hwl"][0], dtype=torch.float32)
+
+
+# ----------------------------------------------------------------------------- RPN
+
+
+def rpn_sample(cfg: dict, frame: Frame, rng: np.random.Generator | None) -> dict:
+    """Point budget, labels, per-point gt box and index inputs of one frame."""
+    n = cfg["points"]["num_points"]
+    if len(frame.points) == 0:
+        raise ValueError(f"frame {frame.id}: no point in the field of view")
+    sel = pipeline.sample_points(len(frame.points), n, rng)
+    pts = frame.points[sel]
+    label = np.zeros(n, np.float32)
+    gt_of = np.zeros((n, 7), np.float64)
+    extra = cfg["rpn"]["fg_extra_width"]
+    for b in frame.boxes:
+        inside = geometry.points_in_box(pts, b)
+        label[inside] = 1
+        gt_of[inside] = b
+        near = geometry.points_in_box(pts, geometry.enlarge(b, extra)) & ~inside
+        label[near & (label == 0)] = -1
+    for b in frame.ignore:
+        label[geometry.points_in_box(pts, b) & (label == 0)] = -1
+    return {
+        "points": pts,
+        "intensity": frame.intensity[sel],
+        "label": label,
+        "gt": gt_of,
+        "idx": pipeline.rpn_indices(cfg, pts),
+    }
+
+
+def rpn_forward(rpn, samples: list[dict], device="cpu"):
+    pts = torch.as_tensor(np.stack([s["points"] for s in samples]), device=device)
+    inten = torch.as_tensor(np.stack([s["intensity"] for s in samples]), device=device)[..., None]
+    sa, fp = pipeline.collate_rpn([s["idx"] for s in samples], device)
+    return pts, rpn(pts, inten, sa, fp)
+
+
+def rpn_loss(cfg: dict, pts, out, samples, device="cpu"):
+    _, cls, reg = out
+    label = torch.as_tensor(np.stack([s["label"] for s in samples]), device=device)
+    gt = torch.as_tensor(np.stack([s["gt"] for s in samples]), device=device, dtype=torch.float32)
+    pos = (label > 0).float()
+    w = (label >= 0).float() / torch.clamp(pos.sum(), min=1.0)
+    r = cfg["rpn"]
+    l_cls = sigmoid_focal(cls, pos, w, r["focal_alpha"], r["focal_gamma"])
+    fg = label.reshape(-1) > 0
+    if fg.any():
+        p, g = pts.reshape(-1, 3)[fg], gt.reshape(-1, 7)[fg]
+        t = encode_rpn_targets(cfg, p, g, mean_hwl(cfg).to(device))
+        l_reg = rpn_reg_loss(cfg, reg.reshape(-1, reg.shape[-1])[fg], t)
+    else:
+        l_reg = reg.sum() * 0
+    return l_cls + l_reg, {"cls": float(l_cls), "reg": float(l_reg), "fg": int(fg.sum())}
+
+
+def proposals(cfg: dict, pts, cls, reg, train: bool):
+    """Decoded + NMS'd proposals of one frame: (boxes [K, 7], scores [K]) numpy."""
+    nms = cfg["rpn"]["nms_train" if train else "nms_test"]
+    scores = torch.sigmoid(cls)
+    k = min(nms["pre"], len(scores))
+    top = torch.topk(scores, k).indices
+    boxes = decode_rpn(cfg, pts[top], reg[top], mean_hwl(cfg).to(pts.device))
+    b, s = boxes.detach().cpu().double().numpy(), scores[top].detach().cpu().numpy()
+    keep = geometry.nms_bev(b, s, nms["thresh"], nms["post"])
+    return b[keep], s[keep]
+
+
+# ----------------------------------------------------------------------------- RCNN
+
+
+def jitter_gt(cfg: dict, gt: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    j = cfg["rcnn"]["gt_jitter"]
+    out = []
+    for _ in range(j["copies"]):
+        b = gt.copy()
+        b[:, :3] += rng.normal(0, j["xyz"], (len(b), 3))
+        b[:, 3:6] *= np.exp(rng.normal(0, j["hwl"], (len(b), 3)))
+        b[:, 6] += rng.normal(0, j["ry"], len(b))
+        out.append(b)
+    return np.concatenate(out) if out else np.zeros((0, 7))
+
+
+def sample_rois(cfg: dict, props: np.ndarray, gt: np.ndarray, rng: np.random.Generator):
+    """PointRCNN-style ROI sampling: (rois [R,7], gt of each [R,7], iou [R])."""
+    r = cfg["rcnn"]
+    cand = np.concatenate([props.reshape(-1, 7), jitter_gt(cfg, gt, rng)]) if len(gt) else props
+    n = r["roi_per_image"]
+    if len(cand) == 0:
+        return np.zeros((0, 7)), np.zeros((0, 7)), np.zeros(0)
+    if len(gt):
+        iou = geometry.iou3d_matrix(cand, gt)
+        best, arg = iou.max(1), iou.argmax(1)
+        gt_of = gt[arg]
+    else:
+        best, gt_of = np.zeros(len(cand)), np.tile(np.array([[0, 0, 1, 1.5, 1.6, 3.9, 0]]), (len(cand), 1))
+    fg = np.nonzero(best >= min(r["reg_fg_thresh"], r["cls_fg_thresh"]))[0]
+    bg = np.nonzero(best < r["cls_bg_thresh"])[0]
+    nfg = min(len(fg), int(round(n * r["fg_ratio"])))
+    pick_fg = rng.choice(fg, nfg, replace=False) if nfg else np.zeros(0, np.int64)
+    nbg = min(len(bg), n - nfg)
+    pick_bg = rng.choice(bg, nbg, replace=False) if nbg else np.zeros(0, np.int64)
+    pick = np.concatenate([pick_fg, pick_bg]).astype(np.int64)
+    return cand[pick], gt_of[pick], best[pick]
+
+
+def rcnn_batch(cfg: dict, rpn, frames: list[Frame], rng, device="cpu", train=True, rois_given=None):
+    """Frozen-RPN features + sampled ROIs of several frames, concatenated for the RCNN."""
+    samples = [rpn_sample(cfg, f, rng if train else None) for f in frames]
+    with torch.no_grad():
+        pts, (feat, cls, reg) = rpn_forward(rpn, samples, device)
+    all_pts, all_feat, all_score, all_rois, all_gt, all_iou, pooled, sa_l, owner = [], [], [], [], [], [], [], [], []
+    n = pts.shape[1]
+    for b, f in enumerate(frames):
+        if rois_given is not None:
+            rois, gt_of, iou = rois_given[b], np.zeros((len(rois_given[b]), 7)), np.zeros(len(rois_given[b]))
+        else:
+            props, _ = proposals(cfg, pts[b], cls[b], reg[b], train=train)
+            if train:
+                rois, gt_of, iou = sample_rois(cfg, props, f.boxes, rng)
+            else:
+                rois, gt_of, iou = props, np.zeros((len(props), 7)), np.zeros(len(props))
+        p_np = samples[b]["points"]
+        pi, empty, sa = pipeline.rcnn_inputs(cfg, p_np, rois)
+        keep = ~empty
+        rois, gt_of, iou, pi = rois[keep], gt_of[keep], iou[keep], pi[keep]
+        sa = [(c[keep], g[keep]) for c, g in sa]
+        pooled.append(pi + b * n)
+        sa_l.append(sa)
+        all_rois.append(rois)
+        all_gt.append(gt_of)
+        all_iou.append(iou)
+        owner.append(np.full(len(rois), b))
+    cat = lambda xs, dt=torch.float32: torch.as_tensor(np.concatenate(xs), dtype=dt, device=device)  # noqa: E731
+    sa_idx = []
+    for l in range(len(sa_l[0])):
+        sa_idx.append((cat([s[l][0] for s in sa_l], torch.int64), cat([s[l][1] for s in sa_l], torch.int64)))
+    return {
+        "points": pts.reshape(-1, 3),
+        "features": feat.reshape(-1, feat.shape[-1]),
+        "scores": torch.sigmoid(cls).reshape(-1),
+        "rois": cat(all_rois),
+        "gt": cat(all_gt),
+        "iou": cat(all_iou),
+        "pooled": cat(pooled, torch.int64),
+        "sa": sa_idx,
+        "owner": np.concatenate(owner),
+    }
+
+
+def rcnn_loss(cfg: dict, kind: str, out, batch):
+    cls, res, log_scales, boxes = out
+    r = cfg["rcnn"]
+    iou = batch["iou"]
+    lab = torch.full_like(iou, -1.0)
+    lab[iou > r["cls_fg_thresh"]] = 1
+    lab[iou < r["cls_bg_thresh"]] = 0
+    valid = lab >= 0
+    l_cls = F.binary_cross_entropy_with_logits(cls[valid], lab[valid]) if valid.any() else cls.sum() * 0
+    fg = iou >= r["reg_fg_thresh"]
+    if fg.any():
+        l_reg = stage2_reg_loss(
+            kind, batch["rois"][fg], res[fg], log_scales[fg], boxes[fg], batch["gt"][fg], r["log_scale_clamp"]
+        ).mean()
+    else:
+        l_reg = res.sum() * 0 + log_scales.sum() * 0
+    return l_cls + l_reg, {"cls": float(l_cls), "reg": float(l_reg), "fg": int(fg.sum())}
+
+
+# ----------------------------------------------------------------------------- inference
+
+
+@torch.no_grad()
+def detect(cfg: dict, rpn, rcnn, frame: Frame, device="cpu"):
+    """Full two-stage inference on one frame: (boxes [D,7], scores [D], log_scales [D,24])."""
+    rpn.eval()
+    rcnn.eval()
+    batch = rcnn_batch(cfg, rpn, [frame], None, device, train=False)
+    if len(batch["rois"]) == 0:
+        return np.zeros((0, 7)), np.zeros(0), np.zeros((0, 24))
+    cls, res, ls, boxes = rcnn(
+        batch["points"], batch["features"], batch["scores"], batch["rois"], batch["pooled"], batch["sa"]
+    )
+    score = torch.sigmoid(cls).cpu().numpy()
+    boxes = boxes.double().cpu().numpy()
+    r = cfg["rcnn"]
+    m = score >= r["score_thresh"]
+    boxes, score, ls = boxes[m], score[m], ls.cpu().numpy()[m]
+    keep = geometry.nms_bev(boxes, score, r["nms_thresh"], 100)
+    return boxes[keep], score[keep], ls[keep]
+
+
+# ----------------------------------------------------------------------------- driver
+
+
+class Logger:
+    def __init__(self, path: Path | None):
+        self.f = open(path, "a") if path else None
+
+    def __call__(self, **rec):
+        rec["time"] = round(time.time(), 3)
+        line = json.dumps(rec)
+        print(line, flush=True)
+        if self.f:
+            self.f.write(line + "\n")
+            self.f.flush()
+
+
+def save_atomic(obj, path: Path):
+    tmp = path.with_suffix(".tmp")
+    torch.save(obj, tmp)
+    tmp.replace(path)
+
+
+def dist_info():
+    ws = int(os.environ.get("WORLD_SIZE", "1"))
+    if ws > 1:
+        import torch.distributed as dist
+
+        if not dist.is_initialized():
+            dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+        return dist.get_rank(), ws
+    return 0, 1
+
+
+def load_rpn_weights(rpn, src: Path):
+    p = src / "rpn.pt" if src.is_dir() else src
+    if not p.exists():
+        raise FileNotFoundError(f"no RPN weights at {p}: train --stage rpn first or pass --rpn")
+    rpn.load_state_dict(torch.load(p, map_location="cpu", weights_only=True))
+
+
+def train_stage(args, cfg, stage: str, out: Path, device, rank: int, world: int, log: Logger):
+    rpn, rcnn = build_models(cfg)
+    rpn.to(device)
+    rcnn.to(device)
+    tcfg = cfg["train"][stage]
+    epochs = args.epochs if args.epochs is not None else tcfg["epochs"]
+    bs = args.batch_size or tcfg["batch_size"]
+    if stage == "rcnn":
+        load_rpn_weights(rpn, Path(args.rpn) if args.rpn else out)
+        rpn.eval()
+        for p in rpn.parameters():
+            p.requires_grad_(False)
+        model = rcnn
+    else:
+        model = rpn
+    net = model
+    if world > 1:
+        net = torch.nn.parallel.DistributedDataParallel(model)
+    opt = torch.optim.AdamW(model.parameters(), lr=args.lr or tcfg["lr"], weight_decay=tcfg["weight_decay"])
+    ds = KittiDataset(args.data, args.train_split, cfg)
+    ids = list(range(len(ds)))
+    if args.max_frames:
+        ids = ids[: args.max_frames]
+    steps_per_epoch = max(1, math.ceil(len(ids[rank::world]) / bs))
+    sched = torch.optim.lr_scheduler.OneCycleLR(
+        opt, max_lr=args.lr or tcfg["lr"], total_steps=max(2, epochs * steps_per_epoch), pct_start=0.3
+    )
+    start_epoch, step = 0, 0
+    ckpt = out / f"ckpt_{stage}.pt"
+    if args.resume and ckpt.exists():
+        st = torch.load(ckpt, map_location="cpu", weights_only=False)
+        model.load_state_dict(st["model"])
+        opt.load_state_dict(st["opt"])
+        sched.load_state_dict(st["sched"])
+        start_epoch, step = st["epoch"], st["step"]
+        log(event="resume", stage=stage, epoch=start_epoch, step=step)
+    for epoch in range(start_epoch, epochs):
+        rng = np.random.default_rng([args.seed, epoch, rank])
+        torch.manual_seed(args.seed * 1000 + epoch * 10 + rank)
+        order = rng.permutation(ids)[rank::world]
+        model.train()
+        if stage == "rcnn":
+            rpn.eval()
+        t0, sums, count = time.time(), {}, 0
+        for bi in range(0, len(order), bs):
+            frames = [augment(ds.load(int(i)), cfg["train"]["aug"], rng) for i in order[bi : bi + bs]]
+            if stage == "rpn":
+                samples = [rpn_sample(cfg, f, rng) for f in frames]
+                pts, o = rpn_forward(net, samples, device)
+                loss, parts = rpn_loss(cfg, pts, o, samples, device)
+            else:
+                batch = rcnn_batch(cfg, rpn, frames, rng, device, train=True)
+                if len(batch["rois"]) == 0:
+                    continue
+                o = net(batch["points"], batch["features"], batch["scores"], batch["rois"], batch["pooled"], batch["sa"])
+                loss, parts = rcnn_loss(cfg, args.loss, o, batch)
+            opt.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
+            opt.step()
+            sched.step()
+            step += 1
+            count += 1
+            for k, v in {"loss": float(loss), **parts}.items():
+                sums[k] = sums.get(k, 0.0) + v
+            if rank == 0 and step % args.log_every == 0:
+                log(stage=stage, epoch=epoch, step=step, lr=sched.get_last_lr()[0], **{"loss": float(loss), **parts})
+        if rank == 0:
+            log(
+                event="epoch",
+                stage=stage,
+                epoch=epoch,
+                step=step,
+                seconds=round(time.time() - t0, 2),
+                **{k: v / max(count, 1) for k, v in sums.items()},
+            )
+            save_atomic(
+                {"model": model.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(), "epoch": epoch + 1, "step": step},
+                ckpt,
+            )
+    if rank == 0:
+        save_atomic(model.state_dict(), out / f"{stage}.pt")
+    return rpn, rcnn
+
+
+def validate(args, cfg, out: Path, device, log: Logger):
+    rpn, rcnn = build_models(cfg)
+    load_rpn_weights(rpn, out if not args.rpn else Path(args.rpn))
+    rcnn.load_state_dict(torch.load(out / "rcnn.pt", map_location="cpu", weights_only=True))
+    rpn.to(device)
+    rcnn.to(device)
+    ds = KittiDataset(args.data, args.val_split, cfg)
+    vdir = out / "val"
+    vdir.mkdir(parents=True, exist_ok=True)
+    n = len(ds) if not args.max_val else min(len(ds), args.max_val)
+    t0 = time.time()
+    for i in range(n):
+        f = ds.load(i)
+        boxes, scores, _ = detect(cfg, rpn, rcnn, f, device)
+        write_kitti_results(vdir / f"{f.id}.txt", boxes, scores, f.calib, f.image_size, cfg["classes"][0])
+    log(event="val", frames=n, seconds=round(time.time() - t0, 2), dir=str(vdir))
+    if args.cu:
+        split = args.val_split
+        if args.max_val:
+            split_file = vdir / "split.txt"
+            split_file.write_text("".join(ds.ids[i] + "\n" for i in range(n)))
+            split = str(split_file)
+        cmd = [args.cu, "eval", "--data", str(args.data), "--split", split, "--pred", str(vdir),
+               "--json", str(vdir / "eval.json"), "--classes", ",".join(cfg["classes"]), "--quiet"]
+        log(event="cu-eval", cmd=" ".join(cmd))
+        subprocess.run(cmd, check=True)
+
+
+def parse_args(argv=None):
+    ap = argparse.ArgumentParser(prog="python -m cumodels.train", description=__doc__.split("\n")[0])
+    ap.add_argument("--data", required=True, help="KITTI-layout root")
+    ap.add_argument("--config", default="lite", help="config name (models/configs) or .json path")
+    ap.add_argument("--loss", default="corner-laplace", choices=STAGE2_LOSSES)
+    ap.add_argument("--out", required=True, type=Path, help="run directory")
+    ap.add_argument("--stage", default="both", choices=["rpn", "rcnn", "both", "val"])
+    ap.add_argument("--rpn", help="RPN run dir or rpn.pt for --stage rcnn (default: OUT/rpn.pt)")
+    ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--epochs", type=int, help="override the config's epochs")
+    ap.add_argument("--batch-size", type=int)
+    ap.add_argument("--lr", type=float)
+    ap.add_argument("--max-frames", type=int, help="train on the first N frames of the split only")
+    ap.add_argument("--max-val", type=int, help="validate on the first N frames only")
+    ap.add_argument("--train-split", default="train")
+    ap.add_argument("--val-split", default="val")
+    ap.add_argument("--no-val", action="store_true")
+    ap.add_argument("--cu", help="path of the cu binary: run `cu eval` on the val results")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--log-every", type=int, default=10)
+    ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    return ap.parse_args(argv)
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    torch.set_num_threads(args.threads)
+    cfg = load_config(args.config)
+    rank, world = dist_info()
+    device = torch.device(args.device)
+    if device.type == "cuda" and world > 1:
+        device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+    out: Path = args.out
+    if rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "config.json").write_text(json.dumps(cfg, indent=2))
+        meta = {"data": str(Path(args.data).resolve()), "loss": args.loss, "seed": args.seed,
+                "config": cfg["name"], "train_split": args.train_split, "command": " ".join(sys.argv)}
+        mp = out / "meta.json"
+        old = json.loads(mp.read_text()) if mp.exists() else {}
+        old.update({k: v for k, v in meta.items() if k != "loss" or args.stage != "rpn"})
+        mp.write_text(json.dumps(old, indent=2))
+    log = Logger(out / "log.jsonl" if rank == 0 else None)
+    stages = {"rpn": ["rpn"], "rcnn": ["rcnn"], "both": ["rpn", "rcnn"], "val": []}[args.stage]
+    for st in stages:
+        train_stage(args, cfg, st, out, device, rank, world, log)
+    if rank == 0 and not args.no_val and args.stage in ("rcnn", "both", "val"):
+        validate(args, cfg, out, device, log)
+
+
+if __name__ == "__main__":
+    main()

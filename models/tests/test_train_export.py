@@ -1,0 +1,128 @@
+"""Data reader, overfit on toy frames, train CLI with resume, export parity ORT vs PyTorch."""
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from cumodels import export, geometry, toydata, train
+from cumodels.config import load_config
+from cumodels.data import KittiDataset, augment
+
+KITTI_SAMPLE = Path("/work/shared/kitti-sample")
+
+
+def tiny_cfg():
+    cfg = load_config("lite")
+    cfg["points"]["num_points"] = 1024
+    for sa, n in zip(cfg["rpn"]["sa"], (256, 64, 16, 8)):
+        sa["npoint"] = n
+    cfg["rcnn"]["roi_per_image"] = 16
+    cfg["rcnn"]["num_points"] = 64
+    return cfg
+
+
+@pytest.mark.skipif(not KITTI_SAMPLE.exists(), reason="no kitti-sample")
+def test_real_kitti_frame():
+    cfg = load_config("lite")
+    ds = KittiDataset(KITTI_SAMPLE, "val", cfg)
+    f = ds.load(0)
+    assert f.points.dtype == np.float32 and len(f.points) > 1000
+    assert (f.points[:, 2] > 0).all()
+    # most labelled cars near the sensor contain points
+    assert len(f.boxes) >= 1
+    assert geometry.points_in_box(f.points, f.boxes[0]).sum() > 0
+
+
+def test_augment_keeps_points_in_boxes(tmp_path):
+    cfg = tiny_cfg()
+    toydata.write_dataset(tmp_path, frames=1, seed=3)
+    f = KittiDataset(tmp_path, "train", cfg).load(0)
+    rng = np.random.default_rng(0)
+    for _ in range(4):
+        a = augment(f, {"flip": True, "rot_range_deg": 30, "scale": [0.9, 1.1]}, rng)
+        for b0, b1 in zip(f.boxes, a.boxes):
+            m0, m1 = geometry.points_in_box(f.points, b0), geometry.points_in_box(a.points, b1)
+            # toy points lie exactly on box faces: float32 rounding may flip a few
+            assert m0.sum() > 20 and (m0 != m1).sum() <= max(2, 0.05 * m0.sum())
+
+
+def test_overfit_two_frames(tmp_path):
+    torch.manual_seed(0)
+    cfg = tiny_cfg()
+    toydata.write_dataset(tmp_path, frames=2, seed=1)
+    ds = KittiDataset(tmp_path, "train", cfg)
+    frames = [ds.load(i) for i in range(2)]
+    rpn, rcnn = train.build_models(cfg)
+    opt = torch.optim.Adam(rpn.parameters(), lr=3e-3)
+    rng = np.random.default_rng(0)
+    samples = [train.rpn_sample(cfg, f, rng) for f in frames]
+    hist = []
+    for _ in range(40):
+        pts, o = train.rpn_forward(rpn, samples)
+        loss, _ = train.rpn_loss(cfg, pts, o, samples)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        hist.append(float(loss))
+    assert hist[-1] < 0.5 * hist[0], hist[::8]
+    # stage 2 on the frozen RPN, the paper's loss
+    rpn.eval()
+    opt2 = torch.optim.Adam(rcnn.parameters(), lr=3e-3)
+    batch = train.rcnn_batch(cfg, rpn, frames, np.random.default_rng(1), train=True)
+    assert len(batch["rois"]) > 0
+    h2 = []
+    for _ in range(40):
+        o = rcnn(batch["points"], batch["features"], batch["scores"], batch["rois"], batch["pooled"], batch["sa"])
+        loss, parts = train.rcnn_loss(cfg, "corner-laplace", o, batch)
+        opt2.zero_grad()
+        loss.backward()
+        opt2.step()
+        h2.append(float(loss))
+    assert parts["fg"] > 0
+    assert h2[-1] < h2[0] - 5, h2[::8]
+
+
+def test_train_cli_resume_and_val(tmp_path):
+    data = toydata.write_dataset(tmp_path / "data", frames=2, seed=2)
+    cfgp = tmp_path / "tiny.json"
+    cfgp.write_text(json.dumps(tiny_cfg()))
+    out = tmp_path / "run"
+    common = ["--data", str(data), "--config", str(cfgp), "--out", str(out), "--batch-size", "2", "--log-every", "1"]
+    train.main(common + ["--stage", "rpn", "--epochs", "1"])
+    train.main(common + ["--stage", "rpn", "--epochs", "2", "--resume"])
+    log = [json.loads(l) for l in (out / "log.jsonl").read_text().splitlines()]
+    assert any(r.get("event") == "resume" and r["epoch"] == 1 for r in log)
+    train.main(common + ["--stage", "rcnn", "--epochs", "1", "--loss", "l1"])
+    res = sorted((out / "val").glob("*.txt"))
+    assert res, "validation wrote no result file"
+    for line in res[0].read_text().splitlines():
+        assert len(line.split()) == 16
+
+
+def test_export_parity(tmp_path):
+    torch.manual_seed(0)
+    cfg = tiny_cfg()
+    rpn, rcnn = train.build_models(cfg)
+    # make BatchNorm statistics non-trivial so parity is tested on a non-identity graph
+    for m in list(rpn.modules()) + list(rcnn.modules()):
+        if isinstance(m, torch.nn.BatchNorm1d):
+            m.running_mean.uniform_(-0.1, 0.1)
+            m.running_var.uniform_(0.5, 2)
+    m = export.export_bundle(cfg, rpn, rcnn, tmp_path / "b", {"loss": "corner-laplace"})
+    for g, d in m["parity_max_abs_diff"].items():
+        assert max(d.values()) < 1e-4, (g, d)
+    assert m["onnx"]["ir_version"] <= 10 and m["onnx"]["opset"] <= 20
+    assert m["sha256"]["rpn.onnx"] == export.sha256(tmp_path / "b" / "rpn.onnx")
+
+
+def test_random_lite_bundle_is_current():
+    b = Path(__file__).resolve().parents[1] / "random-lite"
+    if not (b / "model.json").exists():
+        pytest.skip("models/random-lite not exported")
+    m = json.loads((b / "model.json").read_text())
+    for f in ("rpn.onnx", "rcnn.onnx"):
+        assert m["sha256"][f] == export.sha256(b / f)
+    assert m["format_version"] == export.FORMAT_VERSION
