@@ -10,7 +10,6 @@ DEMO := demo-out
 
 .PHONY: all setup build test lint demo bench-eval bench-iou clean-demo
 
-include mk/models.mk
 
 all: build
 
@@ -52,3 +51,6 @@ bench-iou: setup
 
 clean-demo:
 	rm -rf $(DEMO)
+
+# models/ (the PyTorch side): venv, test-models, testvectors, random-lite.
+include mk/models.mk

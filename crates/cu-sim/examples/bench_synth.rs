@@ -1,7 +1,10 @@
 //! Frames per second of full 360-degree HDL-64E scans (scene, ray casting, labels; no
 //! file writing), on a rayon pool of `--threads N` (default 2) threads.
 //!
-//!     cargo run --release -p cu-sim --example bench_synth -- [FRAMES] [--threads N]
+//!     cargo run --release -p cu-sim --example bench_synth -- [FRAMES] [--threads N] [--write DIR]
+//!
+//! With `--write DIR` it times `cu_sim::synthesize` instead (files written, DIR must be
+//! new or empty).
 
 use cu_sim::{SynthConfig, generate_frame};
 use rayon::prelude::*;
@@ -11,9 +14,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let mut frames = 40usize;
     let mut threads = 2usize;
+    let mut write = None;
     let mut i = 0;
     while i < args.len() {
-        if args[i] == "--threads" {
+        if args[i] == "--write" {
+            write = Some(args.get(i + 1).ok_or("--write needs a directory")?.clone());
+            i += 2;
+        } else if args[i] == "--threads" {
             threads = args.get(i + 1).ok_or("--threads needs a value")?.parse()?;
             i += 2;
         } else {
@@ -24,6 +31,22 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()?;
+    if let Some(dir) = write {
+        let mut cfg = SynthConfig::new(dir);
+        cfg.frames = frames;
+        let t = Instant::now();
+        let r = pool.install(|| cu_sim::synthesize(&cfg, &|_, _| {}))?;
+        let dt = t.elapsed().as_secs_f64();
+        println!(
+            "synthesize: {} frames written with {threads} threads in {dt:.2} s: {:.2} frames/s, \
+             {:.0} points/scan, objects {:?}",
+            r.frames,
+            r.frames as f64 / dt,
+            r.points as f64 / r.frames as f64,
+            r.objects
+        );
+        return Ok(());
+    }
     let cfg = SynthConfig::new("unused");
     // Warm-up frame.
     pool.install(|| generate_frame(&cfg, 1_000_000))?;

@@ -64,6 +64,16 @@ fn print_table(real: &Summary, syn: &Summary) {
         format!("{:.1} %", 100.0 * real.fov_share),
         format!("{:.1} %", 100.0 * syn.fov_share),
     );
+    row(
+        "share of points behind the sensor (x < 0)",
+        format!("{:.1} %", 100.0 * real.rear_share),
+        format!("{:.1} %", 100.0 * syn.rear_share),
+    );
+    row(
+        "mean reflectance",
+        format!("{:.3}", real.mean_reflectance),
+        format!("{:.3}", syn.mean_reflectance),
+    );
     for (r, s) in real.car_points.iter().zip(&syn.car_points) {
         let name = if r.to.is_finite() {
             format!(

@@ -15,6 +15,7 @@
 //! deviations (0.14 / 0.10 / 0.43) are those of the KITTI labels quoted in the cu-sim
 //! issue; those of the other classes are estimates of this crate (not looked up).
 
+use crate::math as m;
 use crate::mesh::{MatId, MeshBuilder};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -72,7 +73,7 @@ impl ActorKind {
 pub fn gauss<R: Rng>(rng: &mut R) -> f64 {
     let u1: f64 = rng.random::<f64>().max(1e-300);
     let u2: f64 = rng.random();
-    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    (-2.0 * m::ln(u1)).sqrt() * m::cos(std::f64::consts::TAU * u2)
 }
 
 /// Samples (h, w, l) from the class statistics, truncated at 2.5 standard deviations.
@@ -299,9 +300,9 @@ fn cyclist<R: Rng>(dims: [f64; 3], rng: &mut R) -> MeshBuilder {
                 std::f64::consts::PI
             };
         let pedal = [
-            crank[0] + 0.16 * a.cos() * sx,
+            crank[0] + 0.16 * m::cos(a) * sx,
             side * 0.12,
-            (crank[2] + 0.16 * a.sin() * sz).max(0.05),
+            (crank[2] + 0.16 * m::sin(a) * sz).max(0.05),
         ];
         let knee = [
             0.12 * sx,

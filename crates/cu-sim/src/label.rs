@@ -3,6 +3,7 @@
 
 use crate::actors::gauss;
 use crate::error::SimError;
+use crate::math as m;
 use crate::scene::{Actor, Scene};
 use crate::sensor::{RayCaster, SceneCaster, direction};
 use cu_core::box3::{Box3, Vec3, wrap_angle};
@@ -71,8 +72,8 @@ impl Default for LabelConfig {
     fn default() -> Self {
         Self {
             image_size: KITTI_IMAGE_SIZE,
-            max_range: 72.0,
-            min_height_px: 12.0,
+            max_range: 70.0,
+            min_height_px: 18.0,
             min_points: 3,
             max_truncation: 0.9,
             visible_fully: 0.8,
@@ -139,15 +140,28 @@ pub fn actor_box(actor: &Actor, calib: &Calib) -> Box3 {
         .velo_to_rect_matrix()
         .fixed_view::<3, 3>(0, 0)
         .into_owned();
-    let d = m * Vec3::new(actor.yaw.cos(), actor.yaw.sin(), 0.0);
+    let d = m * Vec3::new(m::cos(actor.yaw), m::sin(actor.yaw), 0.0);
     let [h, w, l] = actor.dims;
-    Box3::from_kitti(h, w, l, loc.x, loc.y, loc.z, wrap_angle((-d.z).atan2(d.x)))
+    Box3::from_kitti(
+        h,
+        w,
+        l,
+        loc.x,
+        loc.y,
+        loc.z,
+        wrap_angle(m::atan2(-d.z, d.x)),
+    )
+}
+
+/// Wraps an angle into (-pi, pi] (cu-core's [`wrap_angle`]).
+pub fn wrap(a: f64) -> f64 {
+    wrap_angle(a)
 }
 
 /// Corners of an actor's tight box in the LiDAR frame (bottom four, then top four).
 pub fn actor_corners_velo(actor: &Actor) -> [[f64; 3]; 8] {
     let [h, w, l] = actor.dims;
-    let (s, c) = actor.yaw.sin_cos();
+    let (s, c) = m::sin_cos(actor.yaw);
     let [x, y, z] = actor.bottom_center;
     let mut out = [[0.0; 3]; 8];
     for (k, o) in out.iter_mut().enumerate() {
@@ -263,11 +277,11 @@ pub fn visibility(
     };
     let alone = RayCaster::new(&actor_mesh(scene, actor))?;
     let corners = actor_corners_velo(actor);
-    let az0 = actor.bottom_center[1].atan2(actor.bottom_center[0]);
+    let az0 = m::atan2(actor.bottom_center[1], actor.bottom_center[0]);
     let (mut a_lo, mut a_hi, mut e_lo, mut e_hi) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
     for p in &corners {
-        let a = wrap_angle(p[1].atan2(p[0]) - az0);
-        let e = p[2].atan2(p[0].hypot(p[1]));
+        let a = wrap_angle(m::atan2(p[1], p[0]) - az0);
+        let e = m::atan2(p[2], m::hypot(p[0], p[1]));
         a_lo = a_lo.min(a);
         a_hi = a_hi.max(a);
         e_lo = e_lo.min(e);

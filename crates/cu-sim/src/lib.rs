@@ -19,12 +19,13 @@
 //! ```
 //!
 //! Every random number derives from `(seed, frame index)` (ChaCha8 for the scene, a
-//! counter-based generator per ray for the sensor), so the files are byte-identical for any
-//! thread count.
+//! counter-based generator per ray for the sensor), and trigonometry goes through the
+//! pure-Rust `libm` ([`math`]), so the files are byte-identical for any thread count.
 
 pub mod actors;
 pub mod error;
 pub mod label;
+pub mod math;
 pub mod mesh;
 pub mod realism;
 pub mod scene;
@@ -274,6 +275,111 @@ fn round_rect(r: &cu_core::calib::Rect) -> cu_core::calib::Rect {
     }
 }
 
+/// Files of one frame, ready to be written.
+struct FrameFiles {
+    id: String,
+    velodyne: Vec<u8>,
+    label: String,
+    points: usize,
+    kinds: Vec<ObjectType>,
+}
+
+/// Threads that write files: an atomic write waits for the disk (`fsync`), so writing on
+/// threads of their own keeps the rayon workers casting rays.
+const WRITERS: usize = 4;
+
+/// Generates the frames on the rayon pool and writes them on [`WRITERS`] threads; returns
+/// `(points, label types)` per frame written.
+fn write_frames(
+    cfg: &SynthConfig,
+    calib: &Calib,
+    calib_text: &str,
+    dirs: &[PathBuf; 4],
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<Vec<(usize, Vec<ObjectType>)>, SimError> {
+    let (tx, rx) = std::sync::mpsc::sync_channel::<FrameFiles>(2 * WRITERS);
+    // Writers share the receiver; when the last one stops, it drops the receiver and the
+    // producers' sends fail instead of blocking.
+    let rx = std::sync::Arc::new(std::sync::Mutex::new(rx));
+    let done = AtomicUsize::new(0);
+    let written = std::sync::Mutex::new(Vec::with_capacity(cfg.frames));
+    let first_error = std::sync::Mutex::new(None::<SimError>);
+    let record = |e: SimError| {
+        if let Ok(mut slot) = first_error.lock() {
+            slot.get_or_insert(e);
+        }
+    };
+    std::thread::scope(|scope| {
+        for _ in 0..WRITERS {
+            let rx = std::sync::Arc::clone(&rx);
+            let (written, done, first_error, record) = (&written, &done, &first_error, &record);
+            scope.spawn(move || {
+                loop {
+                    // Keep draining after an error so that the producers never block.
+                    let job = match rx.lock() {
+                        Ok(r) => r.recv(),
+                        Err(_) => return,
+                    };
+                    let Ok(job) = job else { return };
+                    let failed = first_error.lock().map_or(true, |e| e.is_some());
+                    if failed {
+                        continue;
+                    }
+                    let id = &job.id;
+                    let res =
+                        kitti::write_atomic(&dirs[0].join(format!("{id}.bin")), &job.velodyne)
+                            .and_then(|_| {
+                                kitti::write_atomic(
+                                    &dirs[1].join(format!("{id}.txt")),
+                                    job.label.as_bytes(),
+                                )
+                            })
+                            .and_then(|_| {
+                                kitti::write_atomic(
+                                    &dirs[2].join(format!("{id}.txt")),
+                                    calib_text.as_bytes(),
+                                )
+                            });
+                    match res {
+                        Ok(()) => {
+                            if let Ok(mut w) = written.lock() {
+                                w.push((job.points, job.kinds));
+                            }
+                            let n = done.fetch_add(1, Ordering::Relaxed) + 1;
+                            progress(n, cfg.frames);
+                        }
+                        Err(e) => record(e.into()),
+                    }
+                }
+            });
+        }
+        drop(rx);
+        let produced = (0..cfg.frames).into_par_iter().try_for_each_with(
+            tx,
+            |tx, i| -> Result<(), SimError> {
+                let f = generate_frame_with(cfg, calib, i)?;
+                let job = FrameFiles {
+                    id: frame_id(i),
+                    velodyne: kitti::encode_velodyne(&f.scan.points),
+                    label: kitti::format_objects(&f.objects),
+                    points: f.scan.points.len(),
+                    kinds: f.objects.into_iter().map(|o| o.kind).collect(),
+                };
+                // A closed channel means every writer has gone: stop producing.
+                tx.send(job)
+                    .map_err(|_| SimError::Config("file writers stopped".into()))
+            },
+        );
+        if let Err(e) = produced {
+            record(e);
+        }
+    });
+    if let Some(e) = first_error.into_inner().ok().flatten() {
+        return Err(e);
+    }
+    Ok(written.into_inner().unwrap_or_default())
+}
+
 /// What [`synthesize`] wrote.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SynthReport {
@@ -335,29 +441,7 @@ pub fn synthesize(
     for d in &dirs {
         ensure_dir(d)?;
     }
-    let done = AtomicUsize::new(0);
-    let per_frame: Vec<(usize, Vec<ObjectType>)> = (0..cfg.frames)
-        .into_par_iter()
-        .map(|i| {
-            let f = generate_frame_with(cfg, &calib, i)?;
-            let id = frame_id(i);
-            kitti::write_atomic(
-                &dirs[0].join(format!("{id}.bin")),
-                &kitti::encode_velodyne(&f.scan.points),
-            )?;
-            kitti::write_atomic(
-                &dirs[1].join(format!("{id}.txt")),
-                kitti::format_objects(&f.objects).as_bytes(),
-            )?;
-            kitti::write_atomic(&dirs[2].join(format!("{id}.txt")), calib_text.as_bytes())?;
-            let n = done.fetch_add(1, Ordering::Relaxed) + 1;
-            progress(n, cfg.frames);
-            Ok((
-                f.scan.points.len(),
-                f.objects.into_iter().map(|o| o.kind).collect(),
-            ))
-        })
-        .collect::<Result<_, SimError>>()?;
+    let per_frame = write_frames(cfg, &calib, &calib_text, &dirs, progress)?;
     let mut train = String::new();
     let mut val = String::new();
     let mut all = String::new();

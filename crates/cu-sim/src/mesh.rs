@@ -5,6 +5,8 @@
 //! between two points, low-poly ellipsoids). Triangle orientation is irrelevant: the
 //! reflectance model uses `|cos|` of the incidence angle.
 
+use crate::math as m;
+
 /// Index of a [`crate::scene::Material`] in a frame's material table.
 pub type MatId = u16;
 
@@ -155,7 +157,7 @@ impl MeshBuilder {
         for end in [p0, p1] {
             for k in 0..sides {
                 let a = std::f64::consts::TAU * k as f64 / sides as f64;
-                let (s, c) = a.sin_cos();
+                let (s, c) = m::sin_cos(a);
                 self.verts.push([
                     end[0] + r * (c * u[0] + s * v[0]),
                     end[1] + r * (c * u[1] + s * v[1]),
@@ -191,10 +193,10 @@ impl MeshBuilder {
         let ring0 = self.verts.len() as u32;
         for i in 1..n_lat {
             let th = std::f64::consts::PI * i as f64 / n_lat as f64;
-            let (st, ct) = th.sin_cos();
+            let (st, ct) = m::sin_cos(th);
             for k in 0..n_lon {
                 let ph = std::f64::consts::TAU * k as f64 / n_lon as f64;
-                let (sp, cp) = ph.sin_cos();
+                let (sp, cp) = m::sin_cos(ph);
                 self.verts.push([
                     c[0] + radii[0] * st * cp,
                     c[1] + radii[1] * st * sp,
@@ -226,7 +228,7 @@ impl MeshBuilder {
         t: [f64; 3],
         map_mat: impl Fn(MatId) -> MatId,
     ) {
-        let (s, c) = yaw.sin_cos();
+        let (s, c) = m::sin_cos(yaw);
         let base = self.verts.len() as u32;
         self.verts.extend(other.verts.iter().map(|p| {
             [

@@ -38,6 +38,10 @@ pub struct FrameStats {
     pub points: usize,
     /// Points that project into the image (in front of the camera).
     pub fov_points: usize,
+    /// Points behind the sensor (x < 0).
+    pub rear_points: usize,
+    /// Sum of the reflectance values.
+    pub reflectance_sum: f64,
     /// Labelled objects.
     pub objects: Vec<ObjectStats>,
     /// DontCare lines.
@@ -79,6 +83,8 @@ pub fn frame_stats(
     FrameStats {
         points: points.len(),
         fov_points,
+        rear_points: points.iter().filter(|p| p[0] < 0.0).count(),
+        reflectance_sum: points.iter().map(|p| p[3] as f64).sum(),
         objects: out,
         dont_care,
     }
@@ -108,6 +114,10 @@ pub struct Summary {
     pub points_per_scan: f64,
     /// Share of all points that fall in the camera's view.
     pub fov_share: f64,
+    /// Share of all points behind the sensor (x < 0).
+    pub rear_share: f64,
+    /// Mean reflectance of all points.
+    pub mean_reflectance: f64,
     /// Points on Car boxes by distance ([`RANGE_BINS`]).
     pub car_points: Vec<RangeBin>,
     /// Labelled objects per frame, by type (sorted by name).
@@ -181,11 +191,11 @@ pub fn summarize(frames: &[FrameStats]) -> Summary {
     Summary {
         frames: frames.len(),
         points_per_scan: total as f64 / n,
-        fov_share: if total > 0 {
-            fov as f64 / total as f64
-        } else {
-            0.0
-        },
+        fov_share: fov as f64 / total.max(1) as f64,
+        rear_share: frames.iter().map(|f| f.rear_points).sum::<usize>() as f64
+            / total.max(1) as f64,
+        mean_reflectance: frames.iter().map(|f| f.reflectance_sum).sum::<f64>()
+            / total.max(1) as f64,
         car_points,
         objects_per_frame: per_type
             .into_iter()
@@ -213,6 +223,8 @@ mod tests {
         let f = FrameStats {
             points: 100,
             fov_points: 20,
+            rear_points: 50,
+            reflectance_sum: 25.0,
             objects: vec![
                 o("Car", 5.0, 1000, 0, 0.0),
                 o("Car", 8.0, 500, 1, 0.3),
@@ -224,6 +236,8 @@ mod tests {
         let s = summarize(&[f.clone(), f]);
         assert!((s.points_per_scan - 100.0).abs() < 1e-12);
         assert!((s.fov_share - 0.2).abs() < 1e-12);
+        assert!((s.rear_share - 0.5).abs() < 1e-12);
+        assert!((s.mean_reflectance - 0.25).abs() < 1e-12);
         assert_eq!(s.car_points[0].cars, 4);
         assert!((s.car_points[0].mean - 750.0).abs() < 1e-12);
         assert!((s.car_points[4].median - 30.0).abs() < 1e-12);

@@ -11,10 +11,11 @@
 
 use crate::actors::gauss;
 use crate::actors::{self, ActorKind, LM_CLOTH, LM_GLASS, LM_METAL, LM_PAINT, LM_RUBBER, LM_SKIN};
+use crate::math as m;
 use crate::mesh::{MatId, MeshBuilder};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
-use std::f64::consts::{FRAC_PI_2, PI};
+use std::f64::consts::{FRAC_PI_2, FRAC_PI_4, PI};
 
 /// How a surface returns laser light.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -60,18 +61,18 @@ fn base_materials() -> Vec<Material> {
         range_noise,
     };
     vec![
-        m(0.22, 0.02, 0.0),  // asphalt
-        m(0.32, 0.0, 0.0),   // concrete
-        m(0.28, 0.05, 0.01), // grass
-        m(0.45, 0.0, 0.0),   // pole
-        m(0.25, 0.0, 0.0),   // trunk
-        m(0.30, 0.35, 0.08), // foliage: leaves let part of the beam through
-        m(0.06, 0.3, 0.0),   // glass: mostly transmits or mirrors away
-        m(0.05, 0.1, 0.0),   // rubber
-        m(0.30, 0.02, 0.0),  // cloth
-        m(0.35, 0.0, 0.0),   // skin
-        m(0.50, 0.2, 0.0),   // thin metal tubes
-        m(0.30, 0.0, 0.0),   // wall
+        m(0.36, 0.02, 0.0),  // asphalt
+        m(0.50, 0.0, 0.0),   // concrete
+        m(0.45, 0.05, 0.01), // grass
+        m(0.60, 0.0, 0.0),   // pole
+        m(0.40, 0.0, 0.0),   // trunk
+        m(0.50, 0.35, 0.08), // foliage: leaves let part of the beam through
+        m(0.10, 0.3, 0.0),   // glass: mostly transmits or mirrors away
+        m(0.08, 0.1, 0.0),   // rubber
+        m(0.45, 0.02, 0.0),  // cloth
+        m(0.50, 0.0, 0.0),   // skin
+        m(0.70, 0.2, 0.0),   // thin metal tubes
+        m(0.45, 0.0, 0.0),   // wall
     ]
 }
 
@@ -105,6 +106,11 @@ pub struct RoadLayout {
     pub lane_width: f64,
     /// Lanes per direction.
     pub lanes: usize,
+    /// Heading of the street in the LiDAR frame, radians (the scene is built along x,
+    /// then turned by this angle about the sensor).
+    pub yaw: f64,
+    /// A cross street: its centre x and half width (street frame), metres.
+    pub cross: Option<(f64, f64)>,
 }
 
 /// A built scene: one triangle soup, the owner of each triangle and the actors.
@@ -135,10 +141,16 @@ impl Scene {
             return base;
         }
         let r = &self.road;
-        let v = p[1] - r.center_y;
+        // Back into the street frame.
+        let (s, c) = m::sin_cos(r.yaw);
+        let (x, y) = (c * p[0] + s * p[1], -s * p[0] + c * p[1]);
+        if r.cross.is_some_and(|(xc, cw)| (x - xc).abs() < cw) {
+            return base;
+        }
+        let v = y - r.center_y;
         // Solid centre line, dashed lane lines (3 m of 9 m), solid edge lines.
         let line = |c: f64| (v - c).abs() < 0.07;
-        let dashed = p[0].rem_euclid(9.0) < 3.0;
+        let dashed = x.rem_euclid(9.0) < 3.0;
         let edge = r.lanes as f64 * r.lane_width;
         let mut marked = line(0.0) || line(edge) || line(-edge);
         for k in 1..r.lanes {
@@ -164,7 +176,7 @@ impl Ground {
     fn bump(&self, x: f64, y: f64) -> f64 {
         self.bumps
             .iter()
-            .map(|&(a, kx, ky, ph)| a * (kx * x + ky * y + ph).sin())
+            .map(|&(a, kx, ky, ph)| a * m::sin(kx * x + ky * y + ph))
             .sum()
     }
     fn base(&self, x: f64, y: f64) -> f64 {
@@ -183,7 +195,7 @@ struct Footprint {
 
 impl Footprint {
     fn axes(&self) -> [[f64; 2]; 2] {
-        let (s, c) = self.yaw.sin_cos();
+        let (s, c) = m::sin_cos(self.yaw);
         [[c, s], [-s, c]]
     }
     fn radius_on(&self, axis: [f64; 2]) -> f64 {
@@ -216,17 +228,29 @@ struct Builder<'a, R: Rng> {
 }
 
 impl<R: Rng> Builder<'_, R> {
-    fn is_sidewalk(&self, y: f64) -> bool {
-        (y - self.road.center_y).abs() > self.road.half_width
+    fn in_cross(&self, x: f64) -> bool {
+        self.road.cross.is_some_and(|(xc, cw)| (x - xc).abs() < cw)
+    }
+
+    /// True where the ground is raised by a curb (sidewalks and beyond).
+    fn is_sidewalk(&self, x: f64, y: f64) -> bool {
+        (y - self.road.center_y).abs() > self.road.half_width && !self.in_cross(x)
     }
 
     fn ground_z(&self, x: f64, y: f64) -> f64 {
         self.ground.base(x, y)
-            + if self.is_sidewalk(y) {
+            + if self.is_sidewalk(x, y) {
                 self.ground.curb
             } else {
                 0.0
             }
+    }
+
+    /// True if `[x0, x1]` overlaps the cross street widened by `margin`.
+    fn hits_cross(&self, x0: f64, x1: f64, margin: f64) -> bool {
+        self.road
+            .cross
+            .is_some_and(|(xc, cw)| x1 > xc - cw - margin && x0 < xc + cw + margin)
     }
 
     fn push_static(&mut self, m: &MeshBuilder) {
@@ -235,13 +259,24 @@ impl<R: Rng> Builder<'_, R> {
     }
 
     fn add_ground(&mut self, extent: f64, sidewalk_w: f64) {
-        let mut xs = Vec::new();
+        // Rows: (x, inside the cross street, order). Its curbs are two rows at the same x.
+        let edges: Vec<f64> = self
+            .road
+            .cross
+            .map_or(Vec::new(), |(xc, cw)| vec![xc - cw, xc + cw]);
+        let mut xs: Vec<(f64, bool, u8)> = Vec::new();
         let mut x = -extent;
         while x < extent {
-            xs.push(x);
+            if edges.iter().all(|e| (x - e).abs() >= 0.4) {
+                xs.push((x, self.in_cross(x), 1));
+            }
             x += if x.abs() < 30.0 { 2.0 } else { 5.0 };
         }
-        xs.push(extent);
+        xs.push((extent, self.in_cross(extent), 1));
+        if let [e0, e1] = edges[..] {
+            xs.extend([(e0, false, 0), (e0, true, 2), (e1, true, 0), (e1, false, 2)]);
+        }
+        xs.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.2.cmp(&b.2)));
         let (yc, hw) = (self.road.center_y, self.road.half_width);
         // Columns: (y, on sidewalk side). Curbs are two columns at the same y.
         let mut cols: Vec<(f64, bool, u8)> = Vec::new();
@@ -249,7 +284,7 @@ impl<R: Rng> Builder<'_, R> {
         while y <= extent {
             let near_curb = (y - (yc - hw)).abs() < 0.4 || (y - (yc + hw)).abs() < 0.4;
             if !near_curb {
-                cols.push((y, self.is_sidewalk(y), 1));
+                cols.push((y, (y - yc).abs() > hw, 1));
             }
             y += if (y - yc).abs() < hw + sidewalk_w + 5.0 {
                 1.5
@@ -264,20 +299,23 @@ impl<R: Rng> Builder<'_, R> {
         cols.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.2.cmp(&b.2)));
         let mut m = MeshBuilder::new();
         let nc = cols.len() as u32;
-        for &x in &xs {
+        for &(x, crossing, _) in &xs {
             for &(y, side, _) in &cols {
-                let z = self.ground.base(x, y) + if side { self.ground.curb } else { 0.0 };
+                let raised = side && !crossing;
+                let z = self.ground.base(x, y) + if raised { self.ground.curb } else { 0.0 };
                 m.verts.push([x, y, z]);
             }
         }
         for i in 0..xs.len() as u32 - 1 {
+            let (ra, rb) = (xs[i as usize].1, xs[i as usize + 1].1);
             for j in 0..nc - 1 {
                 let (ya, sa, _) = cols[j as usize];
                 let (yb, sb, _) = cols[j as usize + 1];
                 let v_mid = ((ya + yb) / 2.0 - yc).abs();
-                let mat = if sa != sb {
+                let raised = [sa && !ra, sb && !ra, sa && !rb, sb && !rb];
+                let mat = if raised.iter().any(|&r| r != raised[0]) {
                     M_CONCRETE
-                } else if !sa {
+                } else if !raised[0] {
                     M_ASPHALT
                 } else if v_mid < hw + sidewalk_w {
                     M_CONCRETE
@@ -308,6 +346,12 @@ impl<R: Rng> Builder<'_, R> {
         let yc = self.road.center_y;
         while x < extent {
             let len = self.rng.random_range(8.0..40.0);
+            if let Some((xc, cw)) = self.road.cross.filter(|_| self.hits_cross(x, x + len, 1.0)) {
+                x = x.max(xc + cw + 1.0);
+                if self.hits_cross(x, x + len, 1.0) {
+                    continue;
+                }
+            }
             let kind = self.rng.random::<f64>();
             let setback = self.rng.random_range(0.0..3.0);
             let v0 = facade_v + setback;
@@ -316,7 +360,7 @@ impl<R: Rng> Builder<'_, R> {
             if kind < 0.62 {
                 let h = self.rng.random_range(3.5..20.0);
                 let depth = self.rng.random_range(8.0..16.0);
-                let albedo = self.rng.random_range(0.12..0.5);
+                let albedo = self.rng.random_range(0.2..0.75);
                 let mat = self.new_material(albedo, 0.0);
                 let (ya, yb) = (yc + side * v0, yc + side * (v0 + depth));
                 m.add_box([x, ya.min(yb), z], [x + len, ya.max(yb), z + h + 0.3], mat);
@@ -326,6 +370,38 @@ impl<R: Rng> Builder<'_, R> {
                 m.add_box([x, ya - 0.15, z], [x + len, ya + 0.15, z + h + 0.3], M_WALL);
             } else {
                 lots.push((x, x + len));
+                // Bushes scattered over the open lot.
+                let n = self.rng.random_range(0..(len / 4.0) as usize + 1);
+                for _ in 0..n {
+                    let bx = x + self.rng.random_range(0.0..len);
+                    let bv = v0 + self.rng.random_range(0.5..10.0);
+                    let r = self.rng.random_range(0.4..1.3);
+                    let bz = self.ground_z(bx, yc + side * bv);
+                    m.add_ellipsoid(
+                        [bx, yc + side * bv, bz + 0.6 * r],
+                        [r, r * 1.2, 0.8 * r],
+                        8,
+                        5,
+                        M_FOLIAGE,
+                    );
+                    self.taken.push(Footprint {
+                        c: [bx, yc + side * bv],
+                        half: [r, 1.2 * r],
+                        yaw: 0.0,
+                    });
+                }
+            }
+            if kind < 0.8 && self.rng.random::<f64>() < 0.35 {
+                // A hedge in front of the building or wall.
+                let hh = self.rng.random_range(0.6..1.8);
+                let t = self.rng.random_range(0.5..1.2);
+                let ya = yc + side * (v0 - 0.2);
+                let yb = yc + side * (v0 - 0.2 - t);
+                m.add_box(
+                    [x + 0.5, ya.min(yb), z],
+                    [x + len - 0.5, ya.max(yb), z + 0.3 + hh],
+                    M_FOLIAGE,
+                );
             }
             self.push_static(&m);
             x += len + self.rng.random_range(0.0..6.0);
@@ -338,6 +414,10 @@ impl<R: Rng> Builder<'_, R> {
         let hw = self.road.half_width;
         let mut x = -extent + self.rng.random_range(0.0..20.0);
         while x < extent {
+            if self.hits_cross(x, x, 0.5) {
+                x += 3.0;
+                continue;
+            }
             let y = yc + side * (hw + 0.45);
             let z = self.ground_z(x, y);
             let h = self.rng.random_range(4.5..8.0);
@@ -356,6 +436,10 @@ impl<R: Rng> Builder<'_, R> {
         }
         let mut x = -extent + self.rng.random_range(0.0..10.0);
         while x < extent {
+            if self.hits_cross(x, x, 1.5) {
+                x += 3.0;
+                continue;
+            }
             let y = yc + side * (hw + 1.1);
             let z = self.ground_z(x, y);
             let trunk = self.rng.random_range(1.8..3.2);
@@ -370,7 +454,7 @@ impl<R: Rng> Builder<'_, R> {
                 half: [0.35, 0.35],
                 yaw: 0.0,
             });
-            x += self.rng.random_range(7.0..16.0);
+            x += self.rng.random_range(6.0..14.0);
         }
     }
 
@@ -394,8 +478,11 @@ impl<R: Rng> Builder<'_, R> {
         let z = self.ground_z(x, y);
         let paint_albedo = match kind {
             ActorKind::Car | ActorKind::Van => {
-                // Dark to white paints; KITTI cars return 0.0-0.5 mostly.
-                0.05 + 0.6 * self.rng.random::<f64>().powi(2)
+                // Dark to white paints.
+                {
+                    let u = self.rng.random::<f64>();
+                    0.08 + 0.9 * u * u
+                }
             }
             _ => 0.3,
         };
@@ -412,7 +499,7 @@ impl<R: Rng> Builder<'_, R> {
         });
         let idx = self.actors.len() as u32;
         self.owner.resize(self.mesh.len(), idx);
-        let (s, c) = yaw.sin_cos();
+        let (s, c) = m::sin_cos(yaw);
         let (cx, cy) = ((lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0);
         self.actors.push(Actor {
             kind,
@@ -464,19 +551,30 @@ pub fn build_scene<R: Rng>(rng: &mut R, sensor_height: f64, extent: f64) -> Scen
                 let kk = std::f64::consts::TAU / wl;
                 (
                     rng.random_range(0.01..0.04),
-                    kk * dir.cos(),
-                    kk * dir.sin(),
+                    kk * m::cos(dir),
+                    kk * m::sin(dir),
                     rng.random_range(0.0..std::f64::consts::TAU),
                 )
             })
             .collect(),
         curb: 0.15,
     };
+    // The street's heading: mostly along the ego's, sometimes turned (a bend, the ego
+    // turning); a cross street in some scenes.
+    let yaw = if rng.random::<f64>() < 0.2 {
+        rng.random_range(-0.5..0.5)
+    } else {
+        0.03 * gauss(rng)
+    };
+    let cross = (rng.random::<f64>() < 0.45)
+        .then(|| (rng.random_range(-35.0..60.0), rng.random_range(3.5..6.5)));
     let road = RoadLayout {
         center_y,
         half_width,
         lane_width,
         lanes,
+        yaw,
+        cross,
     };
     let mut b = Builder {
         rng,
@@ -497,7 +595,7 @@ pub fn build_scene<R: Rng>(rng: &mut R, sensor_height: f64, extent: f64) -> Scen
     b.add_ground(extent, sidewalk_w[0].max(sidewalk_w[1]));
     let ground_tris = b.mesh.len();
     let mut lots = Vec::new();
-    let trees = b.rng.random::<f64>() < 0.6;
+    let trees = b.rng.random::<f64>() < 0.75;
     for (i, side) in [-1.0, 1.0].into_iter().enumerate() {
         let facade = half_width + sidewalk_w[i];
         lots.push(b.add_frontage(side, facade, extent));
@@ -510,10 +608,14 @@ pub fn build_scene<R: Rng>(rng: &mut R, sensor_height: f64, extent: f64) -> Scen
             continue;
         }
         let v = side * (lanes as f64 * lane_width + park_w / 2.0);
-        let occupancy = b.rng.random_range(0.05..0.45);
+        let occupancy = b.rng.random_range(0.05..0.35);
         let mut x = -range + b.rng.random_range(0.0..5.0);
         let flow = if side < 0.0 { 0.0 } else { PI };
         while x < range {
+            if b.hits_cross(x - 3.0, x + 3.0, 1.0) {
+                x += 2.0;
+                continue;
+            }
             let kind = b.vehicle_kind();
             let step = if kind == ActorKind::Van { 6.0 } else { 4.5 };
             if b.rng.random::<f64>() < occupancy {
@@ -567,8 +669,35 @@ pub fn build_scene<R: Rng>(rng: &mut R, sensor_height: f64, extent: f64) -> Scen
                 }
                 let y = center_y + v + 0.25 * gauss(b.rng);
                 b.try_place(kind, x, y, yaw, true);
-                x += b.rng.random_range(25.0..110.0);
+                x += b.rng.random_range(30.0..140.0);
             }
+        }
+    }
+    // Traffic in the cross street (drives on the right: +y at the far lane), some turning.
+    if let Some((xc, cw)) = b.road.cross {
+        for (lane_x, heading) in [(xc + cw / 2.0, FRAC_PI_2), (xc - cw / 2.0, -FRAC_PI_2)] {
+            for side in [-1.0, 1.0] {
+                let mut v = half_width + b.rng.random_range(2.0..12.0);
+                while v < 55.0 {
+                    let kind = b.vehicle_kind();
+                    let yaw = heading + 0.03 * gauss(b.rng);
+                    let y = center_y + side * v;
+                    let x = lane_x + 0.2 * gauss(b.rng);
+                    b.try_place(kind, x, y, yaw, true);
+                    v += b.rng.random_range(20.0..60.0);
+                }
+            }
+        }
+        if b.rng.random::<f64>() < 0.5 {
+            // A car turning in the intersection.
+            let yaw = if b.rng.random() {
+                FRAC_PI_4
+            } else {
+                -3.0 * FRAC_PI_4
+            } + 0.2 * gauss(b.rng);
+            let y = center_y + b.rng.random_range(-half_width..half_width);
+            let kind = b.vehicle_kind();
+            b.try_place(kind, xc, y, yaw, true);
         }
     }
     // Pedestrians on the sidewalks, some crossing.
@@ -603,13 +732,28 @@ pub fn build_scene<R: Rng>(rng: &mut R, sensor_height: f64, extent: f64) -> Scen
         let yaw = if side < 0.0 { 0.0 } else { PI } + 0.05 * gauss(b.rng);
         b.try_place(ActorKind::Cyclist, x, center_y + v, yaw, true);
     }
-    Scene {
+    let mut scene = Scene {
         mesh: b.mesh,
         owner: b.owner,
         materials: b.materials,
         actors: b.actors,
         road: b.road,
         ground_tris,
+    };
+    turn_about_sensor(&mut scene, yaw);
+    scene
+}
+
+/// Turns a scene built along x by `yaw` about the sensor's vertical axis.
+fn turn_about_sensor(scene: &mut Scene, yaw: f64) {
+    let (s, c) = m::sin_cos(yaw);
+    for p in &mut scene.mesh.verts {
+        *p = [c * p[0] - s * p[1], s * p[0] + c * p[1], p[2]];
+    }
+    for a in &mut scene.actors {
+        let [x, y, z] = a.bottom_center;
+        a.bottom_center = [c * x - s * y, s * x + c * y, z];
+        a.yaw = crate::label::wrap(a.yaw + yaw);
     }
 }
 

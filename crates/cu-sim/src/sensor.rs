@@ -4,6 +4,7 @@
 //! glam types.
 
 use crate::error::SimError;
+use crate::math as m;
 use crate::mesh::{MeshBuilder, triangle_normal};
 use crate::scene::{STATIC, Scene};
 use cu_core::kitti::VeloPoint;
@@ -139,8 +140,8 @@ impl SensorConfig {
 
 /// Unit direction of a ray at azimuth `az` and elevation `el` (radians), LiDAR frame.
 pub fn direction(az: f64, el: f64) -> [f64; 3] {
-    let (se, ce) = el.sin_cos();
-    let (sa, ca) = az.sin_cos();
+    let (se, ce) = m::sin_cos(el);
+    let (sa, ca) = m::sin_cos(az);
     [ce * ca, ce * sa, se]
 }
 
@@ -433,11 +434,12 @@ impl RayRng {
         self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
         (splitmix(self.0) >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
     }
-    /// Next standard normal number (Box-Muller).
+    /// Next approximately standard normal number: the centred sum of four uniforms scaled
+    /// to unit variance (Irwin-Hall; bounded at +-3.46, no transcendental function, so
+    /// fast and bit-identical everywhere).
     pub fn gauss(&mut self) -> f64 {
-        let u1 = self.uniform().max(1e-300);
-        let u2 = self.uniform();
-        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+        let s = self.uniform() + self.uniform() + self.uniform() + self.uniform();
+        (s - 2.0) * 3.0f64.sqrt()
     }
 }
 
@@ -467,7 +469,7 @@ pub struct Scan {
 pub fn scan(sensor: &SensorConfig, scene: &Scene, caster: &SceneCaster, seed: u64) -> Scan {
     let elev = sensor.elevations();
     let azimuths: Vec<(f64, f64)> = (0..sensor.columns)
-        .map(|c| sensor.azimuth(c).sin_cos())
+        .map(|c| m::sin_cos(sensor.azimuth(c)))
         .collect();
     let beams: Vec<(Vec<VeloPoint>, Vec<u32>)> = elev
         .par_iter()
@@ -477,7 +479,7 @@ pub fn scan(sensor: &SensorConfig, scene: &Scene, caster: &SceneCaster, seed: u6
             let gain = 0.85 + 0.3 * RayRng::new(0x5eed, b as u64).uniform();
             let mut pts = Vec::with_capacity(sensor.columns);
             let mut own = Vec::with_capacity(sensor.columns);
-            let (se, ce) = el.sin_cos();
+            let (se, ce) = m::sin_cos(el);
             let mut hints = Hints::default();
             for (c, &(sa, ca)) in azimuths.iter().enumerate() {
                 let dir = [ce * ca, ce * sa, se];
@@ -537,7 +539,8 @@ fn shade(
     if rng.uniform() < p_drop {
         return None;
     }
-    let sigma = (sensor.range_noise.powi(2) + mat.range_noise.powi(2)).sqrt();
+    let sigma =
+        (sensor.range_noise * sensor.range_noise + mat.range_noise * mat.range_noise).sqrt();
     let range = hit.range + sigma * rng.gauss();
     if range < sensor.min_range || range > sensor.max_range {
         return None;

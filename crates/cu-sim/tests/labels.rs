@@ -23,8 +23,13 @@ fn small_config(out: &Path) -> SynthConfig {
     c
 }
 
-fn frames(cfg: &SynthConfig, n: usize) -> Vec<Frame> {
-    (0..n).map(|i| generate_frame(cfg, i).unwrap()).collect()
+/// The first three frames of [`small_config`], generated once for all tests.
+fn frames() -> &'static [Frame] {
+    static FRAMES: std::sync::OnceLock<Vec<Frame>> = std::sync::OnceLock::new();
+    FRAMES.get_or_init(|| {
+        let cfg = small_config(Path::new("unused"));
+        (0..3).map(|i| generate_frame(&cfg, i).unwrap()).collect()
+    })
 }
 
 /// The label file of a frame, written and parsed back as a reader of the dataset sees it.
@@ -37,8 +42,8 @@ fn every_labelled_objects_returns_lie_in_its_box() {
     let cfg = small_config(Path::new("unused"));
     let calib = default_calib().unwrap();
     let mut checked = 0;
-    for f in frames(&cfg, 3) {
-        let labels = parsed_labels(&f);
+    for f in frames() {
+        let labels = parsed_labels(f);
         for (k, t) in f.truth.iter().enumerate() {
             let LabelStatus::Labelled(i) = t.status else {
                 continue;
@@ -70,11 +75,10 @@ fn every_labelled_objects_returns_lie_in_its_box() {
 
 #[test]
 fn two_d_boxes_are_the_clipped_projections_of_the_3d_boxes() {
-    let cfg = small_config(Path::new("unused"));
     let calib = default_calib().unwrap();
     let mut n = 0;
-    for f in frames(&cfg, 3) {
-        for o in parsed_labels(&f) {
+    for f in frames() {
+        for o in parsed_labels(f) {
             if o.kind == ObjectType::DontCare {
                 continue;
             }
@@ -105,8 +109,8 @@ fn two_d_boxes_are_the_clipped_projections_of_the_3d_boxes() {
 fn occlusion_levels_agree_with_visible_return_counts() {
     let cfg = small_config(Path::new("unused"));
     let mut checked = 0;
-    for f in frames(&cfg, 3) {
-        let labels = parsed_labels(&f);
+    for f in frames() {
+        let labels = parsed_labels(f);
         let scene_caster = RayCaster::new(&f.scene.mesh).unwrap();
         let elev = cfg.sensor.elevations();
         for (k, t) in f.truth.iter().enumerate() {
@@ -287,4 +291,60 @@ fn invalid_configurations_are_refused() {
     let mut cfg = small_config(Path::new("unused"));
     cfg.sensor.beams = 1;
     assert!(cfg.validate().is_err());
+}
+
+#[test]
+fn dont_care_and_out_of_view_follow_the_rules() {
+    let cfg = small_config(Path::new("unused"));
+    let lc = &cfg.labels;
+    let (mut labelled, mut dont_care, mut unseen) = (0, 0, 0);
+    for f in frames() {
+        for t in &f.truth {
+            let far = t.box3.ground_range() > lc.max_range;
+            let sparse = t.returns < lc.min_points || t.visible_rays == 0;
+            match t.status {
+                LabelStatus::Labelled(i) => {
+                    assert!(
+                        !far && !sparse && t.truncation <= lc.max_truncation,
+                        "{t:?}"
+                    );
+                    assert_ne!(f.objects[i].kind, ObjectType::DontCare);
+                    labelled += 1;
+                }
+                LabelStatus::DontCare(i) => {
+                    assert_eq!(f.objects[i].kind, ObjectType::DontCare);
+                    dont_care += 1;
+                }
+                LabelStatus::OutOfView => {
+                    // Not in the image: either behind the camera or projecting outside it.
+                    let calib = default_calib().unwrap();
+                    assert!(cu_sim::label::image_box(&calib, &t.box3, KITTI_IMAGE_SIZE).is_none());
+                    unseen += 1;
+                }
+            }
+        }
+        // Every line belongs to exactly one actor.
+        let owned = f
+            .truth
+            .iter()
+            .filter(|t| !matches!(t.status, LabelStatus::OutOfView))
+            .count();
+        assert_eq!(owned, f.objects.len());
+    }
+    assert!(
+        labelled > 0 && unseen > 0,
+        "{labelled} {dont_care} {unseen}"
+    );
+}
+
+#[test]
+fn frames_differ_by_index_and_seed() {
+    let mut cfg = small_config(Path::new("unused"));
+    let a = &frames()[0];
+    assert_ne!(a.scan.points, frames()[1].scan.points);
+    cfg.seed += 1;
+    let b = generate_frame(&cfg, 0).unwrap();
+    assert_ne!(a.scan.points, b.scan.points);
+    cfg.seed -= 1;
+    assert_eq!(a.scan.points, generate_frame(&cfg, 0).unwrap().scan.points);
 }
