@@ -1,7 +1,12 @@
 //! The Rust index operations against the shared test vectors of `models/`
 //! (`models/testdata/index_ops.json`, made by `python -m cumodels.testvectors`), which the
 //! Python reference is tested against too.
-#![allow(clippy::unwrap_used, clippy::expect_used, clippy::float_cmp, missing_docs)]
+#![allow(
+    clippy::unwrap_used,
+    clippy::expect_used,
+    clippy::float_cmp,
+    missing_docs
+)]
 
 use cu_infer::index_ops::{P3, ball_query, fps, roi_pool, subsample_points, three_nn};
 use serde_json::Value;
