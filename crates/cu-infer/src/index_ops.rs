@@ -75,11 +75,15 @@ pub fn ball_query(xyz: &[P3], centres: &[P3], r: f64, k: usize) -> Vec<i64> {
     out
 }
 
+/// The result of [`three_nn`]: per unknown point, the indices of its 3 nearest known points
+/// and their interpolation weights.
+pub type ThreeNn = (Vec<[i64; 3]>, Vec<[f32; 3]>);
+
 /// Three nearest known points of each unknown point (ascending squared distance, ties to
 /// the lower index) and their inverse-distance weights `w_i = 1 / (sqrt(d2_i) + 1e-8)`
 /// normalised to sum 1 (in `f64`, returned as `f32`). Requires `known.len() >= 3`; returns
 /// `None` otherwise.
-pub fn three_nn(unknown: &[P3], known: &[P3]) -> Option<(Vec<[i64; 3]>, Vec<[f32; 3]>)> {
+pub fn three_nn(unknown: &[P3], known: &[P3]) -> Option<ThreeNn> {
     if known.len() < 3 {
         return None;
     }
