@@ -15,9 +15,14 @@ all: build
 
 setup:
 	@command -v cargo >/dev/null || { echo "cargo not found: install Rust with rustup (https://rustup.rs), then rerun"; exit 2; }
-	@# rust-toolchain.toml pins the toolchain and its components; rustup installs them on first use.
-	@rustup show active-toolchain >/dev/null 2>&1 || rustup toolchain install
-	@rustup component add rustfmt clippy >/dev/null 2>&1 || true
+	@# rust-toolchain.toml pins 1.95.0. Where rustup lacks that name but its stable toolchain
+	@# is 1.95.0, link it (no download); otherwise let rustup install it on first use.
+	@if ! rustup toolchain list | grep -q '^1.95.0'; then \
+	    if rustc +stable --version 2>/dev/null | grep -q '^rustc 1.95.0'; then \
+	        rustup toolchain link 1.95.0 "$$(rustc +stable --print sysroot)"; \
+	    else rustup toolchain install 1.95.0 --profile minimal -c rustfmt -c clippy; fi; \
+	fi
+	@cargo fmt --version >/dev/null 2>&1 && cargo clippy --version >/dev/null 2>&1 || rustup component add rustfmt clippy
 
 build: setup
 	cargo build --release --locked -p cu-cli

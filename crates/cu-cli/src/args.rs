@@ -25,6 +25,9 @@ pub enum Command {
     /// Generates a synthetic KITTI-layout dataset: HDL-64E-like full scans of procedural
     /// streets, exact labels (deterministic for given arguments on any machine).
     Synth(SynthArgs),
+    /// Detects cars in velodyne scans with a model bundle (ONNX Runtime): per scan a KITTI
+    /// result file and a JSON sidecar with corners, Laplace scales and recovered covariances.
+    Detect(DetectArgs),
 }
 
 /// Flags of `cu synth`.
@@ -87,6 +90,39 @@ pub struct EvalArgs {
     /// Comma-separated classes to evaluate.
     #[arg(long, default_value = "Car,Pedestrian,Cyclist", value_delimiter = ',')]
     pub classes: Vec<String>,
+    /// Print no progress bar.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+/// Flags of `cu detect`.
+#[derive(Debug, Args)]
+pub struct DetectArgs {
+    /// Velodyne scans (.bin, float32 x y z reflectance).
+    #[arg(required = true, value_name = "SCAN")]
+    pub scans: Vec<PathBuf>,
+    /// Model bundle directory (model.json, rpn.onnx, rcnn.onnx). Default: the bundle embedded
+    /// in this binary, models/random-lite: an UNTRAINED, randomly initialised `lite` network
+    /// (no trained model ships yet), so its boxes are meaningless; for tests and timing only.
+    #[arg(long, value_name = "DIR")]
+    pub model: Option<PathBuf>,
+    /// Calibration: one file for every scan, or a directory of <id>.txt. Default: the calib
+    /// beside each scan (.../velodyne/<id>.bin -> .../calib/<id>.txt).
+    #[arg(long, value_name = "FILE|DIR")]
+    pub calib: Option<PathBuf>,
+    /// Output directory (created): <id>.txt (KITTI result, 16 fields) and <id>.json.
+    #[arg(long, value_name = "DIR", default_value = "detections")]
+    pub out: PathBuf,
+    /// Keep detections with score >= T (default: the bundle's rcnn.score_thresh).
+    #[arg(long, value_name = "T")]
+    pub score_threshold: Option<f64>,
+    /// Frames processed in parallel (default: the number of cores; one ONNX Runtime thread
+    /// each).
+    #[arg(long, value_name = "N")]
+    pub jobs: Option<usize>,
+    /// Print the time of each stage per frame.
+    #[arg(long)]
+    pub timing: bool,
     /// Print no progress bar.
     #[arg(long, short)]
     pub quiet: bool,

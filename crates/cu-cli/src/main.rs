@@ -4,6 +4,7 @@
 
 mod args;
 mod check;
+mod detect;
 mod eval;
 mod progress;
 mod render;
@@ -18,6 +19,7 @@ fn main() -> ExitCode {
         args::Command::Eval(a) => eval::run(a),
         args::Command::Check(a) => check::run(a),
         args::Command::Synth(a) => synth::run(a),
+        args::Command::Detect(a) => detect::run(a),
     };
     match result {
         Ok(code) => code,

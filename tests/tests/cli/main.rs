@@ -7,5 +7,6 @@
 )]
 
 mod check;
+mod detect;
 mod eval;
 mod synth;
