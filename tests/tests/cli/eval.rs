@@ -13,8 +13,13 @@ fn sample() -> PathBuf {
 }
 
 /// Runs `cu eval --data ROOT --pred PRED [extra] --json <tmp>`, asserts success and returns
-/// the JSON report.
-fn eval_json(tmp: &TempDir, root: &Path, pred: &Path, extra: &[&std::ffi::OsStr]) -> Value {
+/// the JSON report and the printed table.
+fn eval_json(
+    tmp: &TempDir,
+    root: &Path,
+    pred: &Path,
+    extra: &[&std::ffi::OsStr],
+) -> (Value, String) {
     let json = tmp.path().join("report.json");
     let out = run(cu()
         .args(["eval", "--data"])
@@ -29,30 +34,22 @@ fn eval_json(tmp: &TempDir, root: &Path, pred: &Path, extra: &[&std::ffi::OsStr]
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap()
+    let report = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    (report, String::from_utf8(out.stdout).unwrap())
 }
 
 #[test]
 fn eval_prints_the_table_and_writes_json_equal_to_the_devkit() {
     let tmp = TempDir::new("eval-json");
-    let json = tmp.path().join("report.json");
     let f = fixture();
-    let out = run(cu()
-        .args(["eval", "--split", "val", "--data"])
-        .arg(&f)
-        .arg("--pred")
-        .arg(f.join("pred"))
-        .arg("--json")
-        .arg(&json));
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+    let (got, table) = eval_json(
+        &tmp,
+        &f,
+        &f.join("pred"),
+        &["--split".as_ref(), "val".as_ref()],
     );
-    let table = String::from_utf8(out.stdout).unwrap();
     assert!(table.contains("Car AP R40 @0.70"), "{table}");
     assert!(table.contains("Cyclist AP R11 @0.50"), "{table}");
-    let got: Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
     let want: Value =
         serde_json::from_slice(&std::fs::read(f.join("reference.json")).unwrap()).unwrap();
     assert_eq!(got["frames"], 200);
@@ -91,7 +88,7 @@ fn real_labels_against_themselves() {
             .collect();
         std::fs::write(pred.join(e.file_name()), with_score).unwrap();
     }
-    let r = eval_json(&tmp, &sample(), &pred, &[]);
+    let (r, _) = eval_json(&tmp, &sample(), &pred, &[]);
     assert_eq!(r["frames"], 15);
     for class in ["Car", "Pedestrian", "Cyclist"] {
         for d in 0..3 {
@@ -198,7 +195,7 @@ fn split_may_be_a_path_and_missing_result_files_mean_no_detections() {
     std::fs::write(&ids, "000000\n000001\n").unwrap();
     let empty = tmp.path().join("pred");
     std::fs::create_dir_all(&empty).unwrap();
-    let r = eval_json(
+    let (r, _) = eval_json(
         &tmp,
         &fixture(),
         &empty,
