@@ -78,3 +78,63 @@ fn synth_refuses_a_non_empty_directory_and_bad_flags() {
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("val fraction"));
 }
+
+#[test]
+fn synthetic_labels_against_themselves_give_100_ap_where_the_curve_fills() {
+    let tmp = TempDir::new("synth-self");
+    let root = tmp.path().join("k");
+    let out = run(cu()
+        .args(["synth", "-q", "--frames", "60", "--seed", "11", "--out"])
+        .arg(&root));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let pred = tmp.path().join("pred");
+    std::fs::create_dir_all(&pred).unwrap();
+    for e in std::fs::read_dir(root.join("training/label_2")).unwrap() {
+        let e = e.unwrap();
+        let text = std::fs::read_to_string(e.path()).unwrap();
+        let lines: String = text
+            .lines()
+            .filter(|l| !l.starts_with("DontCare"))
+            .map(|l| format!("{l} 1.0\n"))
+            .collect();
+        std::fs::write(pred.join(e.file_name()), lines).unwrap();
+    }
+    let json = tmp.path().join("r.json");
+    let out = run(cu()
+        .args(["eval", "-q", "--split", "trainval", "--data"])
+        .arg(&root)
+        .arg("--pred")
+        .arg(&pred)
+        .arg("--json")
+        .arg(&json));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    let n_car = r["gt"]["Car"][1].as_u64().unwrap();
+    assert!(n_car >= 41, "only {n_car} moderate cars in 60 frames");
+    for class in ["Car", "Pedestrian", "Cyclist"] {
+        for d in 0..3 {
+            let n = r["gt"][class][d].as_u64().unwrap();
+            // The devkit's 41-point curve reaches min(n, 41) points: 100 once n >= 41.
+            let want = if n == 0 {
+                0.0
+            } else {
+                (n.min(41) as f64 - 1.0) / 40.0 * 100.0
+            };
+            for metric in ["bbox", "bev", "3d", "aos"] {
+                let got = r["ap"][class][metric]["R40"][d].as_f64().unwrap();
+                assert!(
+                    (got - want).abs() < 1e-6,
+                    "{class} {metric} d{d} (n={n}): {got}"
+                );
+            }
+        }
+    }
+}
