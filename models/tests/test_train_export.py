@@ -1,6 +1,7 @@
 """Data reader, overfit on toy frames, train CLI with resume, export parity ORT vs PyTorch."""
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +12,12 @@ from cumodels import export, geometry, toydata, train
 from cumodels.config import load_config
 from cumodels.data import KittiDataset, augment
 
-KITTI_SAMPLE = Path("/work/shared/kitti-sample")
+# The real KITTI sample beside the clone (as CI lays it out), or $CU_KITTI_SAMPLE.
+KITTI_SAMPLE = Path(
+    os.environ.get("CU_KITTI_SAMPLE", Path(__file__).resolve().parents[2] / ".." / "shared" / "kitti-sample")
+)
+if os.environ.get("CI") and not KITTI_SAMPLE.exists():
+    raise RuntimeError(f"the KITTI sample is missing: {KITTI_SAMPLE}")
 
 
 def tiny_cfg():

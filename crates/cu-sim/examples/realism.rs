@@ -1,7 +1,7 @@
 //! Realism table: the real KITTI frames of a KITTI-layout root side by side with synthetic
 //! frames.
 //!
-//!     cargo run --release -p cu-sim --example realism -- /work/shared/kitti-sample [FRAMES] [SEED]
+//!     cargo run --release -p cu-sim --example realism -- ../shared/kitti-sample [FRAMES] [SEED]
 //!
 //! Reads `ROOT/ImageSets/val.txt` (or every `training/label_2/*.txt`) and the matching
 //! velodyne, label and calib files; generates FRAMES (default 100) synthetic frames with

@@ -16,7 +16,7 @@ result file is missing) can read the directory as is.  `cu eval` treats a
 missing pred file exactly like an empty one.
 
 The data is built to exercise the rules of the official devkit (see
-/work/shared/KITTI-EVAL.md):
+../shared/KITTI-EVAL.md):
   * GT classes Car, Pedestrian, Cyclist, Van, Person_sitting, Truck, Tram,
     Misc and DontCare (DontCare written as real KITTI does:
     "DontCare -1 -1 -10 x1 y1 x2 y2 -1 -1 -1 -1000 -1000 -1000 -10");
