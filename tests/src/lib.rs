@@ -6,9 +6,11 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use std::sync::OnceLock;
 
-/// The workspace root.
+/// The workspace root, from the `CARGO_MANIFEST_DIR` that cargo sets when it runs a test
+/// (read at run time: a target directory shared by two checkouts may hold a build of this
+/// crate compiled in the other one).
 pub fn workspace() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+    Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap()).join("..")
 }
 
 /// The `cu` binary of this build profile, built by `cargo build -p cu-cli` on first use

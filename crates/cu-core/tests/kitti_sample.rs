@@ -16,7 +16,8 @@ use cu_core::{Calib, Vec3};
 use std::path::{Path, PathBuf};
 
 fn committed() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/data/kitti-sample")
+    Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap())
+        .join("../../tests/data/kitti-sample")
 }
 
 /// The full sample with velodyne scans: `CU_KITTI_SAMPLE`, else `../shared/kitti-sample`
@@ -25,7 +26,8 @@ fn full_sample() -> Option<PathBuf> {
     let p = std::env::var_os("CU_KITTI_SAMPLE")
         .map(PathBuf::from)
         .unwrap_or_else(|| {
-            Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/kitti-sample")
+            Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap())
+                .join("../../../shared/kitti-sample")
         });
     p.join("training/velodyne").is_dir().then_some(p)
 }

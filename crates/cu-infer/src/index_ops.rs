@@ -26,16 +26,24 @@ pub fn fps(xyz: &[P3], m: usize) -> Vec<i64> {
     if n == 0 {
         return Vec::new();
     }
+    // The same f64 differences as `d2`, with the f32 -> f64 conversions done once.
+    let p64: Vec<[f64; 3]> = xyz
+        .iter()
+        .map(|p| [f64::from(p[0]), f64::from(p[1]), f64::from(p[2])])
+        .collect();
     let mut out = Vec::with_capacity(m);
     let mut nearest = vec![f64::INFINITY; n];
     let mut cur = 0usize;
     for _ in 0..m {
         out.push(cur as i64);
-        let c = xyz[cur];
+        let c = p64[cur];
         let mut best = 0usize;
         let mut best_d = f64::NEG_INFINITY;
-        for (i, (p, nd)) in xyz.iter().zip(nearest.iter_mut()).enumerate() {
-            let d = d2(p, &c);
+        for (i, (p, nd)) in p64.iter().zip(nearest.iter_mut()).enumerate() {
+            let dx = p[0] - c[0];
+            let dy = p[1] - c[1];
+            let dz = p[2] - c[2];
+            let d = dx * dx + dy * dy + dz * dz;
             if d < *nd {
                 *nd = d;
             }
@@ -170,4 +178,236 @@ pub fn subsample_points(n_in: usize, n: usize) -> Vec<i64> {
             }
         })
         .collect()
+}
+
+/// A uniform grid over the x-z plane (camera rect: the ground plane) of a point set, for
+/// the fast forms of [`ball_query`] and [`three_nn`]. Cells hold point indices ascending.
+struct Grid2 {
+    min: [f64; 2],
+    inv: f64,
+    cell: f64,
+    n: [i64; 2],
+    cells: Vec<Vec<u32>>,
+}
+
+impl Grid2 {
+    /// A grid of cells at least `cell` wide (wider if there would be too many cells).
+    fn new(xyz: &[P3], cell: f64) -> Self {
+        let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+        for p in xyz {
+            for (a, &ax) in [0usize, 2].iter().enumerate() {
+                let v = f64::from(p[ax]);
+                lo[a] = lo[a].min(v);
+                hi[a] = hi[a].max(v);
+            }
+        }
+        if xyz.is_empty() {
+            lo = [0.0; 2];
+            hi = [0.0; 2];
+        }
+        let ext = [(hi[0] - lo[0]).max(0.0), (hi[1] - lo[1]).max(0.0)];
+        let mut cell = cell.max(1e-6);
+        while (ext[0] / cell + 1.0) * (ext[1] / cell + 1.0) > 4.0e6 {
+            cell *= 2.0;
+        }
+        let n = [(ext[0] / cell) as i64 + 1, (ext[1] / cell) as i64 + 1];
+        let mut g = Self {
+            min: lo,
+            inv: 1.0 / cell,
+            cell,
+            n,
+            cells: vec![Vec::new(); (n[0] * n[1]) as usize],
+        };
+        for (i, p) in xyz.iter().enumerate() {
+            let c = g.coord(p);
+            let k = g.index(c[0], c[1]);
+            g.cells[k].push(i as u32);
+        }
+        g
+    }
+    fn coord(&self, p: &P3) -> [i64; 2] {
+        let cx = ((f64::from(p[0]) - self.min[0]) * self.inv).floor() as i64;
+        let cz = ((f64::from(p[2]) - self.min[1]) * self.inv).floor() as i64;
+        [cx, cz]
+    }
+    fn index(&self, cx: i64, cz: i64) -> usize {
+        (cx.clamp(0, self.n[0] - 1) * self.n[1] + cz.clamp(0, self.n[1] - 1)) as usize
+    }
+    /// Cells at Chebyshev distance exactly `s` from cell `c` that lie in the grid.
+    fn ring(&self, c: [i64; 2], s: i64, mut f: impl FnMut(&[u32])) {
+        let inside = |x: i64, z: i64| x >= 0 && z >= 0 && x < self.n[0] && z < self.n[1];
+        for dx in -s..=s {
+            let edge = dx == -s || dx == s;
+            let mut dz = -s;
+            while dz <= s {
+                let (x, z) = (c[0] + dx, c[1] + dz);
+                if inside(x, z) {
+                    f(&self.cells[(x * self.n[1] + z) as usize]);
+                }
+                dz += if edge || s == 0 { 1 } else { 2 * s };
+            }
+        }
+    }
+}
+
+/// [`ball_query`] with a grid: the same result (same squared distances and comparisons,
+/// candidates taken in index order), in time about proportional to the points near each
+/// centre instead of all points.
+pub fn ball_query_grid(xyz: &[P3], centres: &[P3], r: f64, k: usize) -> Vec<i64> {
+    let r2 = r * r;
+    let mut out = vec![0i64; centres.len() * k];
+    if k == 0 || xyz.is_empty() {
+        return out;
+    }
+    // |dx| < r for every match (d2 < r2 implies dx*dx < r*r), so with cells a little wider
+    // than r every match lies in the 3x3 cells around the centre's.
+    let g = Grid2::new(xyz, r * (1.0 + 1e-6));
+    let mut found: Vec<u32> = Vec::new();
+    for (c, row) in centres.iter().zip(out.chunks_exact_mut(k)) {
+        found.clear();
+        let cc = g.coord(c);
+        for dx in -1..=1 {
+            for dz in -1..=1 {
+                let (x, z) = (cc[0] + dx, cc[1] + dz);
+                if x < 0 || z < 0 || x >= g.n[0] || z >= g.n[1] {
+                    continue;
+                }
+                for &i in &g.cells[(x * g.n[1] + z) as usize] {
+                    if d2(&xyz[i as usize], c) < r2 {
+                        found.push(i);
+                    }
+                }
+            }
+        }
+        found.sort_unstable();
+        let cnt = found.len().min(k);
+        for (o, &i) in row.iter_mut().zip(&found[..cnt]) {
+            *o = i64::from(i);
+        }
+        if cnt > 0 {
+            let first = row[0];
+            row[cnt..].fill(first);
+        }
+    }
+    out
+}
+
+/// [`three_nn`] with a grid: the same result (the three smallest `(d2, index)`), searching
+/// rings of cells outwards until no unseen point can be closer than the third found.
+pub fn three_nn_grid(unknown: &[P3], known: &[P3]) -> Option<ThreeNn> {
+    if known.len() < 3 {
+        return None;
+    }
+    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    for p in known {
+        for (a, &ax) in [0usize, 2].iter().enumerate() {
+            lo[a] = lo[a].min(f64::from(p[ax]));
+            hi[a] = hi[a].max(f64::from(p[ax]));
+        }
+    }
+    let area = ((hi[0] - lo[0]) * (hi[1] - lo[1])).max(1e-6);
+    let g = Grid2::new(known, (2.0 * area / known.len() as f64).sqrt());
+    let max_ring = g.n[0].max(g.n[1]) + 1;
+    let mut idx = Vec::with_capacity(unknown.len());
+    let mut wts = Vec::with_capacity(unknown.len());
+    for u in unknown {
+        let mut best = [(f64::INFINITY, usize::MAX); 3];
+        let c = g.coord(u);
+        // The query may lie outside the known points' grid: unseen points are then at
+        // least (s - off) cells away after ring s, `off` = how far outside it is.
+        let off = (-c[0])
+            .max(c[0] - (g.n[0] - 1))
+            .max(-c[1])
+            .max(c[1] - (g.n[1] - 1))
+            .max(0);
+        let mut s = 0;
+        loop {
+            g.ring(c, s, |cell| {
+                for &j in cell {
+                    let j = j as usize;
+                    let d = d2(u, &known[j]);
+                    if (d, j) < best[2] {
+                        let mut t = 2;
+                        while t > 0 && (d, j) < best[t - 1] {
+                            best[t] = best[t - 1];
+                            t -= 1;
+                        }
+                        best[t] = (d, j);
+                    }
+                }
+            });
+            let reach = (s - off).max(0) as f64 * g.cell;
+            if best[2].1 != usize::MAX && best[2].0 < reach * reach * (1.0 - 1e-9) {
+                break;
+            }
+            if s > max_ring + off {
+                break;
+            }
+            s += 1;
+        }
+        let recip = best.map(|(d, _)| 1.0 / (d.sqrt() + 1e-8));
+        let norm: f64 = recip.iter().sum();
+        idx.push(best.map(|(_, j)| j as i64));
+        wts.push(recip.map(|w| (w / norm) as f32));
+    }
+    Some((idx, wts))
+}
+
+#[cfg(test)]
+mod grid_tests {
+    use super::*;
+
+    /// A seeded cloud with duplicates and points on a few planes (ties in distance).
+    fn cloud(n: usize, seed: u64) -> Vec<P3> {
+        let mut s = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        let mut next = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((s >> 33) as f64 / (1u64 << 31) as f64) as f32
+        };
+        let mut v: Vec<P3> = (0..n)
+            .map(|i| {
+                let q = [next() * 60.0 - 30.0, next() * 3.0 - 1.0, next() * 50.0];
+                if i % 7 == 0 {
+                    [q[0].round(), 1.5, q[2].round()]
+                } else {
+                    q
+                }
+            })
+            .collect();
+        for i in (0..n).step_by(13).skip(1) {
+            v[i] = v[i - 1];
+        }
+        v
+    }
+
+    #[test]
+    fn grid_forms_equal_the_brute_force_ones() {
+        for seed in 0..6 {
+            let xyz = cloud(1500, seed);
+            let centres: Vec<P3> = fps(&xyz, 200).iter().map(|&i| xyz[i as usize]).collect();
+            for (r, k) in [(0.8, 16), (1.6, 16), (3.2, 8), (6.4, 32), (0.05, 4)] {
+                assert_eq!(
+                    ball_query_grid(&xyz, &centres, r, k),
+                    ball_query(&xyz, &centres, r, k),
+                    "seed {seed} r {r}"
+                );
+            }
+            let a = three_nn_grid(&xyz, &centres).unwrap();
+            let b = three_nn(&xyz, &centres).unwrap();
+            assert_eq!(a, b, "seed {seed}");
+            // queries far outside the known points
+            let far: Vec<P3> = xyz
+                .iter()
+                .map(|p| [p[0] * 3.0, p[1], p[2] - 80.0])
+                .collect();
+            assert_eq!(
+                three_nn_grid(&far, &centres[..5]),
+                three_nn(&far, &centres[..5])
+            );
+        }
+    }
 }

@@ -37,7 +37,8 @@ fn ints(v: &Value) -> Vec<i64> {
 
 #[test]
 fn index_ops_match_the_shared_vectors() {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/testdata/index_ops.json");
+    let path = Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap())
+        .join("../../models/testdata/index_ops.json");
     let doc: Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
     let mut n = 0;
     for case in doc["cases"].as_array().unwrap() {

@@ -1,0 +1,122 @@
+//! `cu detect`: flags -> bundle + frame jobs -> `cu_infer::files::run_frames` -> summary.
+
+use crate::args::DetectArgs;
+use crate::progress::bar;
+use anyhow::{Context, Result, bail};
+use cu_infer::files::{self, CalibSource, FrameJob};
+use cu_infer::{Bundle, Detector, DetectorOptions, StageTimes};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+/// The bundle shipped inside the binary: models/random-lite, untrained (random weights).
+const EMBEDDED_NAME: &str = "<embedded models/random-lite (untrained)>";
+const EMBEDDED_JSON: &[u8] = include_bytes!("../../../models/random-lite/model.json");
+const EMBEDDED_RPN: &[u8] = include_bytes!("../../../models/random-lite/rpn.onnx");
+const EMBEDDED_RCNN: &[u8] = include_bytes!("../../../models/random-lite/rcnn.onnx");
+
+/// The bundle of `--model`, or the embedded one.
+pub fn load_bundle(dir: Option<&Path>) -> Result<Bundle> {
+    Ok(match dir {
+        Some(d) => Bundle::load(d)?,
+        None => Bundle::from_parts(
+            PathBuf::from(EMBEDDED_NAME),
+            EMBEDDED_JSON,
+            EMBEDDED_RPN.to_vec(),
+            EMBEDDED_RCNN.to_vec(),
+        )?,
+    })
+}
+
+fn ms(d: std::time::Duration, n: usize) -> f64 {
+    d.as_secs_f64() * 1e3 / n.max(1) as f64
+}
+
+/// Runs `cu detect`.
+pub fn run(a: DetectArgs) -> Result<ExitCode> {
+    if let Some(t) = a.score_threshold
+        && !(t.is_finite() && (0.0..=1.0).contains(&t))
+    {
+        bail!("--score-threshold must be in [0, 1], got {t}");
+    }
+    if a.jobs == Some(0) {
+        bail!("--jobs must be at least 1");
+    }
+    let calib = match &a.calib {
+        None => CalibSource::Beside,
+        Some(p) if p.is_dir() => CalibSource::Dir(p.clone()),
+        Some(p) if p.is_file() => CalibSource::File(p.clone()),
+        Some(p) => bail!(
+            "--calib names neither a file nor a directory: {}",
+            p.display()
+        ),
+    };
+    let jobs: Vec<FrameJob> = a
+        .scans
+        .iter()
+        .map(|v| FrameJob {
+            velodyne: v.clone(),
+            calib: calib.calib_for(v),
+        })
+        .collect();
+    let bundle = load_bundle(a.model.as_deref())?;
+    let mut opts = DetectorOptions {
+        score_threshold: a.score_threshold,
+        ..Default::default()
+    };
+    if let Some(j) = a.jobs {
+        opts.sessions = j;
+    }
+    let threads = opts.sessions.min(jobs.len().max(1));
+    opts.sessions = threads;
+    let describe = bundle.describe();
+    let det = Detector::new(bundle, opts).context("cannot start the detector")?;
+    eprintln!("model: {describe}");
+    let start = Instant::now();
+    let pb = bar(jobs.len(), "detect", a.quiet);
+    let reports = files::run_frames(&det, &jobs, &a.out, threads, &|_| pb.inc(1))?;
+    pb.finish_and_clear();
+    let wall = start.elapsed();
+    let mut times = StageTimes::default();
+    let (mut ok, mut boxes, mut failed) = (0usize, 0usize, 0usize);
+    for r in &reports {
+        match &r.result {
+            Ok(d) => {
+                ok += 1;
+                boxes += d.detections;
+                times.add(&d.times);
+            }
+            Err(e) => {
+                failed += 1;
+                eprintln!("cu: error: frame {}: {e}", r.id);
+            }
+        }
+    }
+    println!(
+        "detected {ok} of {} frames ({failed} failed): {boxes} boxes, {:.1} ms/frame ({:.1} ms/frame of work, {threads} in parallel), results in {}",
+        jobs.len(),
+        ms(wall, ok + failed),
+        ms(times.total(), ok),
+        a.out.display()
+    );
+    if a.timing && ok > 0 {
+        println!("stage            ms/frame   share");
+        let total = times.total().as_secs_f64().max(1e-12);
+        for (name, d) in times.stages() {
+            println!(
+                "{name:<15} {:>9.2} {:>6.1}%",
+                ms(d, ok),
+                100.0 * d.as_secs_f64() / total
+            );
+        }
+        println!(
+            "outside the ONNX graphs: {:.1}% of the work",
+            100.0 * (1.0 - times.graphs().as_secs_f64() / total)
+        );
+    }
+    Ok(if failed > 0 {
+        ExitCode::from(2)
+    } else {
+        ExitCode::SUCCESS
+    })
+}

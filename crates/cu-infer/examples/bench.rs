@@ -1,0 +1,141 @@
+//! End-to-end speed of `cu-infer` on full KITTI scans against the PyTorch eager pipeline of
+//! the same weights (models/random-lite), measured in one run:
+//!
+//!     cargo run --release -p cu-infer --example bench [-- KITTI_ROOT [SPLIT [REPS]]]
+//!
+//! Default root `../shared/kitti-sample` (split `val`, 15 frames). Prints ms per scan (read to
+//! detections, no writing) for (a) one frame at a time with 2 ONNX Runtime threads (latency)
+//! and (b) 2 frames in parallel with 1 thread each (throughput on 2 cores), the share of time
+//! outside the ONNX graphs, and the ratio to `models/scripts/bench_torch.py` (2 torch threads).
+#![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
+
+use cu_infer::files::{self, CalibSource, FrameJob};
+use cu_infer::{Bundle, Detector, DetectorOptions, StageTimes};
+use rayon::prelude::*;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+fn main() {
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let root = args
+        .first()
+        .map(PathBuf::from)
+        .unwrap_or_else(|| repo.join("../shared/kitti-sample"));
+    let split = args.get(1).cloned().unwrap_or_else(|| "val".into());
+    let reps: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(3);
+    let ids =
+        cu_core::kitti::read_split(&root.join("ImageSets").join(format!("{split}.txt"))).unwrap();
+    let jobs: Vec<FrameJob> = ids
+        .iter()
+        .map(|id| {
+            let v = root.join("training/velodyne").join(format!("{id}.bin"));
+            FrameJob {
+                calib: CalibSource::Beside.calib_for(&v),
+                velodyne: v,
+            }
+        })
+        .collect();
+    let bundle = Bundle::load(&repo.join("models/random-lite")).unwrap();
+    let size = {
+        let p = &bundle.model.config.points;
+        (p.image_size[0], p.image_size[1])
+    };
+    let run = |det: &Detector, threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        let t0 = Instant::now();
+        let times: Vec<StageTimes> = pool.install(|| {
+            (0..reps)
+                .flat_map(|_| jobs.iter())
+                .collect::<Vec<_>>()
+                .par_iter()
+                .map(|j| {
+                    let t = Instant::now();
+                    let scan = files::read_scan(j, size).unwrap();
+                    let read = t.elapsed();
+                    let mut o = det.detect(&scan).unwrap().times;
+                    o.read = read;
+                    o
+                })
+                .collect()
+        });
+        let wall = t0.elapsed().as_secs_f64() * 1e3 / times.len() as f64;
+        let mut sum = StageTimes::default();
+        times.iter().for_each(|t| sum.add(t));
+        (wall, sum, times.len())
+    };
+    // warm-up + latency: one frame at a time, 2 intra-op threads
+    let lat = Detector::new(
+        bundle.clone(),
+        DetectorOptions {
+            sessions: 1,
+            intra_threads: 2,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    run(&lat, 1);
+    let (ms_lat, sum_lat, n) = run(&lat, 1);
+    drop(lat);
+    let thr = Detector::new(
+        bundle,
+        DetectorOptions {
+            sessions: 2,
+            intra_threads: 1,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    run(&thr, 2);
+    let (ms_thr, sum_thr, _) = run(&thr, 2);
+    let outside =
+        |s: &StageTimes| 100.0 * (1.0 - s.graphs().as_secs_f64() / s.total().as_secs_f64());
+    println!(
+        "cu-infer, {n} full scans of {} (random-lite), 2 cores:",
+        root.display()
+    );
+    println!(
+        "  one frame at a time, 2 ORT threads:   {ms_lat:7.1} ms/scan, outside the ONNX graphs {:.1}%",
+        outside(&sum_lat)
+    );
+    println!(
+        "  2 frames in parallel, 1 ORT thread:  {ms_thr:7.1} ms/scan, outside the ONNX graphs {:.1}%",
+        outside(&sum_thr)
+    );
+    println!("  stage breakdown (one at a time), ms/scan:");
+    for (name, d) in sum_lat.stages() {
+        println!("    {name:<14} {:7.2}", d.as_secs_f64() * 1e3 / n as f64);
+    }
+    let py = repo.join(".venv/bin/python");
+    let out = std::process::Command::new(&py)
+        .arg(repo.join("models/scripts/bench_torch.py"))
+        .arg("--kitti")
+        .arg(&root)
+        .args(["--split", &split, "--threads", "2"])
+        .output();
+    match out {
+        Ok(o) if o.status.success() => {
+            let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+            let t = v["ms_per_frame"].as_f64().unwrap();
+            println!(
+                "PyTorch eager ({} torch threads, torch {}): {t:7.1} ms/scan (of which numpy RPN index ops {:.1} ms)",
+                v["threads"],
+                v["torch"],
+                v["rpn_index_ms_per_frame"].as_f64().unwrap()
+            );
+            println!(
+                "speed-up: {:.1}x (one at a time), {:.1}x (2 in parallel)",
+                t / ms_lat,
+                t / ms_thr
+            );
+        }
+        Ok(o) => println!(
+            "PyTorch bench failed: {}",
+            String::from_utf8_lossy(&o.stderr)
+        ),
+        Err(e) => println!("PyTorch bench not run ({e}): {}", py.display()),
+    }
+}

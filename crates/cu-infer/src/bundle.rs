@@ -1,0 +1,120 @@
+//! Reading and validating a model bundle (`model.json`, `rpn.onnx`, `rcnn.onnx`): format
+//! version, the sha256 of each graph, and the tensor lists against the bundle's own
+//! configuration ([`crate::contract`]).
+
+use crate::contract::{self, ModelJson};
+use crate::error::{InferError, Result};
+use sha2::{Digest, Sha256};
+use std::path::{Path, PathBuf};
+
+/// A validated model bundle, graphs held in memory.
+#[derive(Debug, Clone)]
+pub struct Bundle {
+    /// The parsed `model.json`.
+    pub model: ModelJson,
+    /// Point feature channels `C` (from the RPN's `point_features [N, C]`).
+    pub c_feat: usize,
+    /// Bytes of `rpn.onnx`.
+    pub rpn_onnx: Vec<u8>,
+    /// Bytes of `rcnn.onnx`.
+    pub rcnn_onnx: Vec<u8>,
+    /// Where it came from (a directory, or a description of an embedded bundle).
+    pub source: PathBuf,
+}
+
+fn read(path: &Path) -> Result<Vec<u8>> {
+    std::fs::read(path).map_err(|e| InferError::Io {
+        op: "read",
+        path: path.into(),
+        source: e,
+    })
+}
+
+/// Hex sha256 of `bytes`.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    let d = Sha256::digest(bytes);
+    d.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+impl Bundle {
+    /// Reads and validates the bundle in `dir`.
+    ///
+    /// # Errors
+    /// [`InferError::Io`] for a missing file, [`InferError::Bundle`] for a malformed
+    /// `model.json`, another format version, a graph whose sha256 differs from the one
+    /// recorded, or tensor lists that do not follow from the configuration.
+    pub fn load(dir: &Path) -> Result<Self> {
+        if !dir.join("model.json").is_file() {
+            return Err(InferError::bundle(
+                "no model.json (a bundle is a directory with model.json, rpn.onnx, rcnn.onnx)",
+                dir,
+            ));
+        }
+        let json = read(&dir.join("model.json"))?;
+        let rpn = read(&dir.join("rpn.onnx"))?;
+        let rcnn = read(&dir.join("rcnn.onnx"))?;
+        Self::from_parts(dir.to_path_buf(), &json, rpn, rcnn)
+    }
+
+    /// Validates a bundle given as bytes; `source` names it in errors (its `model.json`,
+    /// `rpn.onnx` and `rcnn.onnx` are `source/<file>`).
+    ///
+    /// # Errors
+    /// As [`Bundle::load`].
+    pub fn from_parts(
+        source: PathBuf,
+        model_json: &[u8],
+        rpn: Vec<u8>,
+        rcnn: Vec<u8>,
+    ) -> Result<Self> {
+        let json_path = source.join("model.json");
+        let value: serde_json::Value = serde_json::from_slice(model_json)
+            .map_err(|e| InferError::bundle(format!("not JSON ({e})"), &json_path))?;
+        let version = value.get("format_version").and_then(|v| v.as_u64());
+        if version != Some(u64::from(contract::FORMAT_VERSION)) {
+            return Err(InferError::bundle(
+                format!(
+                    "format_version {} is not the supported {}",
+                    version.map_or("missing".to_string(), |v| v.to_string()),
+                    contract::FORMAT_VERSION
+                ),
+                &json_path,
+            ));
+        }
+        let model: ModelJson = serde_json::from_value(value)
+            .map_err(|e| InferError::bundle(format!("unexpected content ({e})"), &json_path))?;
+        for (name, bytes, want) in [
+            ("rpn.onnx", &rpn, &model.sha256.rpn),
+            ("rcnn.onnx", &rcnn, &model.sha256.rcnn),
+        ] {
+            let got = sha256_hex(bytes);
+            if !got.eq_ignore_ascii_case(want) {
+                return Err(InferError::bundle(
+                    format!(
+                        "sha256 {got} differs from model.json's {want} (corrupt or mismatched graph)"
+                    ),
+                    source.join(name),
+                ));
+            }
+        }
+        let c_feat =
+            contract::check_tensors(&model).map_err(|m| InferError::bundle(m, &json_path))?;
+        Ok(Self {
+            model,
+            c_feat,
+            rpn_onnx: rpn,
+            rcnn_onnx: rcnn,
+            source,
+        })
+    }
+
+    /// Short description: config name, training loss (or "untrained") and source.
+    pub fn describe(&self) -> String {
+        format!(
+            "{} ({}) from {}",
+            self.model.config_name,
+            self.model.loss.as_deref().unwrap_or("untrained"),
+            self.source.display()
+        )
+    }
+}

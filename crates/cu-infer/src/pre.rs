@@ -1,0 +1,190 @@
+//! Pre-processing, as `cumodels` does it at inference (pure functions, no ONNX Runtime):
+//! velodyne points to the camera rect frame, the field-of-view crop, the deterministic point
+//! budget and every index input of the RPN ([`crate::index_ops`]).
+
+use crate::contract::{NetConfig, PointsConfig};
+use crate::index_ops::{self, P3};
+use cu_core::Calib;
+use cu_core::kitti::VeloPoint;
+
+/// Velodyne point (x forward, y left, z up) to camera rect, in `f64`, in the order of
+/// `cumodels.data.Calib.velo_to_rect`: first `Tr_velo_to_cam`, then `R0_rect`.
+pub fn velo_to_rect(calib: &Calib, p: &VeloPoint) -> [f64; 3] {
+    let (x, y, z) = (f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+    let t = &calib.tr_velo_to_cam;
+    let mut c = [0.0; 3];
+    for (r, cr) in c.iter_mut().enumerate() {
+        *cr = x * t[(r, 0)] + y * t[(r, 1)] + z * t[(r, 2)] + t[(r, 3)];
+    }
+    let r0 = &calib.r0_rect;
+    let mut out = [0.0; 3];
+    for (r, o) in out.iter_mut().enumerate() {
+        *o = c[0] * r0[(r, 0)] + c[1] * r0[(r, 1)] + c[2] * r0[(r, 2)];
+    }
+    out
+}
+
+/// Whether a rect point is kept by the crop of `cumodels.data.fov_mask`: in front of the
+/// camera (homogeneous depth > 0), projecting with P2 into `[0, W) x [0, H)`, and inside the
+/// configured `area_x/y/z` (inclusive).
+pub fn in_fov(cfg: &PointsConfig, calib: &Calib, p: &[f64; 3], image_size: (f64, f64)) -> bool {
+    let m = &calib.p2;
+    let h = |r: usize| p[0] * m[(r, 0)] + p[1] * m[(r, 1)] + p[2] * m[(r, 2)] + m[(r, 3)];
+    let depth = h(2);
+    let (u, v) = (h(0) / depth, h(1) / depth);
+    let inside = |x: f64, r: &[f64; 2]| x >= r[0] && x <= r[1];
+    depth > 0.0
+        && u >= 0.0
+        && u < image_size.0
+        && v >= 0.0
+        && v < image_size.1
+        && inside(p[0], &cfg.area_x)
+        && inside(p[1], &cfg.area_y)
+        && inside(p[2], &cfg.area_z)
+}
+
+/// The frame's points in the field of view, in file order: rect coordinates as `f32` and
+/// the intensities.
+pub fn fov_points(
+    cfg: &PointsConfig,
+    calib: &Calib,
+    scan: &[VeloPoint],
+    image_size: (f64, f64),
+) -> (Vec<P3>, Vec<f32>) {
+    let mut pts = Vec::new();
+    let mut inten = Vec::new();
+    for p in scan {
+        let r = velo_to_rect(calib, p);
+        if in_fov(cfg, calib, &r, image_size) {
+            pts.push([r[0] as f32, r[1] as f32, r[2] as f32]);
+            inten.push(p[3]);
+        }
+    }
+    (pts, inten)
+}
+
+/// One RPN set-abstraction level's indices: centres and one group matrix per scale
+/// (row-major `[M, K]`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SaIndices {
+    /// FPS centres `[M]` into the previous level.
+    pub centers: Vec<i64>,
+    /// Ball-query groups, one `[M * K]` per scale.
+    pub groups: Vec<Vec<i64>>,
+}
+
+/// One FP step's three-NN indices and weights.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FpIndices {
+    /// `[N_k, 3]` indices into level `k + 1`.
+    pub idx: Vec<[i64; 3]>,
+    /// `[N_k, 3]` weights.
+    pub weight: Vec<[f32; 3]>,
+}
+
+/// Everything the RPN graph takes for one frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RpnInput {
+    /// The sampled points `[N, 3]`, camera rect.
+    pub points: Vec<P3>,
+    /// Their intensities `[N]`.
+    pub intensity: Vec<f32>,
+    /// Per SA level.
+    pub sa: Vec<SaIndices>,
+    /// Per FP step `k` (level `k + 1` -> level `k`).
+    pub fp: Vec<FpIndices>,
+}
+
+/// The point budget and the RPN index inputs of a frame's FOV points (`cumodels.train.
+/// rpn_sample` with no RNG, then `pipeline.rpn_indices`). `None` when there is no point.
+pub fn rpn_input(cfg: &NetConfig, fov: &[P3], intensity: &[f32]) -> Option<RpnInput> {
+    if fov.is_empty() {
+        return None;
+    }
+    let sel = index_ops::subsample_points(fov.len(), cfg.points.num_points);
+    let points: Vec<P3> = sel.iter().map(|&i| fov[i as usize]).collect();
+    let intensity: Vec<f32> = sel
+        .iter()
+        .map(|&i| intensity.get(i as usize).copied().unwrap_or(0.0))
+        .collect();
+    let mut levels: Vec<Vec<P3>> = vec![points.clone()];
+    let mut sa = Vec::with_capacity(cfg.rpn.sa.len());
+    for l in &cfg.rpn.sa {
+        let cur = levels.last()?;
+        let centers = index_ops::fps(cur, l.npoint);
+        let new: Vec<P3> = centers.iter().map(|&c| cur[c as usize]).collect();
+        let groups = l
+            .radius
+            .iter()
+            .zip(&l.nsample)
+            .map(|(&r, &k)| index_ops::ball_query_grid(cur, &new, r, k))
+            .collect();
+        sa.push(SaIndices { centers, groups });
+        levels.push(new);
+    }
+    let mut fp = Vec::with_capacity(cfg.rpn.fp.len());
+    for k in 0..cfg.rpn.fp.len() {
+        let (idx, weight) = index_ops::three_nn_grid(levels.get(k)?, levels.get(k + 1)?)?;
+        fp.push(FpIndices { idx, weight });
+    }
+    Some(RpnInput {
+        points,
+        intensity,
+        sa,
+        fp,
+    })
+}
+
+/// Width and height of a PNG from its header (`None` if not a PNG).
+pub fn png_size(head: &[u8]) -> Option<(f64, f64)> {
+    if head.len() < 24 || &head[..8] != b"\x89PNG\r\n\x1a\n" {
+        return None;
+    }
+    let w = u32::from_be_bytes([head[16], head[17], head[18], head[19]]);
+    let h = u32::from_be_bytes([head[20], head[21], head[22], head[23]]);
+    Some((f64::from(w), f64::from(h)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::Path;
+
+    fn calib() -> Calib {
+        let text = "P2: 721.5 0 609.6 44.9 0 721.5 172.9 0.2 0 0 1 0.003\nR0_rect: 1 0 0 0 1 0 0 0 1\nTr_velo_to_cam: 0 -1 0 0 0 0 -1 -0.08 1 0 0 -0.27\n";
+        Calib::parse(text, Path::new("toy.txt")).unwrap()
+    }
+
+    #[test]
+    fn velo_to_rect_matches_cu_core_and_the_crop_keeps_points_ahead() {
+        let c = calib();
+        let p = [10.0f32, 1.0, -1.0, 0.5];
+        let r = velo_to_rect(&c, &p);
+        let q = c.velo_to_rect(&cu_core::Vec3::new(10.0, 1.0, -1.0));
+        assert!(
+            (r[0] - q.x).abs() < 1e-12 && (r[1] - q.y).abs() < 1e-12 && (r[2] - q.z).abs() < 1e-12
+        );
+        let cfg: PointsConfig = serde_json::from_str(
+            r#"{"num_points": 4, "use_intensity": false, "area_x": [-40, 40], "area_y": [-1, 3], "area_z": [0, 70.4], "image_size": [1242, 375]}"#,
+        )
+        .unwrap();
+        let scan = [
+            p,
+            [-10.0, 0.0, 0.0, 0.1],
+            [10.0, 0.0, 5.0, 0.2],
+            [100.0, 0.0, -1.0, 0.3],
+        ];
+        let (pts, inten) = fov_points(&cfg, &c, &scan, (1242.0, 375.0));
+        assert_eq!(pts.len(), 1, "behind, too high and too far are cropped");
+        assert_eq!(inten, vec![0.5]);
+    }
+
+    #[test]
+    fn png_size_reads_the_header() {
+        let mut h = b"\x89PNG\r\n\x1a\n\0\0\0\rIHDR".to_vec();
+        h.extend_from_slice(&1242u32.to_be_bytes());
+        h.extend_from_slice(&375u32.to_be_bytes());
+        assert_eq!(png_size(&h), Some((1242.0, 375.0)));
+        assert_eq!(png_size(b"GIF89a"), None);
+    }
+}

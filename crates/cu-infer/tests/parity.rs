@@ -1,0 +1,213 @@
+//! Parity of the Rust pipeline (ONNX Runtime) with the PyTorch pipeline of `cumodels` on the
+//! committed fixture `tests/data/parity/` (three small frames, the `models/random-lite`
+//! weights), written by
+//!
+//!     .venv/bin/python models/scripts/parity_fixture.py --out crates/cu-infer/tests/data/parity
+//!
+//! Same sampling and index inputs (sha256 of every array), box parameters within 1e-3,
+//! scores within 1e-4. `CU_PARITY_DIR=DIR` (an `expected.json` written with `--kitti ROOT`)
+//! and `CU_PARITY_ROOT=ROOT` check other frames, e.g. the 15 real ones of
+//! `../shared/kitti-sample`. Needs libonnxruntime (`make venv`).
+#![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
+
+use cu_infer::files::{self, FrameJob};
+use cu_infer::{Bundle, Detector, DetectorOptions};
+use serde_json::Value;
+use sha2::{Digest, Sha256};
+use std::path::{Path, PathBuf};
+
+fn hex(bytes: &[u8]) -> String {
+    Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+fn sha_i64(v: &[i64]) -> String {
+    hex(&v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>())
+}
+fn sha_f32(v: &[f32]) -> String {
+    hex(&v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>())
+}
+fn f64s(v: &Value) -> Vec<f64> {
+    let mut out = Vec::new();
+    fn walk(v: &Value, out: &mut Vec<f64>) {
+        match v {
+            Value::Array(a) => a.iter().for_each(|x| walk(x, out)),
+            Value::Number(n) => out.push(n.as_f64().unwrap()),
+            _ => {}
+        }
+    }
+    walk(v, &mut out);
+    out
+}
+fn max_diff(a: &[f64], b: &[f64]) -> f64 {
+    assert_eq!(a.len(), b.len(), "lengths differ");
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
+}
+/// Box differences with the heading compared modulo 2 pi.
+fn box_diff(a: &[f64], b: &[f64]) -> f64 {
+    assert_eq!(a.len(), b.len(), "box counts differ");
+    let mut m: f64 = 0.0;
+    for (i, (x, y)) in a.iter().zip(b).enumerate() {
+        let d = if i % 7 == 6 {
+            cu_core::box3::wrap_angle(x - y).abs()
+        } else {
+            (x - y).abs()
+        };
+        m = m.max(d);
+    }
+    m
+}
+
+fn repo() -> PathBuf {
+    Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap()).join("../..")
+}
+
+#[test]
+fn rust_pipeline_matches_pytorch() {
+    let fixture = std::env::var_os("CU_PARITY_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| {
+            Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap()).join("tests/data/parity")
+        });
+    let root = std::env::var_os("CU_PARITY_ROOT")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| fixture.clone());
+    let exp: Value =
+        serde_json::from_str(&std::fs::read_to_string(fixture.join("expected.json")).unwrap())
+            .unwrap();
+    let bundle = Bundle::load(&repo().join("models/random-lite")).unwrap();
+    assert_eq!(
+        exp["bundle_sha256"]["rpn.onnx"],
+        bundle.model.sha256.rpn.as_str()
+    );
+    let det = Detector::new(
+        bundle,
+        DetectorOptions {
+            sessions: 1,
+            intra_threads: 2,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let (mut d_box, mut d_score, mut d_ls, mut n_det) = (0.0f64, 0.0f64, 0.0f64, 0);
+    for f in exp["frames"].as_array().unwrap() {
+        let id = f["id"].as_str().unwrap();
+        let t = root.join("training");
+        let job = FrameJob {
+            velodyne: t.join("velodyne").join(format!("{id}.bin")),
+            calib: t.join("calib").join(format!("{id}.txt")),
+        };
+        let p = &det.config().points;
+        let scan = files::read_scan(&job, (p.image_size[0], p.image_size[1])).unwrap();
+        let o = det.detect(&scan).unwrap();
+        assert_eq!(
+            o.n_fov as u64,
+            f["n_fov"].as_u64().unwrap(),
+            "{id}: FOV points"
+        );
+        let pts: Vec<f32> = o.rpn_input.points.iter().flatten().copied().collect();
+        assert_eq!(sha_f32(&pts), f["points_sha256"], "{id}: sampled points");
+        let idx = &f["rpn_index_sha256"];
+        for (l, sa) in o.rpn_input.sa.iter().enumerate() {
+            assert_eq!(
+                sha_i64(&sa.centers),
+                idx[format!("sa{l}_centers")],
+                "{id}: sa{l} centres"
+            );
+            for (s, g) in sa.groups.iter().enumerate() {
+                assert_eq!(
+                    sha_i64(g),
+                    idx[format!("sa{l}_group{s}")],
+                    "{id}: sa{l} group{s}"
+                );
+            }
+        }
+        for (k, fp) in o.rpn_input.fp.iter().enumerate() {
+            let i: Vec<i64> = fp.idx.iter().flatten().copied().collect();
+            let w: Vec<f32> = fp.weight.iter().flatten().copied().collect();
+            assert_eq!(sha_i64(&i), idx[format!("fp{k}_idx")], "{id}: fp{k} idx");
+            assert_eq!(
+                sha_f32(&w),
+                idx[format!("fp{k}_weight")],
+                "{id}: fp{k} weight"
+            );
+        }
+        let head: Vec<f64> = o.rpn_cls[..32].iter().map(|&x| f64::from(x)).collect();
+        assert!(
+            max_diff(&head, &f64s(&f["rpn_cls_head"])) < 1e-4,
+            "{id}: rpn_cls"
+        );
+        // proposals
+        let pb: Vec<f64> = o.proposals.boxes.iter().flatten().copied().collect();
+        let ps: Vec<f64> = o.proposals.scores.iter().map(|&x| f64::from(x)).collect();
+        let db = box_diff(&pb, &f64s(&f["proposals"]));
+        let ds = max_diff(&ps, &f64s(&f["proposal_scores"]));
+        assert!(
+            db < 1e-3 && ds < 1e-4,
+            "{id}: proposals differ: boxes {db}, scores {ds}"
+        );
+        let empty: Vec<bool> = f["rcnn_empty"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_bool().unwrap())
+            .collect();
+        let kept: Vec<usize> = (0..empty.len()).filter(|&i| !empty[i]).collect();
+        assert_eq!(o.rcnn_input.kept, kept, "{id}: empty ROIs");
+        let ri = &f["rcnn_index_sha256"];
+        assert_eq!(
+            sha_i64(&o.rcnn_input.pooled_idx),
+            ri["pooled_idx"],
+            "{id}: pooled_idx"
+        );
+        for (l, (c, g)) in o.rcnn_input.sa.iter().enumerate() {
+            assert_eq!(
+                sha_i64(c),
+                ri[format!("rsa{l}_centers")],
+                "{id}: rsa{l} centres"
+            );
+            assert_eq!(
+                sha_i64(g),
+                ri[format!("rsa{l}_group")],
+                "{id}: rsa{l} group"
+            );
+        }
+        let rs: Vec<f64> = o.rcnn_scores.iter().map(|&x| f64::from(x)).collect();
+        let rb: Vec<f64> = o.rcnn_boxes.iter().map(|&x| f64::from(x)).collect();
+        d_score = d_score.max(max_diff(&rs, &f64s(&f["rcnn_scores"])));
+        d_box = d_box.max(box_diff(&rb, &f64s(&f["rcnn_boxes"])));
+        // final detections
+        let e = &f["detections"];
+        let eb = f64s(&e["boxes"]);
+        assert_eq!(o.detections.len() * 7, eb.len(), "{id}: detection count");
+        let gb: Vec<f64> = o
+            .detections
+            .iter()
+            .flat_map(|d| {
+                let b = d.box3;
+                [b.x, b.y, b.z, b.h, b.w, b.l, b.ry]
+            })
+            .collect();
+        let gs: Vec<f64> = o.detections.iter().map(|d| f64::from(d.score)).collect();
+        let gl: Vec<f64> = o
+            .detections
+            .iter()
+            .flat_map(|d| d.log_scales.map(f64::from))
+            .collect();
+        d_box = d_box.max(box_diff(&gb, &eb));
+        d_score = d_score.max(max_diff(&gs, &f64s(&e["scores"])));
+        d_ls = d_ls.max(max_diff(&gl, &f64s(&e["log_scales"])));
+        n_det += o.detections.len();
+    }
+    eprintln!(
+        "parity over {} frames, {n_det} detections: max |box| diff {d_box:.3e}, max |score| diff {d_score:.3e}, max |log scale| diff {d_ls:.3e}",
+        exp["frames"].as_array().unwrap().len()
+    );
+    assert!(d_box < 1e-3, "box parameters differ by {d_box}");
+    assert!(d_score < 1e-4, "scores differ by {d_score}");
+    assert!(d_ls < 1e-3, "log scales differ by {d_ls}");
+}

@@ -1,0 +1,206 @@
+//! `cu detect` as a user runs it, on the committed parity frames of cu-infer (needs
+//! libonnxruntime from .venv: `make venv`).
+
+use cu_tests::{TempDir, copy_tree, cu, run, workspace};
+use std::path::{Path, PathBuf};
+
+fn fixture() -> PathBuf {
+    workspace().join("crates/cu-infer/tests/data/parity/training")
+}
+
+fn scans(dir: &Path) -> Vec<PathBuf> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir.join("velodyne"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    v.sort();
+    v
+}
+
+fn stderr(o: &std::process::Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+#[test]
+fn detect_writes_kitti_results_and_sidecars() {
+    let tmp = TempDir::new("detect-ok");
+    let out = tmp.path().join("det");
+    let o = run(cu()
+        .args(["detect", "-q", "--timing", "--out"])
+        .arg(&out)
+        .args(scans(&fixture())));
+    assert!(o.status.success(), "{}", stderr(&o));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        stdout.contains("detected 3 of 3 frames (0 failed)"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("rpn graph") && stdout.contains("outside the ONNX graphs"),
+        "{stdout}"
+    );
+    assert!(stderr(&o).contains("untrained"), "{}", stderr(&o));
+    for id in ["000001", "100000", "100001"] {
+        let txt = std::fs::read_to_string(out.join(format!("{id}.txt"))).unwrap();
+        for line in txt.lines() {
+            assert_eq!(line.split_whitespace().count(), 16, "{line}");
+            assert!(line.starts_with("Car "), "{line}");
+        }
+        let j: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join(format!("{id}.json"))).unwrap())
+                .unwrap();
+        let dets = j["detections"].as_array().unwrap();
+        assert!(!dets.is_empty(), "{id}: no detection");
+        assert!(dets.len() >= txt.lines().count());
+        for d in dets {
+            assert_eq!(d["corners"].as_array().unwrap().len(), 8);
+            assert_eq!(d["log_scales"].as_array().unwrap().len(), 24);
+            assert_eq!(d["scales"].as_array().unwrap().len(), 8);
+            let cov = d["wls_covariance"].as_array().unwrap();
+            assert_eq!(cov.len(), 7);
+            for (i, row) in cov.iter().enumerate() {
+                assert!(row[i].as_f64().unwrap() > 0.0);
+            }
+            assert!(d["pairs_variances"]["ry"].as_f64().unwrap() > 0.0);
+            let s = d["score"].as_f64().unwrap();
+            assert!((0.3..=1.0).contains(&s), "{s}");
+        }
+    }
+    // A higher threshold keeps fewer boxes; the same frames give the same files again.
+    let out2 = tmp.path().join("det2");
+    let o = run(cu()
+        .args([
+            "detect",
+            "-q",
+            "--score-threshold",
+            "0.99",
+            "--jobs",
+            "1",
+            "--out",
+        ])
+        .arg(&out2)
+        .args(scans(&fixture())));
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(String::from_utf8_lossy(&o.stdout).contains(" 0 boxes"));
+}
+
+#[test]
+fn detect_reports_each_bad_frame_and_processes_the_others() {
+    let tmp = TempDir::new("detect-bad");
+    let root = tmp.path().join("training");
+    copy_tree(&fixture(), &root);
+    let v = root.join("velodyne");
+    let c = root.join("calib");
+    let calib = c.join("000001.txt");
+    std::fs::write(v.join("200000.bin"), b"").unwrap();
+    std::fs::write(v.join("200001.bin"), [0u8; 17]).unwrap();
+    let mut nan = Vec::new();
+    for x in [1.0f32, f32::NAN, 0.5, 0.1] {
+        nan.extend_from_slice(&x.to_le_bytes());
+    }
+    std::fs::write(v.join("200002.bin"), &nan).unwrap();
+    std::fs::copy(v.join("000001.bin"), v.join("200003.bin")).unwrap(); // no calib
+    let mut behind = Vec::new();
+    for x in [-10.0f32, 0.0, 0.0, 0.1] {
+        behind.extend_from_slice(&x.to_le_bytes());
+    }
+    std::fs::write(v.join("200004.bin"), &behind).unwrap(); // no point in the FOV
+    for id in ["200000", "200001", "200002", "200004"] {
+        std::fs::copy(&calib, c.join(format!("{id}.txt"))).unwrap();
+    }
+    let out = tmp.path().join("det");
+    let o = run(cu()
+        .args(["detect", "-q", "--out"])
+        .arg(&out)
+        .args(scans(&root)));
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    let err = stderr(&o);
+    assert!(
+        err.contains("frame 200000") && err.contains("empty scan"),
+        "{err}"
+    );
+    assert!(
+        err.contains("frame 200001") && err.contains("not a multiple of 16"),
+        "{err}"
+    );
+    assert!(
+        err.contains("frame 200002") && err.contains("non-finite"),
+        "{err}"
+    );
+    assert!(
+        err.contains("frame 200003") && err.contains("no calib file"),
+        "{err}"
+    );
+    assert!(
+        err.contains("frame 200004") && err.contains("field of view"),
+        "{err}"
+    );
+    assert!(String::from_utf8_lossy(&o.stdout).contains("detected 3 of 8 frames (5 failed)"));
+    for id in ["000001", "100000", "100001"] {
+        assert!(out.join(format!("{id}.txt")).is_file());
+        assert!(out.join(format!("{id}.json")).is_file());
+    }
+    assert!(!out.join("200003.txt").exists());
+}
+
+#[test]
+fn detect_refuses_a_corrupt_or_mismatched_bundle_and_a_missing_library() {
+    let tmp = TempDir::new("detect-bundle");
+    let model = tmp.path().join("model");
+    copy_tree(&workspace().join("models/random-lite"), &model);
+    let scan = scans(&fixture()).remove(0);
+    let detect = |model: &Path| {
+        run(cu()
+            .args(["detect", "-q", "--out"])
+            .arg(tmp.path().join("det"))
+            .arg("--model")
+            .arg(model)
+            .arg(&scan))
+    };
+    // the shipped bundle from a directory works
+    assert!(detect(&model).status.success());
+    // a flipped byte in a graph
+    let mut rpn = std::fs::read(model.join("rpn.onnx")).unwrap();
+    let n = rpn.len() / 2;
+    rpn[n] ^= 0xff;
+    std::fs::write(model.join("rpn.onnx"), &rpn).unwrap();
+    let o = detect(&model);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains("sha256") && stderr(&o).contains("rpn.onnx"),
+        "{}",
+        stderr(&o)
+    );
+    // another format version
+    copy_tree(&workspace().join("models/random-lite"), &model);
+    let json = std::fs::read_to_string(model.join("model.json")).unwrap();
+    std::fs::write(
+        model.join("model.json"),
+        json.replacen("\"format_version\": 1", "\"format_version\": 7", 1),
+    )
+    .unwrap();
+    let o = detect(&model);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("format_version 7"), "{}", stderr(&o));
+    // tensor shapes that do not follow from the config
+    std::fs::write(
+        model.join("model.json"),
+        json.replacen("\"num_points\": 128", "\"num_points\": 64", 1),
+    )
+    .unwrap();
+    let o = detect(&model);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(stderr(&o).contains("pooled_idx"), "{}", stderr(&o));
+    // no library
+    let o = run(cu()
+        .env("ORT_DYLIB_PATH", tmp.path().join("nope/libonnxruntime.so"))
+        .args(["detect", "-q", "--out"])
+        .arg(tmp.path().join("det"))
+        .arg(&scan));
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains("ORT_DYLIB_PATH") && stderr(&o).contains("make venv"),
+        "{}",
+        stderr(&o)
+    );
+}
