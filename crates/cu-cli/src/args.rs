@@ -81,9 +81,18 @@ pub struct EvalArgs {
     #[arg(long, default_value = "val")]
     pub split: String,
     /// Directory of result files, one <id>.txt per frame (16 fields with score); a missing
-    /// file means no detections.
+    /// file means no detections. Without it, `cu eval` first runs `cu detect` on the split's
+    /// scans (ROOT/training/velodyne) into the --det-cache directory.
     #[arg(long, value_name = "DIR")]
-    pub pred: PathBuf,
+    pub pred: Option<PathBuf>,
+    /// Without --pred: the model bundle to detect with (default: the embedded bundle, see
+    /// `cu detect --help`).
+    #[arg(long, value_name = "DIR", conflicts_with = "pred")]
+    pub model: Option<PathBuf>,
+    /// Without --pred: where detection writes its results (default:
+    /// cu-cache/<split>-<first 12 hex digits of the model's rpn.onnx sha256>).
+    #[arg(long, value_name = "DIR", conflicts_with = "pred")]
+    pub det_cache: Option<PathBuf>,
     /// Also write the report as JSON to FILE.
     #[arg(long, value_name = "FILE")]
     pub json: Option<PathBuf>,

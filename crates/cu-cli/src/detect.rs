@@ -32,6 +32,91 @@ fn ms(d: std::time::Duration, n: usize) -> f64 {
     d.as_secs_f64() * 1e3 / n.max(1) as f64
 }
 
+/// What a detection run gave.
+pub struct DetectSummary {
+    /// Frames that failed (each already reported on stderr).
+    pub failed: usize,
+}
+
+/// How to run detection, validated.
+pub struct DetectRun<'a> {
+    /// The scans and their calibrations.
+    pub jobs: &'a [FrameJob],
+    /// `--model`, or the embedded bundle.
+    pub model: Option<&'a Path>,
+    /// `--score-threshold`.
+    pub score_threshold: Option<f64>,
+    /// `--jobs`.
+    pub sessions: Option<usize>,
+    /// `--out`.
+    pub out: &'a Path,
+    /// `--quiet`.
+    pub quiet: bool,
+    /// `--timing`.
+    pub timing: bool,
+}
+
+/// Runs detection over `run.jobs`, prints the summary (and the stage times with `timing`),
+/// reports each failed frame once, and returns the counts.
+pub fn detect_frames(run: &DetectRun<'_>) -> Result<DetectSummary> {
+    let bundle = load_bundle(run.model)?;
+    let mut opts = DetectorOptions {
+        score_threshold: run.score_threshold,
+        ..Default::default()
+    };
+    if let Some(j) = run.sessions {
+        opts.sessions = j;
+    }
+    let threads = opts.sessions.min(run.jobs.len().max(1));
+    opts.sessions = threads;
+    let describe = bundle.describe();
+    let det = Detector::new(bundle, opts).context("cannot start the detector")?;
+    eprintln!("model: {describe}");
+    let start = Instant::now();
+    let pb = bar(run.jobs.len(), "detect", run.quiet);
+    let reports = files::run_frames(&det, run.jobs, run.out, threads, &|_| pb.inc(1))?;
+    pb.finish_and_clear();
+    let wall = start.elapsed();
+    let mut times = StageTimes::default();
+    let (mut ok, mut boxes, mut failed) = (0usize, 0usize, 0usize);
+    for r in &reports {
+        match &r.result {
+            Ok(d) => {
+                ok += 1;
+                boxes += d.detections;
+                times.add(&d.times);
+            }
+            Err(e) => {
+                failed += 1;
+                eprintln!("cu: error: frame {}: {e}", r.id);
+            }
+        }
+    }
+    println!(
+        "detected {ok} of {} frames ({failed} failed): {boxes} boxes, {:.1} ms/frame ({:.1} ms/frame of work, {threads} in parallel), results in {}",
+        run.jobs.len(),
+        ms(wall, ok + failed),
+        ms(times.total(), ok),
+        run.out.display()
+    );
+    if run.timing && ok > 0 {
+        println!("stage            ms/frame   share");
+        let total = times.total().as_secs_f64().max(1e-12);
+        for (name, d) in times.stages() {
+            println!(
+                "{name:<15} {:>9.2} {:>6.1}%",
+                ms(d, ok),
+                100.0 * d.as_secs_f64() / total
+            );
+        }
+        println!(
+            "outside the ONNX graphs: {:.1}% of the work",
+            100.0 * (1.0 - times.graphs().as_secs_f64() / total)
+        );
+    }
+    Ok(DetectSummary { failed })
+}
+
 /// Runs `cu detect`.
 pub fn run(a: DetectArgs) -> Result<ExitCode> {
     if let Some(t) = a.score_threshold
@@ -59,62 +144,16 @@ pub fn run(a: DetectArgs) -> Result<ExitCode> {
             calib: calib.calib_for(v),
         })
         .collect();
-    let bundle = load_bundle(a.model.as_deref())?;
-    let mut opts = DetectorOptions {
+    let summary = detect_frames(&DetectRun {
+        jobs: &jobs,
+        model: a.model.as_deref(),
         score_threshold: a.score_threshold,
-        ..Default::default()
-    };
-    if let Some(j) = a.jobs {
-        opts.sessions = j;
-    }
-    let threads = opts.sessions.min(jobs.len().max(1));
-    opts.sessions = threads;
-    let describe = bundle.describe();
-    let det = Detector::new(bundle, opts).context("cannot start the detector")?;
-    eprintln!("model: {describe}");
-    let start = Instant::now();
-    let pb = bar(jobs.len(), "detect", a.quiet);
-    let reports = files::run_frames(&det, &jobs, &a.out, threads, &|_| pb.inc(1))?;
-    pb.finish_and_clear();
-    let wall = start.elapsed();
-    let mut times = StageTimes::default();
-    let (mut ok, mut boxes, mut failed) = (0usize, 0usize, 0usize);
-    for r in &reports {
-        match &r.result {
-            Ok(d) => {
-                ok += 1;
-                boxes += d.detections;
-                times.add(&d.times);
-            }
-            Err(e) => {
-                failed += 1;
-                eprintln!("cu: error: frame {}: {e}", r.id);
-            }
-        }
-    }
-    println!(
-        "detected {ok} of {} frames ({failed} failed): {boxes} boxes, {:.1} ms/frame ({:.1} ms/frame of work, {threads} in parallel), results in {}",
-        jobs.len(),
-        ms(wall, ok + failed),
-        ms(times.total(), ok),
-        a.out.display()
-    );
-    if a.timing && ok > 0 {
-        println!("stage            ms/frame   share");
-        let total = times.total().as_secs_f64().max(1e-12);
-        for (name, d) in times.stages() {
-            println!(
-                "{name:<15} {:>9.2} {:>6.1}%",
-                ms(d, ok),
-                100.0 * d.as_secs_f64() / total
-            );
-        }
-        println!(
-            "outside the ONNX graphs: {:.1}% of the work",
-            100.0 * (1.0 - times.graphs().as_secs_f64() / total)
-        );
-    }
-    Ok(if failed > 0 {
+        sessions: a.jobs,
+        out: &a.out,
+        quiet: a.quiet,
+        timing: a.timing,
+    })?;
+    Ok(if summary.failed > 0 {
         ExitCode::from(2)
     } else {
         ExitCode::SUCCESS

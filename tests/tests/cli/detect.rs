@@ -204,3 +204,50 @@ fn detect_refuses_a_corrupt_or_mismatched_bundle_and_a_missing_library() {
         stderr(&o)
     );
 }
+
+#[test]
+fn eval_without_pred_detects_the_split_first() {
+    let tmp = TempDir::new("eval-detect");
+    let root = tmp.path().join("k");
+    copy_tree(&fixture().join(".."), &root);
+    // The parity frames have no labels: use empty ones (no GT, AP 0), which is all this
+    // test needs to see the detect -> evaluate chain run.
+    let labels = root.join("training/label_2");
+    std::fs::create_dir_all(&labels).unwrap();
+    for s in scans(&root.join("training")) {
+        let id = s.file_stem().unwrap().to_string_lossy().into_owned();
+        std::fs::write(labels.join(format!("{id}.txt")), "").unwrap();
+    }
+    let cache = tmp.path().join("cache");
+    let o = run(cu()
+        .args(["eval", "-q", "--split", "parity", "--data"])
+        .arg(&root)
+        .arg("--det-cache")
+        .arg(&cache));
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("no --pred: detecting 3 frames into"),
+        "{}",
+        stderr(&o)
+    );
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        stdout.contains("detected 3 of 3 frames (0 failed)"),
+        "{stdout}"
+    );
+    assert!(stdout.contains("Car AP R40"), "{stdout}");
+    assert!(cache.join("000001.txt").is_file() && cache.join("000001.json").is_file());
+    // A frame whose scan is broken: detection fails, eval refuses to go on, exit 2.
+    std::fs::write(root.join("training/velodyne/100000.bin"), [0u8; 7]).unwrap();
+    let o = run(cu()
+        .args(["eval", "-q", "--split", "parity", "--data"])
+        .arg(&root)
+        .arg("--det-cache")
+        .arg(&cache));
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains("detection failed on 1 of 3 frames"),
+        "{}",
+        stderr(&o)
+    );
+}
