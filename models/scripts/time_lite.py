@@ -28,8 +28,17 @@ def main():
     rcnn = RCNN(cfg, rpn.cout)
     frames = [np.stack([rng.uniform(-20, 20, n), rng.uniform(-1, 2, n), rng.uniform(0, 60, n)], 1).astype(np.float32) for _ in range(B)]
     t0 = time.perf_counter()
-    idx = [pipeline.rpn_indices(cfg, f) for f in frames]
+    idx = [pipeline.rpn_indices(cfg, f) for f in frames]  # fast_ops (voxel grids)
     t_idx = (time.perf_counter() - t0) / B
+    from unittest import mock
+    from cumodels import fast_ops, index_ops
+    t0 = time.perf_counter()
+    with mock.patch.object(pipeline, "fast_ops", index_ops):  # the numpy reference
+        ref = [pipeline.rpn_indices(cfg, f) for f in frames]
+    t_ref = (time.perf_counter() - t0) / B
+    same = all(np.array_equal(a, b) for d, e in zip(idx, ref) for (c1, g1), (c2, g2) in zip(d["sa"], e["sa"])
+               for a, b in [(c1, c2)] + list(zip(g1, g2))) and all(
+        np.array_equal(i1, i2) and np.array_equal(w1, w2) for d, e in zip(idx, ref) for (i1, w1), (i2, w2) in zip(d["fp"], e["fp"]))
     sa, fp = pipeline.collate_rpn(idx)
     pts = torch.as_tensor(np.stack(frames))
     opt = torch.optim.Adam(list(rpn.parameters()) + list(rcnn.parameters()))
@@ -57,7 +66,7 @@ def main():
         if rep:
             ts_rpn.append((t1 - t0) / B); ts_rcnn.append(t2 - t1)
     print(f"config {a.config}: N={n}, batch {B}, {a.threads} threads")
-    print(f"  RPN   fwd+bwd+step per frame: {np.median(ts_rpn):.3f} s   (index ops per frame {t_idx:.3f} s)")
+    print(f"  RPN   fwd+bwd+step per frame: {np.median(ts_rpn):.3f} s   (index ops per frame: fast {t_idx:.3f} s, reference {t_ref:.3f} s, identical: {same})")
     print(f"  RCNN  fwd+bwd+step per frame ({R} ROIs x {P} pts): {np.median(ts_rcnn):.3f} s   (index ops {t_ridx:.3f} s)")
     print(f"  params: RPN {sum(p.numel() for p in rpn.parameters())}, RCNN {sum(p.numel() for p in rcnn.parameters())}")
 

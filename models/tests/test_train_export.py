@@ -132,3 +132,41 @@ def test_random_lite_bundle_is_current():
     for f in ("rpn.onnx", "rcnn.onnx"):
         assert m["sha256"][f] == export.sha256(b / f)
     assert m["format_version"] == export.FORMAT_VERSION
+
+
+def test_mid_epoch_checkpoint_and_resume(tmp_path, monkeypatch):
+    """--ckpt-every writes mid-epoch checkpoints; --resume continues at the next batch, and the
+    per-batch generators make the batches independent of where the run was resumed."""
+    data = toydata.write_dataset(tmp_path / "data", frames=4, seed=3)
+    cfgp = tmp_path / "tiny.json"
+    cfgp.write_text(json.dumps(tiny_cfg()))
+    out = tmp_path / "run"
+    common = ["--data", str(data), "--config", str(cfgp), "--out", str(out), "--batch-size", "1",
+              "--log-every", "1", "--ckpt-every", "2", "--workers", "0", "--stage", "rpn", "--epochs", "1"]
+    real, calls = train.rpn_loss, {"n": 0}
+
+    def crashing(*a, **k):
+        calls["n"] += 1
+        if calls["n"] == 4:
+            raise KeyboardInterrupt
+        return real(*a, **k)
+
+    monkeypatch.setattr(train, "rpn_loss", crashing)
+    with pytest.raises(KeyboardInterrupt):
+        train.main(common)
+    st = torch.load(out / "ckpt_rpn.pt", weights_only=False)
+    assert (st["epoch"], st["batch"], st["step"]) == (0, 2, 2)
+    monkeypatch.setattr(train, "rpn_loss", real)
+    train.main(common + ["--resume"])
+    log = [json.loads(l) for l in (out / "log.jsonl").read_text().splitlines()]
+    assert any(r.get("event") == "resume" and r["batch"] == 2 for r in log)
+    steps = [r for r in log if r.get("stage") == "rpn" and "loss" in r and "event" not in r]
+    assert [r["batch"] for r in steps] == [1, 2, 3, 3, 4]  # batch 3 redone after the crash
+    assert steps[2]["cls"] == steps[3]["cls"]  # the same points and labels
+    st = torch.load(out / "ckpt_rpn.pt", weights_only=False)
+    assert (st["epoch"], st["batch"], st["step"]) == (1, 0, 4)
+    cfg = tiny_cfg()
+    ds = KittiDataset(data, "train", cfg)
+    a = train.EpochBatches(ds, cfg, np.arange(len(ds)), 1, 0, 0, 0)
+    b = train.EpochBatches(ds, cfg, np.arange(len(ds)), 1, 0, 0, 0)
+    assert np.array_equal(a[2][1][0]["points"], b[2][1][0]["points"])

@@ -28,6 +28,9 @@ pub enum Command {
     /// Detects cars in velodyne scans with a model bundle (ONNX Runtime): per scan a KITTI
     /// result file and a JSON sidecar with corners, Laplace scales and recovered covariances.
     Detect(DetectArgs),
+    /// The paper's uncertainty analysis over a split: figures (variance vs distance and IoU,
+    /// KLD-UD, KLD-R, sample views), calibration, summary.json and summary.md.
+    Explain(ExplainArgs),
 }
 
 /// Flags of `cu synth`.
@@ -132,6 +135,43 @@ pub struct DetectArgs {
     /// Print the time of each stage per frame.
     #[arg(long)]
     pub timing: bool,
+    /// Print no progress bar.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+/// Flags of `cu explain`.
+#[derive(Debug, Args)]
+pub struct ExplainArgs {
+    /// KITTI object root (with training/{label_2,calib,velodyne} and ImageSets/).
+    #[arg(long, value_name = "ROOT")]
+    pub data: PathBuf,
+    /// Split name (ROOT/ImageSets/<SPLIT>.txt) or a path to an id list.
+    #[arg(long, default_value = "val")]
+    pub split: String,
+    /// Directory of `cu detect` outputs (<id>.json sidecars). Without it, `cu explain` first
+    /// runs `cu detect` on the split's scans into the --det-cache directory.
+    #[arg(long, value_name = "DIR")]
+    pub det: Option<PathBuf>,
+    /// Without --det: the model bundle to detect with (default: the embedded bundle).
+    #[arg(long, value_name = "DIR", conflicts_with = "det")]
+    pub model: Option<PathBuf>,
+    /// Without --det: where detection writes (default: cu-cache/<split>-<model hash>).
+    #[arg(long, value_name = "DIR", conflicts_with = "det")]
+    pub det_cache: Option<PathBuf>,
+    /// Output directory (created).
+    #[arg(long, value_name = "DIR", default_value = "explain")]
+    pub out: PathBuf,
+    /// Comma-separated frame ids whose detections get sample views (default: chosen
+    /// automatically by KLD and difficulty).
+    #[arg(long, value_name = "ID,...", value_delimiter = ',')]
+    pub frames: Option<Vec<String>>,
+    /// Comma-separated classes to analyse.
+    #[arg(long, default_value = "Car", value_delimiter = ',')]
+    pub classes: Vec<String>,
+    /// 3D IoU at which a detection counts as matched to a ground-truth box.
+    #[arg(long, default_value_t = 0.5, value_name = "IOU")]
+    pub min_iou: f64,
     /// Print no progress bar.
     #[arg(long, short)]
     pub quiet: bool,

@@ -117,6 +117,72 @@ pub fn detect_frames(run: &DetectRun<'_>) -> Result<DetectSummary> {
     Ok(DetectSummary { failed })
 }
 
+/// A split to detect on before `cu eval` or `cu explain` (when they get no detections).
+pub struct SplitDetection<'a> {
+    /// KITTI object root: scans in `training/velodyne`, calibs in `training/calib`.
+    pub root: &'a Path,
+    /// The split's id list (names the default cache directory).
+    pub split_file: &'a Path,
+    /// The split's frame ids.
+    pub ids: &'a [String],
+    /// `--model`.
+    pub model: Option<&'a Path>,
+    /// `--det-cache`, or `None` for `cu-cache/<split>-<first 12 hex of the rpn sha256>`.
+    pub cache: Option<&'a Path>,
+    /// `--quiet`.
+    pub quiet: bool,
+}
+
+/// Runs detection on every scan of a split into its cache directory (named on stderr) and
+/// returns that directory. Fails if any frame failed: an analysis over missing detections
+/// would be wrong without saying so.
+pub fn detect_split(s: &SplitDetection<'_>) -> Result<PathBuf> {
+    let training = s.root.join("training");
+    let jobs: Vec<FrameJob> = s
+        .ids
+        .iter()
+        .map(|id| FrameJob {
+            velodyne: training.join("velodyne").join(format!("{id}.bin")),
+            calib: training.join("calib").join(format!("{id}.txt")),
+        })
+        .collect();
+    let out = match s.cache {
+        Some(d) => d.to_path_buf(),
+        None => {
+            let bundle = load_bundle(s.model)?;
+            let sha: String = bundle.model.sha256.rpn.chars().take(12).collect();
+            let split = s
+                .split_file
+                .file_stem()
+                .map_or_else(|| "split".to_string(), |n| n.to_string_lossy().into_owned());
+            PathBuf::from("cu-cache").join(format!("{split}-{sha}"))
+        }
+    };
+    eprintln!(
+        "no detections given: detecting {} frames into {}",
+        jobs.len(),
+        out.display()
+    );
+    let summary = detect_frames(&DetectRun {
+        jobs: &jobs,
+        model: s.model,
+        score_threshold: None,
+        sessions: None,
+        out: &out,
+        quiet: s.quiet,
+        timing: false,
+    })?;
+    if summary.failed > 0 {
+        bail!(
+            "detection failed on {} of {} frames (see above); not going on: {}",
+            summary.failed,
+            jobs.len(),
+            out.display()
+        );
+    }
+    Ok(out)
+}
+
 /// Runs `cu detect`.
 pub fn run(a: DetectArgs) -> Result<ExitCode> {
     if let Some(t) = a.score_threshold

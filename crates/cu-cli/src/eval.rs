@@ -1,13 +1,11 @@
 //! `cu eval`: validate flags, load the split, evaluate, render.
 
 use crate::args::EvalArgs;
-use crate::detect::{DetectRun, detect_frames};
+use crate::detect::{SplitDetection, detect_split};
 use crate::progress::bar;
 use crate::render::eval_table;
 use anyhow::{Context, Result, bail};
 use cu_eval::{Class, evaluate, load_frames, resolve_split};
-use cu_infer::files::FrameJob;
-use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
@@ -56,62 +54,20 @@ fn validate(args: EvalArgs) -> Result<EvalConfig> {
     })
 }
 
-/// Runs `cu detect` on every scan of the split into the cache directory (named on stderr)
-/// and returns it. Fails if any frame failed: an evaluation over missing detections would
-/// be wrong without saying so.
-fn detect_split(cfg: &EvalConfig, ids: &[String]) -> Result<PathBuf> {
-    let training = cfg.args.data.join("training");
-    let jobs: Vec<FrameJob> = ids
-        .iter()
-        .map(|id| FrameJob {
-            velodyne: training.join("velodyne").join(format!("{id}.bin")),
-            calib: training.join("calib").join(format!("{id}.txt")),
-        })
-        .collect();
-    let out = match &cfg.args.det_cache {
-        Some(d) => d.clone(),
-        None => {
-            let bundle = crate::detect::load_bundle(cfg.args.model.as_deref())?;
-            let sha: String = bundle.model.sha256.rpn.chars().take(12).collect();
-            let split = cfg
-                .split_file
-                .file_stem()
-                .map_or_else(|| "split".to_string(), |s| s.to_string_lossy().into_owned());
-            PathBuf::from("cu-cache").join(format!("{split}-{sha}"))
-        }
-    };
-    eprintln!(
-        "no --pred: detecting {} frames into {}",
-        jobs.len(),
-        out.display()
-    );
-    let summary = detect_frames(&DetectRun {
-        jobs: &jobs,
-        model: cfg.args.model.as_deref(),
-        score_threshold: None,
-        sessions: None,
-        out: &out,
-        quiet: cfg.args.quiet,
-        timing: false,
-    })?;
-    if summary.failed > 0 {
-        bail!(
-            "detection failed on {} of {} frames (see above); not evaluating: {}",
-            summary.failed,
-            jobs.len(),
-            out.display()
-        );
-    }
-    Ok(out)
-}
-
 /// Runs `cu eval`.
 pub fn run(args: EvalArgs) -> Result<ExitCode> {
     let cfg = validate(args)?;
     let ids = cu_core::kitti::read_split(&cfg.split_file)?;
     let pred = match &cfg.args.pred {
         Some(p) => p.clone(),
-        None => detect_split(&cfg, &ids)?,
+        None => detect_split(&SplitDetection {
+            root: &cfg.args.data,
+            split_file: &cfg.split_file,
+            ids: &ids,
+            model: cfg.args.model.as_deref(),
+            cache: cfg.args.det_cache.as_deref(),
+            quiet: cfg.args.quiet,
+        })?,
     };
     let start = Instant::now();
     let pb = bar(ids.len(), "loading", cfg.args.quiet);

@@ -6,6 +6,7 @@ mod args;
 mod check;
 mod detect;
 mod eval;
+mod explain;
 mod progress;
 mod render;
 mod synth;
@@ -20,6 +21,7 @@ fn main() -> ExitCode {
         args::Command::Check(a) => check::run(a),
         args::Command::Synth(a) => synth::run(a),
         args::Command::Detect(a) => detect::run(a),
+        args::Command::Explain(a) => explain::run(a),
     };
     match result {
         Ok(code) => code,

@@ -7,6 +7,7 @@
 #![cfg_attr(test, allow(clippy::float_cmp))]
 
 pub mod dataset;
+pub mod explain;
 pub mod kitti_ap;
 pub mod report;
 

@@ -3,6 +3,9 @@
 RPN indices are computed on the frame's sampled points (camera rect, float32). RCNN indices are
 computed per ROI on the pooled points' *camera-frame* coordinates (FPS and ball query depend only
 on distances, which the canonical transform preserves).
+
+FPS, ball query and three-NN use :mod:`fast_ops` (voxel grids; results identical to the
+reference :mod:`index_ops`, checked by ``tests/test_fast_ops.py``).
 """
 
 from __future__ import annotations
@@ -10,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from . import index_ops
+from . import fast_ops, index_ops
 
 
 def rpn_indices(cfg: dict, xyz: np.ndarray) -> dict:
@@ -19,13 +22,13 @@ def rpn_indices(cfg: dict, xyz: np.ndarray) -> dict:
     levels = [np.asarray(xyz, dtype=np.float32)]
     for sa in cfg["rpn"]["sa"]:
         cur = levels[-1]
-        c = index_ops.fps(cur, sa["npoint"])
+        c = fast_ops.fps(cur, sa["npoint"])
         new = cur[c]
-        groups = [index_ops.ball_query(cur, new, r, k) for r, k in zip(sa["radius"], sa["nsample"])]
+        groups = [fast_ops.ball_query(cur, new, r, k) for r, k in zip(sa["radius"], sa["nsample"])]
         out["sa"].append((c, groups))
         levels.append(new)
     for k in range(len(cfg["rpn"]["fp"])):
-        out["fp"].append(index_ops.three_nn(levels[k], levels[k + 1]))
+        out["fp"].append(fast_ops.three_nn(levels[k], levels[k + 1]))
     return out
 
 
@@ -51,9 +54,9 @@ def rcnn_indices(cfg: dict, pooled_xyz: np.ndarray) -> list:
     for sa in cfg["rcnn"]["sa"]:
         if sa["npoint"] == -1:
             break
-        c = index_ops.fps(cur, sa["npoint"])
+        c = fast_ops.fps(cur, sa["npoint"])
         new = np.take_along_axis(cur, c[..., None], axis=1)
-        g = index_ops.ball_query(cur, new, sa["radius"], sa["nsample"])
+        g = fast_ops.ball_query(cur, new, sa["radius"], sa["nsample"])
         out.append((c, g))
         cur = new
     return out

@@ -6,7 +6,8 @@ one RPN as in the paper's ablation. ``--stage both`` runs one after the other.
 
 Run directory: ``config.json``, ``meta.json`` (data, loss, seeds, command), ``log.jsonl`` (one
 JSON line per logged step / epoch), ``ckpt_<stage>.pt`` (latest, with optimiser and RNG state;
-``--resume`` continues from it), ``rpn.pt`` / ``rcnn.pt`` (final weights), ``val/<id>.txt``
+``--resume`` continues from it; written at each epoch end and every ``--ckpt-every`` steps, so a
+run resumes mid-epoch at the next batch), ``rpn.pt`` / ``rcnn.pt`` (final weights), ``val/<id>.txt``
 (KITTI results, 16 fields) and ``val/eval.json`` when ``--cu PATH`` is given.
 
 Several processes: ``torchrun --nproc_per_node K -m cumodels.train ...`` (WORLD_SIZE set):
@@ -19,6 +20,7 @@ import argparse
 import json
 import math
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -159,9 +161,11 @@ def sample_rois(cfg: dict, props: np.ndarray, gt: np.ndarray, rng: np.random.Gen
     return cand[pick], gt_of[pick], best[pick]
 
 
-def rcnn_batch(cfg: dict, rpn, frames: list[Frame], rng, device="cpu", train=True, rois_given=None):
-    """Frozen-RPN features + sampled ROIs of several frames, concatenated for the RCNN."""
-    samples = [rpn_sample(cfg, f, rng if train else None) for f in frames]
+def rcnn_batch(cfg: dict, rpn, frames: list[Frame], rng, device="cpu", train=True, rois_given=None, samples=None):
+    """Frozen-RPN features + sampled ROIs of several frames, concatenated for the RCNN
+    (``samples``: their ``rpn_sample``s when already computed, e.g. in a DataLoader worker)."""
+    if samples is None:
+        samples = [rpn_sample(cfg, f, rng if train else None) for f in frames]
     with torch.no_grad():
         pts, (feat, cls, reg) = rpn_forward(rpn, samples, device)
     all_pts, all_feat, all_score, all_rois, all_gt, all_iou, pooled, sa_l, owner = [], [], [], [], [], [], [], [], []
@@ -278,6 +282,37 @@ def dist_info():
     return 0, 1
 
 
+class EpochBatches(torch.utils.data.Dataset):
+    """Batch ``j`` of one epoch: augmented frames + their RPN samples (point budget, labels,
+    index inputs), computed in DataLoader workers so the index ops overlap the network.
+
+    Each batch has its own generator ``default_rng([seed, epoch, rank, j])`` (returned with the
+    batch; the RCNN stage goes on drawing ROIs from it), so a run resumed at any batch repeats
+    the same stream whatever the number of workers."""
+
+    def __init__(self, ds, cfg, order, bs, seed, epoch, rank):
+        self.ds, self.cfg, self.order, self.bs = ds, cfg, order, bs
+        self.key = (seed, epoch, rank)
+
+    def __len__(self):
+        return math.ceil(len(self.order) / self.bs)
+
+    def __getitem__(self, j):
+        rng = np.random.default_rng([*self.key, j])
+        ids = self.order[j * self.bs : (j + 1) * self.bs]
+        frames = [augment(self.ds.load(int(i)), self.cfg["train"]["aug"], rng) for i in ids]
+        samples = [rpn_sample(self.cfg, f, rng) for f in frames]
+        return frames, samples, rng
+
+
+def _identity(x):
+    return x
+
+
+def _worker_init(_):
+    torch.set_num_threads(1)
+
+
 def load_rpn_weights(rpn, src: Path):
     p = src / "rpn.pt" if src.is_dir() else src
     if not p.exists():
@@ -293,7 +328,11 @@ def train_stage(args, cfg, stage: str, out: Path, device, rank: int, world: int,
     epochs = args.epochs if args.epochs is not None else tcfg["epochs"]
     bs = args.batch_size or tcfg["batch_size"]
     if stage == "rcnn":
-        load_rpn_weights(rpn, Path(args.rpn) if args.rpn else out)
+        src_rpn = Path(args.rpn) if args.rpn else out
+        load_rpn_weights(rpn, src_rpn)
+        src_pt = src_rpn / "rpn.pt" if src_rpn.is_dir() else src_rpn
+        if rank == 0 and src_pt.resolve() != (out / "rpn.pt").resolve():
+            shutil.copyfile(src_pt, out / "rpn.pt")  # the run dir is then a complete bundle source
         rpn.eval()
         for p in rpn.parameters():
             p.requires_grad_(False)
@@ -312,7 +351,8 @@ def train_stage(args, cfg, stage: str, out: Path, device, rank: int, world: int,
     sched = torch.optim.lr_scheduler.OneCycleLR(
         opt, max_lr=args.lr or tcfg["lr"], total_steps=max(2, epochs * steps_per_epoch), pct_start=0.3
     )
-    start_epoch, step = 0, 0
+    start_epoch, start_batch, step = 0, 0, 0
+    sums0, count0, elapsed0 = {}, 0, 0.0
     ckpt = out / f"ckpt_{stage}.pt"
     if args.resume and ckpt.exists():
         st = torch.load(ckpt, map_location="cpu", weights_only=False)
@@ -320,23 +360,43 @@ def train_stage(args, cfg, stage: str, out: Path, device, rank: int, world: int,
         opt.load_state_dict(st["opt"])
         sched.load_state_dict(st["sched"])
         start_epoch, step = st["epoch"], st["step"]
-        log(event="resume", stage=stage, epoch=start_epoch, step=step)
+        start_batch = st.get("batch", 0)
+        sums0, count0, elapsed0 = st.get("sums", {}), st.get("count", 0), st.get("elapsed", 0.0)
+        log(event="resume", stage=stage, epoch=start_epoch, batch=start_batch, step=step)
+
+    def checkpoint(epoch_next, batch_next, sums, count, elapsed):
+        save_atomic(
+            {"model": model.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(),
+             "epoch": epoch_next, "batch": batch_next, "step": step,
+             "sums": sums, "count": count, "elapsed": elapsed},
+            ckpt,
+        )
+
     for epoch in range(start_epoch, epochs):
         rng = np.random.default_rng([args.seed, epoch, rank])
-        torch.manual_seed(args.seed * 1000 + epoch * 10 + rank)
         order = rng.permutation(ids)[rank::world]
+        first = start_batch if epoch == start_epoch else 0
+        torch.manual_seed(args.seed * 1000 + epoch * 10 + rank + 7919 * first)
         model.train()
         if stage == "rcnn":
             rpn.eval()
-        t0, sums, count = time.time(), {}, 0
-        for bi in range(0, len(order), bs):
-            frames = [augment(ds.load(int(i)), cfg["train"]["aug"], rng) for i in order[bi : bi + bs]]
+        src = EpochBatches(ds, cfg, order, bs, args.seed, epoch, rank)
+        loader = torch.utils.data.DataLoader(
+            src, batch_size=None, sampler=range(first, len(src)), collate_fn=_identity,
+            num_workers=args.workers, worker_init_fn=_worker_init if args.workers else None,
+            prefetch_factor=2 if args.workers else None,
+        )
+        if epoch == start_epoch:
+            sums, count, t0 = dict(sums0), count0, time.time() - elapsed0
+        else:
+            sums, count, t0 = {}, 0, time.time()
+        t_log = time.time()
+        for j, (frames, samples, brng) in enumerate(loader, start=first):
             if stage == "rpn":
-                samples = [rpn_sample(cfg, f, rng) for f in frames]
                 pts, o = rpn_forward(net, samples, device)
                 loss, parts = rpn_loss(cfg, pts, o, samples, device)
             else:
-                batch = rcnn_batch(cfg, rpn, frames, rng, device, train=True)
+                batch = rcnn_batch(cfg, rpn, frames, brng, device, train=True, samples=samples)
                 if len(batch["rois"]) == 0:
                     continue
                 o = net(batch["points"], batch["features"], batch["scores"], batch["rois"], batch["pooled"], batch["sa"])
@@ -351,7 +411,13 @@ def train_stage(args, cfg, stage: str, out: Path, device, rank: int, world: int,
             for k, v in {"loss": float(loss), **parts}.items():
                 sums[k] = sums.get(k, 0.0) + v
             if rank == 0 and step % args.log_every == 0:
-                log(stage=stage, epoch=epoch, step=step, lr=sched.get_last_lr()[0], **{"loss": float(loss), **parts})
+                now = time.time()
+                log(stage=stage, epoch=epoch, batch=j + 1, of=len(src), step=step, lr=sched.get_last_lr()[0],
+                    s_per_batch=round((now - t_log) / args.log_every, 3), **{"loss": float(loss), **parts})
+                t_log = now
+            if rank == 0 and args.ckpt_every and step % args.ckpt_every == 0 and j + 1 < len(src):
+                checkpoint(epoch, j + 1, sums, count, time.time() - t0)
+                log(event="checkpoint", stage=stage, epoch=epoch, batch=j + 1, step=step)
         if rank == 0:
             log(
                 event="epoch",
@@ -361,10 +427,7 @@ def train_stage(args, cfg, stage: str, out: Path, device, rank: int, world: int,
                 seconds=round(time.time() - t0, 2),
                 **{k: v / max(count, 1) for k, v in sums.items()},
             )
-            save_atomic(
-                {"model": model.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(), "epoch": epoch + 1, "step": step},
-                ckpt,
-            )
+            checkpoint(epoch + 1, 0, {}, 0, 0.0)
     if rank == 0:
         save_atomic(model.state_dict(), out / f"{stage}.pt")
     return rpn, rcnn
@@ -419,6 +482,8 @@ def parse_args(argv=None):
     ap.add_argument("--cu", help="path of the cu binary: run `cu eval` on the val results")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--log-every", type=int, default=10)
+    ap.add_argument("--ckpt-every", type=int, default=200, help="also checkpoint every N steps mid-epoch (0: epoch ends only)")
+    ap.add_argument("--workers", type=int, default=1, help="DataLoader workers computing frames + index ops (0: in process)")
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     return ap.parse_args(argv)
 

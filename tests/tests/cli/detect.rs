@@ -226,7 +226,7 @@ fn eval_without_pred_detects_the_split_first() {
         .arg(&cache));
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(
-        stderr(&o).contains("no --pred: detecting 3 frames into"),
+        stderr(&o).contains("no detections given: detecting 3 frames into"),
         "{}",
         stderr(&o)
     );

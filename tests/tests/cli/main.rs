@@ -9,4 +9,5 @@
 mod check;
 mod detect;
 mod eval;
+mod explain;
 mod synth;

@@ -1,0 +1,129 @@
+//! `cu explain`: validate flags, run the analysis over the split, print where it wrote.
+
+use crate::args::ExplainArgs;
+use crate::detect::{SplitDetection, detect_split};
+use crate::progress::bar;
+use anyhow::{Context, Result, bail};
+use cu_core::kitti::ObjectType;
+use cu_eval::explain::matching::MatchConfig;
+use cu_eval::explain::{ExplainConfig, explain};
+use cu_eval::resolve_split;
+use std::process::ExitCode;
+use std::time::Instant;
+
+fn validate(args: &ExplainArgs) -> Result<ExplainConfig> {
+    validate_with(args, None)
+}
+
+/// Validates the flags; `det` overrides `--det` (the cache directory of a detection run).
+fn validate_with(args: &ExplainArgs, det: Option<&std::path::Path>) -> Result<ExplainConfig> {
+    if !args.data.is_dir() {
+        bail!("dataset root is not a directory: {}", args.data.display());
+    }
+    let split_file = resolve_split(&args.data, &args.split);
+    if !split_file.is_file() {
+        bail!(
+            "split {:?} not found: neither a file nor {}",
+            args.split,
+            split_file.display()
+        );
+    }
+    let Some(det) = det
+        .map(std::path::Path::to_path_buf)
+        .or_else(|| args.det.clone())
+    else {
+        bail!("no detections: pass --det DIR (or let cu explain run detection)");
+    };
+    if !det.is_dir() {
+        bail!("detection directory not found: {}", det.display());
+    }
+    if !(args.min_iou > 0.0 && args.min_iou <= 1.0) {
+        bail!("--min-iou {} is not in (0, 1]", args.min_iou);
+    }
+    let classes: Vec<ObjectType> = args
+        .classes
+        .iter()
+        .map(|c| c.trim())
+        .filter(|c| !c.is_empty())
+        .map(ObjectType::parse)
+        .collect();
+    if classes.is_empty() {
+        bail!("--classes names no class");
+    }
+    let mut cfg = ExplainConfig::new(args.data.clone(), split_file, det, args.out.clone());
+    cfg.classes = classes;
+    cfg.matching = MatchConfig {
+        min_iou: args.min_iou,
+    };
+    if let Some(fr) = &args.frames {
+        let fr: Vec<String> = fr
+            .iter()
+            .map(|f| f.trim().to_string())
+            .filter(|f| !f.is_empty())
+            .collect();
+        if fr.is_empty() {
+            bail!("--frames names no frame");
+        }
+        cfg.max_samples = 24;
+        cfg.frames = Some(fr);
+    }
+    Ok(cfg)
+}
+
+/// Runs `cu explain`.
+pub fn run(args: ExplainArgs) -> Result<ExitCode> {
+    let cfg = match &args.det {
+        Some(_) => validate(&args)?,
+        None => {
+            // Validate everything else first (a placeholder detection directory), then
+            // detect on the split and validate again with the real one.
+            let pre = validate_with(&args, Some(&args.data))?;
+            let ids = cu_core::kitti::read_split(&pre.split_file)?;
+            let det = detect_split(&SplitDetection {
+                root: &args.data,
+                split_file: &pre.split_file,
+                ids: &ids,
+                model: args.model.as_deref(),
+                cache: args.det_cache.as_deref(),
+                quiet: args.quiet,
+            })?;
+            validate_with(&args, Some(&det))?
+        }
+    };
+    let start = Instant::now();
+    let n = cu_core::kitti::read_split(&cfg.split_file)?.len();
+    let pb = bar(n, "explaining", args.quiet);
+    let out = explain(&cfg, &|| pb.inc(1))
+        .with_context(|| format!("cu explain over {}", cfg.split_file.display()))?;
+    pb.finish_and_clear();
+    let s = &out.summary;
+    println!(
+        "analysed {} detections ({} matched, {} with points) in {} of {} frames; wrote {} files to {}",
+        s.detections,
+        s.matched,
+        s.with_points,
+        s.frames_with_sidecar,
+        s.frames,
+        out.files.len(),
+        cfg.out_dir.display()
+    );
+    let claim = |h: Option<bool>| match h {
+        Some(true) => "holds",
+        Some(false) => "does not hold",
+        None => "not testable",
+    };
+    let c = &s.claims;
+    println!(
+        "variance grows with distance beyond 10 m: {}; total variance falls with IoU: {} (r = {}); confident corners on the dense side: {}",
+        claim(c.variance_grows_with_distance.holds),
+        claim(c.variance_falls_with_iou.holds),
+        c.variance_falls_with_iou
+            .all
+            .r
+            .map_or_else(|| "-".to_string(), |r| format!("{r:.3}")),
+        claim(c.confident_corners_on_dense_side.holds)
+    );
+    println!("summary: {}", cfg.out_dir.join("summary.md").display());
+    eprintln!("explained in {:.2} s", start.elapsed().as_secs_f64());
+    Ok(ExitCode::SUCCESS)
+}

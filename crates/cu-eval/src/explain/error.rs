@@ -1,0 +1,64 @@
+//! The error type of `cu explain`'s library side.
+
+use cu_core::CoreError;
+use std::path::PathBuf;
+
+/// Errors of loading `cu explain`'s inputs and writing its outputs. Messages put the file
+/// last, as [`CoreError`]'s do.
+#[derive(Debug, thiserror::Error)]
+pub enum ExplainError {
+    /// A KITTI file (label, calib, velodyne, split) is missing or malformed, or a value
+    /// violates a precondition of cu-core.
+    #[error(transparent)]
+    Core(#[from] CoreError),
+    /// A detection sidecar (`<id>.json` of `cu detect`) is malformed.
+    #[error("{msg}: {}", path.display())]
+    Sidecar {
+        /// The sidecar.
+        path: PathBuf,
+        /// What is wrong.
+        msg: String,
+    },
+    /// A file or directory could not be read or written.
+    #[error("{op} failed: {source}: {}", path.display())]
+    Io {
+        /// What was attempted.
+        op: &'static str,
+        /// The file.
+        path: PathBuf,
+        /// The underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// Drawing or encoding a figure failed.
+    #[error("drawing a figure failed ({msg}): {}", path.display())]
+    Plot {
+        /// The PNG that was being written.
+        path: PathBuf,
+        /// The plotting backend's message.
+        msg: String,
+    },
+    /// The split names no frame.
+    #[error("the split lists no frame: {}", path.display())]
+    EmptySplit {
+        /// The split list.
+        path: PathBuf,
+    },
+    /// No frame of the split has a detection sidecar in the detection directory.
+    #[error(
+        "no detection sidecar <id>.json of the split's {frames} frames is in the detection directory (run `cu detect --out DIR` first): {}",
+        path.display()
+    )]
+    NoSidecars {
+        /// The detection directory.
+        path: PathBuf,
+        /// Frames in the split.
+        frames: usize,
+    },
+    /// A configuration value is out of range (named in the message).
+    #[error("invalid configuration: {0}")]
+    Config(String),
+}
+
+/// `Result` with [`ExplainError`].
+pub type Result<T, E = ExplainError> = std::result::Result<T, E>;

@@ -1,0 +1,268 @@
+//! `cu explain` as a user runs it: on a few `cu synth` frames with fake `cu detect` sidecars
+//! made from the labels (jittered boxes, scales growing with distance and with each corner's
+//! distance from the sensor).
+
+use cu_tests::{TempDir, cu, run};
+use serde_json::{Value, json};
+use std::path::Path;
+
+/// A tiny deterministic generator (64-bit LCG), uniform in [-1, 1).
+struct Lcg(u64);
+
+impl Lcg {
+    fn next(&mut self) -> f64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        ((self.0 >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+    }
+}
+
+/// The 8 corners of a KITTI box in cu-core's order (box3.rs).
+fn corners(b: [f64; 7]) -> Vec<[f64; 3]> {
+    let [x, y, z, h, w, l, ry] = b;
+    let (s, c) = ry.sin_cos();
+    [
+        (1.0, 0.0, 1.0),
+        (1.0, 0.0, -1.0),
+        (-1.0, 0.0, -1.0),
+        (-1.0, 0.0, 1.0),
+        (1.0, 1.0, 1.0),
+        (1.0, 1.0, -1.0),
+        (-1.0, 1.0, -1.0),
+        (-1.0, 1.0, 1.0),
+    ]
+    .iter()
+    .map(|(sx, top, sz)| {
+        let (lx, ly, lz) = (sx * l / 2.0, -top * h, sz * w / 2.0);
+        [c * lx + s * lz + x, ly + y, -s * lx + c * lz + z]
+    })
+    .collect()
+}
+
+/// Writes `<det>/<id>.json` for every label file of `root`: one detection per Car, its box
+/// jittered by an amount growing with distance, plausible scales, plus one false positive.
+fn fake_sidecars(root: &Path, det: &Path) {
+    std::fs::create_dir_all(det).unwrap();
+    let mut rng = Lcg(42);
+    let labels = root.join("training/label_2");
+    for e in std::fs::read_dir(&labels).unwrap() {
+        let p = e.unwrap().path();
+        let id = p.file_stem().unwrap().to_string_lossy().to_string();
+        let mut dets = Vec::new();
+        let text = std::fs::read_to_string(&p).unwrap();
+        for line in text.lines() {
+            let f: Vec<&str> = line.split_whitespace().collect();
+            if f.first() != Some(&"Car") {
+                continue;
+            }
+            let v: Vec<f64> = f[8..15].iter().map(|s| s.parse().unwrap()).collect();
+            let (h, w, l, x, y, z, ry) = (v[0], v[1], v[2], v[3], v[4], v[5], v[6]);
+            let d = x.hypot(z);
+            let sig = 0.05 + 0.01 * d;
+            let b = [
+                x + sig * rng.next(),
+                y + 0.3 * sig * rng.next(),
+                z + sig * rng.next(),
+                h,
+                w + 0.05 * rng.next(),
+                l + 0.1 * rng.next(),
+                ry + 0.05 * rng.next(),
+            ];
+            dets.push(sidecar_det(b, d, 0.6 + 0.4 * rng.next().abs()));
+        }
+        // A false positive far from everything.
+        dets.push(sidecar_det(
+            [-30.0, 1.7, 45.0, 1.5, 1.6, 4.0, 0.3],
+            54.0,
+            0.3,
+        ));
+        let side = json!({"frame": id, "detections": dets});
+        std::fs::write(det.join(format!("{id}.json")), side.to_string()).unwrap();
+    }
+}
+
+fn sidecar_det(b: [f64; 7], d: f64, score: f64) -> Value {
+    let cs = corners(b);
+    let ranges: Vec<f64> = cs.iter().map(|c| c[0].hypot(c[2])).collect();
+    let lo = ranges.iter().copied().fold(f64::INFINITY, f64::min);
+    let hi = ranges.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let scales: Vec<[f64; 3]> = ranges
+        .iter()
+        .map(|r| {
+            let base = (0.04 + 0.008 * d) * (0.7 + 0.8 * (r - lo) / (hi - lo + 1e-9));
+            [base, 0.4 * base, 1.3 * base]
+        })
+        .collect();
+    json!({
+        "class": "Car",
+        "score": score,
+        "box": {"x": b[0], "y": b[1], "z": b[2], "h": b[3], "w": b[4], "l": b[5], "ry": b[6]},
+        "corners": cs,
+        "log_scales": scales.iter().flatten().map(|s| s.ln()).collect::<Vec<_>>(),
+        "scales": scales,
+        "corner_variances": scales.iter().map(|r| r.map(|s| 2.0 * s * s)).collect::<Vec<_>>(),
+        "pairs_variances": null,
+        "wls_covariance": null,
+    })
+}
+
+fn synth(root: &Path) {
+    let out = run(cu()
+        .args([
+            "synth",
+            "-q",
+            "--frames",
+            "5",
+            "--seed",
+            "3",
+            "--val-fraction",
+            "1.0",
+            "--out",
+        ])
+        .arg(root));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+#[test]
+fn explain_writes_figures_and_a_summary_that_parses() {
+    let tmp = TempDir::new("explain");
+    let (root, det, out) = (
+        tmp.path().join("data"),
+        tmp.path().join("det"),
+        tmp.path().join("out"),
+    );
+    synth(&root);
+    fake_sidecars(&root, &det);
+    let o = run(cu()
+        .args(["explain", "-q", "--split", "val", "--data"])
+        .arg(&root)
+        .arg("--det")
+        .arg(&det)
+        .arg("--out")
+        .arg(&out));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("analysed"), "{stdout}");
+    for f in [
+        "summary.json",
+        "summary.md",
+        "detections.json",
+        "variance_vs_distance.png",
+        "variance_vs_iou.png",
+        "kld_ud_vs_distance.png",
+        "kld_r_vs_kld_ud.png",
+        "reliability.png",
+    ] {
+        let p = out.join(f);
+        assert!(p.is_file(), "missing {}", p.display());
+        if f.ends_with(".png") {
+            let bytes = std::fs::read(&p).unwrap();
+            assert!(bytes.starts_with(b"\x89PNG\r\n\x1a\n"), "{f} is not a PNG");
+        }
+    }
+    let s: Value =
+        serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(s["version"], 1);
+    assert_eq!(s["frames"], 5);
+    let n = s["detections"].as_u64().unwrap();
+    let matched = s["matched"].as_u64().unwrap();
+    assert!(
+        n >= 6 && matched >= 1 && matched < n,
+        "{n} detections, {matched} matched"
+    );
+    assert!(!s["distance_bins"].as_array().unwrap().is_empty());
+    // The fake scales grow with distance: claim 1 must hold; the false positives (IoU 0, the
+    // largest variance) make the IoU correlation negative.
+    assert_eq!(s["claims"]["variance_grows_with_distance"]["holds"], true);
+    assert_eq!(s["claims"]["variance_falls_with_iou"]["holds"], true);
+    assert_eq!(s["calibration"]["corners"].as_array().unwrap().len(), 3);
+    assert_eq!(s["calibration"]["pairs"].as_array().unwrap().len(), 7);
+    assert!(s["corner_loss"]["mean_nll"].as_array().unwrap().len() == 3);
+    let samples = s["samples"].as_array().unwrap();
+    assert!(!samples.is_empty());
+    for sm in samples {
+        assert!(out.join(sm["file"].as_str().unwrap()).is_file());
+    }
+    let md = std::fs::read_to_string(out.join("summary.md")).unwrap();
+    assert!(
+        md.contains("## The paper's three claims") && md.contains("(variance_vs_distance.png)")
+    );
+
+    // --frames: views of that frame only.
+    let first = s["samples"][0]["frame"].as_str().unwrap().to_string();
+    let out2 = tmp.path().join("out2");
+    let o = run(cu()
+        .args(["explain", "-q", "--data"])
+        .arg(&root)
+        .arg("--det")
+        .arg(&det)
+        .arg("--out")
+        .arg(&out2)
+        .args(["--frames", &first]));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s2: Value =
+        serde_json::from_slice(&std::fs::read(out2.join("summary.json")).unwrap()).unwrap();
+    assert!(
+        s2["samples"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|x| x["frame"] == first.as_str())
+    );
+}
+
+#[test]
+fn explain_without_det_detects_first_and_bad_input_is_a_clear_error() {
+    let tmp = TempDir::new("explain-bad");
+    let root = tmp.path().join("data");
+    synth(&root);
+    // No --det: detection (the embedded, untrained bundle) runs first into --det-cache.
+    let cache = tmp.path().join("cache");
+    let out0 = tmp.path().join("out0");
+    let o = run(cu()
+        .args(["explain", "-q", "--data"])
+        .arg(&root)
+        .arg("--det-cache")
+        .arg(&cache)
+        .arg("--out")
+        .arg(&out0));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("no detections given: detecting"));
+    assert!(out0.join("summary.json").is_file());
+    // An empty detection directory: no sidecar at all.
+    let det = tmp.path().join("det");
+    std::fs::create_dir_all(&det).unwrap();
+    let o = run(cu()
+        .args(["explain", "-q", "--data"])
+        .arg(&root)
+        .arg("--det")
+        .arg(&det));
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("no detection sidecar"));
+    // A malformed sidecar is named.
+    std::fs::write(det.join("000000.json"), "{not json").unwrap();
+    let o = run(cu()
+        .args(["explain", "-q", "--data"])
+        .arg(&root)
+        .arg("--det")
+        .arg(&det)
+        .arg("--out")
+        .arg(tmp.path().join("out")));
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("000000.json"), "{err}");
+    // A frame outside the split.
+    let o = run(cu()
+        .args(["explain", "-q", "--data"])
+        .arg(&root)
+        .arg("--det")
+        .arg(&det)
+        .args(["--frames", "999999"]));
+    assert_eq!(o.status.code(), Some(2));
+}
