@@ -166,8 +166,9 @@ def bev_intersection(a: np.ndarray, b: np.ndarray) -> float:
     return _area(poly)
 
 
-def iou3d_matrix(a: np.ndarray, b: np.ndarray, bev_only: bool = False) -> np.ndarray:
-    """3D (or BEV) IoU of every pair of boxes ``a [N, 7]``, ``b [M, 7]``."""
+def iou3d_matrix_reference(a: np.ndarray, b: np.ndarray, bev_only: bool = False) -> np.ndarray:
+    """3D (or BEV) IoU of every pair of boxes ``a [N, 7]``, ``b [M, 7]``: the slow, obviously
+    correct pair-by-pair reference of :func:`iou3d_matrix` (kept for the tests)."""
     a = np.asarray(a, dtype=np.float64).reshape(-1, 7)
     b = np.asarray(b, dtype=np.float64).reshape(-1, 7)
     out = np.zeros((len(a), len(b)))
@@ -193,8 +194,8 @@ def iou3d_matrix(a: np.ndarray, b: np.ndarray, bev_only: bool = False) -> np.nda
     return out
 
 
-def nms_bev(boxes: np.ndarray, scores: np.ndarray, thresh: float, max_keep: int) -> np.ndarray:
-    """Greedy rotated-BEV NMS: indices kept, best score first (ties: lower index first)."""
+def nms_bev_reference(boxes: np.ndarray, scores: np.ndarray, thresh: float, max_keep: int) -> np.ndarray:
+    """Greedy rotated-BEV NMS on :func:`iou3d_matrix_reference`: the reference of :func:`nms_bev`."""
     boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
     order = np.argsort(-np.asarray(scores), kind="stable")
     keep: list[int] = []
@@ -202,8 +203,186 @@ def nms_bev(boxes: np.ndarray, scores: np.ndarray, thresh: float, max_keep: int)
         if len(keep) >= max_keep:
             break
         if keep:
-            iou = iou3d_matrix(boxes[i : i + 1], boxes[keep], bev_only=True)[0]
+            iou = iou3d_matrix_reference(boxes[i : i + 1], boxes[keep], bev_only=True)[0]
             if np.any(iou > thresh):
                 continue
         keep.append(int(i))
+    return np.array(keep, dtype=np.int64)
+
+
+# ------------------------------------------------------- vectorised BEV / 3D IoU and NMS
+#
+# The same arithmetic as the reference above, for all candidate pairs at once: the same
+# bounding-circle pre-filter (pairs it rejects are exactly 0 there too), the same corners, the
+# same Sutherland-Hodgman clip of box a's footprint by the four edges of box b's (same side
+# test, same intersection formula, same vertex order; the vertex capacity grows to whatever a
+# stage needs, so no pair is ever truncated), the same union and height terms. Only the
+# shoelace sum differs in its order of additions from the reference's ``np.dot`` (BLAS), so
+# values agree to a few ulp (tests: <= 1e-9, in practice ~1e-16), and ``nms_bev`` re-decides
+# pairs within 1e-9 of its threshold with the reference, so its keep list is the reference's.
+
+#: Pairs per chunk in ``iou3d_matrix`` (bounds the temporaries: ~1.5 KB per pair).
+PAIR_CHUNK = 32768
+#: |IoU - thresh| at or below which ``nms_bev`` asks the reference for the decision.
+NMS_BORDER = 1e-9
+
+
+def bev_polygons(boxes: np.ndarray) -> np.ndarray:
+    """Counter-clockwise (x, z) footprints ``[N, 4, 2]`` of boxes ``[N, 7]`` (``_ccw`` of
+    ``bev_polygon`` of each box)."""
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
+    poly = corners(boxes)[:, :4][:, :, [0, 2]]
+    x, y = poly[..., 0], poly[..., 1]
+    signed = (x * np.roll(y, -1, 1)).sum(1) - (y * np.roll(x, -1, 1)).sum(1)
+    return np.where((signed > 0)[:, None, None], poly, poly[:, ::-1])
+
+
+def _next_index(n: np.ndarray, cap: int) -> np.ndarray:
+    k = np.arange(cap)[None, :]
+    return np.where(k + 1 < n[:, None], k + 1, 0)
+
+
+def _clip_all(subj: np.ndarray, n: np.ndarray, a: np.ndarray, b: np.ndarray):
+    """One Sutherland-Hodgman stage for every pair: ``subj [P, C, 2]`` (first ``n [P]`` vertices
+    valid) clipped to the left of ``a [P, 2] -> b [P, 2]``; returns (vertices, counts)."""
+    P, C = subj.shape[:2]
+    sx, sy = subj[..., 0], subj[..., 1]
+    side = (b[:, 0] - a[:, 0])[:, None] * (sy - a[:, 1, None]) - (b[:, 1] - a[:, 1])[:, None] * (sx - a[:, 0, None])
+    valid = np.arange(C)[None, :] < n[:, None]
+    nxt = _next_index(n, C)
+    sq = np.take_along_axis(side, nxt, 1)
+    q = np.take_along_axis(subj, nxt[:, :, None], 1)
+    pin = side >= 0
+    ins = pin & valid
+    cross = (pin != (sq >= 0)) & valid
+    cnt = ins.astype(np.int64) + cross
+    off = np.cumsum(cnt, 1) - cnt
+    n_new = cnt.sum(1)
+    out = np.zeros((P, max(int(n_new.max(initial=0)), 1), 2))
+    rows = np.broadcast_to(np.arange(P)[:, None], (P, C))
+    out[rows[ins], off[ins]] = subj[ins]
+    if cross.any():
+        sp, sqc, p, qc = side[cross], sq[cross], subj[cross], q[cross]
+        t = sp / (sp - sqc)
+        out[rows[cross], (off + ins)[cross]] = p + t[:, None] * (qc - p)
+    return out, n_new
+
+
+def _poly_area(poly: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """Shoelace areas of ``poly [P, C, 2]`` with ``n`` valid vertices (0 below 3)."""
+    P, C = poly.shape[:2]
+    nxt = _next_index(n, C)
+    x, y = poly[..., 0], poly[..., 1]
+    valid = np.arange(C)[None, :] < n[:, None]
+    s1 = np.where(valid, x * np.take_along_axis(y, nxt, 1), 0.0).sum(1)
+    s2 = np.where(valid, y * np.take_along_axis(x, nxt, 1), 0.0).sum(1)
+    return np.where(n >= 3, 0.5 * np.abs(s1 - s2), 0.0)
+
+
+def bev_intersection_pairs(pa: np.ndarray, pb: np.ndarray) -> np.ndarray:
+    """Intersection areas ``[P]`` of the ccw footprints ``pa [P, 4, 2]`` and ``pb [P, 4, 2]``
+    (``bev_intersection`` of each pair)."""
+    area = np.zeros(len(pa))
+    idx = np.arange(len(pa))
+    subj = np.array(pa, dtype=np.float64, copy=True)
+    n = np.full(len(pa), 4, dtype=np.int64)
+    for e in range(4):
+        live = n > 0  # an emptied pair stays empty (the reference returns 0 at once)
+        if not live.all():
+            idx, subj, n = idx[live], subj[live], n[live]
+            if len(idx) == 0:
+                return area
+        sub_b = pb[idx]
+        subj, n = _clip_all(subj, n, sub_b[:, e], sub_b[:, (e + 1) % 4])
+    area[idx] = _poly_area(subj, n)
+    return area
+
+
+def iou_pairs(a: np.ndarray, b: np.ndarray, pa: np.ndarray, pb: np.ndarray, bev_only: bool) -> np.ndarray:
+    """IoU ``[P]`` of the box pairs ``a[k], b[k]`` (``[P, 7]``, footprints ``pa``, ``pb`` from
+    :func:`bev_polygons`); no pre-filter here."""
+    inter = bev_intersection_pairs(pa, pb)
+    if bev_only:
+        union = a[:, 4] * a[:, 5] + b[:, 4] * b[:, 5] - inter
+    else:
+        ta, tb = a[:, 1] - a[:, 3], b[:, 1] - b[:, 3]
+        top = np.where(tb > ta, tb, ta)  # Python max / min, NaN-for-NaN as the reference
+        bot = np.where(b[:, 1] < a[:, 1], b[:, 1], a[:, 1])
+        dh = bot - top
+        inter3 = inter * np.where(dh > 0.0, dh, 0.0)
+        union = a[:, 3] * a[:, 4] * a[:, 5] + b[:, 3] * b[:, 4] * b[:, 5] - inter3
+        inter = np.where(inter <= 0, inter, inter3)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        val = inter / np.where(1e-12 > union, 1e-12, union)
+    return np.where(inter <= 0, 0.0, val)
+
+
+def _circle_candidates(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs (i, j), row-major, whose bounding circles overlap (the reference's test)."""
+    ra = 0.5 * np.hypot(a[:, 4], a[:, 5])
+    rb = 0.5 * np.hypot(b[:, 4], b[:, 5])
+    d = np.hypot(a[:, None, 0] - b[None, :, 0], a[:, None, 2] - b[None, :, 2])
+    return np.nonzero(d < ra[:, None] + rb[None, :])
+
+
+def iou3d_matrix(a: np.ndarray, b: np.ndarray, bev_only: bool = False) -> np.ndarray:
+    """3D (or BEV) IoU of every pair of boxes ``a [N, 7]``, ``b [M, 7]`` (vectorised; equals
+    :func:`iou3d_matrix_reference` to a few ulp)."""
+    a = np.asarray(a, dtype=np.float64).reshape(-1, 7)
+    b = np.asarray(b, dtype=np.float64).reshape(-1, 7)
+    out = np.zeros((len(a), len(b)))
+    if len(a) == 0 or len(b) == 0:
+        return out
+    ii, jj = _circle_candidates(a, b)
+    if len(ii) == 0:
+        return out
+    pa, pb = bev_polygons(a), bev_polygons(b)
+    for s in range(0, len(ii), PAIR_CHUNK):
+        i, j = ii[s : s + PAIR_CHUNK], jj[s : s + PAIR_CHUNK]
+        out[i, j] = iou_pairs(a[i], b[j], pa[i], pb[j], bev_only)
+    return out
+
+
+def bev_iou_matrix(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """BEV IoU of every pair (``iou3d_matrix(a, b, bev_only=True)``)."""
+    return iou3d_matrix(a, b, bev_only=True)
+
+
+def nms_bev(boxes: np.ndarray, scores: np.ndarray, thresh: float, max_keep: int) -> np.ndarray:
+    """Greedy rotated-BEV NMS: indices kept, best score first (ties: lower index first).
+
+    Same decisions as :func:`nms_bev_reference` (box ``j`` is dropped iff its BEV IoU with an
+    earlier kept box, computed as ``iou(j, kept)``, exceeds ``thresh``), but each kept box
+    suppresses all later candidates in one vectorised call."""
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
+    order = np.argsort(-np.asarray(scores), kind="stable")
+    keep: list[int] = []
+    if max_keep <= 0 or len(boxes) == 0:
+        return np.array(keep, dtype=np.int64)
+    poly = bev_polygons(boxes)
+    ob = boxes[order]
+    opoly = poly[order]
+    r = 0.5 * np.hypot(ob[:, 4], ob[:, 5])
+    alive = np.ones(len(order), dtype=bool)
+    for p in range(len(order)):
+        if not alive[p]:
+            continue
+        i = int(order[p])
+        keep.append(i)
+        if len(keep) >= max_keep:
+            break
+        rest = p + 1 + np.nonzero(alive[p + 1 :])[0]
+        if len(rest) == 0:
+            break
+        d = np.hypot(ob[rest, 0] - ob[p, 0], ob[rest, 2] - ob[p, 2])
+        rest = rest[d < r[rest] + r[p]]
+        if len(rest) == 0:
+            continue
+        m = len(rest)
+        iou = iou_pairs(ob[rest], np.broadcast_to(ob[p], (m, 7)), opoly[rest],
+                        np.broadcast_to(opoly[p], (m, 4, 2)), bev_only=True)
+        border = np.nonzero(np.abs(iou - thresh) <= NMS_BORDER)[0]
+        for k in border:  # let the reference decide ties with the threshold
+            iou[k] = iou3d_matrix_reference(ob[rest[k]][None], ob[p][None], bev_only=True)[0, 0]
+        alive[rest[iou > thresh]] = False
     return np.array(keep, dtype=np.int64)
