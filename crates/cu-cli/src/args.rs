@@ -172,6 +172,12 @@ pub struct ExplainArgs {
     /// 3D IoU at which a detection counts as matched to a ground-truth box.
     #[arg(long, default_value_t = 0.5, value_name = "IOU")]
     pub min_iou: f64,
+    /// Also write a rerun recording (.rrd, open it with `rerun FILE`): one step of the
+    /// `frame` timeline per frame with the points, ground-truth and predicted boxes, corner
+    /// uncertainties, per-box labels and per-frame scalars, in the camera rect frame. Needs a
+    /// cu built with the `rerun` feature (the default).
+    #[arg(long, value_name = "FILE")]
+    pub rrd: Option<PathBuf>,
     /// Print no progress bar.
     #[arg(long, short)]
     pub quiet: bool,

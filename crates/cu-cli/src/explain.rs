@@ -40,6 +40,10 @@ fn validate_with(args: &ExplainArgs, det: Option<&std::path::Path>) -> Result<Ex
     if !(args.min_iou > 0.0 && args.min_iou <= 1.0) {
         bail!("--min-iou {} is not in (0, 1]", args.min_iou);
     }
+    if args.rrd.is_some() && !cfg!(feature = "rerun") {
+        // Before any detection runs; cu-eval refuses it too.
+        bail!("{}", cu_eval::explain::run::NO_RERUN);
+    }
     let classes: Vec<ObjectType> = args
         .classes
         .iter()
@@ -52,6 +56,7 @@ fn validate_with(args: &ExplainArgs, det: Option<&std::path::Path>) -> Result<Ex
     }
     let mut cfg = ExplainConfig::new(args.data.clone(), split_file, det, args.out.clone());
     cfg.classes = classes;
+    cfg.rrd.clone_from(&args.rrd);
     cfg.matching = MatchConfig {
         min_iou: args.min_iou,
     };
@@ -124,6 +129,14 @@ pub fn run(args: ExplainArgs) -> Result<ExitCode> {
         claim(c.confident_corners_on_dense_side.holds)
     );
     println!("summary: {}", cfg.out_dir.join("summary.md").display());
+    if let Some(rrd) = &cfg.rrd {
+        println!(
+            "rerun recording: {} ({} frames; open with `rerun {}`)",
+            rrd.display(),
+            s.frames,
+            rrd.display()
+        );
+    }
     eprintln!("explained in {:.2} s", start.elapsed().as_secs_f64());
     Ok(ExitCode::SUCCESS)
 }

@@ -266,3 +266,45 @@ fn explain_without_det_detects_first_and_bad_input_is_a_clear_error() {
         .args(["--frames", "999999"]));
     assert_eq!(o.status.code(), Some(2));
 }
+
+#[test]
+fn explain_rrd_writes_a_rerun_recording() {
+    let tmp = TempDir::new("explain-rrd");
+    let (root, det, out) = (
+        tmp.path().join("data"),
+        tmp.path().join("det"),
+        tmp.path().join("out"),
+    );
+    synth(&root);
+    fake_sidecars(&root, &det);
+    // In a directory that does not exist yet.
+    let rrd = tmp.path().join("rec").join("explain.rrd");
+    let o = run(cu()
+        .args(["explain", "-q", "--data"])
+        .arg(&root)
+        .arg("--det")
+        .arg(&det)
+        .arg("--out")
+        .arg(&out)
+        .arg("--rrd")
+        .arg(&rrd));
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    if stderr.contains("built without the rerun feature") {
+        // A cu built with --no-default-features: --rrd is a clear error, not ignored.
+        assert_eq!(o.status.code(), Some(2), "{stderr}");
+        assert!(!rrd.exists());
+        return;
+    }
+    assert!(o.status.success(), "{stderr}");
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    // One timeline step per frame of the split (5 frames, all in val).
+    assert!(
+        stdout.contains(&format!("rerun recording: {} (5 frames", rrd.display())),
+        "{stdout}"
+    );
+    let bytes = std::fs::read(&rrd).unwrap();
+    // rerun's RRD stream header: FourCC "RRF2", then the SDK version and options.
+    assert!(bytes.len() > 1000, "{} bytes", bytes.len());
+    assert!(bytes.starts_with(b"RRF2"), "{:?}", &bytes[..8]);
+    assert!(!tmp.path().join("rec").join("explain.rrd.part").exists());
+}

@@ -11,7 +11,8 @@
 //!   distributions and of the recovered parameter variances;
 //! - [`plots`]: the PNG figures (plotters, with an embedded font);
 //! - [`summary`]: the typed summary and its Markdown rendering;
-//! - [`run`]: the whole pipeline over a split.
+//! - [`run`]: the whole pipeline over a split;
+//! - `rerun` (with the `rerun` feature): the `.rrd` recording, one step per frame.
 //!
 //! Statistics are pure functions of typed inputs; only [`input`], [`plots`] and [`run`]
 //! touch files.
@@ -21,6 +22,8 @@ pub mod error;
 pub mod input;
 pub mod matching;
 pub mod plots;
+#[cfg(feature = "rerun")]
+pub mod rerun;
 pub mod run;
 pub mod stats;
 pub mod summary;

@@ -14,6 +14,10 @@ use rayon::prelude::*;
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
+/// The error of `--rrd` in a build without the `rerun` feature.
+pub const NO_RERUN: &str = "--rrd: this cu was built without the rerun feature \
+     (rebuild with `cargo build -p cu-cli --features rerun`, the default)";
+
 /// The validated configuration of one run.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ExplainConfig {
@@ -35,6 +39,9 @@ pub struct ExplainConfig {
     pub bin_width: f64,
     /// At most this many sample views.
     pub max_samples: usize,
+    /// Write a rerun recording (one step of the `frame` timeline per frame) here; needs the
+    /// `rerun` feature.
+    pub rrd: Option<PathBuf>,
 }
 
 impl ExplainConfig {
@@ -51,6 +58,7 @@ impl ExplainConfig {
             matching: MatchConfig::default(),
             bin_width: 5.0,
             max_samples: 8,
+            rrd: None,
         }
     }
 }
@@ -200,11 +208,13 @@ fn write_json<T: serde::Serialize>(path: &Path, v: &T) -> Result<()> {
 
 /// Runs `cu explain`: loads every frame of the split (in parallel; `progress` once per
 /// frame), computes the records, aggregates and calibration, and writes into `out_dir`
-/// `summary.json`, `summary.md`, `detections.json`, the five figures and `samples/*.png`.
+/// `summary.json`, `summary.md`, `detections.json`, the five figures and `samples/*.png`;
+/// with `rrd`, also the rerun recording there.
 ///
 /// # Errors
-/// An empty split, a missing or malformed input file (naming it), no sidecar at all in
-/// `det_dir`, a `--frames` id outside the split, or a failure to write an output.
+/// `rrd` set in a build without the `rerun` feature ([`NO_RERUN`]), an empty split, a
+/// missing or malformed input file (naming it), no sidecar at all in `det_dir`, a `--frames`
+/// id outside the split, or a failure to write an output.
 pub fn explain(cfg: &ExplainConfig, progress: &(dyn Fn() + Sync)) -> Result<ExplainOutput> {
     if !(cfg.bin_width > 0.0 && cfg.bin_width.is_finite()) {
         return Err(ExplainError::Config(format!(
@@ -217,6 +227,10 @@ pub fn explain(cfg: &ExplainConfig, progress: &(dyn Fn() + Sync)) -> Result<Expl
             "matching IoU {} is not in (0, 1]",
             cfg.matching.min_iou
         )));
+    }
+    #[cfg(not(feature = "rerun"))]
+    if cfg.rrd.is_some() {
+        return Err(ExplainError::Config(NO_RERUN.to_string()));
     }
     let ids = read_split(&cfg.split_file)?;
     if ids.is_empty() {
@@ -233,11 +247,23 @@ pub fn explain(cfg: &ExplainConfig, progress: &(dyn Fn() + Sync)) -> Result<Expl
             )));
         }
     }
+    #[cfg(feature = "rerun")]
+    let recording = cfg
+        .rrd
+        .as_deref()
+        .map(|p| super::rerun::Recording::create(p, &cfg.classes))
+        .transpose()?;
     let per_frame: Vec<(bool, Vec<DetectionRecord>)> = ids
         .par_iter()
-        .map(|id| {
-            let frame = load_frame(&cfg.root, &cfg.det_dir, id, false)?;
+        .enumerate()
+        .map(|(_step, id)| {
+            // The recording shows every frame's scan, not only those with detections.
+            let frame = load_frame(&cfg.root, &cfg.det_dir, id, cfg.rrd.is_some())?;
             let recs = frame_records(&frame, &cfg.classes, &cfg.matching)?;
+            #[cfg(feature = "rerun")]
+            if let Some(r) = &recording {
+                r.frame(_step, &frame, &recs)?;
+            }
             progress();
             Ok((frame.has_sidecar, recs))
         })
@@ -362,6 +388,10 @@ pub fn explain(cfg: &ExplainConfig, progress: &(dyn Fn() + Sync)) -> Result<Expl
         out("detections.json"),
         out("summary.md"),
     ]);
+    #[cfg(feature = "rerun")]
+    if let Some(r) = recording {
+        files.push(r.finish()?);
+    }
     Ok(ExplainOutput {
         summary,
         records,
