@@ -2,7 +2,7 @@
 
 use crate::args::CheckArgs;
 use crate::progress::bar;
-use anyhow::{Result, bail};
+use anyhow::Result;
 use cu_core::Calib;
 use cu_core::kitti::{ObjectType, read_objects, read_split, read_velodyne};
 use rayon::prelude::*;
@@ -17,14 +17,7 @@ struct FrameSummary {
 /// Runs `cu check`: all frames are read (in parallel); every bad file is reported, and the
 /// exit code is 2 if any was bad.
 pub fn run(args: CheckArgs) -> Result<ExitCode> {
-    let split_file = cu_eval::resolve_split(&args.data, &args.split);
-    if !split_file.is_file() {
-        bail!(
-            "split {:?} not found: neither a file nor {}",
-            args.split,
-            split_file.display()
-        );
-    }
+    let split_file = crate::split::split_file(&args.data, &args.split)?;
     let ids = read_split(&split_file)?;
     let t = args.data.join("training");
     let pb = bar(ids.len(), "checking", args.quiet);

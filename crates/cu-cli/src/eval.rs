@@ -5,7 +5,7 @@ use crate::detect::{SplitDetection, detect_split};
 use crate::progress::bar;
 use crate::render::eval_table;
 use anyhow::{Context, Result, bail};
-use cu_eval::{Class, evaluate, load_frames, resolve_split};
+use cu_eval::{Class, evaluate, load_frames};
 use std::process::ExitCode;
 use std::time::Instant;
 
@@ -31,17 +31,7 @@ fn validate(args: EvalArgs) -> Result<EvalConfig> {
     if classes.is_empty() {
         bail!("--classes names no class");
     }
-    if !args.data.is_dir() {
-        bail!("dataset root is not a directory: {}", args.data.display());
-    }
-    let split_file = resolve_split(&args.data, &args.split);
-    if !split_file.is_file() {
-        bail!(
-            "split {:?} not found: neither a file nor {}",
-            args.split,
-            split_file.display()
-        );
-    }
+    let split_file = crate::split::split_file(&args.data, &args.split)?;
     if let Some(pred) = &args.pred
         && !pred.is_dir()
     {

@@ -7,7 +7,6 @@ use anyhow::{Context, Result, bail};
 use cu_core::kitti::ObjectType;
 use cu_eval::explain::matching::MatchConfig;
 use cu_eval::explain::{ExplainConfig, explain};
-use cu_eval::resolve_split;
 use std::process::ExitCode;
 use std::time::Instant;
 
@@ -17,17 +16,7 @@ fn validate(args: &ExplainArgs) -> Result<ExplainConfig> {
 
 /// Validates the flags; `det` overrides `--det` (the cache directory of a detection run).
 fn validate_with(args: &ExplainArgs, det: Option<&std::path::Path>) -> Result<ExplainConfig> {
-    if !args.data.is_dir() {
-        bail!("dataset root is not a directory: {}", args.data.display());
-    }
-    let split_file = resolve_split(&args.data, &args.split);
-    if !split_file.is_file() {
-        bail!(
-            "split {:?} not found: neither a file nor {}",
-            args.split,
-            split_file.display()
-        );
-    }
+    let split_file = crate::split::split_file(&args.data, &args.split)?;
     let Some(det) = det
         .map(std::path::Path::to_path_buf)
         .or_else(|| args.det.clone())

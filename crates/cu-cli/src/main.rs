@@ -9,6 +9,7 @@ mod eval;
 mod explain;
 mod progress;
 mod render;
+mod split;
 mod synth;
 
 use clap::Parser;

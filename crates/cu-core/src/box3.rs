@@ -91,6 +91,23 @@ pub const CORNER_SIGNS: [(f64, f64, f64); 8] = [
     (-1.0, 1.0, 1.0),
 ];
 
+/// The 12 edges of a box as pairs of corner indices: the bottom face, the top face, then the
+/// 4 vertical edges.
+pub const BOX_EDGES: [(usize, usize); 12] = [
+    (0, 1),
+    (1, 2),
+    (2, 3),
+    (3, 0),
+    (4, 5),
+    (5, 6),
+    (6, 7),
+    (7, 4),
+    (0, 4),
+    (1, 5),
+    (2, 6),
+    (3, 7),
+];
+
 /// Rotation about the camera y axis by `ry`: `[[c, 0, s], [0, 1, 0], [-s, 0, c]]`.
 pub fn rot_y(ry: f64) -> Matrix3<f64> {
     let (s, c) = ry.sin_cos();

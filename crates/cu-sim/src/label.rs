@@ -189,20 +189,6 @@ pub fn projected_rect(calib: &Calib, b: &Box3, near: f64) -> Option<Rect> {
     }
     let c = b.corners();
     let depth = |p: &Vec3| calib.project(p).2;
-    const EDGES: [(usize, usize); 12] = [
-        (0, 1),
-        (1, 2),
-        (2, 3),
-        (3, 0),
-        (4, 5),
-        (5, 6),
-        (6, 7),
-        (7, 4),
-        (0, 4),
-        (1, 5),
-        (2, 6),
-        (3, 7),
-    ];
     let mut r = Rect {
         x1: f64::INFINITY,
         y1: f64::INFINITY,
@@ -218,7 +204,7 @@ pub fn projected_rect(calib: &Calib, b: &Box3, near: f64) -> Option<Rect> {
         r.y2 = r.y2.max(v);
         any = true;
     };
-    for (i, j) in EDGES {
+    for (i, j) in cu_core::box3::BOX_EDGES {
         let (a, bb) = (c[i], c[j]);
         let (da, db) = (depth(&a), depth(&bb));
         if da >= near {

@@ -557,21 +557,6 @@ pub struct SampleView {
     pub context: Vec<Vec3>,
 }
 
-const EDGES: [(usize, usize); 12] = [
-    (0, 1),
-    (1, 2),
-    (2, 3),
-    (3, 0),
-    (4, 5),
-    (5, 6),
-    (6, 7),
-    (7, 4),
-    (0, 4),
-    (1, 5),
-    (2, 6),
-    (3, 7),
-];
-
 /// Expands `(x0, x1, y0, y1)` so that one metre has the same pixel length on both axes of a
 /// `w x h` pixel plot, with a margin.
 fn equal_aspect(b: (f64, f64, f64, f64), w: f64, h: f64) -> (f64, f64, f64, f64) {
@@ -712,7 +697,7 @@ fn draw_sample_view(view: &SampleView, path: &Path) -> DrawResult {
         .label("points in the predicted box")
         .legend(|(x, y)| Circle::new((x + 10, y), 3, RGBColor(30, 90, 220).filled()));
         if let Some(g) = gc {
-            c.draw_series(EDGES.iter().map(|(a, b)| {
+            c.draw_series(cu_core::box3::BOX_EDGES.iter().map(|(a, b)| {
                 PathElement::new(vec![proj(&g[*a]), proj(&g[*b])], BLACK.stroke_width(2))
             }))?
             .label("ground truth")
@@ -720,7 +705,7 @@ fn draw_sample_view(view: &SampleView, path: &Path) -> DrawResult {
             c.draw_series(g.iter().map(|p| Circle::new(proj(p), 3, BLACK.filled())))?;
         }
         let pred_col = RGBColor(40, 110, 255);
-        c.draw_series(EDGES.iter().map(|(a, b)| {
+        c.draw_series(cu_core::box3::BOX_EDGES.iter().map(|(a, b)| {
             PathElement::new(vec![proj(&pc[*a]), proj(&pc[*b])], pred_col.stroke_width(2))
         }))?
         .label("prediction (corners: variance)")
