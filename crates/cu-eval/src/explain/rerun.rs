@@ -93,6 +93,17 @@ pub fn box_pose(b: &Box3) -> ([f32; 3], [f32; 3], f32) {
     )
 }
 
+/// Boxes as rerun `Boxes3D`: centres, half sizes and the rotation about camera y.
+fn posed_boxes<'a>(boxes: impl Iterator<Item = &'a Box3>) -> Boxes3D {
+    let poses: Vec<_> = boxes.map(box_pose).collect();
+    Boxes3D::from_centers_and_half_sizes(poses.iter().map(|p| p.0), poses.iter().map(|p| p.1))
+        .with_rotation_axis_angles(
+            poses
+                .iter()
+                .map(|p| RotationAxisAngle::new([0.0, 1.0, 0.0], Angle::from_radians(p.2))),
+        )
+}
+
 fn to_f32(p: &Vec3) -> [f32; 3] {
     [p.x as f32, p.y as f32, p.z as f32]
 }
@@ -241,53 +252,36 @@ impl Recording {
             .iter()
             .filter(|g| g.kind != ObjectType::DontCare)
             .collect();
-        let poses: Vec<_> = gt.iter().map(|g| box_pose(&g.box3)).collect();
         rec.log(
             "camera_rect/gt",
-            &Boxes3D::from_centers_and_half_sizes(
-                poses.iter().map(|p| p.0),
-                poses.iter().map(|p| p.1),
-            )
-            .with_rotation_axis_angles(
-                poses
-                    .iter()
-                    .map(|p| RotationAxisAngle::new([0.0, 1.0, 0.0], Angle::from_radians(p.2))),
-            )
-            .with_colors(gt.iter().map(|g| {
-                if self.classes.contains(&g.kind) {
-                    Color::from_rgb(200, 200, 200)
-                } else {
-                    Color::from_rgb(110, 110, 110)
-                }
-            }))
-            .with_labels(
-                gt.iter()
-                    .map(|g| format!("GT {} ({})", g.kind.as_str(), stats::difficulty(g).name())),
-            )
-            .with_show_labels(false),
+            &posed_boxes(gt.iter().map(|g| &g.box3))
+                .with_colors(gt.iter().map(|g| {
+                    if self.classes.contains(&g.kind) {
+                        Color::from_rgb(200, 200, 200)
+                    } else {
+                        Color::from_rgb(110, 110, 110)
+                    }
+                }))
+                .with_labels(
+                    gt.iter().map(|g| {
+                        format!("GT {} ({})", g.kind.as_str(), stats::difficulty(g).name())
+                    }),
+                )
+                .with_show_labels(false),
         )
         .map_err(err)?;
 
-        let poses: Vec<_> = records.iter().map(|r| box_pose(&r.box3)).collect();
         rec.log(
             "camera_rect/pred/boxes",
-            &Boxes3D::from_centers_and_half_sizes(
-                poses.iter().map(|p| p.0),
-                poses.iter().map(|p| p.1),
-            )
-            .with_rotation_axis_angles(
-                poses
-                    .iter()
-                    .map(|p| RotationAxisAngle::new([0.0, 1.0, 0.0], Angle::from_radians(p.2))),
-            )
-            .with_colors(records.iter().map(|r| {
-                if r.matched_gt.is_some() {
-                    Color::from_rgb(60, 200, 90)
-                } else {
-                    Color::from_rgb(255, 150, 30)
-                }
-            }))
-            .with_labels(records.iter().map(box_label)),
+            &posed_boxes(records.iter().map(|r| &r.box3))
+                .with_colors(records.iter().map(|r| {
+                    if r.matched_gt.is_some() {
+                        Color::from_rgb(60, 200, 90)
+                    } else {
+                        Color::from_rgb(255, 150, 30)
+                    }
+                }))
+                .with_labels(records.iter().map(box_label)),
         )
         .map_err(err)?;
 
