@@ -170,3 +170,43 @@ def test_mid_epoch_checkpoint_and_resume(tmp_path, monkeypatch):
     a = train.EpochBatches(ds, cfg, np.arange(len(ds)), 1, 0, 0, 0)
     b = train.EpochBatches(ds, cfg, np.arange(len(ds)), 1, 0, 0, 0)
     assert np.array_equal(a[2][1][0]["points"], b[2][1][0]["points"])
+
+
+def test_several_losses_side_by_side_equal_separate_runs(tmp_path):
+    """--loss a,b trains each loss on the same batches and ROIs as a run of that loss alone:
+    the weights are the same, and each gets a complete run dir OUT/<loss>/ with val results."""
+    data = toydata.write_dataset(tmp_path / "data", frames=2, seed=4)
+    cfgp = tmp_path / "tiny.json"
+    cfgp.write_text(json.dumps(tiny_cfg()))
+    common = ["--data", str(data), "--config", str(cfgp), "--batch-size", "2", "--log-every", "1",
+              "--workers", "0", "--threads", "1"]
+    rpn_run = tmp_path / "rpn"
+    train.main(common + ["--out", str(rpn_run), "--stage", "rpn", "--epochs", "1"])
+    both = tmp_path / "both"
+    train.main(common + ["--out", str(both), "--stage", "rcnn", "--epochs", "2", "--rpn", str(rpn_run),
+                         "--loss", "l1,corner-laplace", "--ckpt-every", "1"])
+    alone = tmp_path / "alone"
+    train.main(common + ["--out", str(alone), "--stage", "rcnn", "--epochs", "2", "--rpn", str(rpn_run),
+                         "--loss", "corner-laplace"])
+    a = torch.load(both / "corner-laplace" / "rcnn.pt", weights_only=True)
+    b = torch.load(alone / "rcnn.pt", weights_only=True)
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    l1 = torch.load(both / "l1" / "rcnn.pt", weights_only=True)
+    assert any(not torch.equal(l1[k], a[k]) for k in a if a[k].is_floating_point())
+    for loss in ("l1", "corner-laplace"):
+        d = both / loss
+        assert (d / "rpn.pt").exists() and (d / "config.json").exists()
+        assert json.loads((d / "meta.json").read_text())["loss"] == loss
+        assert sorted(p.name for p in (d / "val").glob("*.txt")) == sorted(p.name for p in (alone / "val").glob("*.txt"))
+        recs = [json.loads(l) for l in (d / "log.jsonl").read_text().splitlines()]
+        assert all(r["head"] == loss for r in recs)
+    assert (both / "corner-laplace" / "val" / "000000.txt").read_text() == (alone / "val" / "000000.txt").read_text()
+    # resuming a finished pair of runs is refused when only one of them has a checkpoint
+    (both / "l1" / "ckpt_rcnn.pt").unlink()
+    with pytest.raises(RuntimeError, match="only some"):
+        train.main(common + ["--out", str(both), "--stage", "rcnn", "--epochs", "2", "--rpn", str(rpn_run),
+                             "--loss", "l1,corner-laplace", "--resume"])
+    with pytest.raises(SystemExit):
+        train.parse_args(["--data", "x", "--out", "y", "--loss", "l1,l1"])

@@ -49,6 +49,13 @@ fn validate_with(args: &ExplainArgs, det: Option<&std::path::Path>) -> Result<Ex
     cfg.matching = MatchConfig {
         min_iou: args.min_iou,
     };
+    if !(args.bin_width > 0.0 && args.bin_width.is_finite()) {
+        bail!(
+            "--bin-width {} is not a positive number of metres",
+            args.bin_width
+        );
+    }
+    cfg.bin_width = args.bin_width;
     if let Some(fr) = &args.frames {
         let fr: Vec<String> = fr
             .iter()

@@ -230,34 +230,46 @@ def rcnn_loss(cfg: dict, kind: str, out, batch):
 
 
 @torch.no_grad()
+def detect_many(cfg: dict, rpn, rcnns: list, frame: Frame, device="cpu", sample: dict | None = None):
+    """Two-stage inference of several RCNNs on one frame's shared RPN pass and proposals: one
+    ``(boxes [D,7], scores [D], log_scales [D,24])`` per RCNN (``sample``: the frame's
+    ``rpn_sample`` when already computed, e.g. in a DataLoader worker)."""
+    rpn.eval()
+    batch = rcnn_batch(cfg, rpn, [frame], None, device, train=False, samples=None if sample is None else [sample])
+    outs = []
+    for rcnn in rcnns:
+        rcnn.eval()
+        if len(batch["rois"]) == 0:
+            outs.append((np.zeros((0, 7)), np.zeros(0), np.zeros((0, 24))))
+            continue
+        cls, res, ls, boxes = rcnn(
+            batch["points"], batch["features"], batch["scores"], batch["rois"], batch["pooled"], batch["sa"]
+        )
+        score = torch.sigmoid(cls).cpu().numpy()
+        boxes = boxes.double().cpu().numpy()
+        r = cfg["rcnn"]
+        m = score >= r["score_thresh"]
+        boxes, score, ls = boxes[m], score[m], ls.cpu().numpy()[m]
+        keep = geometry.nms_bev(boxes, score, r["nms_thresh"], 100)
+        outs.append((boxes[keep], score[keep], ls[keep]))
+    return outs
+
+
 def detect(cfg: dict, rpn, rcnn, frame: Frame, device="cpu"):
     """Full two-stage inference on one frame: (boxes [D,7], scores [D], log_scales [D,24])."""
-    rpn.eval()
-    rcnn.eval()
-    batch = rcnn_batch(cfg, rpn, [frame], None, device, train=False)
-    if len(batch["rois"]) == 0:
-        return np.zeros((0, 7)), np.zeros(0), np.zeros((0, 24))
-    cls, res, ls, boxes = rcnn(
-        batch["points"], batch["features"], batch["scores"], batch["rois"], batch["pooled"], batch["sa"]
-    )
-    score = torch.sigmoid(cls).cpu().numpy()
-    boxes = boxes.double().cpu().numpy()
-    r = cfg["rcnn"]
-    m = score >= r["score_thresh"]
-    boxes, score, ls = boxes[m], score[m], ls.cpu().numpy()[m]
-    keep = geometry.nms_bev(boxes, score, r["nms_thresh"], 100)
-    return boxes[keep], score[keep], ls[keep]
+    return detect_many(cfg, rpn, [rcnn], frame, device)[0]
 
 
 # ----------------------------------------------------------------------------- driver
 
 
 class Logger:
-    def __init__(self, path: Path | None):
+    def __init__(self, path: Path | None, **fixed):
         self.f = open(path, "a") if path else None
+        self.fixed = {k: v for k, v in fixed.items() if v is not None}
 
     def __call__(self, **rec):
-        rec["time"] = round(time.time(), 3)
+        rec = {**self.fixed, **rec, "time": round(time.time(), 3)}
         line = json.dumps(rec)
         print(line, flush=True)
         if self.f:
@@ -320,64 +332,86 @@ def load_rpn_weights(rpn, src: Path):
     rpn.load_state_dict(torch.load(p, map_location="cpu", weights_only=True))
 
 
-def train_stage(args, cfg, stage: str, out: Path, device, rank: int, world: int, log: Logger):
-    rpn, rcnn = build_models(cfg)
+class Head:
+    """One trained network of a stage with its optimiser, schedule, run directory and log. The
+    RCNN stage trains several heads (one per stage-2 loss) on the same batches and ROIs."""
+
+    def __init__(self, model, loss: str, out: Path, log: "Logger", world: int, lr: float, wd: float, total: int):
+        self.model, self.loss, self.out, self.log = model, loss, out, log
+        self.net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
+        self.opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=wd)
+        self.sched = torch.optim.lr_scheduler.OneCycleLR(self.opt, max_lr=lr, total_steps=max(2, total), pct_start=0.3)
+        self.sums: dict = {}
+
+
+def train_stage(args, cfg, stage: str, outs: dict, device, rank: int, world: int, logs: dict):
+    """Train ``stage``; ``outs`` / ``logs``: run directory and logger per stage-2 loss (one
+    entry for the RPN stage). Returns the RPN and the RCNN of each loss."""
+    rpn = RPN(cfg)
     rpn.to(device)
-    rcnn.to(device)
     tcfg = cfg["train"][stage]
     epochs = args.epochs if args.epochs is not None else tcfg["epochs"]
     bs = args.batch_size or tcfg["batch_size"]
-    if stage == "rcnn":
-        src_rpn = Path(args.rpn) if args.rpn else out
-        load_rpn_weights(rpn, src_rpn)
-        src_pt = src_rpn / "rpn.pt" if src_rpn.is_dir() else src_rpn
-        if rank == 0 and src_pt.resolve() != (out / "rpn.pt").resolve():
-            shutil.copyfile(src_pt, out / "rpn.pt")  # the run dir is then a complete bundle source
-        rpn.eval()
-        for p in rpn.parameters():
-            p.requires_grad_(False)
-        model = rcnn
-    else:
-        model = rpn
-    net = model
-    if world > 1:
-        net = torch.nn.parallel.DistributedDataParallel(model)
-    opt = torch.optim.AdamW(model.parameters(), lr=args.lr or tcfg["lr"], weight_decay=tcfg["weight_decay"])
     ds = KittiDataset(args.data, args.train_split, cfg)
     ids = list(range(len(ds)))
     if args.max_frames:
         ids = ids[: args.max_frames]
     steps_per_epoch = max(1, math.ceil(len(ids[rank::world]) / bs))
-    sched = torch.optim.lr_scheduler.OneCycleLR(
-        opt, max_lr=args.lr or tcfg["lr"], total_steps=max(2, epochs * steps_per_epoch), pct_start=0.3
-    )
+    lr, wd, total = args.lr or tcfg["lr"], tcfg["weight_decay"], epochs * steps_per_epoch
+    heads: list[Head] = []
+    if stage == "rcnn":
+        src_rpn = Path(args.rpn)
+        load_rpn_weights(rpn, src_rpn)
+        src_pt = src_rpn / "rpn.pt" if src_rpn.is_dir() else src_rpn
+        rpn.eval()
+        for p in rpn.parameters():
+            p.requires_grad_(False)
+        for loss, out in outs.items():
+            if rank == 0 and src_pt.resolve() != (out / "rpn.pt").resolve():
+                shutil.copyfile(src_pt, out / "rpn.pt")  # the run dir is then a complete bundle source
+            torch.manual_seed(args.seed)  # the same initial weights for every loss
+            heads.append(Head(RCNN(cfg, rpn.cout).to(device), loss, out, logs[loss], world, lr, wd, total))
+    else:
+        (loss, out), = outs.items()
+        heads.append(Head(rpn, loss, out, logs[loss], world, lr, wd, total))
     start_epoch, start_batch, step = 0, 0, 0
-    sums0, count0, elapsed0 = {}, 0, 0.0
-    ckpt = out / f"ckpt_{stage}.pt"
-    if args.resume and ckpt.exists():
-        st = torch.load(ckpt, map_location="cpu", weights_only=False)
-        model.load_state_dict(st["model"])
-        opt.load_state_dict(st["opt"])
-        sched.load_state_dict(st["sched"])
-        start_epoch, step = st["epoch"], st["step"]
-        start_batch = st.get("batch", 0)
-        sums0, count0, elapsed0 = st.get("sums", {}), st.get("count", 0), st.get("elapsed", 0.0)
-        log(event="resume", stage=stage, epoch=start_epoch, batch=start_batch, step=step)
+    count0, elapsed0 = 0, 0.0
+    ckpt_name = f"ckpt_{stage}.pt"
+    if args.resume and all((h.out / ckpt_name).exists() for h in heads):
+        states = [torch.load(h.out / ckpt_name, map_location="cpu", weights_only=False) for h in heads]
+        where = {(st["epoch"], st.get("batch", 0), st["step"]) for st in states}
+        if len(where) != 1:
+            raise RuntimeError(f"checkpoints of {[str(h.out) for h in heads]} are at different steps {sorted(where)}")
+        for h, st in zip(heads, states):
+            h.model.load_state_dict(st["model"])
+            h.opt.load_state_dict(st["opt"])
+            h.sched.load_state_dict(st["sched"])
+            h.sums = dict(st.get("sums", {}))
+        st = states[0]
+        start_epoch, step, start_batch = st["epoch"], st["step"], st.get("batch", 0)
+        count0, elapsed0 = st.get("count", 0), st.get("elapsed", 0.0)
+        for h in heads:
+            h.log(event="resume", stage=stage, epoch=start_epoch, batch=start_batch, step=step)
+    elif args.resume and any((h.out / ckpt_name).exists() for h in heads):
+        raise RuntimeError(f"--resume: only some of {[str(h.out) for h in heads]} have {ckpt_name}")
 
-    def checkpoint(epoch_next, batch_next, sums, count, elapsed):
-        save_atomic(
-            {"model": model.state_dict(), "opt": opt.state_dict(), "sched": sched.state_dict(),
-             "epoch": epoch_next, "batch": batch_next, "step": step,
-             "sums": sums, "count": count, "elapsed": elapsed},
-            ckpt,
-        )
+    def checkpoint(epoch_next, batch_next, count, elapsed):
+        for h in heads:
+            save_atomic(
+                {"model": h.model.state_dict(), "opt": h.opt.state_dict(), "sched": h.sched.state_dict(),
+                 "epoch": epoch_next, "batch": batch_next, "step": step,
+                 "sums": h.sums, "count": count, "elapsed": elapsed},
+                h.out / ckpt_name,
+            )
 
+    count = count0
     for epoch in range(start_epoch, epochs):
         rng = np.random.default_rng([args.seed, epoch, rank])
         order = rng.permutation(ids)[rank::world]
         first = start_batch if epoch == start_epoch else 0
         torch.manual_seed(args.seed * 1000 + epoch * 10 + rank + 7919 * first)
-        model.train()
+        for h in heads:
+            h.model.train()
         if stage == "rcnn":
             rpn.eval()
         src = EpochBatches(ds, cfg, order, bs, args.seed, epoch, rank)
@@ -387,88 +421,134 @@ def train_stage(args, cfg, stage: str, out: Path, device, rank: int, world: int,
             prefetch_factor=2 if args.workers else None,
         )
         if epoch == start_epoch:
-            sums, count, t0 = dict(sums0), count0, time.time() - elapsed0
+            t0 = time.time() - elapsed0
         else:
-            sums, count, t0 = {}, 0, time.time()
+            count, t0 = 0, time.time()
+            for h in heads:
+                h.sums = {}
         t_log = time.time()
         for j, (frames, samples, brng) in enumerate(loader, start=first):
             if stage == "rpn":
-                pts, o = rpn_forward(net, samples, device)
-                loss, parts = rpn_loss(cfg, pts, o, samples, device)
+                h = heads[0]
+                pts, o = rpn_forward(h.net, samples, device)
+                losses = [rpn_loss(cfg, pts, o, samples, device)]
             else:
                 batch = rcnn_batch(cfg, rpn, frames, brng, device, train=True, samples=samples)
                 if len(batch["rois"]) == 0:
                     continue
-                o = net(batch["points"], batch["features"], batch["scores"], batch["rois"], batch["pooled"], batch["sa"])
-                loss, parts = rcnn_loss(cfg, args.loss, o, batch)
-            opt.zero_grad()
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(model.parameters(), 10.0)
-            opt.step()
-            sched.step()
+                losses = []
+                for h in heads:
+                    o = h.net(batch["points"], batch["features"], batch["scores"], batch["rois"], batch["pooled"], batch["sa"])
+                    losses.append(rcnn_loss(cfg, h.loss, o, batch))
+            for h, (loss, _) in zip(heads, losses):
+                h.opt.zero_grad()
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(h.model.parameters(), 10.0)
+                h.opt.step()
+                h.sched.step()
             step += 1
             count += 1
-            for k, v in {"loss": float(loss), **parts}.items():
-                sums[k] = sums.get(k, 0.0) + v
+            for h, (loss, parts) in zip(heads, losses):
+                for k, v in {"loss": float(loss), **parts}.items():
+                    h.sums[k] = h.sums.get(k, 0.0) + v
             if rank == 0 and step % args.log_every == 0:
                 now = time.time()
-                log(stage=stage, epoch=epoch, batch=j + 1, of=len(src), step=step, lr=sched.get_last_lr()[0],
-                    s_per_batch=round((now - t_log) / args.log_every, 3), **{"loss": float(loss), **parts})
+                for h, (loss, parts) in zip(heads, losses):
+                    h.log(stage=stage, epoch=epoch, batch=j + 1, of=len(src), step=step, lr=h.sched.get_last_lr()[0],
+                          s_per_batch=round((now - t_log) / args.log_every, 3), **{"loss": float(loss), **parts})
                 t_log = now
             if rank == 0 and args.ckpt_every and step % args.ckpt_every == 0 and j + 1 < len(src):
-                checkpoint(epoch, j + 1, sums, count, time.time() - t0)
-                log(event="checkpoint", stage=stage, epoch=epoch, batch=j + 1, step=step)
+                checkpoint(epoch, j + 1, count, time.time() - t0)
+                for h in heads:
+                    h.log(event="checkpoint", stage=stage, epoch=epoch, batch=j + 1, step=step)
         if rank == 0:
-            log(
-                event="epoch",
-                stage=stage,
-                epoch=epoch,
-                step=step,
-                seconds=round(time.time() - t0, 2),
-                **{k: v / max(count, 1) for k, v in sums.items()},
-            )
-            checkpoint(epoch + 1, 0, {}, 0, 0.0)
+            for h in heads:
+                h.log(event="epoch", stage=stage, epoch=epoch, step=step, seconds=round(time.time() - t0, 2),
+                      **{k: v / max(count, 1) for k, v in h.sums.items()})
+            for h in heads:
+                h.sums = {}
+            checkpoint(epoch + 1, 0, 0, 0.0)
     if rank == 0:
-        save_atomic(model.state_dict(), out / f"{stage}.pt")
-    return rpn, rcnn
+        for h in heads:
+            save_atomic(h.model.state_dict(), h.out / f"{stage}.pt")
+    return rpn, {h.loss: h.model for h in heads} if stage == "rcnn" else {}
 
 
-def validate(args, cfg, out: Path, device, log: Logger):
-    rpn, rcnn = build_models(cfg)
-    load_rpn_weights(rpn, out if not args.rpn else Path(args.rpn))
-    rcnn.load_state_dict(torch.load(out / "rcnn.pt", map_location="cpu", weights_only=True))
+class ValFrames(torch.utils.data.Dataset):
+    """Validation frame ``i`` with its deterministic ``rpn_sample`` (computed in a worker)."""
+
+    def __init__(self, ds, cfg, n):
+        self.ds, self.cfg, self.n = ds, cfg, n
+
+    def __len__(self):
+        return self.n
+
+    def __getitem__(self, i):
+        f = self.ds.load(i)
+        return f, rpn_sample(self.cfg, f, None)
+
+
+def validate(args, cfg, outs: dict, device, logs: dict):
+    """Detect on the val split with every loss's RCNN (one shared RPN pass per frame), write
+    KITTI results to ``RUN/val`` and, with ``--cu``, run ``cu eval`` on them."""
+    rpn = RPN(cfg)
+    load_rpn_weights(rpn, Path(args.rpn))
     rpn.to(device)
-    rcnn.to(device)
+    rcnns = []
+    for out in outs.values():
+        rcnn = RCNN(cfg, rpn.cout)
+        rcnn.load_state_dict(torch.load(out / "rcnn.pt", map_location="cpu", weights_only=True))
+        rcnns.append(rcnn.to(device))
     ds = KittiDataset(args.data, args.val_split, cfg)
-    vdir = out / "val"
-    vdir.mkdir(parents=True, exist_ok=True)
+    vdirs = [out / "val" for out in outs.values()]
+    for v in vdirs:
+        v.mkdir(parents=True, exist_ok=True)
     n = len(ds) if not args.max_val else min(len(ds), args.max_val)
-    t0 = time.time()
-    for i in range(n):
-        f = ds.load(i)
-        boxes, scores, _ = detect(cfg, rpn, rcnn, f, device)
-        write_kitti_results(vdir / f"{f.id}.txt", boxes, scores, f.calib, f.image_size, cfg["classes"][0])
-    log(event="val", frames=n, seconds=round(time.time() - t0, 2), dir=str(vdir))
+    loader = torch.utils.data.DataLoader(
+        ValFrames(ds, cfg, n), batch_size=None, collate_fn=_identity, num_workers=args.workers,
+        worker_init_fn=_worker_init if args.workers else None, prefetch_factor=4 if args.workers else None,
+    )
+    t0, t_log = time.time(), time.time()
+    first_log = next(iter(logs.values()))
+    for i, (f, sample) in enumerate(loader):
+        for vdir, (boxes, scores, _) in zip(vdirs, detect_many(cfg, rpn, rcnns, f, device, sample)):
+            write_kitti_results(vdir / f"{f.id}.txt", boxes, scores, f.calib, f.image_size, cfg["classes"][0])
+        if (i + 1) % max(1, args.log_every * 50) == 0 or time.time() - t_log > 60:
+            first_log(event="val-progress", frames=i + 1, of=n, seconds=round(time.time() - t0, 1))
+            t_log = time.time()
+    for loss, vdir in zip(outs, vdirs):
+        logs[loss](event="val", frames=n, seconds=round(time.time() - t0, 2), dir=str(vdir))
     if args.cu:
         split = args.val_split
-        if args.max_val:
-            split_file = vdir / "split.txt"
-            split_file.write_text("".join(ds.ids[i] + "\n" for i in range(n)))
-            split = str(split_file)
-        cmd = [args.cu, "eval", "--data", str(args.data), "--split", split, "--pred", str(vdir),
-               "--json", str(vdir / "eval.json"), "--classes", ",".join(cfg["classes"]), "--quiet"]
-        log(event="cu-eval", cmd=" ".join(cmd))
-        subprocess.run(cmd, check=True)
+        for loss, vdir in zip(outs, vdirs):
+            if args.max_val:
+                split_file = vdir / "split.txt"
+                split_file.write_text("".join(ds.ids[i] + "\n" for i in range(n)))
+                split = str(split_file)
+            cmd = [args.cu, "eval", "--data", str(args.data), "--split", split, "--pred", str(vdir),
+                   "--json", str(vdir / "eval.json"), "--classes", ",".join(cfg["classes"]), "--quiet"]
+            logs[loss](event="cu-eval", cmd=" ".join(cmd))
+            subprocess.run(cmd, check=True)
+
+
+def loss_list(text: str) -> list[str]:
+    out = [t.strip() for t in text.split(",") if t.strip()]
+    bad = [t for t in out if t not in STAGE2_LOSSES]
+    if bad or not out or len(set(out)) != len(out):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected distinct losses among {', '.join(STAGE2_LOSSES)}")
+    return out
 
 
 def parse_args(argv=None):
     ap = argparse.ArgumentParser(prog="python -m cumodels.train", description=__doc__.split("\n")[0])
     ap.add_argument("--data", required=True, help="KITTI-layout root")
     ap.add_argument("--config", default="lite", help="config name (models/configs) or .json path")
-    ap.add_argument("--loss", default="corner-laplace", choices=STAGE2_LOSSES)
+    ap.add_argument("--loss", default="corner-laplace", type=loss_list,
+                    help=f"stage-2 loss ({', '.join(STAGE2_LOSSES)}), or several, comma-separated: "
+                    "they are trained side by side on the same batches and ROIs, each in OUT/<loss>/")
     ap.add_argument("--out", required=True, type=Path, help="run directory")
     ap.add_argument("--stage", default="both", choices=["rpn", "rcnn", "both", "val"])
-    ap.add_argument("--rpn", help="RPN run dir or rpn.pt for --stage rcnn (default: OUT/rpn.pt)")
+    ap.add_argument("--rpn", help="RPN run dir or rpn.pt for --stage rcnn / val (default: OUT/rpn.pt)")
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--epochs", type=int, help="override the config's epochs")
@@ -497,22 +577,34 @@ def main(argv=None):
     if device.type == "cuda" and world > 1:
         device = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
     out: Path = args.out
+    losses: list[str] = args.loss
+    # one loss: OUT is its run dir; several: OUT/<loss>/ each, and the RPN stage (if any) in OUT
+    outs = {losses[0]: out} if len(losses) == 1 else {l: out / l for l in losses}
     if rank == 0:
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "config.json").write_text(json.dumps(cfg, indent=2))
-        meta = {"data": str(Path(args.data).resolve()), "loss": args.loss, "seed": args.seed,
-                "config": cfg["name"], "train_split": args.train_split, "command": " ".join(sys.argv)}
-        mp = out / "meta.json"
-        old = json.loads(mp.read_text()) if mp.exists() else {}
-        old.update({k: v for k, v in meta.items() if k != "loss" or args.stage != "rpn"})
-        mp.write_text(json.dumps(old, indent=2))
-    log = Logger(out / "log.jsonl" if rank == 0 else None)
+        for loss, d in [*outs.items(), *([] if len(losses) == 1 else [(None, out)])]:
+            d.mkdir(parents=True, exist_ok=True)
+            (d / "config.json").write_text(json.dumps(cfg, indent=2))
+            meta = {"data": str(Path(args.data).resolve()), "seed": args.seed, "config": cfg["name"],
+                    "train_split": args.train_split, "command": " ".join(sys.argv)}
+            if loss is not None and args.stage != "rpn":
+                meta["loss"] = loss
+            mp = d / "meta.json"
+            old = json.loads(mp.read_text()) if mp.exists() else {}
+            old.update(meta)
+            mp.write_text(json.dumps(old, indent=2))
+    logs = {l: Logger(d / "log.jsonl" if rank == 0 else None, head=l if len(losses) > 1 else None)
+            for l, d in outs.items()}
+    if args.rpn is None:
+        args.rpn = str(out)
     stages = {"rpn": ["rpn"], "rcnn": ["rcnn"], "both": ["rpn", "rcnn"], "val": []}[args.stage]
     for st in stages:
-        train_stage(args, cfg, st, out, device, rank, world, log)
+        if st == "rpn":
+            rpn_log = logs[losses[0]] if len(losses) == 1 else Logger(out / "log.jsonl" if rank == 0 else None)
+            train_stage(args, cfg, st, {"rpn": out}, device, rank, world, {"rpn": rpn_log})
+        else:
+            train_stage(args, cfg, st, outs, device, rank, world, logs)
     if rank == 0 and not args.no_val and args.stage in ("rcnn", "both", "val"):
-        validate(args, cfg, out, device, log)
-
+        validate(args, cfg, outs, device, logs)
 
 if __name__ == "__main__":
     main()

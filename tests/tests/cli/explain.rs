@@ -168,8 +168,13 @@ fn explain_writes_figures_and_a_summary_that_parses() {
     }
     let s: Value =
         serde_json::from_slice(&std::fs::read(out.join("summary.json")).unwrap()).unwrap();
-    assert_eq!(s["version"], 1);
+    assert_eq!(s["version"], 2);
     assert_eq!(s["frames"], 5);
+    let pb = s["point_bins"].as_array().unwrap();
+    assert_eq!(
+        pb.iter().map(|b| b["n"].as_u64().unwrap()).sum::<u64>(),
+        s["detections"].as_u64().unwrap()
+    );
     let n = s["detections"].as_u64().unwrap();
     let matched = s["matched"].as_u64().unwrap();
     assert!(
@@ -194,7 +199,7 @@ fn explain_writes_figures_and_a_summary_that_parses() {
         md.contains("## The paper's three claims") && md.contains("(variance_vs_distance.png)")
     );
 
-    // --frames: views of that frame only.
+    // --frames: views of that frame only; --bin-width 10: 10 m bins.
     let first = s["samples"][0]["frame"].as_str().unwrap().to_string();
     let out2 = tmp.path().join("out2");
     let o = run(cu()
@@ -204,7 +209,7 @@ fn explain_writes_figures_and_a_summary_that_parses() {
         .arg(&det)
         .arg("--out")
         .arg(&out2)
-        .args(["--frames", &first]));
+        .args(["--frames", &first, "--bin-width", "10"]));
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let s2: Value =
         serde_json::from_slice(&std::fs::read(out2.join("summary.json")).unwrap()).unwrap();
@@ -215,6 +220,18 @@ fn explain_writes_figures_and_a_summary_that_parses() {
             .iter()
             .all(|x| x["frame"] == first.as_str())
     );
+    assert_eq!(s2["bin_width"], 10.0);
+    assert_eq!(s2["distance_bins"][1]["lo"], 10.0);
+    for bad in ["0", "-5", "nan"] {
+        let o = run(cu()
+            .args(["explain", "-q", "--data"])
+            .arg(&root)
+            .arg("--det")
+            .arg(&det)
+            .args(["--bin-width", bad]));
+        assert_eq!(o.status.code(), Some(2), "--bin-width {bad}");
+        assert!(String::from_utf8_lossy(&o.stderr).contains("--bin-width"));
+    }
 }
 
 #[test]

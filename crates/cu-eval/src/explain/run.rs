@@ -370,6 +370,7 @@ pub fn explain(cfg: &ExplainConfig, progress: &(dyn Fn() + Sync)) -> Result<Expl
         with_points: records.iter().filter(|r| r.n_points > 0).count(),
         kld_ud_high_threshold: KLD_UD_HIGH,
         distance_bins: bins,
+        point_bins: stats::point_bins(&records),
         corner_loss: stats::corner_loss(&records),
         paper_corner_loss: summary::PAPER_CORNER_LOSS,
         claims,

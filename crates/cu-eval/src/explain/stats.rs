@@ -403,6 +403,52 @@ pub fn distance_bins(records: &[DetectionRecord], width: f64) -> Vec<DistanceBin
         .collect()
 }
 
+/// Lower edges of the [`point_bins`]: points inside the predicted box.
+pub const POINT_BIN_EDGES: [usize; 6] = [0, 1, 10, 30, 100, 300];
+
+/// Detections grouped by the number of points inside the predicted box (point density).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PointBin {
+    /// Fewest points in the bin (inclusive).
+    pub lo: usize,
+    /// Most points in the bin plus one (exclusive); `None` for the last, open bin.
+    pub hi: Option<usize>,
+    /// Detections in the bin.
+    pub n: usize,
+    /// Total variance statistics, square metres.
+    pub total_variance: Option<MeanStd>,
+    /// Mean ground range of the bin's boxes, metres (density and range are confounded: far
+    /// boxes have fewer points).
+    pub mean_distance: Option<f64>,
+    /// Mean IoU in the bin.
+    pub mean_iou: Option<f64>,
+}
+
+/// Bins the records by the points inside the predicted box ([`POINT_BIN_EDGES`]); every bin is
+/// returned, empty ones with `n = 0`.
+pub fn point_bins(records: &[DetectionRecord]) -> Vec<PointBin> {
+    POINT_BIN_EDGES
+        .iter()
+        .enumerate()
+        .map(|(k, &lo)| {
+            let hi = POINT_BIN_EDGES.get(k + 1).copied();
+            let rs: Vec<&DetectionRecord> = records
+                .iter()
+                .filter(|r| r.n_points >= lo && hi.is_none_or(|h| r.n_points < h))
+                .collect();
+            let col = |f: fn(&DetectionRecord) -> f64| rs.iter().map(|r| f(r)).collect::<Vec<_>>();
+            PointBin {
+                lo,
+                hi,
+                n: rs.len(),
+                total_variance: mean_std(&col(|r| r.total_variance)),
+                mean_distance: mean_std(&col(|r| r.distance)).map(|m| m.mean),
+                mean_iou: mean_std(&col(|r| r.iou)).map(|m| m.mean),
+            }
+        })
+        .collect()
+}
+
 /// The average corner loss per component over the matched detections (see the
 /// [module docs](self)).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -846,5 +892,30 @@ mod tests {
         assert_eq!(claims(&rev).variance_grows_with_distance.holds, Some(false));
         assert_eq!(claims(&[]).variance_grows_with_distance.holds, None);
         assert_eq!(claims(&[]).variance_falls_with_iou.holds, None);
+    }
+
+    #[test]
+    fn point_bins_by_hand() {
+        let mut rs = synthetic_records();
+        rs.truncate(4);
+        for (r, (n, tv)) in rs
+            .iter_mut()
+            .zip([(0, 4.0), (9, 2.0), (10, 1.0), (1000, 0.5)])
+        {
+            r.n_points = n;
+            r.total_variance = tv;
+        }
+        let bins = point_bins(&rs);
+        assert_eq!(bins.len(), POINT_BIN_EDGES.len());
+        assert_eq!(
+            bins.iter().map(|b| b.n).collect::<Vec<_>>(),
+            [1, 1, 1, 0, 0, 1]
+        );
+        assert_eq!((bins[1].lo, bins[1].hi), (1, Some(10)));
+        assert_eq!((bins[5].lo, bins[5].hi), (300, None));
+        assert_relative_eq!(bins[2].total_variance.unwrap().mean, 1.0);
+        assert_relative_eq!(bins[5].mean_distance.unwrap(), rs[3].distance);
+        assert_eq!(bins[3].total_variance, None);
+        assert!(point_bins(&[]).iter().all(|b| b.n == 0));
     }
 }

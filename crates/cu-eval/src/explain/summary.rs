@@ -3,12 +3,14 @@
 
 use super::calibration::{CalibrationReport, ParamCalibration};
 use super::matching::MatchConfig;
-use super::stats::{COMPONENTS, Claims, CornerLoss, DifficultyLevel, DistanceBin, KLD_UD_HIGH};
+use super::stats::{
+    COMPONENTS, Claims, CornerLoss, DifficultyLevel, DistanceBin, KLD_UD_HIGH, PointBin,
+};
 use serde::{Deserialize, Serialize};
 use std::fmt::Write as _;
 
 /// Format version of `summary.json`.
-pub const SUMMARY_VERSION: u32 = 1;
+pub const SUMMARY_VERSION: u32 = 2;
 
 /// The paper's reported average corner loss per component (Section IV-B-1), x y z, nats.
 pub const PAPER_CORNER_LOSS: [f64; 3] = [0.187, 0.056, 0.304];
@@ -78,6 +80,8 @@ pub struct ExplainSummary {
     pub kld_ud_high_threshold: f64,
     /// Per distance bin: variances, KLD-UD shares.
     pub distance_bins: Vec<DistanceBin>,
+    /// Total variance by the points inside the predicted box (point density).
+    pub point_bins: Vec<PointBin>,
     /// Average corner loss per component over the matched detections.
     pub corner_loss: Option<CornerLoss>,
     /// The paper's values of the same, x y z.
@@ -251,6 +255,30 @@ pub fn to_markdown(s: &ExplainSummary) -> String {
             f(b.mean_iou, 3),
             share,
             f(b.median_kld_ud, 4)
+        );
+    }
+    let _ = writeln!(o, "\n## Per point count\n");
+    let _ = writeln!(
+        o,
+        "Total variance (m²) by the number of points inside the predicted box. Density and range are confounded (far boxes have fewer points), so the mean distance of each bin is shown.\n"
+    );
+    let _ = writeln!(
+        o,
+        "| points in box | n | total variance | mean distance (m) | mean IoU |"
+    );
+    let _ = writeln!(o, "|---|---|---|---|---|");
+    for b in s.point_bins.iter().filter(|b| b.n > 0) {
+        let range =
+            b.hi.map_or_else(|| format!("≥ {}", b.lo), |h| format!("{}–{}", b.lo, h - 1));
+        let tv = b
+            .total_variance
+            .map_or_else(|| "–".into(), |m| format!("{:.4} ± {:.4}", m.mean, m.std));
+        let _ = writeln!(
+            o,
+            "| {range} | {} | {tv} | {} | {} |",
+            b.n,
+            f(b.mean_distance, 1),
+            f(b.mean_iou, 3)
         );
     }
     let _ = writeln!(o, "\n## Calibration\n");
