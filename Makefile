@@ -38,14 +38,18 @@ test: lint test-models
 
 demo: build
 	@rm -rf $(DEMO) && mkdir -p $(DEMO)
-	@echo "== cu synth: 20 synthetic KITTI-layout frames (the embedded default data)"
-	$(CU) synth --out $(DEMO)/synth --frames 20 --seed 1
+	@echo "== cu synth: 40 synthetic KITTI-layout frames (the embedded default data)"
+	$(CU) synth --out $(DEMO)/synth --frames 40 --seed 1
 	@echo "== cu check: every file of the synthetic val split parses"
 	$(CU) check --data $(DEMO)/synth --split val
-	@echo "== cu eval: the committed evaluation fixture (detection is not built yet)"
-	$(CU) eval --data crates/cu-eval/tests/data/eval_fixture --split val \
-	    --pred crates/cu-eval/tests/data/eval_fixture/pred --json $(DEMO)/eval.json
-	@echo "demo: wrote $(DEMO)/synth and $(DEMO)/eval.json"
+	@echo "== cu eval: detect the val split with the embedded model, then KITTI AP"
+	$(CU) eval --data $(DEMO)/synth --split val --det-cache $(DEMO)/detections \
+	    --classes Car --json $(DEMO)/eval.json
+	@echo "== cu explain: the uncertainty analysis of those detections"
+	$(CU) explain --data $(DEMO)/synth --split val --det $(DEMO)/detections \
+	    --out $(DEMO)/explain --rrd $(DEMO)/explain/demo.rrd
+	@echo "demo: wrote $(DEMO)/detections (KITTI results + JSON sidecars), $(DEMO)/eval.json,"
+	@echo "      $(DEMO)/explain/summary.md (figures beside it) and $(DEMO)/explain/demo.rrd (rerun)"
 
 # Speed of `cu eval` on a KITTI-val-sized split; set KITTI_DEVKIT to compare with the devkit.
 bench-eval: build

@@ -210,3 +210,34 @@ def test_several_losses_side_by_side_equal_separate_runs(tmp_path):
                              "--loss", "l1,corner-laplace", "--resume"])
     with pytest.raises(SystemExit):
         train.parse_args(["--data", "x", "--out", "y", "--loss", "l1,l1"])
+
+
+def test_resume_with_other_epochs_reschedules(tmp_path):
+    """--resume with a different --epochs keeps the weights and continues the OneCycle shape of
+    the new length at the checkpoint's step."""
+    data = toydata.write_dataset(tmp_path / "data", frames=4, seed=5)
+    cfgp = tmp_path / "tiny.json"
+    cfgp.write_text(json.dumps(tiny_cfg()))
+    out = tmp_path / "run"
+    common = ["--data", str(data), "--config", str(cfgp), "--out", str(out), "--batch-size", "2",
+              "--log-every", "1", "--workers", "0", "--stage", "rpn"]
+    train.main(common + ["--epochs", "1"])  # 2 steps of a 2-step schedule... then 3 epochs = 6 steps
+    train.main(common + ["--epochs", "3", "--resume"])
+    log = [json.loads(l) for l in (out / "log.jsonl").read_text().splitlines()]
+    re = [r for r in log if r.get("event") == "reschedule"]
+    assert len(re) == 1 and (re[0]["step"], re[0]["total_steps_was"], re[0]["total_steps"]) == (2, 2, 6)
+    ref = torch.optim.lr_scheduler.OneCycleLR(
+        torch.optim.AdamW([torch.zeros(1, requires_grad=True)], lr=0.002), max_lr=0.002, total_steps=6, pct_start=0.3)
+    lrs = []
+    for _ in range(6):
+        ref.optimizer.step()
+        ref.step()
+        lrs.append(ref.get_last_lr()[0])
+    steps = [r for r in log if r.get("stage") == "rpn" and "loss" in r and "event" not in r]
+    assert [r["step"] for r in steps] == [1, 2, 3, 4, 5, 6]
+    for r in steps[2:]:
+        assert abs(r["lr"] - lrs[r["step"] - 1]) < 1e-12, (r["step"], r["lr"], lrs)
+    st = torch.load(out / "ckpt_rpn.pt", weights_only=False)
+    assert st["step"] == 6 and st["sched"]["total_steps"] == 6
+    with pytest.raises(RuntimeError, match="steps"):
+        train.main(common + ["--epochs", "2", "--resume"])

@@ -24,6 +24,7 @@ import shutil
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -382,13 +383,26 @@ def train_stage(args, cfg, stage: str, outs: dict, device, rank: int, world: int
         where = {(st["epoch"], st.get("batch", 0), st["step"]) for st in states}
         if len(where) != 1:
             raise RuntimeError(f"checkpoints of {[str(h.out) for h in heads]} are at different steps {sorted(where)}")
-        for h, st in zip(heads, states):
-            h.model.load_state_dict(st["model"])
-            h.opt.load_state_dict(st["opt"])
-            h.sched.load_state_dict(st["sched"])
-            h.sums = dict(st.get("sums", {}))
         st = states[0]
         start_epoch, step, start_batch = st["epoch"], st["step"], st.get("batch", 0)
+        for h, st_h in zip(heads, states):
+            h.model.load_state_dict(st_h["model"])
+            h.opt.load_state_dict(st_h["opt"])
+            h.sched.load_state_dict(st_h["sched"])
+            h.sums = dict(st_h.get("sums", {}))
+            if h.sched.total_steps != max(2, total):
+                # --epochs changed on resume: the same OneCycle shape over the new length,
+                # continued at the current step (the lr jumps to the new curve's value there)
+                if step >= total:
+                    raise RuntimeError(f"--epochs {epochs}: {total} steps, but {h.out / ckpt_name} is at step {step}")
+                old_total = h.sched.total_steps
+                h.sched = torch.optim.lr_scheduler.OneCycleLR(h.opt, max_lr=lr, total_steps=max(2, total), pct_start=0.3)
+                h.sched.last_epoch = step - 1
+                with warnings.catch_warnings():  # "scheduler.step() before optimizer.step()": intended here
+                    warnings.simplefilter("ignore", UserWarning)
+                    h.sched.step()
+                h.log(event="reschedule", stage=stage, step=step, total_steps_was=old_total, total_steps=total,
+                      lr=h.sched.get_last_lr()[0])
         count0, elapsed0 = st.get("count", 0), st.get("elapsed", 0.0)
         for h in heads:
             h.log(event="resume", stage=stage, epoch=start_epoch, batch=start_batch, step=step)
