@@ -23,7 +23,7 @@ for loss in "${losses[@]}"; do
     run="$runs/$loss"
     [ -f "$run/rcnn.pt" ] || { echo "ablation.sh: $run/rcnn.pt missing (train it first)" >&2; exit 2; }
     if [ ! -f "$run/bundle/model.json" ] || [ "$run/rcnn.pt" -nt "$run/bundle/model.json" ]; then
-        (cd "$here/models" && OMP_NUM_THREADS=2 "$VPY" -m cumodels.export "$run" --out "$run/bundle")
+        (cd "$here/models" && OMP_NUM_THREADS=2 "$VPY" -m cumodels.export "$run" --out "$run/bundle") >&2
     fi
     start=$(date +%s.%N)
     "$CU" eval --data "$data" --split val --model "$run/bundle" --det-cache "$run/val-cu" \

@@ -1,5 +1,5 @@
 """Time of the PyTorch eager pipeline (``cumodels.train.detect``: reference numpy index ops +
-torch modules) per frame, with the weights of models/random-lite (seed 0), on N threads.
+torch modules) per frame, with the weights of a bundle (default models/lite, from models/lite/torch/), on N threads.
 Prints one JSON line; ``cargo run --release -p cu-infer --example bench`` runs it to compare.
 
     .venv/bin/python models/scripts/bench_torch.py --kitti ../shared/kitti-sample --split val
@@ -25,12 +25,19 @@ def main():
     ap.add_argument("--split", default="val")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--reps", type=int, default=1)
+    ap.add_argument("--model", type=Path, default=REPO / "models" / "lite",
+                    help="bundle dir: weights from DIR/torch/{rpn,rcnn}.pt; models/random-lite: seed-0 random")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
-    model = json.loads((REPO / "models" / "random-lite" / "model.json").read_text())
+    model = json.loads((a.model / "model.json").read_text())
     cfg = load_config(model["config"])
     torch.manual_seed(0)
     rpn, rcnn = build_models(cfg)
+    if (a.model / "torch" / "rpn.pt").exists():
+        rpn.load_state_dict(torch.load(a.model / "torch" / "rpn.pt", map_location="cpu", weights_only=True))
+        rcnn.load_state_dict(torch.load(a.model / "torch" / "rcnn.pt", map_location="cpu", weights_only=True))
+    elif a.model.name != "random-lite":
+        raise SystemExit(f"{a.model}: no torch/rpn.pt and torch/rcnn.pt to load")
     rpn.eval()
     rcnn.eval()
     ds = KittiDataset(a.kitti, a.split, cfg, require_labels=False)

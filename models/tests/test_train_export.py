@@ -124,10 +124,11 @@ def test_export_parity(tmp_path):
     assert m["sha256"]["rpn.onnx"] == export.sha256(tmp_path / "b" / "rpn.onnx")
 
 
-def test_random_lite_bundle_is_current():
-    b = Path(__file__).resolve().parents[1] / "random-lite"
+@pytest.mark.parametrize("name", ["random-lite", "lite"])
+def test_committed_bundle_is_current(name):
+    b = Path(__file__).resolve().parents[1] / name
     if not (b / "model.json").exists():
-        pytest.skip("models/random-lite not exported")
+        pytest.skip(f"models/{name} not exported")
     m = json.loads((b / "model.json").read_text())
     for f in ("rpn.onnx", "rcnn.onnx"):
         assert m["sha256"][f] == export.sha256(b / f)

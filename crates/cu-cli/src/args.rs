@@ -114,8 +114,8 @@ pub struct DetectArgs {
     #[arg(required = true, value_name = "SCAN")]
     pub scans: Vec<PathBuf>,
     /// Model bundle directory (model.json, rpn.onnx, rcnn.onnx). Default: the bundle embedded
-    /// in this binary, models/random-lite: an UNTRAINED, randomly initialised `lite` network
-    /// (no trained model ships yet), so its boxes are meaningless; for tests and timing only.
+    /// in this binary, models/lite: the `lite` network trained with the corner-Laplace loss on
+    /// synthetic KITTI-layout scans (models/README.md has its AP and how it was trained).
     #[arg(long, value_name = "DIR")]
     pub model: Option<PathBuf>,
     /// Calibration: one file for every scan, or a directory of <id>.txt. Default: the calib

@@ -1,7 +1,8 @@
 //! End-to-end speed of `cu-infer` on full KITTI scans against the PyTorch eager pipeline of
-//! the same weights (models/random-lite), measured in one run:
+//! the same weights (default models/lite; its PyTorch weights are in models/lite/torch/),
+//! measured in one run:
 //!
-//!     cargo run --release -p cu-infer --example bench [-- KITTI_ROOT [SPLIT [REPS]]]
+//!     cargo run --release -p cu-infer --example bench [-- KITTI_ROOT [SPLIT [REPS [BUNDLE]]]]
 //!
 //! Default root `../shared/kitti-sample` (split `val`, 15 frames). Prints ms per scan (read to
 //! detections, no writing) for (a) one frame at a time with 2 ONNX Runtime threads (latency)
@@ -36,7 +37,11 @@ fn main() {
             }
         })
         .collect();
-    let bundle = Bundle::load(&repo.join("models/random-lite")).unwrap();
+    let bundle_dir = args
+        .get(3)
+        .map(PathBuf::from)
+        .unwrap_or_else(|| repo.join("models/lite"));
+    let bundle = Bundle::load(&bundle_dir).unwrap();
     let size = {
         let p = &bundle.model.config.points;
         (p.image_size[0], p.image_size[1])
@@ -94,8 +99,9 @@ fn main() {
     let outside =
         |s: &StageTimes| 100.0 * (1.0 - s.graphs().as_secs_f64() / s.total().as_secs_f64());
     println!(
-        "cu-infer, {n} full scans of {} (random-lite), 2 cores:",
-        root.display()
+        "cu-infer, {n} full scans of {} ({}), 2 cores:",
+        root.display(),
+        bundle_dir.display()
     );
     println!(
         "  one frame at a time, 2 ORT threads:   {ms_lat:7.1} ms/scan, outside the ONNX graphs {:.1}%",
@@ -114,7 +120,8 @@ fn main() {
         .arg(repo.join("models/scripts/bench_torch.py"))
         .arg("--kitti")
         .arg(&root)
-        .args(["--split", &split, "--threads", "2"])
+        .args(["--split", &split, "--threads", "2", "--model"])
+        .arg(&bundle_dir)
         .output();
     match out {
         Ok(o) if o.status.success() => {

@@ -237,7 +237,7 @@ def export_bundle(cfg: dict, rpn, rcnn, out: Path, meta: dict, seed: int = 0) ->
                     "rcnn": {"inputs": tensors(rcnn_in), "outputs": tensors(rcnn_out)}},
         "onnx": {"opset": OPSET, "ir_version": IR_VERSION, "ops": {"rpn": ops_rpn, "rcnn": ops_rcnn}},
         "loss": meta.get("loss"),
-        "training": {k: v for k, v in meta.items() if k != "loss"},
+        "training": {k: v for k, v in meta.items() if k not in ("loss", "metrics")},
         "metrics": meta.get("metrics", {}),
         "parity_max_abs_diff": {"rpn": diff_rpn, "rcnn": diff_rcnn, "rcnn_R2": diff_rcnn_r2},
         "sha256": {"rpn.onnx": sha256(out / "rpn.onnx"), "rcnn.onnx": sha256(out / "rcnn.onnx")},

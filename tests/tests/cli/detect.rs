@@ -39,7 +39,11 @@ fn detect_writes_kitti_results_and_sidecars() {
         stdout.contains("rpn graph") && stdout.contains("outside the ONNX graphs"),
         "{stdout}"
     );
-    assert!(stderr(&o).contains("untrained"), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("<embedded models/lite>"),
+        "{}",
+        stderr(&o)
+    );
     for id in ["000001", "100000", "100001"] {
         let txt = std::fs::read_to_string(out.join(format!("{id}.txt"))).unwrap();
         for line in txt.lines() {

@@ -239,7 +239,7 @@ fn explain_without_det_detects_first_and_bad_input_is_a_clear_error() {
     let tmp = TempDir::new("explain-bad");
     let root = tmp.path().join("data");
     synth(&root);
-    // No --det: detection (the embedded, untrained bundle) runs first into --det-cache.
+    // No --det: detection (the embedded bundle) runs first into --det-cache.
     let cache = tmp.path().join("cache");
     let out0 = tmp.path().join("out0");
     let o = run(cu()
