@@ -173,7 +173,12 @@ pub struct ExplainArgs {
     #[arg(long, default_value_t = 0.5, value_name = "IOU")]
     pub min_iou: f64,
     /// Width of the distance bins of the per-distance statistics and of Fig. 2a, metres.
-    #[arg(long, default_value_t = 5.0, value_name = "M", allow_negative_numbers = true)]
+    #[arg(
+        long,
+        default_value_t = 5.0,
+        value_name = "M",
+        allow_negative_numbers = true
+    )]
     pub bin_width: f64,
     /// Also write a rerun recording (.rrd, open it with `rerun FILE`): one step of the
     /// `frame` timeline per frame with the points, ground-truth and predicted boxes, corner
