@@ -242,3 +242,32 @@ def test_resume_with_other_epochs_reschedules(tmp_path):
     assert st["step"] == 6 and st["sched"]["total_steps"] == 6
     with pytest.raises(RuntimeError, match="steps"):
         train.main(common + ["--epochs", "2", "--resume"])
+
+
+def test_torchrun_ddp_two_cpu_processes(tmp_path):
+    """`torchrun --nproc_per_node 2` (gloo on CPU): both stages, two losses side by side (one of
+    them leaves the scale head unused), equal shards per rank, rank 0 writes and validates."""
+    import shutil
+    import subprocess
+    import sys
+
+    torchrun = Path(sys.executable).with_name("torchrun")
+    if not torchrun.exists() and shutil.which("torchrun") is None:
+        pytest.skip("no torchrun")
+    data = toydata.write_dataset(tmp_path / "data", frames=5, seed=6)
+    cfgp = tmp_path / "tiny.json"
+    cfgp.write_text(json.dumps(tiny_cfg()))
+    out = tmp_path / "run"
+    cmd = [str(torchrun if torchrun.exists() else "torchrun"), "--standalone", "--nproc_per_node", "2",
+           "-m", "cumodels.train", "--data", str(data), "--config", str(cfgp), "--out", str(out),
+           "--stage", "both", "--epochs", "1", "--batch-size", "1", "--threads", "1", "--workers", "0",
+           "--log-every", "1", "--loss", "corner-laplace,l1"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600, cwd=Path(__file__).parents[1])
+    assert r.returncode == 0, r.stderr[-4000:]
+    rpn_log = [json.loads(l) for l in (out / "log.jsonl").read_text().splitlines()]
+    # 5 frames over 2 ranks: 2 each (the fifth dropped), so 2 batches of 1 per epoch
+    assert [x["of"] for x in rpn_log if x.get("stage") == "rpn" and "loss" in x and "event" not in x] == [2, 2]
+    for loss in ("corner-laplace", "l1"):
+        assert (out / loss / "rcnn.pt").exists()
+        assert sorted(p.name for p in (out / loss / "val").glob("*.txt"))

@@ -339,7 +339,9 @@ class Head:
 
     def __init__(self, model, loss: str, out: Path, log: "Logger", world: int, lr: float, wd: float, total: int):
         self.model, self.loss, self.out, self.log = model, loss, out, log
-        self.net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
+        # the l1 / corner-l1 losses leave the scale head out of the graph
+        unused = loss in ("l1", "corner-l1")
+        self.net = torch.nn.parallel.DistributedDataParallel(model, find_unused_parameters=unused) if world > 1 else model
         self.opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=wd)
         self.sched = torch.optim.lr_scheduler.OneCycleLR(self.opt, max_lr=lr, total_steps=max(2, total), pct_start=0.3)
         self.sums: dict = {}
@@ -357,7 +359,11 @@ def train_stage(args, cfg, stage: str, outs: dict, device, rank: int, world: int
     ids = list(range(len(ds)))
     if args.max_frames:
         ids = ids[: args.max_frames]
-    steps_per_epoch = max(1, math.ceil(len(ids[rank::world]) / bs))
+    # every rank gets the same number of frames (DDP steps in lockstep): the remainder is dropped
+    per_rank = len(ids) // world if world > 1 else len(ids)
+    if per_rank == 0:
+        raise ValueError(f"{len(ids)} training frames for {world} processes")
+    steps_per_epoch = max(1, math.ceil(per_rank / bs))
     lr, wd, total = args.lr or tcfg["lr"], tcfg["weight_decay"], epochs * steps_per_epoch
     heads: list[Head] = []
     if stage == "rcnn":
@@ -421,7 +427,7 @@ def train_stage(args, cfg, stage: str, outs: dict, device, rank: int, world: int
     count = count0
     for epoch in range(start_epoch, epochs):
         rng = np.random.default_rng([args.seed, epoch, rank])
-        order = rng.permutation(ids)[rank::world]
+        order = rng.permutation(ids)[: per_rank * world][rank::world]
         first = start_batch if epoch == start_epoch else 0
         torch.manual_seed(args.seed * 1000 + epoch * 10 + rank + 7919 * first)
         for h in heads:
@@ -485,6 +491,10 @@ def train_stage(args, cfg, stage: str, outs: dict, device, rank: int, world: int
     if rank == 0:
         for h in heads:
             save_atomic(h.model.state_dict(), h.out / f"{stage}.pt")
+    if world > 1:
+        import torch.distributed as dist
+
+        dist.barrier()  # the next stage of every rank reads what rank 0 just wrote
     return rpn, {h.loss: h.model for h in heads} if stage == "rcnn" else {}
 
 
