@@ -50,19 +50,10 @@ struct RawSidecar {
     detections: Vec<RawDet>,
 }
 
+/// The seven box parameters by name, as the sidecar writes both the box and its `pairs`
+/// variances.
 #[derive(Deserialize)]
-struct RawBox {
-    x: f64,
-    y: f64,
-    z: f64,
-    h: f64,
-    w: f64,
-    l: f64,
-    ry: f64,
-}
-
-#[derive(Deserialize)]
-struct RawPairs {
+struct RawSeven {
     x: f64,
     y: f64,
     z: f64,
@@ -77,10 +68,10 @@ struct RawDet {
     class: String,
     score: f64,
     #[serde(rename = "box")]
-    box3: RawBox,
+    box3: RawSeven,
     scales: [[f64; 3]; 8],
     #[serde(default)]
-    pairs_variances: Option<RawPairs>,
+    pairs_variances: Option<RawSeven>,
     #[serde(default)]
     wls_covariance: Option<[[f64; 7]; 7]>,
 }

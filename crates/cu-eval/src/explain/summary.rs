@@ -101,6 +101,11 @@ fn f(v: Option<f64>, prec: usize) -> String {
         .map_or_else(|| "–".to_string(), |x| format!("{x:.prec$}"))
 }
 
+/// `mean ± std` with 4 decimals, or a dash.
+fn ms(m: &Option<super::stats::MeanStd>) -> String {
+    m.map_or_else(|| "–".into(), |m| format!("{:.4} ± {:.4}", m.mean, m.std))
+}
+
 fn yes_no(v: Option<bool>) -> &'static str {
     match v {
         Some(true) => "**holds**",
@@ -235,9 +240,6 @@ pub fn to_markdown(s: &ExplainSummary) -> String {
     );
     let _ = writeln!(o, "|---|---|---|---|---|---|---|---|---|");
     for b in s.distance_bins.iter().filter(|b| b.n > 0) {
-        let ms = |m: &Option<super::stats::MeanStd>| {
-            m.map_or_else(|| "–".into(), |m| format!("{:.4} ± {:.4}", m.mean, m.std))
-        };
         let share = b.share_kld_ud_high.map_or_else(
             || "–".into(),
             |v| format!("{:.3} ({}/{})", v, b.n_kld_ud_high, b.n_kld_ud),
@@ -270,9 +272,7 @@ pub fn to_markdown(s: &ExplainSummary) -> String {
     for b in s.point_bins.iter().filter(|b| b.n > 0) {
         let range =
             b.hi.map_or_else(|| format!("≥ {}", b.lo), |h| format!("{}–{}", b.lo, h - 1));
-        let tv = b
-            .total_variance
-            .map_or_else(|| "–".into(), |m| format!("{:.4} ± {:.4}", m.mean, m.std));
+        let tv = ms(&b.total_variance);
         let _ = writeln!(
             o,
             "| {range} | {} | {tv} | {} | {} |",
