@@ -31,7 +31,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from . import geometry, index_ops, pipeline
+from . import geometry, index_ops, pipeline, realaug
 from .config import load_config
 from .data import Frame, KittiDataset, augment, write_kitti_results
 from .losses import (
@@ -303,9 +303,10 @@ class EpochBatches(torch.utils.data.Dataset):
     batch; the RCNN stage goes on drawing ROIs from it), so a run resumed at any batch repeats
     the same stream whatever the number of workers."""
 
-    def __init__(self, ds, cfg, order, bs, seed, epoch, rank):
+    def __init__(self, ds, cfg, order, bs, seed, epoch, rank, real: "realaug.RealAug | None" = None):
         self.ds, self.cfg, self.order, self.bs = ds, cfg, order, bs
         self.key = (seed, epoch, rank)
+        self.real = real if real is not None and real.active() else None
 
     def __len__(self):
         return math.ceil(len(self.order) / self.bs)
@@ -313,7 +314,10 @@ class EpochBatches(torch.utils.data.Dataset):
     def __getitem__(self, j):
         rng = np.random.default_rng([*self.key, j])
         ids = self.order[j * self.bs : (j + 1) * self.bs]
-        frames = [augment(self.ds.load(int(i)), self.cfg["train"]["aug"], rng) for i in ids]
+        raw = [self.ds.load(int(i)) for i in ids]
+        if self.real is not None:
+            raw = [self.real(f, rng) for f in raw]
+        frames = [augment(f, self.cfg["train"]["aug"], rng) for f in raw]
         samples = [rpn_sample(self.cfg, f, rng) for f in frames]
         return frames, samples, rng
 
@@ -347,6 +351,36 @@ class Head:
         self.sums: dict = {}
 
 
+def training_set(args, cfg):
+    """The training frames: ``--data``/``--train-split`` (``--data-repeat`` times) plus every
+    ``--mix ROOT:SPLIT:REPEAT`` set."""
+    if not args.mix and args.data_repeat == 1:
+        return KittiDataset(args.data, args.train_split, cfg)
+    sets = [(args.data, args.train_split, args.data_repeat)] + [realaug.parse_set(m) for m in args.mix]
+    return realaug.MixedDataset(sets, cfg)
+
+
+def real_aug(args, cfg) -> "realaug.RealAug":
+    """The real-scan augmentations of ``--gt-db``, ``--gt-target``, ``--object-dropout``,
+    ``--beam-dropout`` and ``--point-dropout``."""
+    db = None
+    if args.gt_db:
+        root, split, _ = realaug.parse_set(args.gt_db)
+        db = realaug.GtDatabase.build(root, split, cfg)
+    prob, share = args.beam_dropout
+    return realaug.RealAug(db, args.gt_target, args.object_dropout, prob, share, args.point_dropout)
+
+
+def _prob_share(text: str) -> tuple[float, float]:
+    try:
+        p, s = (float(v) for v in text.split(":"))
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected PROB:SHARE, e.g. 0.5:0.3") from e
+    if not (0 <= p <= 1 and 0 <= s <= 1):
+        raise argparse.ArgumentTypeError(f"{text!r}: both values must be in [0, 1]")
+    return p, s
+
+
 def train_stage(args, cfg, stage: str, outs: dict, device, rank: int, world: int, logs: dict):
     """Train ``stage``; ``outs`` / ``logs``: run directory and logger per stage-2 loss (one
     entry for the RPN stage). Returns the RPN and the RCNN of each loss."""
@@ -355,7 +389,8 @@ def train_stage(args, cfg, stage: str, outs: dict, device, rank: int, world: int
     tcfg = cfg["train"][stage]
     epochs = args.epochs if args.epochs is not None else tcfg["epochs"]
     bs = args.batch_size or tcfg["batch_size"]
-    ds = KittiDataset(args.data, args.train_split, cfg)
+    ds = training_set(args, cfg)
+    real = real_aug(args, cfg)
     ids = list(range(len(ds)))
     if args.max_frames:
         ids = ids[: args.max_frames]
@@ -377,9 +412,14 @@ def train_stage(args, cfg, stage: str, outs: dict, device, rank: int, world: int
             if rank == 0 and src_pt.resolve() != (out / "rpn.pt").resolve():
                 shutil.copyfile(src_pt, out / "rpn.pt")  # the run dir is then a complete bundle source
             torch.manual_seed(args.seed)  # the same initial weights for every loss
-            heads.append(Head(RCNN(cfg, rpn.cout).to(device), loss, out, logs[loss], world, lr, wd, total))
+            rcnn = RCNN(cfg, rpn.cout)
+            if args.init:
+                rcnn.load_state_dict(torch.load(Path(args.init) / "rcnn.pt", map_location="cpu", weights_only=True))
+            heads.append(Head(rcnn.to(device), loss, out, logs[loss], world, lr, wd, total))
     else:
         (loss, out), = outs.items()
+        if args.init:
+            load_rpn_weights(rpn, Path(args.init))
         heads.append(Head(rpn, loss, out, logs[loss], world, lr, wd, total))
     start_epoch, start_batch, step = 0, 0, 0
     count0, elapsed0 = 0, 0.0
@@ -434,7 +474,7 @@ def train_stage(args, cfg, stage: str, outs: dict, device, rank: int, world: int
             h.model.train()
         if stage == "rcnn":
             rpn.eval()
-        src = EpochBatches(ds, cfg, order, bs, args.seed, epoch, rank)
+        src = EpochBatches(ds, cfg, order, bs, args.seed, epoch, rank, real)
         loader = torch.utils.data.DataLoader(
             src, batch_size=None, sampler=range(first, len(src)), collate_fn=_identity,
             num_workers=args.workers, worker_init_fn=_worker_init if args.workers else None,
@@ -581,6 +621,16 @@ def parse_args(argv=None):
     ap.add_argument("--max-frames", type=int, help="train on the first N frames of the split only")
     ap.add_argument("--max-val", type=int, help="validate on the first N frames only")
     ap.add_argument("--train-split", default="train")
+    ap.add_argument("--data-repeat", type=int, default=1, help="--data's frames appear N times per epoch")
+    ap.add_argument("--mix", action="append", default=[], metavar="ROOT:SPLIT:REPEAT",
+                    help="another KITTI set in the training epochs (repeatable), e.g. the real train frames")
+    ap.add_argument("--init", help="start from the weights in DIR (rpn.pt for the RPN stage, rcnn.pt for the RCNN)")
+    ap.add_argument("--gt-db", metavar="ROOT:SPLIT", help="GT-box sampling from the Car boxes of these (real) frames")
+    ap.add_argument("--gt-target", type=int, default=0, help="paste database boxes until a frame has N cars")
+    ap.add_argument("--object-dropout", type=float, default=0.0, help="drop up to this share of each GT box's points")
+    ap.add_argument("--beam-dropout", type=_prob_share, default=(0.0, 0.0), metavar="PROB:SHARE",
+                    help="with probability PROB drop up to SHARE of the 64 laser rings")
+    ap.add_argument("--point-dropout", type=float, default=0.0, help="drop up to this share of all points")
     ap.add_argument("--val-split", default="val")
     ap.add_argument("--no-val", action="store_true")
     ap.add_argument("--cu", help="path of the cu binary: run `cu eval` on the val results")
@@ -609,7 +659,11 @@ def main(argv=None):
             d.mkdir(parents=True, exist_ok=True)
             (d / "config.json").write_text(json.dumps(cfg, indent=2))
             meta = {"data": str(Path(args.data).resolve()), "seed": args.seed, "config": cfg["name"],
-                    "train_split": args.train_split, "command": " ".join(sys.argv)}
+                    "train_split": args.train_split, "command": " ".join(sys.argv),
+                    "mix": args.mix, "data_repeat": args.data_repeat, "init": args.init,
+                    "real_aug": {"gt_db": args.gt_db, "gt_target": args.gt_target,
+                                 "object_dropout": args.object_dropout, "beam_dropout": list(args.beam_dropout),
+                                 "point_dropout": args.point_dropout}}
             if loss is not None and args.stage != "rpn":
                 meta["loss"] = loss
             mp = d / "meta.json"
