@@ -32,7 +32,7 @@ lint: setup
 	cargo clippy --workspace --all-targets --locked -- -D warnings
 	scripts/check_deps.sh
 
-test: lint test-models
+test: lint test-models test-py
 	cargo build --locked -p cu-cli
 	cargo test --workspace --locked
 
@@ -63,3 +63,5 @@ clean-demo:
 
 # models/ (the PyTorch side): venv, test-models, testvectors, random-lite.
 include mk/models.mk
+# crates/cu-py (the cu_kitti Python package): wheel, test-py, bench-py.
+include mk/py.mk

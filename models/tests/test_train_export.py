@@ -106,6 +106,9 @@ def test_train_cli_resume_and_val(tmp_path):
     assert res, "validation wrote no result file"
     for line in res[0].read_text().splitlines():
         assert len(line.split()) == 16
+    # Validation evaluates in process with cu_kitti (crates/cu-py), as `cu eval --json` would.
+    report = json.loads((out / "val" / "eval.json").read_text())
+    assert report["frames"] == len(res) and set(report["ap"]) == {"Car"}
 
 
 def test_export_parity(tmp_path):

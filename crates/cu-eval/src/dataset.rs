@@ -69,7 +69,7 @@ pub fn load_frames(
 }
 
 /// Reads a result file (every line with a score); a missing file is an empty one.
-fn read_results(path: &Path) -> Result<Vec<cu_core::kitti::Object>, EvalError> {
+pub(crate) fn read_results(path: &Path) -> Result<Vec<cu_core::kitti::Object>, EvalError> {
     let text = match std::fs::read_to_string(path) {
         Ok(t) => t,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),

@@ -8,7 +8,7 @@ Run directory: ``config.json``, ``meta.json`` (data, loss, seeds, command), ``lo
 JSON line per logged step / epoch), ``ckpt_<stage>.pt`` (latest, with optimiser and RNG state;
 ``--resume`` continues from it; written at each epoch end and every ``--ckpt-every`` steps, so a
 run resumes mid-epoch at the next batch), ``rpn.pt`` / ``rcnn.pt`` (final weights), ``val/<id>.txt``
-(KITTI results, 16 fields) and ``val/eval.json`` when ``--cu PATH`` is given.
+(KITTI results, 16 fields) and ``val/eval.json`` (``cu eval --json``'s report, by ``cu_kitti``).
 
 Several processes: ``torchrun --nproc_per_node K -m cumodels.train ...`` (WORLD_SIZE set):
 DistributedDataParallel (gloo on CPU, nccl on CUDA); frames are sharded by rank, rank 0 writes.
@@ -21,7 +21,6 @@ import json
 import math
 import os
 import shutil
-import subprocess
 import sys
 import time
 import warnings
@@ -554,7 +553,7 @@ class ValFrames(torch.utils.data.Dataset):
 
 def validate(args, cfg, outs: dict, device, logs: dict):
     """Detect on the val split with every loss's RCNN (one shared RPN pass per frame), write
-    KITTI results to ``RUN/val`` and, with ``--cu``, run ``cu eval`` on them."""
+    KITTI results to ``RUN/val`` and evaluate them with ``cu_kitti`` into ``RUN/val/eval.json``."""
     rpn = RPN(cfg)
     load_rpn_weights(rpn, Path(args.rpn))
     rpn.to(device)
@@ -582,17 +581,19 @@ def validate(args, cfg, outs: dict, device, logs: dict):
             t_log = time.time()
     for loss, vdir in zip(outs, vdirs):
         logs[loss](event="val", frames=n, seconds=round(time.time() - t0, 2), dir=str(vdir))
-    if args.cu:
-        split = args.val_split
-        for loss, vdir in zip(outs, vdirs):
-            if args.max_val:
-                split_file = vdir / "split.txt"
-                split_file.write_text("".join(ds.ids[i] + "\n" for i in range(n)))
-                split = str(split_file)
-            cmd = [args.cu, "eval", "--data", str(args.data), "--split", split, "--pred", str(vdir),
-                   "--json", str(vdir / "eval.json"), "--classes", ",".join(cfg["classes"]), "--quiet"]
-            logs[loss](event="cu-eval", cmd=" ".join(cmd))
-            subprocess.run(cmd, check=True)
+    if args.no_eval:
+        return
+    try:
+        import cu_kitti  # the exact KITTI evaluator of cu-eval (crates/cu-py; `make wheel`)
+    except ImportError:
+        first_log(event="eval-skipped", why="cu_kitti is not installed: run `make wheel`")
+        return
+    ids = ds.ids[:n]
+    for loss, vdir in zip(outs, vdirs):
+        report = cu_kitti.evaluate(args.data, vdir, split=ids, classes=cfg["classes"])
+        (vdir / "eval.json").write_text(json.dumps(report, indent=2))
+        logs[loss](event="eval", json=str(vdir / "eval.json"),
+                   ap_3d_r40={c: v["3d"]["R40"] for c, v in report["ap"].items()})
 
 
 def loss_list(text: str) -> list[str]:
@@ -633,7 +634,7 @@ def parse_args(argv=None):
     ap.add_argument("--point-dropout", type=float, default=0.0, help="drop up to this share of all points")
     ap.add_argument("--val-split", default="val")
     ap.add_argument("--no-val", action="store_true")
-    ap.add_argument("--cu", help="path of the cu binary: run `cu eval` on the val results")
+    ap.add_argument("--no-eval", action="store_true", help="write the val results without evaluating them (cu_kitti)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--log-every", type=int, default=10)
     ap.add_argument("--ckpt-every", type=int, default=200, help="also checkpoint every N steps mid-epoch (0: epoch ends only)")

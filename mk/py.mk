@@ -1,0 +1,29 @@
+# crates/cu-py: the Python package `cu_kitti` (cu-eval through PyO3, built by maturin).
+# Included from the main Makefile, after mk/models.mk (it uses its .venv).
+#
+#   make wheel     build the abi3 wheel into $(CARGO_TARGET_DIR)/wheels and install it in .venv
+#   make test-py   run crates/cu-py/tests (cu_kitti against `cu eval --json` on the fixtures)
+#   make bench-py  cu_kitti vs kitti-object-eval-python on a 3769-frame split (not in `make test`)
+MATURIN := $(VENV)/bin/maturin
+WHEEL_DIR := $(CARGO_TARGET_DIR)/wheels
+
+.PHONY: wheel test-py bench-py
+
+# maturin comes from PyPI into the project venv (a build tool only; the wheel needs no network).
+$(MATURIN): | venv
+	$(VPY) -m pip install --quiet 'maturin>=1.9,<2'
+
+wheel: $(MATURIN)
+	rm -f $(WHEEL_DIR)/cu_kitti-*.whl
+	$(MATURIN) build --release --locked --quiet -m crates/cu-py/Cargo.toml --out $(WHEEL_DIR)
+	$(VPY) -m pip install --quiet --no-deps --no-index --force-reinstall $(WHEEL_DIR)/cu_kitti-*.whl
+
+# models/ validation evaluates with cu_kitti (cumodels.train), so its tests need the wheel.
+test-models: wheel
+
+test-py: wheel
+	cargo build --locked -p cu-cli
+	CU=$(CARGO_TARGET_DIR)/debug/cu $(VPY) -m pytest crates/cu-py/tests -q
+
+bench-py: wheel
+	$(VPY) scripts/bench_cu_kitti.py
