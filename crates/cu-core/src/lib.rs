@@ -9,6 +9,8 @@
 //! - [`laplace`]: the Laplace corner-uncertainty model (NLL, CDF, quantiles, intervals).
 //! - [`recovery`]: uncertainty of the 7 box parameters from the 24 corner scales.
 //! - [`kld`]: the paper's KLD-UD / KLD-R statistics of the corner uncertainties.
+//! - [`sidecar`]: the detection sidecar `cu detect` writes and `cu explain` reads (one
+//!   versioned serde type, [`Sidecar`]).
 //!
 //! cu-core depends on no other crate of the workspace and never on `ort`, `clap` or `rerun`.
 #![cfg_attr(test, allow(clippy::float_cmp))]
@@ -22,8 +24,10 @@ pub mod kld;
 pub mod laplace;
 pub mod points;
 pub mod recovery;
+pub mod sidecar;
 
 pub use box3::{Box3, CenteredBox, Corners, Vec3};
 pub use calib::Calib;
 pub use error::{CoreError, Result};
 pub use laplace::{CornerScales, Laplace};
+pub use sidecar::{Sidecar, SidecarDetection};

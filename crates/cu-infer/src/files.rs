@@ -8,8 +8,10 @@ use crate::pre;
 use cu_core::Calib;
 use cu_core::calib::Rect;
 use cu_core::kitti::{self, Object, ObjectType};
+use cu_core::sidecar::{
+    self, Conventions, GraphHashes, LogScaleLayout, Sidecar, SidecarDetection, SidecarModel,
+};
 use rayon::prelude::*;
-use serde_json::{Value, json};
 use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -115,67 +117,49 @@ pub fn kitti_objects(dets: &[Detection]) -> Vec<Object> {
         .collect()
 }
 
-fn rect_json(r: &Option<Rect>) -> Value {
-    r.map_or(Value::Null, |r| json!([r.x1, r.y1, r.x2, r.y2]))
-}
-
-/// The JSON sidecar of a frame: per detection the box, score, 2D box, corners (cu-core's
-/// order), log scales, scales `b`, corner variances `2 b^2`, `pairs` variances and the `wls`
-/// covariance.
+/// The sidecar of a frame ([`cu_core::sidecar`], the one definition): per detection the box,
+/// score, 2D box, corners (cu-core's order), log scales, scales `b`, corner variances
+/// `2 b^2`, `pairs` variances and the `wls` covariance.
 pub fn sidecar(
     id: &str,
     job: &FrameJob,
     det: &Detector,
     dets: &[Detection],
     image_size: (f64, f64),
-) -> Value {
+) -> Sidecar {
     let b = det.bundle();
-    let items: Vec<Value> = dets
+    let detections = dets
         .iter()
         .map(|d| {
-            let x = &d.box3;
-            let var: Vec<Vec<f64>> = d.scales.iter().map(|r| r.iter().map(|b| 2.0 * b * b).collect()).collect();
-            let pairs = d.pairs.as_ref().map_or(Value::Null, |p| {
-                let v = p.variances;
-                json!({"x": v.x, "y": v.y, "z": v.z, "h": v.h, "w": v.w, "l": v.l, "ry": v.ry, "y_center": p.y_center})
-            });
-            let wls = d.wls.as_ref().map_or(Value::Null, |c| {
-                let rows: Vec<Vec<f64>> = (0..7).map(|i| (0..7).map(|j| c[(i, j)]).collect()).collect();
-                json!(rows)
-            });
-            json!({
-                "class": d.class,
-                "score": d.score,
-                "box": {"x": x.x, "y": x.y, "z": x.z, "h": x.h, "w": x.w, "l": x.l, "ry": x.ry},
-                "alpha": x.alpha(),
-                "bbox": rect_json(&d.bbox),
-                "corners": d.corners.iter().map(|c| [c.x, c.y, c.z]).collect::<Vec<_>>(),
-                "log_scales": d.log_scales.to_vec(),
-                "scales": d.scales,
-                "corner_variances": var,
-                "pairs_variances": pairs,
-                "wls_covariance": wls,
-            })
+            let bbox = d.bbox.map(|r: Rect| [r.x1, r.y1, r.x2, r.y2]);
+            SidecarDetection::new(d.class.clone(), d.score, d.box3, bbox).with_corner_scales(
+                &d.log_scales,
+                d.scales,
+                d.pairs.as_ref(),
+                d.wls.as_ref(),
+            )
         })
         .collect();
-    json!({
-        "frame": id,
-        "velodyne": job.velodyne,
-        "calib": job.calib,
-        "image_size": [image_size.0, image_size.1],
-        "model": {"source": b.source, "config": b.model.config_name, "loss": b.model.loss,
-                  "sha256": {"rpn.onnx": b.model.sha256.rpn, "rcnn.onnx": b.model.sha256.rcnn}},
-        "score_threshold": det.score_threshold(),
-        "conventions": {
-            "frame": "camera rect (x right, y down, z forward), metres; box (x, y, z) is the bottom-face centre",
-            "corner_order": "cu-core box3.rs: bottom 0-3, top 4-7 (k+4 above k); 0,1 at +l/2; 0,3 at +w/2",
-            "log_scales": "s = ln b, index 3k+j: corner k, axis j = x, y, z; scales b = exp(clamp(s)), variance 2 b^2",
-            "pairs_variances": "cu_core::recovery::pairs, midpoint rule (s_i^2 + s_j^2) / 4",
-            "wls_covariance": "cu_core::recovery::wls: (J^T W J)^-1, W = diag(1 / (2 b^2)), order x y z h w l ry",
-            "bbox": "x1 y1 x2 y2 px, corners projected with P2, clipped; null (and not in the KITTI file) if a corner is behind the camera"
+    Sidecar {
+        version: sidecar::SIDECAR_VERSION,
+        frame: id.to_string(),
+        velodyne: job.velodyne.clone(),
+        calib: job.calib.clone(),
+        image_size: [image_size.0, image_size.1],
+        model: SidecarModel {
+            source: b.source.clone(),
+            config: b.model.config_name.clone(),
+            loss: b.model.loss.clone(),
+            sha256: GraphHashes {
+                rpn: b.model.sha256.rpn.clone(),
+                rcnn: b.model.sha256.rcnn.clone(),
+            },
         },
-        "detections": items,
-    })
+        score_threshold: det.score_threshold(),
+        log_scales: LogScaleLayout::Corners24,
+        conventions: Conventions::default(),
+        detections,
+    }
 }
 
 /// What one frame gave.
@@ -220,11 +204,7 @@ pub fn run_frame(det: &Detector, job: &FrameJob, out: &Path) -> Result<FrameDone
     let kitti_path = out.join(format!("{id}.txt"));
     let json_path = out.join(format!("{id}.json"));
     let side = sidecar(&id, job, det, &fo.detections, scan.image_size);
-    let text = serde_json::to_string_pretty(&side).map_err(|e| InferError::Io {
-        op: "encode",
-        path: json_path.clone(),
-        source: std::io::Error::other(e),
-    })?;
+    let text = side.to_json(&json_path)?;
     kitti::write_atomic(&json_path, text.as_bytes())?;
     kitti::write_atomic(&kitti_path, kitti::format_objects(&objs).as_bytes())?;
     let mut times = fo.times;

@@ -1,6 +1,7 @@
 //! `cu detect` as a user runs it, on the committed parity frames of cu-infer (needs
 //! libonnxruntime from .venv: `make venv`).
 
+use cu_core::sidecar::{LogScaleLayout, SIDECAR_VERSION, Sidecar};
 use cu_tests::{TempDir, copy_tree, cu, run, workspace};
 use std::path::{Path, PathBuf};
 
@@ -50,24 +51,22 @@ fn detect_writes_kitti_results_and_sidecars() {
             assert_eq!(line.split_whitespace().count(), 16, "{line}");
             assert!(line.starts_with("Car "), "{line}");
         }
-        let j: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(out.join(format!("{id}.json"))).unwrap())
-                .unwrap();
-        let dets = j["detections"].as_array().unwrap();
+        let side = Sidecar::read(&out.join(format!("{id}.json"))).unwrap();
+        assert_eq!(side.version, SIDECAR_VERSION);
+        assert_eq!(side.frame, id);
+        assert_eq!(side.log_scales, LogScaleLayout::Corners24);
+        assert_eq!(side.model.loss.as_deref(), Some("corner-laplace"));
+        let dets = &side.detections;
         assert!(!dets.is_empty(), "{id}: no detection");
         assert!(dets.len() >= txt.lines().count());
         for d in dets {
-            assert_eq!(d["corners"].as_array().unwrap().len(), 8);
-            assert_eq!(d["log_scales"].as_array().unwrap().len(), 24);
-            assert_eq!(d["scales"].as_array().unwrap().len(), 8);
-            let cov = d["wls_covariance"].as_array().unwrap();
-            assert_eq!(cov.len(), 7);
+            assert_eq!(d.log_scales.as_ref().unwrap().len(), 24);
+            let cov = d.wls_covariance.unwrap();
             for (i, row) in cov.iter().enumerate() {
-                assert!(row[i].as_f64().unwrap() > 0.0);
+                assert!(row[i] > 0.0);
             }
-            assert!(d["pairs_variances"]["ry"].as_f64().unwrap() > 0.0);
-            let s = d["score"].as_f64().unwrap();
-            assert!((0.3..=1.0).contains(&s), "{s}");
+            assert!(d.pairs_variances.unwrap().variances.ry > 0.0);
+            assert!((0.3..=1.0).contains(&d.score), "{}", d.score);
         }
     }
     // A higher threshold keeps fewer boxes; the same frames give the same files again.

@@ -1,9 +1,14 @@
 //! `cu explain` as a user runs it: on a few `cu synth` frames with fake `cu detect` sidecars
-//! made from the labels (jittered boxes, scales growing with distance and with each corner's
-//! distance from the sensor).
+//! made from the labels with cu-core's typed `Sidecar` (jittered boxes, scales growing with
+//! distance and with each corner's distance from the sensor).
 
+use cu_core::sidecar::{
+    Conventions, GraphHashes, LogScaleLayout, SIDECAR_VERSION, Sidecar, SidecarDetection,
+    SidecarModel,
+};
+use cu_core::{Box3, CornerScales};
 use cu_tests::{TempDir, cu, run};
-use serde_json::{Value, json};
+use serde_json::Value;
 use std::path::Path;
 
 /// A tiny deterministic generator (64-bit LCG), uniform in [-1, 1).
@@ -17,28 +22,6 @@ impl Lcg {
             .wrapping_add(1_442_695_040_888_963_407);
         ((self.0 >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
     }
-}
-
-/// The 8 corners of a KITTI box in cu-core's order (box3.rs).
-fn corners(b: [f64; 7]) -> Vec<[f64; 3]> {
-    let [x, y, z, h, w, l, ry] = b;
-    let (s, c) = ry.sin_cos();
-    [
-        (1.0, 0.0, 1.0),
-        (1.0, 0.0, -1.0),
-        (-1.0, 0.0, -1.0),
-        (-1.0, 0.0, 1.0),
-        (1.0, 1.0, 1.0),
-        (1.0, 1.0, -1.0),
-        (-1.0, 1.0, -1.0),
-        (-1.0, 1.0, 1.0),
-    ]
-    .iter()
-    .map(|(sx, top, sz)| {
-        let (lx, ly, lz) = (sx * l / 2.0, -top * h, sz * w / 2.0);
-        [c * lx + s * lz + x, ly + y, -s * lx + c * lz + z]
-    })
-    .collect()
 }
 
 /// Writes `<det>/<id>.json` for every label file of `root`: one detection per Car, its box
@@ -70,7 +53,7 @@ fn fake_sidecars(root: &Path, det: &Path) {
                 l + 0.1 * rng.next(),
                 ry + 0.05 * rng.next(),
             ];
-            dets.push(sidecar_det(b, d, 0.6 + 0.4 * rng.next().abs()));
+            dets.push(sidecar_det(b, d, (0.6 + 0.4 * rng.next().abs()) as f32));
         }
         // A false positive far from everything.
         dets.push(sidecar_det(
@@ -78,34 +61,50 @@ fn fake_sidecars(root: &Path, det: &Path) {
             54.0,
             0.3,
         ));
-        let side = json!({"frame": id, "detections": dets});
-        std::fs::write(det.join(format!("{id}.json")), side.to_string()).unwrap();
+        let side = Sidecar {
+            version: SIDECAR_VERSION,
+            frame: id.clone(),
+            velodyne: root.join(format!("training/velodyne/{id}.bin")),
+            calib: root.join(format!("training/calib/{id}.txt")),
+            image_size: [1242.0, 375.0],
+            model: SidecarModel {
+                source: "fake (tests/tests/cli/explain.rs)".into(),
+                config: "lite".into(),
+                loss: Some("corner-laplace".into()),
+                sha256: GraphHashes {
+                    rpn: String::new(),
+                    rcnn: String::new(),
+                },
+            },
+            score_threshold: 0.3,
+            log_scales: LogScaleLayout::Corners24,
+            conventions: Conventions::default(),
+            detections: dets,
+        };
+        let path = det.join(format!("{id}.json"));
+        std::fs::write(&path, side.to_json(&path).unwrap()).unwrap();
     }
 }
 
-fn sidecar_det(b: [f64; 7], d: f64, score: f64) -> Value {
-    let cs = corners(b);
-    let ranges: Vec<f64> = cs.iter().map(|c| c[0].hypot(c[2])).collect();
+fn sidecar_det(b: [f64; 7], d: f64, score: f32) -> SidecarDetection {
+    let b = Box3 {
+        x: b[0],
+        y: b[1],
+        z: b[2],
+        h: b[3],
+        w: b[4],
+        l: b[5],
+        ry: b[6],
+    };
+    let ranges: Vec<f64> = b.corners().iter().map(|c| c.x.hypot(c.z)).collect();
     let lo = ranges.iter().copied().fold(f64::INFINITY, f64::min);
     let hi = ranges.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    let scales: Vec<[f64; 3]> = ranges
-        .iter()
-        .map(|r| {
-            let base = (0.04 + 0.008 * d) * (0.7 + 0.8 * (r - lo) / (hi - lo + 1e-9));
-            [base, 0.4 * base, 1.3 * base]
-        })
-        .collect();
-    json!({
-        "class": "Car",
-        "score": score,
-        "box": {"x": b[0], "y": b[1], "z": b[2], "h": b[3], "w": b[4], "l": b[5], "ry": b[6]},
-        "corners": cs,
-        "log_scales": scales.iter().flatten().map(|s| s.ln()).collect::<Vec<_>>(),
-        "scales": scales,
-        "corner_variances": scales.iter().map(|r| r.map(|s| 2.0 * s * s)).collect::<Vec<_>>(),
-        "pairs_variances": null,
-        "wls_covariance": null,
-    })
+    let scales: CornerScales = std::array::from_fn(|k| {
+        let base = (0.04 + 0.008 * d) * (0.7 + 0.8 * (ranges[k] - lo) / (hi - lo + 1e-9));
+        [base, 0.4 * base, 1.3 * base]
+    });
+    let ls: Vec<f32> = scales.iter().flatten().map(|s| s.ln() as f32).collect();
+    SidecarDetection::new("Car", score, b, None).with_corner_scales(&ls, scales, None, None)
 }
 
 fn synth(root: &Path) {

@@ -1,13 +1,12 @@
 //! Reading one frame's inputs: KITTI labels, the velodyne scan in the camera rect frame, and
-//! the detection sidecar that `cu detect` writes (`crates/cu-infer/src/files.rs`, `sidecar`).
+//! the detection sidecar that `cu detect` writes ([`cu_core::sidecar`]).
 //!
 //! Only this module and [`super::run`] touch files; the statistics are pure.
 
 use super::error::{ExplainError, Result};
 use cu_core::kitti::{self, Object, ObjectType};
-use cu_core::recovery::ParamVariances;
-use cu_core::{Box3, Calib, CornerScales, Vec3};
-use serde::Deserialize;
+use cu_core::sidecar::{LogScaleLayout, Sidecar};
+use cu_core::{Box3, Calib, CoreError, CornerScales, Vec3};
 use std::path::{Path, PathBuf};
 
 /// One detection of a sidecar.
@@ -45,89 +44,45 @@ pub struct FrameInput {
     pub points: Vec<Vec3>,
 }
 
-#[derive(Deserialize)]
-struct RawSidecar {
-    detections: Vec<RawDet>,
-}
-
-/// The seven box parameters by name, as the sidecar writes both the box and its `pairs`
-/// variances.
-#[derive(Deserialize)]
-struct RawSeven {
-    x: f64,
-    y: f64,
-    z: f64,
-    h: f64,
-    w: f64,
-    l: f64,
-    ry: f64,
-}
-
-#[derive(Deserialize)]
-struct RawDet {
-    class: String,
-    score: f64,
-    #[serde(rename = "box")]
-    box3: RawSeven,
-    scales: [[f64; 3]; 8],
-    #[serde(default)]
-    pairs_variances: Option<RawSeven>,
-    #[serde(default)]
-    wls_covariance: Option<[[f64; 7]; 7]>,
-}
-
-/// Parses a sidecar's text. `path` names it in errors.
+/// Parses a sidecar's text ([`Sidecar::parse`], the one definition). `path` names it in
+/// errors.
 ///
 /// # Errors
-/// [`ExplainError::Sidecar`] for invalid JSON, a missing field, a non-finite number, an
-/// invalid box (a dimension `<= 0`) or a scale that is not `> 0`.
+/// [`ExplainError::Sidecar`] for anything [`Sidecar::parse`] refuses (invalid JSON, another
+/// version, a missing field, a non-finite number, an invalid box, a scale that is not
+/// `> 0`), and for a sidecar without corner scales (a model whose scale head was not trained
+/// for corners: `cu explain` analyses corner uncertainty).
 pub fn parse_sidecar(text: &str, path: &Path) -> Result<Vec<DetInput>> {
     let err = |msg: String| ExplainError::Sidecar {
         path: path.to_path_buf(),
         msg,
     };
-    let raw: RawSidecar =
-        serde_json::from_str(text).map_err(|e| err(format!("not a cu detect sidecar ({e})")))?;
-    raw.detections
+    let side = Sidecar::parse(text, path).map_err(|e| match e {
+        CoreError::Format { msg, .. } => err(msg),
+        other => ExplainError::Core(other),
+    })?;
+    if side.log_scales != LogScaleLayout::Corners24 {
+        return Err(err(format!(
+            "no corner uncertainty to explain: the model ({}, loss {}) has log_scales {}; cu explain needs a corners24 model (loss corner-laplace)",
+            side.model.config,
+            side.model.loss.as_deref().unwrap_or("none"),
+            side.log_scales.name()
+        )));
+    }
+    side.detections
         .into_iter()
         .enumerate()
         .map(|(index, d)| {
-            let b = d.box3;
-            let box3 = Box3::from_kitti(b.h, b.w, b.l, b.x, b.y, b.z, b.ry);
-            if !box3.is_valid() {
-                return Err(err(format!("detection {index}: invalid box {box3:?}")));
-            }
-            if !d.score.is_finite() {
-                return Err(err(format!("detection {index}: non-finite score")));
-            }
-            if d.scales
-                .iter()
-                .flatten()
-                .any(|s| !s.is_finite() || *s <= 0.0)
-            {
-                return Err(err(format!(
-                    "detection {index}: a Laplace scale is not finite and > 0"
-                )));
-            }
-            let pairs = d.pairs_variances.map(|p| {
-                ParamVariances {
-                    x: p.x,
-                    y: p.y,
-                    z: p.z,
-                    h: p.h,
-                    w: p.w,
-                    l: p.l,
-                    ry: p.ry,
-                }
-                .to_array()
-            });
+            let scales = d
+                .scales
+                .ok_or_else(|| err(format!("detection {index}: no corner scales")))?;
             Ok(DetInput {
                 index,
                 kind: ObjectType::parse(&d.class),
-                score: d.score,
-                box3,
-                scales: d.scales,
-                pairs,
+                score: f64::from(d.score),
+                box3: d.box3,
+                scales,
+                pairs: d.pairs_variances.map(|p| p.variances.to_array()),
                 wls: d.wls_covariance,
             })
         })
@@ -220,38 +175,102 @@ pub fn load_frame(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use cu_core::sidecar::{Conventions, GraphHashes, SidecarDetection, SidecarModel};
 
-    const ONE: &str = r#"{"frame": "000001", "detections": [{"class": "Car", "score": 0.9,
-        "box": {"x": 1.0, "y": 1.6, "z": 20.0, "h": 1.5, "w": 1.6, "l": 3.9, "ry": 0.2},
-        "corners": [], "log_scales": [],
-        "scales": [[0.1,0.1,0.1],[0.1,0.1,0.1],[0.1,0.1,0.1],[0.1,0.1,0.1],
-                   [0.1,0.1,0.1],[0.1,0.1,0.1],[0.1,0.1,0.1],[0.2,0.2,0.2]],
-        "pairs_variances": {"x": 1, "y": 2, "z": 3, "h": 4, "w": 5, "l": 6, "ry": 7, "y_center": 8},
-        "wls_covariance": null}]}"#;
+    fn one() -> Sidecar {
+        let b = Box3::from_kitti(1.5, 1.6, 3.9, 1.0, 1.6, 20.0, 0.2);
+        let mut scales: CornerScales = [[0.1; 3]; 8];
+        scales[7] = [0.2; 3];
+        let ls: Vec<f32> = scales.iter().flatten().map(|s| s.ln() as f32).collect();
+        let pairs = cu_core::recovery::pairs(&b, &scales, cu_core::recovery::MidpointRule::Correct)
+            .unwrap();
+        Sidecar {
+            version: cu_core::sidecar::SIDECAR_VERSION,
+            frame: "000001".into(),
+            velodyne: "v/000001.bin".into(),
+            calib: "c/000001.txt".into(),
+            image_size: [1242.0, 375.0],
+            model: SidecarModel {
+                source: "m".into(),
+                config: "lite".into(),
+                loss: Some("corner-laplace".into()),
+                sha256: GraphHashes {
+                    rpn: "a".into(),
+                    rcnn: "b".into(),
+                },
+            },
+            score_threshold: 0.3,
+            log_scales: LogScaleLayout::Corners24,
+            conventions: Conventions::default(),
+            detections: vec![
+                SidecarDetection::new("Car", 0.9, b, None).with_corner_scales(
+                    &ls,
+                    scales,
+                    Some(&pairs),
+                    None,
+                ),
+            ],
+        }
+    }
 
     #[test]
     fn parses_the_cu_detect_sidecar() {
-        let d = parse_sidecar(ONE, Path::new("a.json")).unwrap();
+        let s = one();
+        let p = Path::new("a.json");
+        let d = parse_sidecar(&s.to_json(p).unwrap(), p).unwrap();
         assert_eq!(d.len(), 1);
         assert_eq!(d[0].kind, ObjectType::Car);
         assert_eq!(d[0].scales[7], [0.2; 3]);
-        assert_eq!(d[0].pairs, Some([1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0]));
+        let want = s.detections[0]
+            .pairs_variances
+            .unwrap()
+            .variances
+            .to_array();
+        // serde_json's float parsing may be 1 ulp off.
+        for (a, b) in d[0].pairs.unwrap().iter().zip(want) {
+            assert!((a - b).abs() <= 1e-15, "{a} vs {b}");
+        }
         assert_eq!(d[0].wls, None);
         assert_eq!(d[0].box3.z, 20.0);
+        assert!((d[0].score - 0.9).abs() < 1e-7);
     }
 
     #[test]
     fn bad_sidecars_name_the_file() {
         let e = parse_sidecar("{", Path::new("dir/b.json")).unwrap_err();
         assert!(e.to_string().ends_with("dir/b.json"), "{e}");
-        let bad = ONE.replace("[0.2,0.2,0.2]", "[0.2,0.0,0.2]");
-        let e = parse_sidecar(&bad, Path::new("c.json")).unwrap_err();
+        let mut bad = one();
+        bad.detections[0].scales.as_mut().unwrap()[7][1] = 0.0;
+        let p = Path::new("c.json");
+        let e = parse_sidecar(&bad.to_json(p).unwrap(), p).unwrap_err();
         assert!(e.to_string().contains("scale"), "{e}");
-        let bad = ONE.replace("\"h\": 1.5", "\"h\": -1.5");
-        assert!(parse_sidecar(&bad, Path::new("c.json")).is_err());
+        let mut bad = one();
+        bad.detections[0].box3.h = -1.5;
+        assert!(parse_sidecar(&bad.to_json(p).unwrap(), p).is_err());
         assert!(matches!(
             read_sidecar(Path::new("/nonexistent/x.json")),
             Ok(None)
         ));
+    }
+
+    #[test]
+    fn a_sidecar_without_corner_scales_is_refused_with_the_reason() {
+        let mut s = one();
+        s.log_scales = LogScaleLayout::Untrained;
+        s.model.loss = Some("l1".into());
+        s.detections = vec![SidecarDetection::new(
+            "Car",
+            0.9,
+            s.detections[0].box3,
+            None,
+        )];
+        let p = Path::new("d.json");
+        let e = parse_sidecar(&s.to_json(p).unwrap(), p)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("untrained") && e.contains("l1") && e.ends_with("d.json"),
+            "{e}"
+        );
     }
 }
