@@ -52,6 +52,11 @@ pub struct SynthArgs {
     /// Share of frames listed in ImageSets/val.txt (the rest in train.txt).
     #[arg(long, default_value_t = 0.5, value_name = "F")]
     pub val_fraction: f64,
+    /// Real layouts: frame i takes the objects (class, size, position, yaw) of the i-th label
+    /// file of the KITTI root DIR (DIR/training/label_2, in the order of
+    /// DIR/ImageSets/train.txt when present; cycled), and the street is built around them.
+    #[arg(long, value_name = "DIR")]
+    pub layouts: Option<PathBuf>,
     /// Write into a non-empty directory (files of the same names are replaced).
     #[arg(long)]
     pub overwrite: bool,
@@ -99,6 +104,13 @@ pub struct EvalArgs {
     /// Also write the report as JSON to FILE.
     #[arg(long, value_name = "FILE")]
     pub json: Option<PathBuf>,
+    /// Also diagnose the detections: per-GT recall by distance and difficulty (best BEV and
+    /// 3D IoU, matched or not), false positives per frame by score and their causes, size,
+    /// height, yaw and centre errors of the matched boxes, predicted vs GT size spread.
+    /// Prints a short table per class and writes the full report (a JSON array, one entry
+    /// per class) to FILE.
+    #[arg(long, value_name = "FILE")]
+    pub diagnose: Option<PathBuf>,
     /// Comma-separated classes to evaluate.
     #[arg(long, default_value = "Car,Pedestrian,Cyclist", value_delimiter = ',')]
     pub classes: Vec<String>,

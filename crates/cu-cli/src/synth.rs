@@ -3,7 +3,8 @@
 use crate::args::SynthArgs;
 use crate::progress::bar;
 use anyhow::Result;
-use cu_sim::{LabelNoise, SynthConfig, synthesize};
+use cu_sim::layout::load_layouts;
+use cu_sim::{LabelNoise, SynthConfig, default_calib, synthesize};
 use std::process::ExitCode;
 use std::time::Instant;
 
@@ -15,12 +16,23 @@ pub fn run(a: SynthArgs) -> Result<ExitCode> {
     cfg.val_fraction = a.val_fraction;
     cfg.overwrite = a.overwrite;
     cfg.labels.noise = LabelNoise::from_sigma(a.label_noise);
+    if let Some(dir) = &a.layouts {
+        cfg.layouts = load_layouts(dir, &default_calib()?)?;
+    }
     cfg.validate()?;
     let start = Instant::now();
     let pb = bar(cfg.frames, "synth", a.quiet);
     let report = synthesize(&cfg, &|done, _| pb.set_position(done as u64))?;
     pb.finish_and_clear();
     let secs = start.elapsed().as_secs_f64();
+    if let Some(dir) = &a.layouts {
+        println!(
+            "layouts: {} label files of {} (frame i takes file i mod {})",
+            cfg.layouts.len(),
+            dir.display(),
+            cfg.layouts.len()
+        );
+    }
     println!(
         "wrote {} frames ({} train, {} val) to {} in {:.1} s ({:.1} frames/s)",
         report.frames,

@@ -3,11 +3,13 @@
 //! - [`kitti_ap`]: the AP computation itself (2D bbox, BEV, 3D, AOS; R11 and R40), on
 //!   in-memory frames.
 //! - [`dataset`]: loading a split's labels and result files from a KITTI object root.
+//! - [`diagnose`]: per-object recall, false positives and box errors ([`diagnose::Diagnosis`]).
 //! - [`frames`]: frames from column arrays (Python annotation dicts) or a bare label directory.
 //! - [`report`]: the typed report ([`EvalReport`]) that the CLI renders as a table or JSON.
 #![cfg_attr(test, allow(clippy::float_cmp))]
 
 pub mod dataset;
+pub mod diagnose;
 pub mod explain;
 pub mod frames;
 pub mod kitti_ap;

@@ -1,11 +1,15 @@
 //! Realism table: the real KITTI frames of a KITTI-layout root side by side with synthetic
 //! frames.
 //!
-//!     cargo run --release -p cu-sim --example realism -- ../shared/kitti-sample [FRAMES] [SEED]
+//!     cargo run --release -p cu-sim --example realism -- ROOT [FRAMES] [SEED] [LAYOUTS]
 //!
-//! Reads `ROOT/ImageSets/val.txt` (or every `training/label_2/*.txt`) and the matching
-//! velodyne, label and calib files; generates FRAMES (default 100) synthetic frames with
-//! the default configuration and SEED (default 0); prints a Markdown table.
+//! Reads `ROOT/ImageSets/val.txt` (else `train.txt`, else every `training/label_2/*.txt`)
+//! and the matching velodyne, label and calib files; generates FRAMES (default 100)
+//! synthetic frames with the default configuration and SEED (default 0), with the layouts
+//! of the KITTI root LAYOUTS when given (`cu synth --layouts`; pass ROOT itself to
+//! simulate the real frames' own objects); prints two Markdown tables: the dataset
+//! statistics, and the sensor statistics in the camera-FOV crop (points per car, the share
+//! of a car's rays that return, windows and roof, dark returns, ground, clutter).
 
 use cu_core::calib::{Calib, KITTI_IMAGE_SIZE};
 use cu_core::kitti;
@@ -15,9 +19,11 @@ use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 
 fn real_ids(root: &Path) -> Result<Vec<String>, Box<dyn std::error::Error>> {
-    let split = root.join("ImageSets/val.txt");
-    if split.exists() {
-        return Ok(kitti::read_split(&split)?);
+    for name in ["ImageSets/val.txt", "ImageSets/train.txt"] {
+        let split = root.join(name);
+        if split.exists() {
+            return Ok(kitti::read_split(&split)?);
+        }
     }
     let mut ids: Vec<String> = std::fs::read_dir(root.join("training/label_2"))?
         .filter_map(|e| e.ok())
@@ -136,6 +142,102 @@ fn print_table(real: &Summary, syn: &Summary) {
     );
 }
 
+fn print_sensor_table(real: &Summary, syn: &Summary) {
+    println!();
+    println!(
+        "| camera-FOV crop | real KITTI ({} frames) | cu-sim ({} frames) | sim / real |",
+        real.frames, syn.frames
+    );
+    println!("|---|---|---|---|");
+    let ratio = |a: f64, b: f64| {
+        if a > 0.0 {
+            format!("{:.2}", b / a)
+        } else {
+            "-".into()
+        }
+    };
+    let line = |name: String, a: f64, b: f64, digits: usize| {
+        println!(
+            "| {name} | {a:.digits$} | {b:.digits$} | {} |",
+            ratio(a, b),
+            digits = digits
+        );
+    };
+    for (r, s) in real.car_bins.iter().zip(&syn.car_bins) {
+        let bin = if r.to.is_finite() {
+            format!("{:.0}-{:.0} m", r.from, r.to)
+        } else {
+            format!(">= {:.0} m", r.from)
+        };
+        println!("| Car {bin}: cars | {} | {} | |", r.cars, s.cars);
+        if r.cars == 0 || s.cars == 0 {
+            continue;
+        }
+        line(
+            format!("Car {bin}: median points"),
+            r.median_points,
+            s.median_points,
+            0,
+        );
+        line(
+            format!("Car {bin}: median share of rays returned"),
+            r.median_return_share,
+            s.median_return_share,
+            3,
+        );
+        line(
+            format!("Car {bin}: share of points on windows/roof (upper 45 %)"),
+            r.upper_share,
+            s.upper_share,
+            3,
+        );
+        line(
+            format!("Car {bin}: share of dark returns (r <= 0.05)"),
+            r.dark_share,
+            s.dark_share,
+            3,
+        );
+        line(
+            format!("Car {bin}: mean reflectance"),
+            r.mean_reflectance,
+            s.mean_reflectance,
+            3,
+        );
+    }
+    line(
+        "points per frame in the crop".into(),
+        real.crop_points_per_frame,
+        syn.crop_points_per_frame,
+        0,
+    );
+    line(
+        "share of crop points on the ground".into(),
+        real.ground_share,
+        syn.ground_share,
+        3,
+    );
+    line(
+        "ground mean reflectance".into(),
+        real.ground_reflectance,
+        syn.ground_reflectance,
+        3,
+    );
+    line(
+        "crop mean reflectance".into(),
+        real.crop_reflectance,
+        syn.crop_reflectance,
+        3,
+    );
+    for (k, name) in ["0-20 m", "20-40 m", "40-70 m"].iter().enumerate() {
+        line(
+            format!("clutter points per frame (0.3-3 m above ground, outside labels), {name}"),
+            real.clutter_per_frame[k],
+            syn.clutter_per_frame[k],
+            0,
+        );
+    }
+}
+
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let root = PathBuf::from(
@@ -148,6 +250,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut cfg = SynthConfig::new("unused");
     cfg.seed = seed;
     let calib = default_calib()?;
+    if let Some(dir) = args.get(3) {
+        cfg.layouts = cu_sim::layout::load_layouts(Path::new(dir), &calib)?;
+    }
     let syn: Vec<FrameStats> = (0..frames)
         .into_par_iter()
         .map(|i| {
@@ -155,6 +260,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 .map(|f| frame_stats(&f.scan.points, &f.objects, &calib, KITTI_IMAGE_SIZE))
         })
         .collect::<Result<_, _>>()?;
-    print_table(&real, &summarize(&syn));
+    let syn = summarize(&syn);
+    print_table(&real, &syn);
+    print_sensor_table(&real, &syn);
     Ok(())
 }

@@ -44,6 +44,15 @@ pub enum ActorKind {
     Pedestrian,
     /// A person riding a bicycle (KITTI `Cyclist`).
     Cyclist,
+    /// A truck or bus: a cab and a tall box body on three axles (KITTI `Truck`).
+    Truck,
+    /// A tram: a long, tall body with a band of windows on bogies (KITTI `Tram`).
+    Tram,
+    /// Anything else KITTI labels `Misc` (trailers, carts, boxes): a box on two wheels.
+    Misc,
+    /// A seated person: torso, thighs forward, lower legs down, head (KITTI
+    /// `Person_sitting`).
+    PersonSitting,
 }
 
 impl ActorKind {
@@ -55,7 +64,35 @@ impl ActorKind {
             Self::Van => ObjectType::Van,
             Self::Pedestrian => ObjectType::Pedestrian,
             Self::Cyclist => ObjectType::Cyclist,
+            Self::Truck => ObjectType::Truck,
+            Self::Tram => ObjectType::Tram,
+            Self::Misc => ObjectType::Misc,
+            Self::PersonSitting => ObjectType::PersonSitting,
         }
+    }
+
+    /// The class of a KITTI label type; `None` for DontCare and unknown names.
+    pub fn from_object_type(t: &cu_core::kitti::ObjectType) -> Option<Self> {
+        use cu_core::kitti::ObjectType;
+        Some(match t {
+            ObjectType::Car => Self::Car,
+            ObjectType::Van => Self::Van,
+            ObjectType::Truck => Self::Truck,
+            ObjectType::Pedestrian => Self::Pedestrian,
+            ObjectType::PersonSitting => Self::PersonSitting,
+            ObjectType::Cyclist => Self::Cyclist,
+            ObjectType::Tram => Self::Tram,
+            ObjectType::Misc => Self::Misc,
+            ObjectType::DontCare | ObjectType::Other(_) => return None,
+        })
+    }
+
+    /// True for the classes with a car-like painted body (paint colour from dark to white).
+    pub fn is_vehicle(self) -> bool {
+        matches!(
+            self,
+            Self::Car | Self::Van | Self::Truck | Self::Tram | Self::Misc
+        )
     }
 
     /// Mean and standard deviation of (h, w, l), metres (see the module docs for sources).
@@ -65,6 +102,10 @@ impl ActorKind {
             Self::Van => ([2.205, 1.901, 5.068], [0.25, 0.12, 0.45]),
             Self::Pedestrian => ([1.763, 0.661, 0.844], [0.11, 0.12, 0.20]),
             Self::Cyclist => ([1.737, 0.597, 1.763], [0.09, 0.12, 0.17]),
+            Self::Truck => ([3.362, 2.609, 9.205], [0.358, 0.232, 2.227]),
+            Self::Tram => ([3.529, 2.360, 15.558], [0.129, 0.123, 4.506]),
+            Self::Misc => ([1.617, 1.242, 2.501], [0.487, 0.563, 1.285]),
+            Self::PersonSitting => ([1.279, 0.544, 1.064], [0.080, 0.071, 0.273]),
         }
     }
 }
@@ -76,12 +117,13 @@ pub fn gauss<R: Rng>(rng: &mut R) -> f64 {
     (-2.0 * m::ln(u1)).sqrt() * m::cos(std::f64::consts::TAU * u2)
 }
 
-/// Samples (h, w, l) from the class statistics, truncated at 2.5 standard deviations.
+/// Samples (h, w, l) from the class statistics, truncated at 2.5 standard deviations (and
+/// at a tenth of the mean, for the classes whose spread is wide).
 pub fn sample_dims<R: Rng>(kind: ActorKind, rng: &mut R) -> [f64; 3] {
     let (mean, sd) = kind.size_stats();
     let mut out = [0.0; 3];
     for k in 0..3 {
-        out[k] = mean[k] + sd[k] * gauss(rng).clamp(-2.5, 2.5);
+        out[k] = (mean[k] + sd[k] * gauss(rng).clamp(-2.5, 2.5)).max(0.1 * mean[k]);
     }
     out
 }
@@ -93,6 +135,10 @@ pub fn build_mesh<R: Rng>(kind: ActorKind, dims: [f64; 3], rng: &mut R) -> MeshB
         ActorKind::Van => van(dims, rng),
         ActorKind::Pedestrian => pedestrian(dims, rng),
         ActorKind::Cyclist => cyclist(dims, rng),
+        ActorKind::Truck => truck(dims, rng),
+        ActorKind::Tram => tram(dims),
+        ActorKind::Misc => misc(dims, rng),
+        ActorKind::PersonSitting => person_sitting(dims),
     }
 }
 
@@ -322,6 +368,133 @@ fn cyclist<R: Rng>(dims: [f64; 3], rng: &mut R) -> MeshBuilder {
     m
 }
 
+/// A truck or bus: a cab at the front and a box body behind it (a bus when the body reaches
+/// the front), on three axles.
+fn truck<R: Rng>(dims: [f64; 3], rng: &mut R) -> MeshBuilder {
+    let [h, w, l] = dims;
+    let hl = l / 2.0;
+    let mut m = MeshBuilder::new();
+    let r = (0.45 + 0.06 * rng.random::<f64>()).min(h * 0.2);
+    let tw = 0.3_f64.min(w * 0.15);
+    for x in [hl - 0.14 * l, -hl + 0.22 * l, -hl + 0.22 * l + 2.6 * r] {
+        for side in [-1.0, 1.0] {
+            let (yo, yi) = (side * w / 2.0, side * (w / 2.0 - tw));
+            m.add_tube([x, yi, r], [x, yo, r], r, 10, LM_RUBBER);
+        }
+    }
+    let yb = w / 2.0 - 0.02;
+    let zb = 0.8 * r;
+    if rng.random::<f64>() < 0.3 {
+        // A bus: one body with a band of windows.
+        let wz = 0.55 * h;
+        m.add_box([-hl, -yb, zb], [hl, yb, wz], LM_PAINT);
+        m.add_box([-hl + 0.05, -yb, wz], [hl - 0.05, yb, 0.9 * h], LM_GLASS);
+        m.add_box([-hl, -yb, 0.9 * h], [hl, yb, h], LM_PAINT);
+    } else {
+        let cab = (2.0_f64).min(0.3 * l);
+        let gap = 0.3_f64.min(0.03 * l);
+        let cab_h = (0.75 * h).max(h.min(2.6));
+        // Cab: lower part paint, windscreen glass, roof.
+        let front = [
+            [hl - cab, zb],
+            [hl, zb],
+            [hl, 0.6 * cab_h],
+            [hl - 0.3, cab_h],
+            [hl - cab, cab_h],
+        ];
+        m.add_profile_y(
+            &front,
+            -yb,
+            yb,
+            &[LM_PAINT, LM_PAINT, LM_GLASS, LM_PAINT, LM_PAINT],
+            LM_PAINT,
+        );
+        // Cargo box, on a chassis.
+        m.add_box([-hl, -yb, zb], [hl - cab - gap, yb, h], LM_PAINT);
+    }
+    m
+}
+
+/// A tram: a long body with a band of windows, low skirts over the bogies.
+fn tram(dims: [f64; 3]) -> MeshBuilder {
+    let [h, w, l] = dims;
+    let hl = l / 2.0;
+    let yb = w / 2.0;
+    let mut m = MeshBuilder::new();
+    // Bogies under the skirt.
+    let zs = 0.35;
+    let n = ((l / 8.0).round() as usize).max(2);
+    for k in 0..n {
+        let x = -hl + 1.5 + (l - 3.0) * k as f64 / (n - 1) as f64;
+        m.add_box(
+            [x - 1.0, -0.8 * yb, 0.0],
+            [x + 1.0, 0.8 * yb, zs],
+            LM_RUBBER,
+        );
+    }
+    m.add_box([-hl, -yb, zs], [hl, yb, 0.45 * h], LM_PAINT);
+    m.add_box(
+        [-hl + 0.05, -yb, 0.45 * h],
+        [hl - 0.05, yb, 0.78 * h],
+        LM_GLASS,
+    );
+    m.add_box([-hl, -yb, 0.78 * h], [hl, yb, h], LM_PAINT);
+    m
+}
+
+/// KITTI's Misc (trailers, carts, boxes, a sign): a box body on two wheels.
+fn misc<R: Rng>(dims: [f64; 3], rng: &mut R) -> MeshBuilder {
+    let [h, w, l] = dims;
+    let (hl, yb) = (l / 2.0, w / 2.0);
+    let mut m = MeshBuilder::new();
+    let r = (0.3_f64).min(0.3 * h);
+    if rng.random::<f64>() < 0.5 && h > 0.8 {
+        for side in [-1.0, 1.0] {
+            m.add_tube(
+                [0.0, side * (yb - 0.15), r],
+                [0.0, side * yb, r],
+                r,
+                8,
+                LM_RUBBER,
+            );
+        }
+        m.add_box([-hl, -yb + 0.16, r * 0.8], [hl, yb - 0.16, h], LM_PAINT);
+    } else {
+        m.add_box([-hl, -yb, 0.0], [hl, yb, h], LM_PAINT);
+    }
+    m
+}
+
+/// A seated person (on a bench or a step): torso upright, thighs forward, lower legs down.
+fn person_sitting(dims: [f64; 3]) -> MeshBuilder {
+    let [h, w, l] = dims;
+    let hl = l / 2.0;
+    let mut m = MeshBuilder::new();
+    let seat = 0.36 * h;
+    let hip_x = -hl + 0.15;
+    let knee_x = (hip_x + 0.45).min(hl - 0.08);
+    for side in [-1.0, 1.0] {
+        let y = side * 0.09;
+        m.add_tube([hip_x, y, seat], [knee_x, y, seat], 0.07, 6, LM_CLOTH);
+        m.add_tube([knee_x, y, seat], [knee_x, y, 0.06], 0.06, 6, LM_CLOTH);
+    }
+    let shoulder = (w / 2.0 - 0.08).clamp(0.12, 0.25);
+    m.add_box(
+        [hip_x - 0.11, -shoulder, seat - 0.05],
+        [hip_x + 0.11, shoulder, 0.83 * h],
+        LM_CLOTH,
+    );
+    let head_r = (0.09 * h / 1.3).min(0.12);
+    m.add_ellipsoid(
+        [hip_x, 0.0, h - 1.15 * head_r],
+        [1.1 * head_r, 0.95 * head_r, 1.15 * head_r],
+        8,
+        5,
+        LM_SKIN,
+    );
+    m
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -338,6 +511,10 @@ mod tests {
             ActorKind::Van,
             ActorKind::Pedestrian,
             ActorKind::Cyclist,
+            ActorKind::Truck,
+            ActorKind::Tram,
+            ActorKind::Misc,
+            ActorKind::PersonSitting,
         ] {
             for _ in 0..20 {
                 let d = sample_dims(kind, &mut rng);

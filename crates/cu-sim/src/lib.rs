@@ -22,9 +22,12 @@
 //! counter-based generator per ray for the sensor), and trigonometry goes through the
 //! pure-Rust `libm` ([`math`]), so the files are byte-identical for any thread count.
 
+#![cfg_attr(test, allow(clippy::float_cmp))]
+
 pub mod actors;
 pub mod error;
 pub mod label;
+pub mod layout;
 pub mod math;
 pub mod mesh;
 pub mod realism;
@@ -79,6 +82,9 @@ pub struct SynthConfig {
     pub calib: Option<Calib>,
     /// Half size of the static scene around the sensor, metres.
     pub scene_extent: f64,
+    /// Real layouts ([`layout`]): frame `i` takes the objects of layout `i mod n` and the
+    /// street is built around them; empty for procedural scenes.
+    pub layouts: Vec<layout::Layout>,
 }
 
 impl SynthConfig {
@@ -95,6 +101,7 @@ impl SynthConfig {
             labels: LabelConfig::default(),
             calib: None,
             scene_extent: 100.0,
+            layouts: Vec::new(),
         }
     }
 
@@ -168,7 +175,11 @@ pub fn generate_frame(cfg: &SynthConfig, index: usize) -> Result<Frame, SimError
 fn generate_frame_with(cfg: &SynthConfig, calib: &Calib, index: usize) -> Result<Frame, SimError> {
     let seed = frame_seed(cfg.seed, index);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let scene = scene::build_scene(&mut rng, cfg.sensor.height, cfg.scene_extent);
+    let layout = match cfg.layouts.len() {
+        0 => None,
+        n => cfg.layouts.get(index % n).map(|l| l.objects.as_slice()),
+    };
+    let scene = scene::build_scene_with(&mut rng, cfg.sensor.height, cfg.scene_extent, layout);
     let caster = sensor::SceneCaster::new(&scene)?;
     let scan = sensor::scan(&cfg.sensor, &scene, &caster, seed);
     let mut returns = vec![0usize; scene.actors.len()];
@@ -212,10 +223,13 @@ fn generate_frame_with(cfg: &SynthConfig, calib: &Calib, index: usize) -> Result
         let mut trunc = 0.0;
         if let Some((rect, t)) = in_view[k] {
             trunc = t;
-            let far = boxes[k].ground_range() > lc.max_range;
-            let small = rect.height() < lc.min_height_px;
+            // A real layout's objects were labelled by KITTI's annotators: only the scan
+            // (returns and visibility) decides, not range, image height or truncation.
+            let real = layout.is_some();
+            let far = !real && boxes[k].ground_range() > lc.max_range;
+            let small = !real && rect.height() < lc.min_height_px;
             let sparse = returns[k] < lc.min_points || visible == 0;
-            let cut = t > lc.max_truncation;
+            let cut = !real && t > lc.max_truncation;
             let line = if far || small || sparse || cut {
                 None
             } else {

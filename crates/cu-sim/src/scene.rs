@@ -11,6 +11,7 @@
 
 use crate::actors::gauss;
 use crate::actors::{self, ActorKind, LM_CLOTH, LM_GLASS, LM_METAL, LM_PAINT, LM_RUBBER, LM_SKIN};
+use crate::layout::LayoutObject;
 use crate::math as m;
 use crate::mesh::{MatId, MeshBuilder};
 use rand::Rng;
@@ -27,7 +28,24 @@ pub struct Material {
     pub dropout: f64,
     /// Extra range noise (standard deviation, metres) of this surface, e.g. foliage.
     pub range_noise: f64,
+    /// Diffuse floor of the incidence law: a hit at incidence cosine `c` returns
+    /// `albedo * (floor + (1 - floor) c)`. Rough surfaces (asphalt, concrete, walls,
+    /// foliage) keep 0.3 at grazing incidence; glossy paint and glass mirror more of a
+    /// grazing beam away (0.15).
+    pub diffuse_floor: f64,
 }
+
+/// [`Material::diffuse_floor`] of rough surfaces.
+pub const ROUGH: f64 = 0.3;
+/// [`Material::diffuse_floor`] of glossy paint and glass.
+pub const GLOSSY: f64 = 0.15;
+
+/// Darkest vehicle paint albedo.
+const PAINT_MIN: f64 = 0.03;
+/// Range of vehicle paint albedo above [`PAINT_MIN`].
+const PAINT_SPAN: f64 = 0.7;
+/// Exponent of the paint distribution `PAINT_MIN + PAINT_SPAN * u^PAINT_EXP`, u uniform.
+const PAINT_EXP: f64 = 3.0;
 
 /// Material of the road surface.
 pub const M_ASPHALT: MatId = 0;
@@ -59,6 +77,7 @@ fn base_materials() -> Vec<Material> {
         albedo,
         dropout,
         range_noise,
+        diffuse_floor: ROUGH,
     };
     vec![
         m(0.36, 0.02, 0.0),  // asphalt
@@ -67,12 +86,18 @@ fn base_materials() -> Vec<Material> {
         m(0.60, 0.0, 0.0),   // pole
         m(0.40, 0.0, 0.0),   // trunk
         m(0.50, 0.35, 0.08), // foliage: leaves let part of the beam through
-        m(0.10, 0.3, 0.0),   // glass: mostly transmits or mirrors away
-        m(0.08, 0.1, 0.0),   // rubber
-        m(0.45, 0.02, 0.0),  // cloth
-        m(0.50, 0.0, 0.0),   // skin
-        m(0.70, 0.2, 0.0),   // thin metal tubes
-        m(0.45, 0.0, 0.0),   // wall
+        Material {
+            // glass: mostly transmits or mirrors the beam away
+            albedo: 0.04,
+            dropout: 0.3,
+            range_noise: 0.0,
+            diffuse_floor: GLOSSY,
+        },
+        m(0.08, 0.1, 0.0),  // rubber
+        m(0.45, 0.02, 0.0), // cloth
+        m(0.50, 0.0, 0.0),  // skin
+        m(0.70, 0.2, 0.0),  // thin metal tubes
+        m(0.45, 0.0, 0.0),  // wall
     ]
 }
 
@@ -223,11 +248,28 @@ struct Builder<'a, R: Rng> {
     materials: Vec<Material>,
     actors: Vec<Actor>,
     taken: Vec<Footprint>,
+    /// Footprints that no static structure may touch (the objects of a real layout).
+    keep_out: Vec<Footprint>,
     ground: Ground,
     road: RoadLayout,
 }
 
+/// The footprint of an axis-aligned ground rectangle `[x0, x1] x [y0, y1]`.
+fn rect_footprint(x0: f64, x1: f64, y0: f64, y1: f64) -> Footprint {
+    Footprint {
+        c: [(x0 + x1) / 2.0, (y0 + y1) / 2.0],
+        half: [(x1 - x0).abs() / 2.0, (y1 - y0).abs() / 2.0],
+        yaw: 0.0,
+    }
+}
+
 impl<R: Rng> Builder<'_, R> {
+    /// True if the ground rectangle `[x0, x1] x [y0, y1]` touches a keep-out footprint.
+    fn blocked(&self, x0: f64, x1: f64, y0: f64, y1: f64) -> bool {
+        let f = rect_footprint(x0, x1, y0, y1);
+        self.keep_out.iter().any(|k| k.overlaps(&f))
+    }
+
     fn in_cross(&self, x: f64) -> bool {
         self.road.cross.is_some_and(|(xc, cw)| (x - xc).abs() < cw)
     }
@@ -329,11 +371,12 @@ impl<R: Rng> Builder<'_, R> {
         self.push_static(&m);
     }
 
-    fn new_material(&mut self, albedo: f64, dropout: f64) -> MatId {
+    fn new_material(&mut self, albedo: f64, dropout: f64, diffuse_floor: f64) -> MatId {
         self.materials.push(Material {
             albedo,
             dropout,
             range_noise: 0.0,
+            diffuse_floor,
         });
         (self.materials.len() - 1) as MatId
     }
@@ -361,13 +404,17 @@ impl<R: Rng> Builder<'_, R> {
                 let h = self.rng.random_range(3.5..20.0);
                 let depth = self.rng.random_range(8.0..16.0);
                 let albedo = self.rng.random_range(0.2..0.75);
-                let mat = self.new_material(albedo, 0.0);
+                let mat = self.new_material(albedo, 0.0, ROUGH);
                 let (ya, yb) = (yc + side * v0, yc + side * (v0 + depth));
-                m.add_box([x, ya.min(yb), z], [x + len, ya.max(yb), z + h + 0.3], mat);
+                if !self.blocked(x, x + len, ya, yb) {
+                    m.add_box([x, ya.min(yb), z], [x + len, ya.max(yb), z + h + 0.3], mat);
+                }
             } else if kind < 0.8 {
                 let h = self.rng.random_range(0.8..2.5);
                 let ya = yc + side * v0;
-                m.add_box([x, ya - 0.15, z], [x + len, ya + 0.15, z + h + 0.3], M_WALL);
+                if !self.blocked(x, x + len, ya - 0.15, ya + 0.15) {
+                    m.add_box([x, ya - 0.15, z], [x + len, ya + 0.15, z + h + 0.3], M_WALL);
+                }
             } else {
                 lots.push((x, x + len));
                 // Bushes scattered over the open lot.
@@ -377,6 +424,10 @@ impl<R: Rng> Builder<'_, R> {
                     let bv = v0 + self.rng.random_range(0.5..10.0);
                     let r = self.rng.random_range(0.4..1.3);
                     let bz = self.ground_z(bx, yc + side * bv);
+                    let by = yc + side * bv;
+                    if self.blocked(bx - r, bx + r, by - 1.2 * r, by + 1.2 * r) {
+                        continue;
+                    }
                     m.add_ellipsoid(
                         [bx, yc + side * bv, bz + 0.6 * r],
                         [r, r * 1.2, 0.8 * r],
@@ -397,11 +448,13 @@ impl<R: Rng> Builder<'_, R> {
                 let t = self.rng.random_range(0.5..1.2);
                 let ya = yc + side * (v0 - 0.2);
                 let yb = yc + side * (v0 - 0.2 - t);
-                m.add_box(
-                    [x + 0.5, ya.min(yb), z],
-                    [x + len - 0.5, ya.max(yb), z + 0.3 + hh],
-                    M_FOLIAGE,
-                );
+                if !self.blocked(x + 0.5, x + len - 0.5, ya, yb) {
+                    m.add_box(
+                        [x + 0.5, ya.min(yb), z],
+                        [x + len - 0.5, ya.max(yb), z + 0.3 + hh],
+                        M_FOLIAGE,
+                    );
+                }
             }
             self.push_static(&m);
             x += len + self.rng.random_range(0.0..6.0);
@@ -421,6 +474,10 @@ impl<R: Rng> Builder<'_, R> {
             let y = yc + side * (hw + 0.45);
             let z = self.ground_z(x, y);
             let h = self.rng.random_range(4.5..8.0);
+            if self.blocked(x - 0.25, x + 0.25, y - 0.25, y + 0.25) {
+                x += 3.0;
+                continue;
+            }
             let mut m = MeshBuilder::new();
             m.add_tube([x, y, z - 0.1], [x, y, z + h], 0.09, 6, M_POLE);
             self.push_static(&m);
@@ -444,6 +501,11 @@ impl<R: Rng> Builder<'_, R> {
             let z = self.ground_z(x, y);
             let trunk = self.rng.random_range(1.8..3.2);
             let r = self.rng.random_range(1.2..2.6);
+            // The crown hangs over the street: it must not touch a layout object either.
+            if self.blocked(x - r, x + r, y - r, y + r) {
+                x += 3.0;
+                continue;
+            }
             let mut m = MeshBuilder::new();
             m.add_tube([x, y, z - 0.1], [x, y, z + trunk + 0.3], 0.16, 6, M_TRUNK);
             let rz = r * self.rng.random_range(0.8..1.3);
@@ -476,17 +538,37 @@ impl<R: Rng> Builder<'_, R> {
         }
         // Local mesh origin sits on the ground at (x, y); the tight box follows the bounds.
         let z = self.ground_z(x, y);
-        let paint_albedo = match kind {
-            ActorKind::Car | ActorKind::Van => {
-                // Dark to white paints.
-                {
-                    let u = self.rng.random::<f64>();
-                    0.08 + 0.9 * u * u
-                }
-            }
-            _ => 0.3,
+        self.add_actor(kind, local, [x, y, z], yaw, moving, None);
+        self.taken.push(fp);
+        true
+    }
+
+    /// Poses the local mesh of an actor at `pos` (footprint centre on the ground) with
+    /// heading `yaw` and records the actor: its box is `exact` (bottom centre, `[h, w, l]`)
+    /// when given, else the tight box of the mesh.
+    fn add_actor(
+        &mut self,
+        kind: ActorKind,
+        local: MeshBuilder,
+        pos: [f64; 3],
+        yaw: f64,
+        moving: bool,
+        exact: Option<([f64; 3], [f64; 3])>,
+    ) {
+        let Some((lo, hi)) = local.bounds() else {
+            return;
         };
-        let paint = self.new_material(paint_albedo, 0.0);
+        let [x, y, z] = pos;
+        let paint_albedo = if kind.is_vehicle() {
+            // Dark to white paints; most car paint returns little laser light (KITTI's car
+            // returns are mostly dark, see the realism table in the README).
+            let u = self.rng.random::<f64>();
+            PAINT_MIN + PAINT_SPAN * m::pow(u, PAINT_EXP)
+        } else {
+            0.3
+        };
+        let floor = if kind.is_vehicle() { GLOSSY } else { ROUGH };
+        let paint = self.new_material(paint_albedo, 0.0, floor);
         let tri_start = self.mesh.len();
         self.mesh.append_posed(&local, yaw, [x, y, z], |m| match m {
             LM_PAINT => paint,
@@ -501,17 +583,37 @@ impl<R: Rng> Builder<'_, R> {
         self.owner.resize(self.mesh.len(), idx);
         let (s, c) = m::sin_cos(yaw);
         let (cx, cy) = ((lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0);
+        let (bottom_center, dims) = exact.unwrap_or((
+            [x + c * cx - s * cy, y + s * cx + c * cy, z + lo[2]],
+            [hi[2] - lo[2], hi[1] - lo[1], hi[0] - lo[0]],
+        ));
         self.actors.push(Actor {
             kind,
-            bottom_center: [x + c * cx - s * cy, y + s * cx + c * cy, z + lo[2]],
-            dims: [hi[2] - lo[2], hi[1] - lo[1], hi[0] - lo[0]],
+            bottom_center,
+            dims,
             yaw,
             moving,
             tri_start,
             tri_end: self.mesh.len(),
         });
-        self.taken.push(fp);
-        true
+    }
+
+    /// Places the objects of a real layout (street frame) exactly where they are, and
+    /// keeps every static structure out of their footprints.
+    fn place_layout(&mut self, objects: &[LayoutObject]) {
+        for o in objects {
+            let local = actors::build_mesh(o.kind, o.dims, self.rng);
+            let fp = layout_footprint(o);
+            self.add_actor(
+                o.kind,
+                local,
+                o.bottom_center,
+                o.yaw,
+                false,
+                Some((o.bottom_center, o.dims)),
+            );
+            self.taken.push(fp);
+        }
     }
 
     fn vehicle_kind(&mut self) -> ActorKind {
@@ -526,6 +628,81 @@ impl<R: Rng> Builder<'_, R> {
 /// Builds a random scene whose static part reaches `extent` metres from the sensor, with
 /// the ground `sensor_height` metres below it.
 pub fn build_scene<R: Rng>(rng: &mut R, sensor_height: f64, extent: f64) -> Scene {
+    build_scene_with(rng, sensor_height, extent, None)
+}
+
+/// The street heading that a layout's vehicles suggest: the axial mean (angles mod pi) of
+/// their headings, nearer vehicles weighing more; `None` without vehicles.
+fn layout_heading(objects: &[LayoutObject]) -> Option<f64> {
+    let (mut s, mut c) = (0.0, 0.0);
+    for o in objects.iter().filter(|o| o.kind.is_vehicle()) {
+        let d = o.bottom_center[0].hypot(o.bottom_center[1]);
+        let wgt = 1.0 / (1.0 + d / 20.0);
+        let (s2, c2) = m::sin_cos(2.0 * o.yaw);
+        s += wgt * s2;
+        c += wgt * c2;
+    }
+    (s != 0.0 || c != 0.0).then(|| m::atan2(s, c) / 2.0)
+}
+
+/// Least-squares ground `z = -h + a x + b y + k x^2` through the bottoms of a layout's
+/// objects (street frame), slightly regularised and clamped to plausible streets.
+fn layout_ground(objects: &[LayoutObject], sensor_height: f64) -> (f64, f64, f64) {
+    // Normal equations of 3 unknowns with a ridge term.
+    let mut a = [[0.0f64; 3]; 3];
+    let mut r = [0.0f64; 3];
+    let lambda = [400.0, 400.0, 4.0e6];
+    for (i, l) in lambda.iter().enumerate() {
+        a[i][i] += l;
+    }
+    for o in objects {
+        let [x, y, z] = o.bottom_center;
+        let f = [x, y, x * x];
+        let t = z + sensor_height;
+        for i in 0..3 {
+            for j in 0..3 {
+                a[i][j] += f[i] * f[j];
+            }
+            r[i] += f[i] * t;
+        }
+    }
+    // Gaussian elimination (the matrix is symmetric positive definite).
+    for i in 0..3 {
+        for k in i + 1..3 {
+            let q = a[k][i] / a[i][i];
+            let row = a[i];
+            for (akj, aij) in a[k].iter_mut().zip(row).skip(i) {
+                *akj -= q * aij;
+            }
+            r[k] -= q * r[i];
+        }
+    }
+    let mut x = [0.0f64; 3];
+    for i in (0..3).rev() {
+        let mut v = r[i];
+        for j in i + 1..3 {
+            v -= a[i][j] * x[j];
+        }
+        x[i] = v / a[i][i];
+    }
+    (
+        x[0].clamp(-0.08, 0.08),
+        x[1].clamp(-0.08, 0.08),
+        x[2].clamp(-6e-4, 6e-4),
+    )
+}
+
+/// Like [`build_scene`]; with `layout`, the labelled objects are exactly those of the layout
+/// (LiDAR frame) and the street, its ground, buildings, walls, vegetation and poles are
+/// built around them: the street follows the vehicles' heading, the ground their bottoms,
+/// and no static structure touches an object's footprint. No procedural object of a
+/// labelled class is added then.
+pub fn build_scene_with<R: Rng>(
+    rng: &mut R,
+    sensor_height: f64,
+    extent: f64,
+    layout: Option<&[LayoutObject]>,
+) -> Scene {
     let lanes = if rng.random::<f64>() < 0.55 { 1 } else { 2 };
     let lane_width = rng.random_range(3.0..3.6);
     let parking = [rng.random::<f64>() < 0.6, rng.random::<f64>() < 0.45];
@@ -539,7 +716,7 @@ pub fn build_scene<R: Rng>(rng: &mut R, sensor_height: f64, extent: f64) -> Scen
         } else {
             0.3
         };
-    let ground = Ground {
+    let mut ground = Ground {
         z0: -sensor_height,
         slope_x: rng.random_range(-0.012..0.012),
         slope_y: rng.random_range(-0.004..0.004),
@@ -561,11 +738,43 @@ pub fn build_scene<R: Rng>(rng: &mut R, sensor_height: f64, extent: f64) -> Scen
     };
     // The street's heading: mostly along the ego's, sometimes turned (a bend, the ego
     // turning); a cross street in some scenes.
-    let yaw = if rng.random::<f64>() < 0.2 {
+    let mut yaw = if rng.random::<f64>() < 0.2 {
         rng.random_range(-0.5..0.5)
     } else {
         0.03 * gauss(rng)
     };
+    // A layout, turned into the street frame (the scene is built along x).
+    let mut placed: Vec<LayoutObject> = Vec::new();
+    let mut half_width = half_width;
+    if let Some(objects) = layout {
+        if let Some(h) = layout_heading(objects) {
+            yaw = h;
+        }
+        let (s, c) = m::sin_cos(yaw);
+        placed = objects
+            .iter()
+            .map(|o| {
+                let [x, y, z] = o.bottom_center;
+                LayoutObject {
+                    bottom_center: [c * x + s * y, -s * x + c * y, z],
+                    yaw: crate::label::wrap(o.yaw - yaw),
+                    ..o.clone()
+                }
+            })
+            .collect();
+        let (sx, sy, k) = layout_ground(&placed, sensor_height);
+        ground.slope_x = sx;
+        ground.slope_y = sy;
+        ground.curv = k;
+        // The carriageway reaches the vehicles near the street (not those in lots).
+        for o in placed.iter().filter(|o| o.kind.is_vehicle()) {
+            let v = (o.bottom_center[1] - center_y).abs() + o.dims[1] / 2.0 + 0.3;
+            if v < 12.0 && o.bottom_center[0].abs() < 80.0 {
+                half_width = half_width.max(v);
+            }
+        }
+    }
+    let procedural = layout.is_none();
     let cross = (rng.random::<f64>() < 0.45)
         .then(|| (rng.random_range(-35.0..60.0), rng.random_range(3.5..6.5)));
     let road = RoadLayout {
@@ -590,10 +799,12 @@ pub fn build_scene<R: Rng>(rng: &mut R, sensor_height: f64, extent: f64) -> Scen
         }],
         ground,
         road,
+        keep_out: placed.iter().map(layout_footprint).collect(),
     };
     let sidewalk_w: [f64; 2] = [b.rng.random_range(1.8..5.0), b.rng.random_range(1.8..5.0)];
     b.add_ground(extent, sidewalk_w[0].max(sidewalk_w[1]));
     let ground_tris = b.mesh.len();
+    b.place_layout(&placed);
     let mut lots = Vec::new();
     let trees = b.rng.random::<f64>() < 0.75;
     for (i, side) in [-1.0, 1.0].into_iter().enumerate() {
@@ -601,6 +812,42 @@ pub fn build_scene<R: Rng>(rng: &mut R, sensor_height: f64, extent: f64) -> Scen
         lots.push(b.add_frontage(side, facade, extent));
         b.add_poles_and_trees(side, sidewalk_w[i], extent, trees);
     }
+    if procedural {
+        add_procedural_actors(&mut b, &lots, sidewalk_w, parking, park_w, extent);
+    }
+    let mut scene = Scene {
+        mesh: b.mesh,
+        owner: b.owner,
+        materials: b.materials,
+        actors: b.actors,
+        road: b.road,
+        ground_tris,
+    };
+    turn_about_sensor(&mut scene, yaw);
+    scene
+}
+
+/// The keep-out footprint of a layout object (its box grown by 0.3 m).
+fn layout_footprint(o: &LayoutObject) -> Footprint {
+    Footprint {
+        c: [o.bottom_center[0], o.bottom_center[1]],
+        half: [o.dims[2] / 2.0 + 0.3, o.dims[1] / 2.0 + 0.3],
+        yaw: o.yaw,
+    }
+}
+
+/// Parked, moving and crossing cars and vans, pedestrians and cyclists of a procedural
+/// scene.
+fn add_procedural_actors<R: Rng>(
+    b: &mut Builder<'_, R>,
+    lots: &[Vec<(f64, f64)>],
+    sidewalk_w: [f64; 2],
+    parking: [bool; 2],
+    park_w: f64,
+    extent: f64,
+) {
+    let (center_y, half_width) = (b.road.center_y, b.road.half_width);
+    let (lanes, lane_width) = (b.road.lanes, b.road.lane_width);
     let range = 75.0_f64.min(extent - 5.0);
     // Parked rows along the curbs.
     for (i, side) in [-1.0, 1.0].into_iter().enumerate() {
@@ -732,16 +979,6 @@ pub fn build_scene<R: Rng>(rng: &mut R, sensor_height: f64, extent: f64) -> Scen
         let yaw = if side < 0.0 { 0.0 } else { PI } + 0.05 * gauss(b.rng);
         b.try_place(ActorKind::Cyclist, x, center_y + v, yaw, true);
     }
-    let mut scene = Scene {
-        mesh: b.mesh,
-        owner: b.owner,
-        materials: b.materials,
-        actors: b.actors,
-        road: b.road,
-        ground_tris,
-    };
-    turn_about_sensor(&mut scene, yaw);
-    scene
 }
 
 /// Turns a scene built along x by `yaw` about the sensor's vertical axis.

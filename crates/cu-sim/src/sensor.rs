@@ -45,6 +45,13 @@ pub struct SensorConfig {
     pub dropout: f64,
     /// Standard deviation of the reflectance noise.
     pub reflectance_noise: f64,
+    /// Received-power detection threshold: a return of a surface of albedo `a` hit at
+    /// incidence cosine `c` from `r` metres is detected with probability one half when
+    /// `a * (0.3 + 0.7 c) / r^2` equals this (so dark paint, glass and grazing surfaces are
+    /// lost first, and more of them the farther they are). 0 disables the model.
+    pub detection_threshold: f64,
+    /// Steepness `k` of the detection curve `p = 1 / (1 + (threshold / power)^k)`.
+    pub detection_steepness: f64,
 }
 
 impl Default for SensorConfig {
@@ -68,6 +75,8 @@ impl SensorConfig {
             range_noise: 0.02,
             dropout: 0.04,
             reflectance_noise: 0.03,
+            detection_threshold: 2.8e-5,
+            detection_steepness: 2.0,
         }
     }
 
@@ -127,7 +136,11 @@ impl SensorConfig {
             && self.min_range >= 0.0
             && self.range_noise >= 0.0
             && (0.0..=1.0).contains(&self.dropout)
-            && self.reflectance_noise >= 0.0;
+            && self.reflectance_noise >= 0.0
+            && self.detection_threshold.is_finite()
+            && self.detection_threshold >= 0.0
+            && self.detection_steepness.is_finite()
+            && self.detection_steepness > 0.0;
         if ok {
             Ok(())
         } else {
@@ -522,11 +535,13 @@ fn shade(
             albedo: 0.2,
             dropout: 0.0,
             range_noise: 0.0,
+            diffuse_floor: crate::scene::ROUGH,
         });
     let cos = (hit.normal[0] * dir[0] + hit.normal[1] * dir[1] + hit.normal[2] * dir[2]).abs();
     let ideal = [dir[0] * hit.range, dir[1] * hit.range, dir[2] * hit.range];
     let albedo = scene.albedo_at(mat_id, ideal);
-    let mut refl = gain * albedo * (0.3 + 0.7 * cos) * (1.0 - 0.002 * hit.range).max(0.5);
+    let shading = albedo * (mat.diffuse_floor + (1.0 - mat.diffuse_floor) * cos);
+    let mut refl = gain * shading * (1.0 - 0.002 * hit.range).max(0.5);
     refl += sensor.reflectance_noise * rng.gauss();
     let refl = (refl.clamp(0.0, 0.99) * 100.0).round() / 100.0;
     let mut p_drop = sensor.dropout + mat.dropout;
@@ -538,6 +553,17 @@ fn shade(
     }
     if rng.uniform() < p_drop {
         return None;
+    }
+    if sensor.detection_threshold > 0.0 {
+        // Received power against the detector's threshold (a smooth step in log power).
+        let power = gain * shading / (hit.range * hit.range).max(1e-6);
+        let q = m::pow(
+            sensor.detection_threshold / power.max(1e-300),
+            sensor.detection_steepness,
+        );
+        if rng.uniform() * (1.0 + q) > 1.0 {
+            return None;
+        }
     }
     let sigma =
         (sensor.range_noise * sensor.range_noise + mat.range_noise * mat.range_noise).sqrt();

@@ -138,3 +138,46 @@ fn synthetic_labels_against_themselves_give_100_ap_where_the_curve_fills() {
         }
     }
 }
+
+#[test]
+fn synth_with_layouts_takes_the_objects_of_real_label_files() {
+    let tmp = TempDir::new("synth-layouts");
+    let lay = tmp.path().join("lay");
+    std::fs::create_dir_all(lay.join("training/label_2")).unwrap();
+    let car = "Car 0.00 0 -1.58 587.01 173.33 614.12 200.12 1.65 1.67 3.64 -0.65 1.71 16.70 -1.59";
+    std::fs::write(
+        lay.join("training/label_2/000007.txt"),
+        format!("{car}\nDontCare -1 -1 -10 1 2 3 4 -1 -1 -1 -1000 -1000 -1000 -10\n"),
+    )
+    .unwrap();
+    let out_dir = tmp.path().join("k");
+    let out = synth(&out_dir, &["--layouts", lay.to_str().unwrap()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for i in 0..4 {
+        let text =
+            std::fs::read_to_string(out_dir.join(format!("training/label_2/{i:06}.txt"))).unwrap();
+        let cars: Vec<&str> = text.lines().filter(|l| l.starts_with("Car ")).collect();
+        assert_eq!(cars.len(), 1, "{text}");
+        // Same 3D box (fields 9-15) as the layout line.
+        let f: Vec<&str> = cars[0].split_whitespace().collect();
+        let g: Vec<&str> = car.split_whitespace().collect();
+        assert_eq!(f[8..15], g[8..15], "{text}");
+    }
+    // A malformed layout line: exit 2, naming file and line.
+    std::fs::write(
+        lay.join("training/label_2/000009.txt"),
+        format!("{car}\nCar 0 0 0 1 2 3\n"),
+    )
+    .unwrap();
+    let out = synth(
+        &tmp.path().join("k2"),
+        &["--layouts", lay.to_str().unwrap()],
+    );
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("000009.txt:2"), "{err}");
+}
