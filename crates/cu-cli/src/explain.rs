@@ -5,17 +5,18 @@ use crate::detect::{SplitDetection, detect_split};
 use crate::progress::bar;
 use anyhow::{Context, Result, bail};
 use cu_core::kitti::ObjectType;
+use cu_eval::explain::ExplainConfig;
 use cu_eval::explain::matching::MatchConfig;
-use cu_eval::explain::{ExplainConfig, explain};
+use cu_explain::{RenderConfig, explain};
 use std::process::ExitCode;
 use std::time::Instant;
 
-fn validate(args: &ExplainArgs) -> Result<ExplainConfig> {
+fn validate(args: &ExplainArgs) -> Result<RenderConfig> {
     validate_with(args, None)
 }
 
 /// Validates the flags; `det` overrides `--det` (the cache directory of a detection run).
-fn validate_with(args: &ExplainArgs, det: Option<&std::path::Path>) -> Result<ExplainConfig> {
+fn validate_with(args: &ExplainArgs, det: Option<&std::path::Path>) -> Result<RenderConfig> {
     let split_file = crate::split::split_file(&args.data, &args.split)?;
     let Some(det) = det
         .map(std::path::Path::to_path_buf)
@@ -29,9 +30,9 @@ fn validate_with(args: &ExplainArgs, det: Option<&std::path::Path>) -> Result<Ex
     if !(args.min_iou > 0.0 && args.min_iou <= 1.0) {
         bail!("--min-iou {} is not in (0, 1]", args.min_iou);
     }
-    if args.rrd.is_some() && !cfg!(feature = "rerun") {
-        // Before any detection runs; cu-eval refuses it too.
-        bail!("{}", cu_eval::explain::run::NO_RERUN);
+    if args.rrd.is_some() && !cu_explain::HAS_RERUN {
+        // Before any detection runs; cu-explain refuses it too.
+        bail!("{}", cu_explain::NO_RERUN);
     }
     let classes: Vec<ObjectType> = args
         .classes
@@ -45,7 +46,6 @@ fn validate_with(args: &ExplainArgs, det: Option<&std::path::Path>) -> Result<Ex
     }
     let mut cfg = ExplainConfig::new(args.data.clone(), split_file, det, args.out.clone());
     cfg.classes = classes;
-    cfg.rrd.clone_from(&args.rrd);
     cfg.matching = MatchConfig {
         min_iou: args.min_iou,
     };
@@ -68,7 +68,10 @@ fn validate_with(args: &ExplainArgs, det: Option<&std::path::Path>) -> Result<Ex
         cfg.max_samples = 24;
         cfg.frames = Some(fr);
     }
-    Ok(cfg)
+    Ok(RenderConfig {
+        analysis: cfg,
+        rrd: args.rrd.clone(),
+    })
 }
 
 /// Runs `cu explain`.
@@ -79,10 +82,10 @@ pub fn run(args: ExplainArgs) -> Result<ExitCode> {
             // Validate everything else first (a placeholder detection directory), then
             // detect on the split and validate again with the real one.
             let pre = validate_with(&args, Some(&args.data))?;
-            let ids = cu_core::kitti::read_split(&pre.split_file)?;
+            let ids = cu_core::kitti::read_split(&pre.analysis.split_file)?;
             let det = detect_split(&SplitDetection {
                 root: &args.data,
-                split_file: &pre.split_file,
+                split_file: &pre.analysis.split_file,
                 ids: &ids,
                 model: args.model.as_deref(),
                 cache: args.det_cache.as_deref(),
@@ -92,12 +95,12 @@ pub fn run(args: ExplainArgs) -> Result<ExitCode> {
         }
     };
     let start = Instant::now();
-    let n = cu_core::kitti::read_split(&cfg.split_file)?.len();
+    let n = cu_core::kitti::read_split(&cfg.analysis.split_file)?.len();
     let pb = bar(n, "explaining", args.quiet);
     let out = explain(&cfg, &|| pb.inc(1))
-        .with_context(|| format!("cu explain over {}", cfg.split_file.display()))?;
+        .with_context(|| format!("cu explain over {}", cfg.analysis.split_file.display()))?;
     pb.finish_and_clear();
-    let s = &out.summary;
+    let s = &out.analysis.summary;
     println!(
         "analysed {} detections ({} matched, {} with points) in {} of {} frames; wrote {} files to {}",
         s.detections,
@@ -106,7 +109,7 @@ pub fn run(args: ExplainArgs) -> Result<ExitCode> {
         s.frames_with_sidecar,
         s.frames,
         out.files.len(),
-        cfg.out_dir.display()
+        cfg.analysis.out_dir.display()
     );
     let claim = |h: Option<bool>| match h {
         Some(true) => "holds",
@@ -124,7 +127,10 @@ pub fn run(args: ExplainArgs) -> Result<ExitCode> {
             .map_or_else(|| "-".to_string(), |r| format!("{r:.3}")),
         claim(c.confident_corners_on_dense_side.holds)
     );
-    println!("summary: {}", cfg.out_dir.join("summary.md").display());
+    println!(
+        "summary: {}",
+        cfg.analysis.out_dir.join("summary.md").display()
+    );
     if let Some(rrd) = &cfg.rrd {
         println!(
             "rerun recording: {} ({} frames; open with `rerun {}`)",

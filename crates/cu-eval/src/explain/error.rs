@@ -30,14 +30,6 @@ pub enum ExplainError {
         #[source]
         source: std::io::Error,
     },
-    /// Drawing or encoding a figure failed.
-    #[error("drawing a figure failed ({msg}): {}", path.display())]
-    Plot {
-        /// The PNG that was being written.
-        path: PathBuf,
-        /// The plotting backend's message.
-        msg: String,
-    },
     /// The split names no frame.
     #[error("the split lists no frame: {}", path.display())]
     EmptySplit {

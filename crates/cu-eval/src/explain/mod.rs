@@ -1,5 +1,7 @@
-//! `cu explain`: the paper's analysis of the predicted corner uncertainties (Section IV-B)
-//! over a dataset split, and calibration checks beyond it.
+//! The analysis behind `cu explain`: the paper's statistics of the predicted corner
+//! uncertainties (Section IV-B) over a dataset split, and calibration checks beyond it, as
+//! typed reports. Rendering them (figures, `summary.md`, the rerun recording) is the
+//! `cu-explain` crate's, so that evaluation builds without plotters or rerun.
 //!
 //! - [`input`]: reading a frame (labels, scan in the camera rect frame, `cu detect`'s JSON
 //!   sidecar);
@@ -9,25 +11,19 @@
 //!   claims);
 //! - [`calibration`]: reliability, ECE, NLL and sharpness of the corner Laplace
 //!   distributions and of the recovered parameter variances;
-//! - [`plots`]: the PNG figures (plotters, with an embedded font);
-//! - [`summary`]: the typed summary and its Markdown rendering;
-//! - [`run`]: the whole pipeline over a split;
-//! - `rerun` (with the `rerun` feature): the `.rrd` recording, one step per frame.
+//! - [`summary`]: the typed summary (`summary.json`);
+//! - [`run`]: the whole analysis over a split ([`analyse`]), with a per-frame hook.
 //!
-//! Statistics are pure functions of typed inputs; only [`input`], [`plots`] and [`run`]
-//! touch files.
+//! Statistics are pure functions of typed inputs; only [`input`] and [`run`] touch files.
 
 pub mod calibration;
 pub mod error;
 pub mod input;
 pub mod matching;
-pub mod plots;
-#[cfg(feature = "rerun")]
-pub mod rerun;
 pub mod run;
 pub mod stats;
 pub mod summary;
 
 pub use error::{ExplainError, Result};
-pub use run::{ExplainConfig, ExplainOutput, explain};
+pub use run::{Analysis, ExplainConfig, FrameVisitor, Progress, SampleView, analyse};
 pub use summary::ExplainSummary;

@@ -1,10 +1,11 @@
-//! The whole `cu explain` pipeline over a split: load, match, compute, draw, write.
+//! The analysis of `cu explain` over a split: load, match, compute, write the JSON reports.
+//! Drawing (figures, `summary.md`, the rerun recording) is the `cu-explain` crate's, which
+//! calls [`analyse`] with a [`FrameVisitor`] that sees every frame as it is loaded.
 
 use super::calibration::calibration;
 use super::error::{ExplainError, Result};
 use super::input::{FrameInput, load_frame};
 use super::matching::{DetBox, MatchConfig, match_frame};
-use super::plots::{self, SampleView};
 use super::stats::{self, DetectionRecord, DifficultyLevel, KLD_UD_HIGH};
 use super::summary::{self, ExplainSummary, Figures, SampleInfo};
 use cu_core::kitti::{ObjectType, read_split, write_atomic};
@@ -13,10 +14,6 @@ use cu_core::points::BoxTest;
 use rayon::prelude::*;
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
-
-/// The error of `--rrd` in a build without the `rerun` feature.
-pub const NO_RERUN: &str = "--rrd: this cu was built without the rerun feature \
-     (rebuild with `cargo build -p cu-cli --features rerun`, the default)";
 
 /// The validated configuration of one run.
 #[derive(Debug, Clone, PartialEq)]
@@ -39,9 +36,6 @@ pub struct ExplainConfig {
     pub bin_width: f64,
     /// At most this many sample views.
     pub max_samples: usize,
-    /// Write a rerun recording (one step of the `frame` timeline per frame) here; needs the
-    /// `rerun` feature.
-    pub rrd: Option<PathBuf>,
 }
 
 impl ExplainConfig {
@@ -58,20 +52,67 @@ impl ExplainConfig {
             matching: MatchConfig::default(),
             bin_width: 5.0,
             max_samples: 8,
-            rrd: None,
         }
     }
 }
 
-/// What a run produced.
+/// One sample view's data: a detection, its GT box and its points.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SampleView {
+    /// The detection's record.
+    pub record: DetectionRecord,
+    /// The matched GT box (in the orientation closest to the prediction), if any.
+    pub gt: Option<cu_core::Box3>,
+    /// Points inside the predicted box (camera rect), the ones KLD-UD uses.
+    pub points: Vec<cu_core::Vec3>,
+    /// Points within 1 m of the box but outside it (context).
+    pub context: Vec<cu_core::Vec3>,
+}
+
+/// What an analysis produced.
 #[derive(Debug, Clone)]
-pub struct ExplainOutput {
-    /// The summary (also written as `summary.json`).
+pub struct Analysis {
+    /// The summary (written as `summary.json` by [`Analysis::write_json`]).
     pub summary: ExplainSummary,
-    /// Every analysed detection (also written as `detections.json`).
+    /// Every analysed detection (written as `detections.json`).
     pub records: Vec<DetectionRecord>,
-    /// Every file written.
-    pub files: Vec<PathBuf>,
+    /// The data of each sample view, in the order of `summary.samples` (same length).
+    pub sample_views: Vec<SampleView>,
+}
+
+/// Sees every frame of the split as [`analyse`] loads it (from several threads, in any
+/// order): the hook the rerun recording of `cu-explain` uses, and the progress bar.
+pub trait FrameVisitor: Sync {
+    /// The error of [`FrameVisitor::frame`]; an [`ExplainError`] of the analysis converts
+    /// into it.
+    type Error: From<ExplainError> + Send;
+    /// Whether [`FrameVisitor::frame`] needs every frame's points (they are loaded then even
+    /// for frames without detections).
+    fn wants_points(&self) -> bool {
+        false
+    }
+    /// Frame `frame` at position `step` of the split, with its records.
+    ///
+    /// # Errors
+    /// Whatever the visitor fails with; the analysis stops with it.
+    fn frame(
+        &self,
+        step: usize,
+        frame: &FrameInput,
+        records: &[DetectionRecord],
+    ) -> Result<(), Self::Error>;
+}
+
+/// A [`FrameVisitor`] that only calls a closure once per frame (a progress bar).
+#[derive(Debug, Clone, Copy)]
+pub struct Progress<F>(pub F);
+
+impl<F: Fn() + Sync> FrameVisitor for Progress<F> {
+    type Error = ExplainError;
+    fn frame(&self, _: usize, _: &FrameInput, _: &[DetectionRecord]) -> Result<()> {
+        (self.0)();
+        Ok(())
+    }
 }
 
 /// Points within `margin` of `b` but outside it, and points inside it.
@@ -206,37 +247,30 @@ fn write_json<T: serde::Serialize>(path: &Path, v: &T) -> Result<()> {
     Ok(write_atomic(path, &bytes)?)
 }
 
-/// Runs `cu explain`: loads every frame of the split (in parallel; `progress` once per
-/// frame), computes the records, aggregates and calibration, and writes into `out_dir`
-/// `summary.json`, `summary.md`, `detections.json`, the five figures and `samples/*.png`;
-/// with `rrd`, also the rerun recording there.
+/// Runs the analysis of `cu explain`: loads every frame of the split (in parallel, showing
+/// each to `visitor`), computes the records, aggregates and calibration, and chooses the
+/// sample views. Writes nothing (see [`Analysis::write_json`]).
 ///
 /// # Errors
-/// `rrd` set in a build without the `rerun` feature ([`NO_RERUN`]), an empty split, a
-/// missing or malformed input file (naming it), no sidecar at all in `det_dir`, a `--frames`
-/// id outside the split, or a failure to write an output.
-pub fn explain(cfg: &ExplainConfig, progress: &(dyn Fn() + Sync)) -> Result<ExplainOutput> {
+/// An invalid configuration, an empty split, a missing or malformed input file (naming it),
+/// no sidecar at all in `det_dir`, a `--frames` id outside the split, or the visitor's error.
+pub fn analyse<V: FrameVisitor>(cfg: &ExplainConfig, visitor: &V) -> Result<Analysis, V::Error> {
     if !(cfg.bin_width > 0.0 && cfg.bin_width.is_finite()) {
-        return Err(ExplainError::Config(format!(
-            "bin width {} is not > 0",
-            cfg.bin_width
-        )));
+        return Err(ExplainError::Config(format!("bin width {} is not > 0", cfg.bin_width)).into());
     }
     if !(cfg.matching.min_iou > 0.0 && cfg.matching.min_iou <= 1.0) {
         return Err(ExplainError::Config(format!(
             "matching IoU {} is not in (0, 1]",
             cfg.matching.min_iou
-        )));
+        ))
+        .into());
     }
-    #[cfg(not(feature = "rerun"))]
-    if cfg.rrd.is_some() {
-        return Err(ExplainError::Config(NO_RERUN.to_string()));
-    }
-    let ids = read_split(&cfg.split_file)?;
+    let ids = read_split(&cfg.split_file).map_err(ExplainError::from)?;
     if ids.is_empty() {
         return Err(ExplainError::EmptySplit {
             path: cfg.split_file.clone(),
-        });
+        }
+        .into());
     }
     if let Some(fr) = &cfg.frames {
         let known: BTreeSet<&String> = ids.iter().collect();
@@ -244,75 +278,35 @@ pub fn explain(cfg: &ExplainConfig, progress: &(dyn Fn() + Sync)) -> Result<Expl
             return Err(ExplainError::Config(format!(
                 "--frames names {bad:?}, which is not in the split {}",
                 cfg.split_file.display()
-            )));
+            ))
+            .into());
         }
     }
-    #[cfg(feature = "rerun")]
-    let recording = cfg
-        .rrd
-        .as_deref()
-        .map(|p| super::rerun::Recording::create(p, &cfg.classes))
-        .transpose()?;
+    let with_points = visitor.wants_points();
     let per_frame: Vec<(bool, Vec<DetectionRecord>)> = ids
         .par_iter()
         .enumerate()
-        .map(|(_step, id)| {
-            // The recording shows every frame's scan, not only those with detections.
-            let frame = load_frame(&cfg.root, &cfg.det_dir, id, cfg.rrd.is_some())?;
-            let recs = frame_records(&frame, &cfg.classes, &cfg.matching)?;
-            #[cfg(feature = "rerun")]
-            if let Some(r) = &recording {
-                r.frame(_step, &frame, &recs)?;
-            }
-            progress();
+        .map(|(step, id)| {
+            let frame = load_frame(&cfg.root, &cfg.det_dir, id, with_points)?;
+            let recs =
+                frame_records(&frame, &cfg.classes, &cfg.matching).map_err(ExplainError::from)?;
+            visitor.frame(step, &frame, &recs)?;
             Ok((frame.has_sidecar, recs))
         })
-        .collect::<Result<Vec<_>>>()?;
+        .collect::<Result<Vec<_>, V::Error>>()?;
     let frames_with_sidecar = per_frame.iter().filter(|p| p.0).count();
     if frames_with_sidecar == 0 {
         return Err(ExplainError::NoSidecars {
             path: cfg.det_dir.clone(),
             frames: ids.len(),
-        });
+        }
+        .into());
     }
     let records: Vec<DetectionRecord> = per_frame.into_iter().flat_map(|p| p.1).collect();
 
-    std::fs::create_dir_all(cfg.out_dir.join("samples")).map_err(|e| ExplainError::Io {
-        op: "create directory",
-        path: cfg.out_dir.join("samples"),
-        source: e,
-    })?;
     let bins = stats::distance_bins(&records, cfg.bin_width);
     let claims = stats::claims(&records);
     let cal = calibration(&records);
-    let figures = Figures {
-        variance_vs_distance: "variance_vs_distance.png".into(),
-        variance_vs_iou: "variance_vs_iou.png".into(),
-        kld_ud_vs_distance: "kld_ud_vs_distance.png".into(),
-        kld_r_vs_kld_ud: "kld_r_vs_kld_ud.png".into(),
-        reliability: "reliability.png".into(),
-    };
-    let out = |name: &str| cfg.out_dir.join(name);
-    let mut files = Vec::new();
-    plots::variance_vs_distance(&bins, &out(&figures.variance_vs_distance))?;
-    plots::variance_vs_iou(
-        &records,
-        &claims.variance_falls_with_iou.all,
-        &out(&figures.variance_vs_iou),
-    )?;
-    plots::kld_ud_vs_distance(&records, &out(&figures.kld_ud_vs_distance))?;
-    plots::kld_r_vs_kld_ud(&records, &out(&figures.kld_r_vs_kld_ud))?;
-    plots::reliability(&cal, &out(&figures.reliability))?;
-    for f in [
-        &figures.variance_vs_distance,
-        &figures.variance_vs_iou,
-        &figures.kld_ud_vs_distance,
-        &figures.kld_r_vs_kld_ud,
-        &figures.reliability,
-    ] {
-        files.push(out(f));
-    }
-
     let chosen = choose_samples(&records, cfg.frames.as_deref(), cfg.max_samples);
     let mut samples = Vec::new();
     let sample_frames: BTreeSet<&str> = chosen
@@ -328,16 +322,7 @@ pub fn explain(cfg: &ExplainConfig, progress: &(dyn Fn() + Sync)) -> Result<Expl
                 .matched_gt
                 .and_then(|g| frame.gt.get(g))
                 .map(|g| stats::corresponding_gt(&r.box3, &g.box3).0);
-            let file = format!("samples/{}_{}.png", r.frame, r.index);
-            let view = SampleView {
-                record: r.clone(),
-                gt,
-                points,
-                context,
-            };
-            plots::sample_view(&view, &out(&file))?;
-            files.push(out(&file));
-            samples.push(SampleInfo {
+            let info = SampleInfo {
                 frame: r.frame.clone(),
                 index: r.index,
                 reason: why.clone(),
@@ -345,17 +330,24 @@ pub fn explain(cfg: &ExplainConfig, progress: &(dyn Fn() + Sync)) -> Result<Expl
                 kld_r: r.kld_r.value(),
                 difficulty: r.difficulty,
                 iou: r.iou,
-                file,
-            });
+                file: format!("samples/{}_{}.png", r.frame, r.index),
+            };
+            let view = SampleView {
+                record: r.clone(),
+                gt,
+                points,
+                context,
+            };
+            samples.push((info, view));
         }
     }
-
     // In the order they were chosen (low KLD-UD by difficulty first), not by frame.
-    samples.sort_by_key(|s| {
+    samples.sort_by_key(|(s, _)| {
         chosen
             .iter()
             .position(|(i, _)| records[*i].frame == s.frame && records[*i].index == s.index)
     });
+    let (samples, sample_views): (Vec<SampleInfo>, Vec<SampleView>) = samples.into_iter().unzip();
     let summary = ExplainSummary {
         version: summary::SUMMARY_VERSION,
         split: cfg.split_file.display().to_string(),
@@ -375,27 +367,34 @@ pub fn explain(cfg: &ExplainConfig, progress: &(dyn Fn() + Sync)) -> Result<Expl
         paper_corner_loss: summary::PAPER_CORNER_LOSS,
         claims,
         calibration: cal,
-        figures,
+        figures: Figures::default(),
         samples,
     };
-    write_json(&out("summary.json"), &summary)?;
-    write_json(&out("detections.json"), &records)?;
-    write_atomic(
-        &out("summary.md"),
-        summary::to_markdown(&summary).as_bytes(),
-    )?;
-    files.extend([
-        out("summary.json"),
-        out("detections.json"),
-        out("summary.md"),
-    ]);
-    #[cfg(feature = "rerun")]
-    if let Some(r) = recording {
-        files.push(r.finish()?);
-    }
-    Ok(ExplainOutput {
+    Ok(Analysis {
         summary,
         records,
-        files,
+        sample_views,
     })
+}
+
+impl Analysis {
+    /// Writes `summary.json` and `detections.json` into `out_dir` (created), atomically;
+    /// returns their paths.
+    ///
+    /// # Errors
+    /// The directory or a file cannot be written.
+    pub fn write_json(&self, out_dir: &Path) -> Result<Vec<PathBuf>> {
+        std::fs::create_dir_all(out_dir).map_err(|e| ExplainError::Io {
+            op: "create directory",
+            path: out_dir.to_path_buf(),
+            source: e,
+        })?;
+        let (s, d) = (
+            out_dir.join("summary.json"),
+            out_dir.join("detections.json"),
+        );
+        write_json(&s, &self.summary)?;
+        write_json(&d, &self.records)?;
+        Ok(vec![s, d])
+    }
 }

@@ -1,6 +1,6 @@
 //! The PNG figures of `cu explain`, drawn with plotters' bitmap backend.
 //!
-//! Text uses DejaVu Sans embedded in the binary (`crates/cu-eval/assets/`, registered with
+//! Text uses DejaVu Sans embedded in the binary (`crates/cu-explain/assets/`, registered with
 //! plotters' `ab_glyph` backend under the family name `sans-serif`), so the figures look the
 //! same on any machine and never depend on system fonts.
 //!
@@ -8,10 +8,11 @@
 //! viridis-like scale (dark purple = 0, yellow = 1); corner uncertainty in the sample views
 //! goes from dark blue (lowest variance of the box) to dark red (highest), as in the paper.
 
-use super::calibration::{CalibrationReport, ParamCalibration};
-use super::error::{ExplainError, Result};
-use super::stats::{Correlation, DetectionRecord, DistanceBin, KLD_UD_HIGH};
-use cu_core::{Box3, Vec3};
+use crate::error::{RenderError, Result};
+use cu_core::Vec3;
+use cu_eval::explain::SampleView;
+use cu_eval::explain::calibration::{CalibrationReport, ParamCalibration};
+use cu_eval::explain::stats::{Correlation, DetectionRecord, DistanceBin, KLD_UD_HIGH};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
@@ -19,7 +20,7 @@ use std::path::Path;
 use std::sync::OnceLock;
 
 /// The embedded font (DejaVu Sans 2.37, see `assets/README.md`).
-static FONT: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
+static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
 
 const FAMILY: &str = "sans-serif";
 /// Colours of the components x, y, z.
@@ -43,7 +44,7 @@ type DrawResult = std::result::Result<(), Box<dyn std::error::Error>>;
 /// Registers the embedded font with plotters (once per process).
 ///
 /// # Errors
-/// [`ExplainError::Plot`] if the embedded font does not parse (a broken build).
+/// [`RenderError::Plot`] if the embedded font does not parse (a broken build).
 pub fn register_font() -> Result<()> {
     static DONE: OnceLock<bool> = OnceLock::new();
     let ok = *DONE
@@ -51,7 +52,7 @@ pub fn register_font() -> Result<()> {
     if ok {
         Ok(())
     } else {
-        Err(ExplainError::Plot {
+        Err(RenderError::Plot {
             path: "assets/DejaVuSans.ttf".into(),
             msg: "the embedded font does not parse".into(),
         })
@@ -59,7 +60,7 @@ pub fn register_font() -> Result<()> {
 }
 
 fn finish(path: &Path, r: DrawResult) -> Result<()> {
-    r.map_err(|e| ExplainError::Plot {
+    r.map_err(|e| RenderError::Plot {
         path: path.to_path_buf(),
         msg: e.to_string(),
     })
@@ -169,7 +170,7 @@ fn colour_bar(
 /// deviation error bars (as the paper); the number of boxes per bin is printed above.
 ///
 /// # Errors
-/// [`ExplainError::Plot`] if the PNG cannot be drawn or written.
+/// [`RenderError::Plot`] if the PNG cannot be drawn or written.
 pub fn variance_vs_distance(bins: &[DistanceBin], path: &Path) -> Result<()> {
     register_font()?;
     finish(path, draw_variance_vs_distance(bins, path))
@@ -208,7 +209,7 @@ fn draw_variance_vs_distance(bins: &[DistanceBin], path: &Path) -> DrawResult {
         .axis_desc_style(font(19))
         .light_line_style(RGBColor(235, 235, 235))
         .draw()?;
-    for (j, name) in super::stats::COMPONENTS.iter().enumerate() {
+    for (j, name) in cu_eval::explain::stats::COMPONENTS.iter().enumerate() {
         let col = COMPONENT_COLOURS[j];
         let off = (j as f64 - 1.0) * 0.35;
         let pts: Vec<(f64, f64, f64)> = used
@@ -260,7 +261,7 @@ fn draw_variance_vs_distance(bins: &[DistanceBin], path: &Path) -> DrawResult {
 /// and Pearson's r.
 ///
 /// # Errors
-/// [`ExplainError::Plot`] if the PNG cannot be drawn or written.
+/// [`RenderError::Plot`] if the PNG cannot be drawn or written.
 pub fn variance_vs_iou(records: &[DetectionRecord], corr: &Correlation, path: &Path) -> Result<()> {
     register_font()?;
     finish(path, draw_variance_vs_iou(records, corr, path))
@@ -408,7 +409,7 @@ fn iou_scatter(
 /// Fig. KLDUDvsD: KLD-UD vs detection distance, coloured by IoU, with the 0.05 line.
 ///
 /// # Errors
-/// [`ExplainError::Plot`] if the PNG cannot be drawn or written.
+/// [`RenderError::Plot`] if the PNG cannot be drawn or written.
 pub fn kld_ud_vs_distance(records: &[DetectionRecord], path: &Path) -> Result<()> {
     register_font()?;
     let pts: Vec<(f64, f64, f64)> = records
@@ -431,7 +432,7 @@ pub fn kld_ud_vs_distance(records: &[DetectionRecord], path: &Path) -> Result<()
 /// Fig. KLD-UD-R: KLD-R vs KLD-UD, coloured by IoU.
 ///
 /// # Errors
-/// [`ExplainError::Plot`] if the PNG cannot be drawn or written.
+/// [`RenderError::Plot`] if the PNG cannot be drawn or written.
 pub fn kld_r_vs_kld_ud(records: &[DetectionRecord], path: &Path) -> Result<()> {
     register_font()?;
     let pts: Vec<(f64, f64, f64)> = records
@@ -458,7 +459,7 @@ pub fn kld_r_vs_kld_ud(records: &[DetectionRecord], path: &Path) -> Result<()> {
 /// (Laplace) and the 7 parameters under the `pairs` and `wls` variances (Gaussian).
 ///
 /// # Errors
-/// [`ExplainError::Plot`] if the PNG cannot be drawn or written.
+/// [`RenderError::Plot`] if the PNG cannot be drawn or written.
 pub fn reliability(cal: &CalibrationReport, path: &Path) -> Result<()> {
     register_font()?;
     finish(path, draw_reliability(cal, path))
@@ -544,19 +545,6 @@ fn draw_reliability(cal: &CalibrationReport, path: &Path) -> DrawResult {
     Ok(())
 }
 
-/// One sample view's data: a detection, its GT box and its points.
-#[derive(Debug, Clone, PartialEq)]
-pub struct SampleView {
-    /// The detection's record.
-    pub record: DetectionRecord,
-    /// The matched GT box (in the orientation closest to the prediction), if any.
-    pub gt: Option<Box3>,
-    /// Points inside the predicted box (camera rect), the ones KLD-UD uses.
-    pub points: Vec<Vec3>,
-    /// Points within 1 m of the box but outside it (context, drawn in grey).
-    pub context: Vec<Vec3>,
-}
-
 /// Expands `(x0, x1, y0, y1)` so that one metre has the same pixel length on both axes of a
 /// `w x h` pixel plot, with a margin.
 fn equal_aspect(b: (f64, f64, f64, f64), w: f64, h: f64) -> (f64, f64, f64, f64) {
@@ -576,7 +564,7 @@ fn equal_aspect(b: (f64, f64, f64, f64), w: f64, h: f64) -> (f64, f64, f64, f64)
 /// high), labelled with KLD-UD, KLD-R, difficulty and IoU.
 ///
 /// # Errors
-/// [`ExplainError::Plot`] if the PNG cannot be drawn or written.
+/// [`RenderError::Plot`] if the PNG cannot be drawn or written.
 pub fn sample_view(view: &SampleView, path: &Path) -> Result<()> {
     register_font()?;
     finish(path, draw_sample_view(view, path))

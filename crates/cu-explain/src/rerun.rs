@@ -19,14 +19,15 @@
 //! - `stats/*`: per-frame scalars (detections, matched, points, mean total variance, mean
 //!   IoU, mean KLD-UD, mean KLD-R).
 //!
-//! This is the only module that uses the rerun SDK (behind the `rerun` feature of cu-eval):
+//! This is the only module that uses the rerun SDK (behind the `rerun` feature of cu-explain):
 //! it takes cu's types ([`FrameInput`], [`DetectionRecord`]) and converts at the boundary.
 
-use super::error::{ExplainError, Result};
-use super::input::FrameInput;
-use super::stats::{self, DetectionRecord};
+use crate::error::{RenderError, Result};
 use cu_core::kitti::ObjectType;
 use cu_core::{Box3, Vec3};
+use cu_eval::explain::ExplainError;
+use cu_eval::explain::input::FrameInput;
+use cu_eval::explain::stats::{self, DetectionRecord};
 use rerun::{
     Angle, Boxes3D, Color, Points3D, Radius, RecordingStream, RecordingStreamBuilder,
     RotationAxisAngle, Scalars, TextDocument, ViewCoordinates,
@@ -53,11 +54,11 @@ uncertain corner) to red (its most uncertain).\n\
 - `stats/*`: per-frame numbers (detections, matched, points, mean total variance in m^2, \
 mean IoU, mean KLD-UD and KLD-R).\n";
 
-fn rerun_error(path: &Path, op: &'static str, e: impl std::fmt::Display) -> ExplainError {
-    ExplainError::Io {
+fn rerun_error(path: &Path, op: &'static str, e: impl std::fmt::Display) -> RenderError {
+    RenderError::Rerun {
         op,
         path: path.to_path_buf(),
-        source: std::io::Error::other(e.to_string()),
+        msg: e.to_string(),
     }
 }
 

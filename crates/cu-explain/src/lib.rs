@@ -1,0 +1,143 @@
+//! `cu-explain`: the rendering of `cu explain`, from the typed reports of
+//! [`cu_eval::explain`].
+//!
+//! - [`plots`]: the PNG figures (plotters, with an embedded font);
+//! - [`markdown`]: the Markdown summary, `summary.md`;
+//! - `rerun` (with the `rerun` feature): the `.rrd` recording, one step per frame;
+//! - [`explain`]: the whole `cu explain` run: cu-eval's analysis, then every output.
+//!
+//! cu-eval computes and writes the data (`summary.json`, `detections.json`); this crate only
+//! draws, so that evaluation builds without plotters or rerun.
+#![cfg_attr(test, allow(clippy::float_cmp))]
+
+pub mod error;
+pub mod markdown;
+pub mod plots;
+#[cfg(feature = "rerun")]
+pub mod rerun;
+
+pub use error::{RenderError, Result};
+
+use cu_eval::explain::input::FrameInput;
+use cu_eval::explain::stats::DetectionRecord;
+use cu_eval::explain::{Analysis, ExplainConfig, ExplainError, FrameVisitor, analyse};
+use std::path::PathBuf;
+
+/// The error of `--rrd` in a build without the `rerun` feature.
+pub const NO_RERUN: &str = "--rrd: this cu was built without the rerun feature \
+     (rebuild with `cargo build -p cu-cli --features rerun`, the default)";
+
+/// Whether this build can write rerun recordings (the `rerun` feature).
+pub const HAS_RERUN: bool = cfg!(feature = "rerun");
+
+/// The configuration of one `cu explain` run: the analysis and what is rendered beyond the
+/// figures and `summary.md`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RenderConfig {
+    /// The analysis (its `out_dir` receives every output).
+    pub analysis: ExplainConfig,
+    /// Write a rerun recording (one step of the `frame` timeline per frame) here; needs the
+    /// `rerun` feature ([`NO_RERUN`] otherwise).
+    pub rrd: Option<PathBuf>,
+}
+
+/// What a run produced.
+#[derive(Debug, Clone)]
+pub struct ExplainOutput {
+    /// The analysis (its summary is `summary.json`).
+    pub analysis: Analysis,
+    /// Every file written.
+    pub files: Vec<PathBuf>,
+}
+
+/// The per-frame hook of the analysis: the progress callback and, with `--rrd`, the
+/// recording.
+struct Visitor<'a> {
+    progress: &'a (dyn Fn() + Sync),
+    #[cfg(feature = "rerun")]
+    recording: Option<rerun::Recording>,
+}
+
+impl FrameVisitor for Visitor<'_> {
+    type Error = RenderError;
+    fn wants_points(&self) -> bool {
+        #[cfg(feature = "rerun")]
+        if self.recording.is_some() {
+            // The recording shows every frame's scan, not only those with detections.
+            return true;
+        }
+        false
+    }
+    fn frame(&self, _step: usize, _frame: &FrameInput, _records: &[DetectionRecord]) -> Result<()> {
+        #[cfg(feature = "rerun")]
+        if let Some(r) = &self.recording {
+            r.frame(_step, _frame, _records)?;
+        }
+        (self.progress)();
+        Ok(())
+    }
+}
+
+/// Runs `cu explain`: the analysis of cu-eval over the split (`progress` once per frame),
+/// then writes into `out_dir` `summary.json`, `detections.json`, `summary.md`, the five
+/// figures and `samples/*.png`; with `rrd`, also the rerun recording there.
+///
+/// # Errors
+/// `rrd` set in a build without the `rerun` feature ([`NO_RERUN`]), any error of
+/// [`cu_eval::explain::analyse`], or a failure to draw or write an output.
+pub fn explain(cfg: &RenderConfig, progress: &(dyn Fn() + Sync)) -> Result<ExplainOutput> {
+    if cfg.rrd.is_some() && !HAS_RERUN {
+        return Err(RenderError::Config(NO_RERUN.to_string()));
+    }
+    let a = &cfg.analysis;
+    let visitor = Visitor {
+        progress,
+        #[cfg(feature = "rerun")]
+        recording: cfg
+            .rrd
+            .as_deref()
+            .map(|p| rerun::Recording::create(p, &a.classes))
+            .transpose()?,
+    };
+    let analysis = analyse(a, &visitor)?;
+    let samples_dir = a.out_dir.join("samples");
+    std::fs::create_dir_all(&samples_dir).map_err(|e| ExplainError::Io {
+        op: "create directory",
+        path: samples_dir.clone(),
+        source: e,
+    })?;
+    let out = |name: &str| a.out_dir.join(name);
+    let s = &analysis.summary;
+    let fg = &s.figures;
+    let mut files = Vec::new();
+    plots::variance_vs_distance(&s.distance_bins, &out(&fg.variance_vs_distance))?;
+    plots::variance_vs_iou(
+        &analysis.records,
+        &s.claims.variance_falls_with_iou.all,
+        &out(&fg.variance_vs_iou),
+    )?;
+    plots::kld_ud_vs_distance(&analysis.records, &out(&fg.kld_ud_vs_distance))?;
+    plots::kld_r_vs_kld_ud(&analysis.records, &out(&fg.kld_r_vs_kld_ud))?;
+    plots::reliability(&s.calibration, &out(&fg.reliability))?;
+    for f in [
+        &fg.variance_vs_distance,
+        &fg.variance_vs_iou,
+        &fg.kld_ud_vs_distance,
+        &fg.kld_r_vs_kld_ud,
+        &fg.reliability,
+    ] {
+        files.push(out(f));
+    }
+    for (info, view) in s.samples.iter().zip(&analysis.sample_views) {
+        plots::sample_view(view, &out(&info.file))?;
+        files.push(out(&info.file));
+    }
+    files.extend(analysis.write_json(&a.out_dir)?);
+    cu_core::kitti::write_atomic(&out("summary.md"), markdown::to_markdown(s).as_bytes())?;
+    files.push(out("summary.md"));
+    #[cfg(feature = "rerun")]
+    if let Some(r) = visitor.recording {
+        files.push(r.finish()?);
+    }
+    Ok(ExplainOutput { analysis, files })
+}
