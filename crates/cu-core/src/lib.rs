@@ -7,7 +7,10 @@
 //! - [`points`]: which points lie in a box.
 //! - [`kitti`]: label / result / velodyne / split-list files.
 //! - [`laplace`]: the Laplace corner-uncertainty model (NLL, CDF, quantiles, intervals).
-//! - [`recovery`]: uncertainty of the 7 box parameters from the 24 corner scales.
+//! - [`recovery`]: uncertainty of the 7 box parameters from the 24 corner scales (`pairs`,
+//!   `wls`, and the correlation-aware `correlated`).
+//! - [`calibration`]: post-hoc recalibration maps (variance scaling, isotonic CDF) and their
+//!   scores.
 //! - [`kld`]: the paper's KLD-UD / KLD-R statistics of the corner uncertainties.
 //! - [`sidecar`]: the detection sidecar `cu detect` writes and `cu explain` reads (one
 //!   versioned serde type, [`Sidecar`]).
@@ -17,6 +20,7 @@
 
 pub mod box3;
 pub mod calib;
+pub mod calibration;
 pub mod error;
 pub mod iou;
 pub mod kitti;

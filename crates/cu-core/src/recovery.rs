@@ -20,6 +20,12 @@
 //!   Gauss-Markov it is never larger than the `pairs` variance (also an unbiased linear
 //!   estimator to first order), and it carries the correlations a tracker needs.
 //!
+//! A third recovery, [`correlated`], drops the independence of the 24 components: a box's
+//! corner errors are strongly correlated (a translation error moves all 8 corners), which
+//! makes `pairs` and `wls` over-confident. It models a shared translation / size / yaw error
+//! plus independent corner noise (see [`correlated`] for the model and what it assumes), with
+//! shares fitted on training data by [`fit_share`].
+//!
 //! Parameter order of every vector and matrix here: [`PARAM_NAMES`] = `x, y, z, h, w, l, ry`.
 
 use crate::box3::{Box3, CORNER_SIGNS, Corners, Vec3, wrap_angle};
@@ -387,6 +393,543 @@ pub fn wls(b: &Box3, scales: &CornerScales) -> Result<ParamCovariance> {
             "the covariance of the box fit is not finite (ill-conditioned J^T W J)".into(),
         ))
     }
+}
+
+/// The parameter groups of the shared error of [`correlated`]: 0 = translation (`x y z`),
+/// 1 = size (`h w l`), 2 = yaw (`ry`), indexed like [`PARAM_NAMES`].
+pub const PARAM_GROUPS: [usize; 7] = [0, 0, 0, 1, 1, 1, 2];
+
+/// Names of the groups of [`PARAM_GROUPS`].
+pub const GROUP_NAMES: [&str; 3] = ["translation", "size", "yaw"];
+
+/// Relative ridge `lambda` of the non-negative least squares of [`share_basis`]: the penalty
+/// is `lambda |a_p|^2 s_p^2` per column `a_p`. It makes the solution unique where two columns
+/// are collinear (the `w` and `l` columns at `ry = +-45 deg`, where the split between them
+/// moves continuously over about `sqrt(lambda / 8)` rad = 2 deg) and shrinks a
+/// well-conditioned solution by about `lambda`.
+pub const NNLS_RIDGE: f64 = 1e-2;
+
+/// The shares of every corner component's predicted variance `sigma_i^2 = 2 b_i^2` that
+/// [`correlated`] attributes to a shared translation, size and yaw error; the rest,
+/// `1 - translation - size - yaw`, is independent per-component noise.
+///
+/// Each share is in `[0, 1]` and their sum is at most 1. All zero: the components are
+/// independent and [`correlated`] equals [`wls`]. The shares are fitted on training data
+/// ([`fit_share`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SharedShare {
+    /// Share of a shared translation error `(dx, dy, dz)`.
+    pub translation: f64,
+    /// Share of a shared size error `(dh, dw, dl)`.
+    pub size: f64,
+    /// Share of a shared yaw error `d ry`.
+    pub yaw: f64,
+}
+
+impl SharedShare {
+    /// No shared error: [`correlated`] equals [`wls`].
+    pub const INDEPENDENT: Self = Self {
+        translation: 0.0,
+        size: 0.0,
+        yaw: 0.0,
+    };
+
+    /// Validated shares.
+    ///
+    /// # Errors
+    /// [`CoreError::Invalid`] unless every share is finite and in `[0, 1]` and their sum is at
+    /// most `1 + 1e-12`.
+    pub fn new(translation: f64, size: f64, yaw: f64) -> Result<Self> {
+        let s = Self {
+            translation,
+            size,
+            yaw,
+        };
+        s.validate()?;
+        Ok(s)
+    }
+
+    /// Checks the documented ranges (use after deserialising).
+    ///
+    /// # Errors
+    /// As [`SharedShare::new`].
+    pub fn validate(&self) -> Result<()> {
+        let g = self.to_array();
+        if g.iter().any(|v| !v.is_finite() || !(0.0..=1.0).contains(v))
+            || g.iter().sum::<f64>() > 1.0 + 1e-12
+        {
+            return Err(CoreError::Invalid(format!(
+                "shared shares must be in [0, 1] with a sum <= 1, got translation {}, size {}, \
+                 yaw {}",
+                self.translation, self.size, self.yaw
+            )));
+        }
+        Ok(())
+    }
+
+    /// `[translation, size, yaw]`, indexed like [`GROUP_NAMES`].
+    pub fn to_array(&self) -> [f64; 3] {
+        [self.translation, self.size, self.yaw]
+    }
+
+    /// The independent share `beta = 1 - translation - size - yaw` (clamped at 0).
+    pub fn independent(&self) -> f64 {
+        (1.0 - self.to_array().iter().sum::<f64>()).max(0.0)
+    }
+}
+
+/// What [`correlated`] needs of one box besides the shares: the full-share variances `S` and
+/// the `wls` covariance `W`. The recovered covariance is linear in the shares (see
+/// [`ShareBasis::covariance`]), so a fit evaluates it cheaply for many shares.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ShareBasis {
+    /// `S_p`: the variance of parameter `p` when its group's shared error alone explains
+    /// every corner component's predicted variance (share 1), order of [`PARAM_NAMES`].
+    pub full_share: [f64; 7],
+    /// `W = (J^T Sigma^-1 J)^-1`, [`wls`].
+    pub wls: ParamCovariance,
+}
+
+impl ShareBasis {
+    /// The recovered covariance for `share`:
+    /// `diag(rho_g(p) S_p) + beta W`, `beta = 1 - sum_g rho_g`.
+    pub fn covariance(&self, share: &SharedShare) -> ParamCovariance {
+        let g = share.to_array();
+        let mut c = self.wls * share.independent();
+        for p in 0..7 {
+            c[(p, p)] += g[PARAM_GROUPS[p]] * self.full_share[p];
+        }
+        c
+    }
+
+    /// The diagonal of [`ShareBasis::covariance`]: `rho_g(p) S_p + beta W_pp`.
+    pub fn variances(&self, share: &SharedShare) -> [f64; 7] {
+        let g = share.to_array();
+        let beta = share.independent();
+        std::array::from_fn(|p| g[PARAM_GROUPS[p]] * self.full_share[p] + beta * self.wls[(p, p)])
+    }
+}
+
+/// Non-negative ridge least squares `min_s |A s - y|^2 + lambda sum_p |a_p|^2 s_p^2`,
+/// `s >= 0`, for at most 3 columns, solved exactly by enumerating the passive sets (the
+/// problem is strictly convex, so the feasible stationary point of the best support is the
+/// unique minimum). Zero columns get `s_p = 0`.
+fn ridge_nnls(cols: &[[f64; 24]], y: &[f64; 24], lambda: f64) -> [f64; 3] {
+    let n = cols.len().min(3);
+    let dot = |a: &[f64; 24], b: &[f64; 24]| a.iter().zip(b).map(|(u, v)| u * v).sum::<f64>();
+    let norms: Vec<f64> = cols.iter().take(n).map(|a| dot(a, a)).collect();
+    let objective = |s: &[f64; 3]| -> f64 {
+        let mut r = 0.0;
+        for i in 0..24 {
+            let fit: f64 = (0..n).map(|p| cols[p][i] * s[p]).sum();
+            r += (fit - y[i]).powi(2);
+        }
+        r + (0..n).map(|p| lambda * norms[p] * s[p] * s[p]).sum::<f64>()
+    };
+    let mut best = [0.0; 3];
+    let mut best_obj = objective(&best);
+    for mask in 1u32..(1 << n) {
+        let idx: Vec<usize> = (0..n)
+            .filter(|p| mask & (1 << p) != 0 && norms[*p] > 0.0)
+            .collect();
+        if idx.len() != mask.count_ones() as usize {
+            continue;
+        }
+        let m = idx.len();
+        let a = nalgebra::DMatrix::from_fn(m, m, |r, c| {
+            dot(&cols[idx[r]], &cols[idx[c]]) + if r == c { lambda * norms[idx[r]] } else { 0.0 }
+        });
+        let g = nalgebra::DVector::from_fn(m, |r, _| dot(&cols[idx[r]], y));
+        let Some(sol) = a.cholesky().map(|ch| ch.solve(&g)) else {
+            continue;
+        };
+        if sol.iter().any(|v| !v.is_finite() || *v < 0.0) {
+            continue;
+        }
+        let mut s = [0.0; 3];
+        for (r, p) in idx.iter().enumerate() {
+            s[*p] = sol[r];
+        }
+        let obj = objective(&s);
+        if obj < best_obj {
+            best_obj = obj;
+            best = s;
+        }
+    }
+    best
+}
+
+/// The [`ShareBasis`] of a box: the `wls` covariance and the full-share variances.
+///
+/// For each group `g` ([`PARAM_GROUPS`]) separately, `S_g >= 0` solves the ridge non-negative
+/// least squares ([`NNLS_RIDGE`]) of the 24 equations
+/// `sum_{p in g} J_ip^2 S_p = sigma_i^2`, i.e. the diagonal covariance of a shared error of
+/// that group alone whose corner marginals match the predicted `sigma_i^2 = 2 b_i^2` best.
+/// For the translation this is the mean `sigma^2` of the 8 corners per axis; for `h` the mean
+/// y variance of the top corners; `w` and `l` split the x and z variances by the heading.
+///
+/// The groups are solved separately because the joint system is rank-deficient: the `l`
+/// column is `cos^2(ry)/4` times the `x` column plus `sin^2(ry)/4` times the `z` column (and
+/// likewise `w`), so the corner marginals alone cannot tell a translation from a size error;
+/// the fitted shares ([`fit_share`]) decide it from training data.
+///
+/// # Errors
+/// As [`wls`].
+pub fn share_basis(b: &Box3, scales: &CornerScales) -> Result<ShareBasis> {
+    let w = wls(b, scales)?;
+    let var = component_variances(scales)?;
+    let y: [f64; 24] = std::array::from_fn(|i| var[i / 3][i % 3]);
+    let rows: [[[f64; 7]; 3]; 8] = std::array::from_fn(|k| corner_rows(b, k));
+    let column = |p: usize| -> [f64; 24] { std::array::from_fn(|i| rows[i / 3][i % 3][p].powi(2)) };
+    let mut full_share = [0.0; 7];
+    for g in 0..3 {
+        let members: Vec<usize> = (0..7).filter(|p| PARAM_GROUPS[*p] == g).collect();
+        let cols: Vec<[f64; 24]> = members.iter().map(|p| column(*p)).collect();
+        let s = ridge_nnls(&cols, &y, NNLS_RIDGE);
+        for (r, p) in members.iter().enumerate() {
+            full_share[*p] = s[r];
+        }
+    }
+    Ok(ShareBasis { full_share, wls: w })
+}
+
+/// Result of [`correlated`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CorrelatedRecovery {
+    /// The recovered 7x7 covariance `Sigma_theta + (J^T D^-1 J)^-1` (order of
+    /// [`PARAM_NAMES`]; metres squared, radians for `ry`).
+    pub covariance: ParamCovariance,
+    /// The diagonal of the shared part `Sigma_theta`.
+    pub shared: [f64; 7],
+    /// The shares used.
+    pub share: SharedShare,
+}
+
+impl CorrelatedRecovery {
+    /// The diagonal of [`CorrelatedRecovery::covariance`].
+    pub fn variances(&self) -> ParamVariances {
+        ParamVariances::from_covariance(&self.covariance)
+    }
+}
+
+/// The correlation-aware recovery: the covariance of `(x, y, z, h, w, l, ry)` when the corner
+/// errors share a box-parameter error.
+///
+/// Model (first order, at the predicted box): the 24 corner errors are
+/// `e = J d_theta + eps`, with `J` the [`corner_jacobian`], `d_theta` a shared error of the
+/// box parameters with diagonal covariance `Sigma_theta` (zero mean, independent of `eps`),
+/// and `eps` independent per-component noise with variances `D = diag(beta sigma^2)`. The
+/// predicted marginal variance `sigma_i^2 = 2 b_i^2` of each component is split into shares:
+/// `rho_t` for a translation, `rho_s` for a size and `rho_y` for a yaw error
+/// ([`SharedShare`]) and `beta = 1 - rho_t - rho_s - rho_y` for the independent noise;
+/// `Sigma_theta = diag(rho_g(p) S_p)` with the full-share variances `S` of [`share_basis`]
+/// (each group's NNLS fit of `diag(J Sigma J^T) = sigma^2`). The fitted box (the WLS fit to
+/// the corners, whose independent part is `(J^T D^-1 J)^-1 = beta W`) then has the covariance
+///
+/// ```text
+///   C = Sigma_theta + (J^T D^-1 J)^-1 = diag(rho_g(p) S_p) + beta (J^T Sigma^-1 J)^-1
+/// ```
+///
+/// The shared error passes through any unbiased linear fit of the corners unchanged, so `C`
+/// is also the covariance of the `pairs` estimator's shared part; `W` alone ([`wls`]) misses
+/// `Sigma_theta`, which is why it is over-confident when the shares are large.
+///
+/// What it assumes: the shared errors of different parameters are uncorrelated (the
+/// off-diagonal terms of `C` come from the independent part only); the shares are the same
+/// for every box (they do not depend on distance or point count); the implied corner
+/// marginals `diag(J Sigma_theta J^T) + beta sigma^2` equal `sigma^2` only as well as each
+/// group's NNLS fits them (exactly for the translation, whose columns are disjoint).
+/// `beta = 1` (all shares 0) gives `wls`; `beta = 0` leaves only the shared part.
+///
+/// # Errors
+/// [`CoreError::Invalid`] for an invalid box, a scale that is not finite and `> 0`, shares
+/// outside their ranges, or a singular `J^T Sigma^-1 J`.
+pub fn correlated(
+    b: &Box3,
+    scales: &CornerScales,
+    share: &SharedShare,
+) -> Result<CorrelatedRecovery> {
+    share.validate()?;
+    let basis = share_basis(b, scales)?;
+    let g = share.to_array();
+    Ok(CorrelatedRecovery {
+        covariance: basis.covariance(share),
+        shared: std::array::from_fn(|p| g[PARAM_GROUPS[p]] * basis.full_share[p]),
+        share: *share,
+    })
+}
+
+/// One matched detection for [`fit_share`]: its [`ShareBasis`] and the actual errors of its
+/// 7 parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ShareSample {
+    /// The basis of the predicted box and scales.
+    pub basis: ShareBasis,
+    /// `truth - predicted` per parameter (order of [`PARAM_NAMES`]), `ry` wrapped into
+    /// (-pi, pi] after the caller's heading-flip choice.
+    pub errors: [f64; 7],
+}
+
+impl ShareSample {
+    /// The sample of a predicted box, its corner scales and its parameter errors.
+    ///
+    /// # Errors
+    /// As [`share_basis`], or a non-finite error.
+    pub fn new(b: &Box3, scales: &CornerScales, errors: [f64; 7]) -> Result<Self> {
+        if errors.iter().any(|e| !e.is_finite()) {
+            return Err(CoreError::Invalid(format!(
+                "share fit: parameter errors must be finite, got {errors:?}"
+            )));
+        }
+        Ok(Self {
+            basis: share_basis(b, scales)?,
+            errors,
+        })
+    }
+}
+
+/// What [`fit_share`] optimises.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ShareObjective {
+    /// Mean `z^2 = e_p^2 / C_pp` equal to 1 in each group: minimises
+    /// `sum_g (ln mean_{n, p in g} z^2)^2`.
+    #[default]
+    MeanZ2,
+    /// Maximum Gaussian likelihood of the errors under the diagonal of `C`: minimises
+    /// `mean_{n, p} (ln(2 pi C_pp) + z^2) / 2`.
+    Likelihood,
+}
+
+/// Result of [`fit_share`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ShareFit {
+    /// The fitted shares.
+    pub share: SharedShare,
+    /// The objective used.
+    pub objective: ShareObjective,
+    /// Samples used.
+    pub n: usize,
+    /// Mean `z^2` per group ([`GROUP_NAMES`]) at the fitted shares.
+    pub mean_z2: [f64; 3],
+    /// Mean Gaussian NLL per parameter at the fitted shares, nats.
+    pub mean_nll: f64,
+    /// Sweeps of the coordinate descent.
+    pub sweeps: usize,
+}
+
+fn share_scores(samples: &[ShareSample], share: &SharedShare) -> ([f64; 3], f64) {
+    let (mut z2, mut cnt, mut nll) = ([0.0; 3], [0usize; 3], 0.0);
+    for s in samples {
+        let v = s.basis.variances(share);
+        for p in 0..7 {
+            let z = s.errors[p] * s.errors[p] / v[p];
+            z2[PARAM_GROUPS[p]] += z;
+            cnt[PARAM_GROUPS[p]] += 1;
+            nll += 0.5 * ((2.0 * std::f64::consts::PI * v[p]).ln() + z);
+        }
+    }
+    let n = (samples.len() * 7).max(1) as f64;
+    (
+        std::array::from_fn(|g| z2[g] / cnt[g].max(1) as f64),
+        nll / n,
+    )
+}
+
+fn share_objective(samples: &[ShareSample], c: &[f64; 4], objective: ShareObjective) -> f64 {
+    let share = SharedShare {
+        translation: c[0],
+        size: c[1],
+        yaw: c[2],
+    };
+    let (z2, nll) = share_scores(samples, &share);
+    let v = match objective {
+        ShareObjective::MeanZ2 => z2.iter().map(|m| m.ln().powi(2)).sum(),
+        ShareObjective::Likelihood => nll,
+    };
+    if v.is_nan() { f64::INFINITY } else { v }
+}
+
+/// Minimises `f` on `[0, hi]`: a 21-point grid, then 45 golden-section steps in the grid cell
+/// pair around the best point. Deterministic.
+fn minimise_1d(hi: f64, f: impl Fn(f64) -> f64) -> (f64, f64) {
+    const GRID: usize = 20;
+    let mut best = (0.0, f(0.0));
+    for k in 1..=GRID {
+        let x = hi * k as f64 / GRID as f64;
+        let v = f(x);
+        if v < best.1 {
+            best = (x, v);
+        }
+    }
+    let step = hi / GRID as f64;
+    let (mut a, mut b) = ((best.0 - step).max(0.0), (best.0 + step).min(hi));
+    let r = (5f64.sqrt() - 1.0) / 2.0;
+    let (mut x1, mut x2) = (b - r * (b - a), a + r * (b - a));
+    let (mut f1, mut f2) = (f(x1), f(x2));
+    for _ in 0..45 {
+        if f1 <= f2 {
+            b = x2;
+            (x2, f2) = (x1, f1);
+            x1 = b - r * (b - a);
+            f1 = f(x1);
+        } else {
+            a = x1;
+            (x1, f1) = (x2, f2);
+            x2 = a + r * (b - a);
+            f2 = f(x2);
+        }
+    }
+    for (x, v) in [(x1, f1), (x2, f2)] {
+        if v < best.1 {
+            best = (x, v);
+        }
+    }
+    best
+}
+
+/// Fits the [`SharedShare`] of [`correlated`] to matched detections (deterministic).
+///
+/// The recovered variances are linear in the shares (`C_pp = rho_g(p) S_p + beta W_pp`), so
+/// each evaluation costs 7 divisions per sample. The four coordinates
+/// `(rho_t, rho_s, rho_y, beta)` live on the simplex (non-negative, sum 1); the fit starts at
+/// `1/4` each and does pairwise coordinate descent (for each of the 6 pairs, the best split
+/// of their sum, by a 21-point grid and golden-section search) until no coordinate moves by
+/// more than `1e-9` or after 200 sweeps, on the likelihood. For [`ShareObjective::MeanZ2`],
+/// Newton's method on `ln mean z^2 = 0` (3 equations, 3 unknowns, step halving to stay on
+/// the simplex) continues from there, and where it does not converge inside the simplex the
+/// coordinate descent on `sum_g (ln mean z^2)^2` does. When no shares reach mean `z^2 = 1`
+/// (errors larger than even the full share explains), the fit stops at the boundary; the
+/// reported `mean_z2` says so and a post-hoc recalibration
+/// ([`crate::calibration`]) takes the rest.
+///
+/// # Errors
+/// [`CoreError::Invalid`] for no samples.
+pub fn fit_share(samples: &[ShareSample], objective: ShareObjective) -> Result<ShareFit> {
+    if samples.is_empty() {
+        return Err(CoreError::Invalid(
+            "share fit: no matched detections".into(),
+        ));
+    }
+    let mut c = [0.25; 4];
+    let mut sweeps = 0;
+    sweeps += descend(samples, &mut c, ShareObjective::Likelihood);
+    if objective == ShareObjective::MeanZ2 && !newton_mean_z2(samples, &mut c) {
+        sweeps += descend(samples, &mut c, objective);
+    }
+    let share = SharedShare {
+        translation: c[0],
+        size: c[1],
+        yaw: c[2],
+    };
+    let (mean_z2, mean_nll) = share_scores(samples, &share);
+    Ok(ShareFit {
+        share,
+        objective,
+        n: samples.len(),
+        mean_z2,
+        mean_nll,
+        sweeps,
+    })
+}
+
+/// `ln mean z^2` per group and its Jacobian with respect to `(rho_t, rho_s, rho_y)` (with
+/// `beta = 1 - sum rho`): `d V_p / d rho_h = [h = g(p)] S_p - W_pp`.
+fn log_mean_z2_jacobian(samples: &[ShareSample], c: &[f64; 4]) -> ([f64; 3], [[f64; 3]; 3]) {
+    let share = SharedShare {
+        translation: c[0],
+        size: c[1],
+        yaw: c[2],
+    };
+    let (mut m, mut d, mut cnt) = ([0.0; 3], [[0.0; 3]; 3], [0usize; 3]);
+    for s in samples {
+        let v = s.basis.variances(&share);
+        for p in 0..7 {
+            let g = PARAM_GROUPS[p];
+            let e2 = s.errors[p] * s.errors[p];
+            m[g] += e2 / v[p];
+            cnt[g] += 1;
+            for (h, dh) in d[g].iter_mut().enumerate() {
+                let own = if h == g { s.basis.full_share[p] } else { 0.0 };
+                *dh -= e2 / (v[p] * v[p]) * (own - s.basis.wls[(p, p)]);
+            }
+        }
+    }
+    let f = std::array::from_fn(|g| (m[g] / cnt[g].max(1) as f64).ln());
+    let jac = std::array::from_fn(|g| std::array::from_fn(|h| d[g][h] / m[g]));
+    (f, jac)
+}
+
+/// Newton's method on `ln mean z^2 = 0` per group from `c`, with step halving to stay on the
+/// simplex and to decrease `|F|`; true when it converged (`|F| < 1e-10`) inside the simplex.
+fn newton_mean_z2(samples: &[ShareSample], c: &mut [f64; 4]) -> bool {
+    let norm = |f: &[f64; 3]| f.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let (mut f, mut jac) = log_mean_z2_jacobian(samples, c);
+    for _ in 0..50 {
+        if norm(&f) < 1e-10 {
+            return true;
+        }
+        let j = nalgebra::Matrix3::from_fn(|r, k| jac[r][k]);
+        let Some(step) = j.lu().solve(&nalgebra::Vector3::new(-f[0], -f[1], -f[2])) else {
+            return false;
+        };
+        let mut t = 1.0;
+        let mut accepted = false;
+        for _ in 0..40 {
+            let r: [f64; 3] = std::array::from_fn(|g| c[g] + t * step[g]);
+            let sum: f64 = r.iter().sum();
+            if r.iter().all(|v| v.is_finite() && *v >= 0.0) && sum <= 1.0 {
+                let trial = [r[0], r[1], r[2], 1.0 - sum];
+                let (tf, tj) = log_mean_z2_jacobian(samples, &trial);
+                if norm(&tf) < norm(&f) {
+                    *c = trial;
+                    (f, jac) = (tf, tj);
+                    accepted = true;
+                    break;
+                }
+            }
+            t /= 2.0;
+        }
+        if !accepted {
+            return false;
+        }
+    }
+    norm(&f) < 1e-10
+}
+
+/// Pairwise coordinate descent of [`fit_share`] from `c`; returns the sweeps done.
+fn descend(samples: &[ShareSample], c: &mut [f64; 4], objective: ShareObjective) -> usize {
+    let mut value = share_objective(samples, c, objective);
+    let mut sweeps = 0;
+    while sweeps < 200 {
+        sweeps += 1;
+        let mut moved: f64 = 0.0;
+        for i in 0..4 {
+            for j in (i + 1)..4 {
+                let total = c[i] + c[j];
+                if total <= 0.0 {
+                    continue;
+                }
+                let eval = |x: f64| {
+                    let mut t = *c;
+                    t[i] = x;
+                    t[j] = total - x;
+                    share_objective(samples, &t, objective)
+                };
+                let (x, v) = minimise_1d(total, eval);
+                if v < value {
+                    moved = moved.max((x - c[i]).abs());
+                    c[i] = x;
+                    c[j] = total - x;
+                    value = v;
+                }
+            }
+        }
+        if moved <= 1e-9 {
+            break;
+        }
+    }
+    sweeps
 }
 
 /// Maximum Gauss-Newton iterations of [`fit_box_to_corners`].
@@ -897,5 +1440,314 @@ mod tests {
     fn monte_carlo_matches_predictions_many_draws() {
         let r = monte_carlo(100_000, 99);
         check_monte_carlo(&r, 0.03);
+    }
+
+    /// Standard normal draw (Box-Muller), for the shared errors.
+    fn normal_sample(rng: &mut ChaCha8Rng) -> f64 {
+        let u1: f64 = loop {
+            let u: f64 = rng.random();
+            if u > 0.0 {
+                break u;
+            }
+        };
+        let u2: f64 = rng.random();
+        (-2.0 * u1.ln()).sqrt() * (2.0 * std::f64::consts::PI * u2).cos()
+    }
+
+    /// Laplace(0, b) by inverse CDF.
+    fn laplace_sample(rng: &mut ChaCha8Rng, b: f64) -> f64 {
+        let u: f64 = loop {
+            let u: f64 = rng.random();
+            if u > 0.0 {
+                break u;
+            }
+        };
+        laplace::quantile(u, 0.0, b).unwrap_or(f64::NAN)
+    }
+
+    /// The shares of the Monte Carlo with a shared component.
+    const MC_SHARE: SharedShare = SharedShare {
+        translation: 0.5,
+        size: 0.2,
+        yaw: 0.1,
+    };
+
+    /// Monte Carlo with a shared component: corners of the box perturbed by
+    /// `d_theta ~ N(0, Sigma_theta)` (the [`correlated`] model's shared part, applied to the
+    /// box exactly, not linearised), plus independent Laplace noise of variance
+    /// `beta 2 b^2`. Rows per parameter:
+    /// `[fit/correlated, fit/wls, est/pairsC, expected fit/wls, expected est/pairsC]`, with
+    /// `fit` the WLS refit, `est` the fused pairs estimator, and the expected factors
+    /// `C_pp / W_pp` and `(Sigma_theta,pp + beta P_pp) / P_pp` (the shared error passes
+    /// through both estimators unchanged; their independent parts scale by `beta`).
+    fn monte_carlo_shared(draws: usize, seed: u64) -> [[f64; 5]; 7] {
+        let b = car();
+        let scales = car_scales(&b);
+        let (Ok(corr), Ok(cov), Ok(pc), Ok(w)) = (
+            correlated(&b, &scales, &MC_SHARE),
+            wls(&b, &scales),
+            pairs(&b, &scales, MidpointRule::Correct),
+            weights_from_scales(&scales),
+        ) else {
+            panic!("recovery failed");
+        };
+        let beta = MC_SHARE.independent();
+        let p0 = params_of(&b);
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let columns = || -> Vec<Vec<f64>> { (0..7).map(|_| Vec::with_capacity(draws)).collect() };
+        let (mut fit, mut est) = (columns(), columns());
+        for _ in 0..draws {
+            let mut p = p0;
+            for i in 0..7 {
+                p[i] += corr.shared[i].sqrt() * normal_sample(&mut rng);
+            }
+            let truth = box_of(&p).corners();
+            let noise: [[f64; 3]; 8] = std::array::from_fn(|k| {
+                std::array::from_fn(|j| laplace_sample(&mut rng, scales[k][j] * beta.sqrt()))
+            });
+            let c = perturb_corners(&truth, &noise);
+            let Ok(f) = fit_box_to_corners(&c, &w, &b) else {
+                panic!("fit failed");
+            };
+            let mut fp = params_of(&f);
+            fp[6] = b.ry + wrap_angle(f.ry - b.ry);
+            let ep = pairs_estimate(&c, &pc.measurements, &b, false);
+            for i in 0..7 {
+                fit[i].push(fp[i]);
+                est[i].push(ep[i]);
+            }
+        }
+        let (cv, wv, pv) = (
+            corr.variances().to_array(),
+            ParamVariances::from_covariance(&cov).to_array(),
+            pc.variances.to_array(),
+        );
+        println!(
+            "Monte Carlo with a shared component, {draws} draws (seed {seed}), shares \
+             {MC_SHARE:?}, box {b:?}\nempirical / predicted variance; fit = WLS refit, est = \
+             fused pairs estimator; expected = the factor by which wls / pairs fall short\n\
+             param  var_corr     var_wls      var_pairsC   fit/corr  fit/wls  expect  \
+             est/pC  expect"
+        );
+        std::array::from_fn(|i| {
+            let (vf, ve) = (sample_variance(&fit[i]), sample_variance(&est[i]));
+            let r = [
+                vf / cv[i],
+                vf / wv[i],
+                ve / pv[i],
+                cv[i] / wv[i],
+                (corr.shared[i] + beta * pv[i]) / pv[i],
+            ];
+            println!(
+                "{:<5}  {:<11.4e}  {:<11.4e}  {:<11.4e}  {:>8.3}  {:>7.3}  {:>6.3}  {:>6.3}  \
+                 {:>6.3}",
+                PARAM_NAMES[i], cv[i], wv[i], pv[i], r[0], r[1], r[3], r[2], r[4]
+            );
+            r
+        })
+    }
+
+    fn check_monte_carlo_shared(r: &[[f64; 5]; 7], tol: f64) {
+        for (i, row) in r.iter().enumerate() {
+            let name = PARAM_NAMES[i];
+            // The correlation-aware recovery predicts the refit's variance.
+            assert!(
+                (row[0] - 1.0).abs() < tol,
+                "{name}: fit/correlated = {}",
+                row[0]
+            );
+            // wls and pairs fall short by the expected factors.
+            assert!(
+                (row[1] / row[3] - 1.0).abs() < tol,
+                "{name}: fit/wls = {}, expected {}",
+                row[1],
+                row[3]
+            );
+            assert!(
+                (row[2] / row[4] - 1.0).abs() < tol,
+                "{name}: est/pairs = {}, expected {}",
+                row[2],
+                row[4]
+            );
+        }
+        // The shortfall is large where the issue measured it: both are over-confident by more
+        // than 2x on the translation (the expected factors, analytic, seed-independent).
+        for i in 0..3 {
+            let row = &r[i];
+            assert!(row[3] > 2.0 && row[4] > 2.0, "{}: {row:?}", PARAM_NAMES[i]);
+        }
+    }
+
+    #[test]
+    fn monte_carlo_shared_errors_10k_draws() {
+        let r = monte_carlo_shared(10_000, 4242);
+        check_monte_carlo_shared(&r, 0.05);
+    }
+
+    /// The same with 100 000 draws (run with `--ignored --nocapture` for the table).
+    #[test]
+    #[ignore = "slow (100k refits); the 10k-draw version runs by default: \
+                cargo test -p cu-core --lib monte_carlo_shared -- --ignored --nocapture"]
+    fn monte_carlo_shared_errors_100k_draws_ignored() {
+        let r = monte_carlo_shared(100_000, 77);
+        check_monte_carlo_shared(&r, 0.05);
+    }
+
+    #[test]
+    fn correlated_with_no_share_is_wls_and_full_share_is_the_nnls() {
+        let b = car();
+        let scales = car_scales(&b);
+        let (Ok(c0), Ok(w)) = (
+            correlated(&b, &scales, &SharedShare::INDEPENDENT),
+            wls(&b, &scales),
+        ) else {
+            panic!("recovery failed");
+        };
+        assert_relative_eq!(c0.covariance, w, max_relative = 1e-12);
+        // Translation alone: the mean corner variance per axis (up to the ridge shrink).
+        let Ok(ct) = correlated(
+            &b,
+            &scales,
+            &SharedShare::new(1.0, 0.0, 0.0).unwrap_or(MC_SHARE),
+        ) else {
+            panic!("recovery failed");
+        };
+        for j in 0..3 {
+            let mean = scales.iter().map(|s| laplace::variance(s[j])).sum::<f64>() / 8.0;
+            assert_relative_eq!(
+                ct.covariance[(j, j)],
+                mean / (1.0 + NNLS_RIDGE),
+                max_relative = 1e-9
+            );
+            assert_relative_eq!(ct.shared[j], ct.covariance[(j, j)]);
+        }
+        // beta = 0: nothing but the (diagonal) shared part.
+        assert_relative_eq!(ct.covariance[(0, 2)], 0.0);
+        assert_eq!(ct.covariance[(3, 3)], 0.0);
+        // Linear in the shares.
+        let Ok(basis) = share_basis(&b, &scales) else {
+            panic!("basis failed");
+        };
+        let Ok(cm) = correlated(&b, &scales, &MC_SHARE) else {
+            panic!("recovery failed");
+        };
+        assert_relative_eq!(
+            basis.covariance(&MC_SHARE),
+            cm.covariance,
+            max_relative = 1e-12
+        );
+        let d = basis.variances(&MC_SHARE);
+        for p in 0..7 {
+            assert_relative_eq!(d[p], cm.covariance[(p, p)], max_relative = 1e-12);
+            assert!(basis.full_share[p] > 0.0, "{}", PARAM_NAMES[p]);
+        }
+        // Above wls on the translation for these shares (S_p / W_pp is about 8 there; for h
+        // it is about 2, so shares that shrink the independent part can go below wls).
+        for p in 0..3 {
+            assert!(cm.covariance[(p, p)] > w[(p, p)], "{}", PARAM_NAMES[p]);
+        }
+    }
+
+    /// The NNLS at the collinear heading (45 deg, w and l columns equal) splits evenly and is
+    /// continuous around it.
+    #[test]
+    fn share_basis_is_continuous_at_45_degrees() {
+        let at = |ry: f64| {
+            let b = Box3 { ry, ..car() };
+            let Ok(basis) = share_basis(&b, &car_scales(&car())) else {
+                panic!("basis failed");
+            };
+            basis.full_share
+        };
+        let q = std::f64::consts::FRAC_PI_4;
+        let (lo, mid, hi) = (at(q - 1e-6), at(q), at(q + 1e-6));
+        for p in 0..7 {
+            for v in [&lo, &hi] {
+                assert!(
+                    (v[p] - mid[p]).abs() <= 1e-3 * mid[p],
+                    "{}: {v:?} {mid:?}",
+                    PARAM_NAMES[p]
+                );
+            }
+        }
+        // At 45 deg exactly, w and l get the same full-share variance.
+        assert_relative_eq!(mid[4], mid[5], max_relative = 1e-9);
+    }
+
+    #[test]
+    fn shares_are_validated() {
+        assert!(SharedShare::new(0.5, 0.5, 0.1).is_err());
+        assert!(SharedShare::new(-0.1, 0.5, 0.1).is_err());
+        assert!(SharedShare::new(f64::NAN, 0.0, 0.0).is_err());
+        assert!(SharedShare::new(0.6, 0.3, 0.1).is_ok());
+        let b = car();
+        let bad = SharedShare {
+            translation: 2.0,
+            size: 0.0,
+            yaw: 0.0,
+        };
+        assert!(correlated(&b, &car_scales(&b), &bad).is_err());
+        assert!(fit_share(&[], ShareObjective::MeanZ2).is_err());
+        assert!(ShareSample::new(&b, &car_scales(&b), [f64::NAN; 7]).is_err());
+    }
+
+    /// Errors drawn with the variances of known shares: the fit recovers the shares and
+    /// mean z^2 = 1 per group; deterministic.
+    #[test]
+    fn fit_share_recovers_known_shares() {
+        let truth = SharedShare {
+            translation: 0.55,
+            size: 0.25,
+            yaw: 0.1,
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(31);
+        let samples: Vec<ShareSample> = (0..2000)
+            .map(|_| {
+                let b = Box3::from_kitti(
+                    rng.random_range(1.3..1.8),
+                    rng.random_range(1.5..1.9),
+                    rng.random_range(3.4..4.6),
+                    rng.random_range(-15.0..15.0),
+                    rng.random_range(1.0..2.0),
+                    rng.random_range(5.0..50.0),
+                    rng.random_range(-3.1..3.1),
+                );
+                let base = rng.random_range(0.03..0.3);
+                let scales: CornerScales = std::array::from_fn(|_| {
+                    std::array::from_fn(|_| base * rng.random_range(0.6..1.6))
+                });
+                let Ok(basis) = share_basis(&b, &scales) else {
+                    panic!("basis failed");
+                };
+                let v = basis.variances(&truth);
+                let errors = std::array::from_fn(|p| v[p].sqrt() * normal_sample(&mut rng));
+                ShareSample { basis, errors }
+            })
+            .collect();
+        for objective in [ShareObjective::MeanZ2, ShareObjective::Likelihood] {
+            let Ok(f) = fit_share(&samples, objective) else {
+                panic!("fit failed");
+            };
+            println!("{objective:?}: {f:?}");
+            let (got, want) = (f.share.to_array(), truth.to_array());
+            for g in 0..3 {
+                assert!(
+                    (got[g] - want[g]).abs() < 0.05,
+                    "{objective:?} {}: {} vs {}",
+                    GROUP_NAMES[g],
+                    got[g],
+                    want[g]
+                );
+                assert!(
+                    (f.mean_z2[g] - 1.0).abs() < 0.1,
+                    "{objective:?}: {:?}",
+                    f.mean_z2
+                );
+            }
+            let Ok(again) = fit_share(&samples, objective) else {
+                panic!("fit failed");
+            };
+            assert_eq!(f, again);
+        }
     }
 }
