@@ -34,6 +34,7 @@ import torch
 from cumodels import pipeline, toydata
 from cumodels.config import load_config
 from cumodels.data import KittiDataset
+from cumodels.layout import KittiRoot
 from cumodels.export import RPNExport
 from cumodels import geometry
 from cumodels.losses import decode_rpn
@@ -47,24 +48,24 @@ def sha(a: np.ndarray, dtype) -> str:
 
 
 def make_small_root(root: Path, kitti: Path) -> list[str]:
-    (root / "training" / "velodyne").mkdir(parents=True)
-    (root / "training" / "calib").mkdir(parents=True)
-    (root / "ImageSets").mkdir()
+    out, real = KittiRoot(root), KittiRoot(kitti)
+    for d in (out.velodyne_dir, out.calib_dir, out.splits_dir):
+        d.mkdir(parents=True)
     ids = ["000001", "100000", "100001"]
-    raw = np.fromfile(kitti / "training" / "velodyne" / "000001.bin", dtype=np.float32).reshape(-1, 4)
+    raw = np.fromfile(real.velodyne("000001"), dtype=np.float32).reshape(-1, 4)
     front = raw[raw[:, 0] > 0][::4]
-    front.astype(np.float32).tofile(root / "training" / "velodyne" / "000001.bin")
-    shutil.copy(kitti / "training" / "calib" / "000001.txt", root / "training" / "calib" / "000001.txt")
+    front.astype(np.float32).tofile(out.velodyne("000001"))
+    shutil.copy(real.calib("000001"), out.calib("000001"))
     with tempfile.TemporaryDirectory() as d:
         toydata.write_dataset(Path(d), frames=1, seed=0)
-        src = Path(d) / "training"
-        toy_id = sorted(p.stem for p in (src / "velodyne").glob("*.bin"))[0]
-        toy = np.fromfile(src / "velodyne" / f"{toy_id}.bin", dtype=np.float32).reshape(-1, 4)
-        toy.tofile(root / "training" / "velodyne" / "100000.bin")
-        toy[:: max(1, len(toy) // 400)][:400].tofile(root / "training" / "velodyne" / "100001.bin")
+        src = KittiRoot(d)
+        toy_id = sorted(p.stem for p in src.velodyne_dir.glob("*.bin"))[0]
+        toy = np.fromfile(src.velodyne(toy_id), dtype=np.float32).reshape(-1, 4)
+        toy.tofile(out.velodyne("100000"))
+        toy[:: max(1, len(toy) // 400)][:400].tofile(out.velodyne("100001"))
         for i in ids[1:]:
-            shutil.copy(src / "calib" / f"{toy_id}.txt", root / "training" / "calib" / f"{i}.txt")
-    (root / "ImageSets" / "parity.txt").write_text("".join(i + "\n" for i in ids))
+            shutil.copy(src.calib(toy_id), out.calib(i))
+    out.split_list("parity").write_text("".join(i + "\n" for i in ids))
     return ids
 
 
@@ -174,9 +175,10 @@ def main():
         root, split = a.kitti, a.split
     else:
         root, split = a.out, "parity"
-        if (a.out / "training").exists():
-            shutil.rmtree(a.out / "training")
-            shutil.rmtree(a.out / "ImageSets")
+        k = KittiRoot(a.out)
+        if k.training_dir.exists():
+            shutil.rmtree(k.training_dir)
+            shutil.rmtree(k.splits_dir)
         make_small_root(a.out, REPO.parent / "shared" / "kitti-sample")
     ds = KittiDataset(root, split, cfg, require_labels=False)
     frames, diff = [], 0.0

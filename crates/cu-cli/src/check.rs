@@ -19,14 +19,15 @@ struct FrameSummary {
 pub fn run(args: CheckArgs) -> Result<ExitCode> {
     let split_file = crate::split::split_file(&args.data, &args.split)?;
     let ids = read_split(&split_file)?;
-    let t = args.data.join("training");
+    let root = cu_core::KittiRoot::new(&args.data);
     let pb = bar(ids.len(), "checking", args.quiet);
     let results: Vec<Result<FrameSummary, cu_core::CoreError>> = ids
         .par_iter()
         .map(|id| {
-            let objects = read_objects(&t.join("label_2").join(format!("{id}.txt")))?;
-            Calib::from_file(&t.join("calib").join(format!("{id}.txt")))?;
-            let points = read_velodyne(&t.join("velodyne").join(format!("{id}.bin")))?.len();
+            let f = root.frame(id);
+            let objects = read_objects(&f.label)?;
+            Calib::from_file(&f.calib)?;
+            let points = read_velodyne(&f.velodyne)?.len();
             pb.inc(1);
             Ok(FrameSummary {
                 points,

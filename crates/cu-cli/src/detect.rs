@@ -138,13 +138,13 @@ pub struct SplitDetection<'a> {
 /// returns that directory. Fails if any frame failed: an analysis over missing detections
 /// would be wrong without saying so.
 pub fn detect_split(s: &SplitDetection<'_>) -> Result<PathBuf> {
-    let training = s.root.join("training");
+    let root = cu_core::KittiRoot::new(s.root);
     let jobs: Vec<FrameJob> = s
         .ids
         .iter()
         .map(|id| FrameJob {
-            velodyne: training.join("velodyne").join(format!("{id}.bin")),
-            calib: training.join("calib").join(format!("{id}.txt")),
+            velodyne: root.velodyne(id),
+            calib: root.calib(id),
         })
         .collect();
     let out = match s.cache {

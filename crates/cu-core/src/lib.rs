@@ -6,6 +6,7 @@
 //! - [`iou`]: rotated IoU (2D image boxes, bird's-eye view and 3D) in f64.
 //! - [`points`]: which points lie in a box.
 //! - [`kitti`]: label / result / velodyne / split-list files.
+//! - [`layout`]: where those files are in a KITTI object root ([`KittiRoot`]).
 //! - [`laplace`]: the Laplace corner-uncertainty model (NLL, CDF, quantiles, intervals).
 //! - [`recovery`]: uncertainty of the 7 box parameters from the 24 corner scales (`pairs`,
 //!   `wls`, and the correlation-aware `correlated`).
@@ -26,6 +27,7 @@ pub mod iou;
 pub mod kitti;
 pub mod kld;
 pub mod laplace;
+pub mod layout;
 pub mod points;
 pub mod recovery;
 pub mod sidecar;
@@ -34,4 +36,5 @@ pub use box3::{Box3, CenteredBox, Corners, Vec3};
 pub use calib::Calib;
 pub use error::{CoreError, Result};
 pub use laplace::{CornerScales, Laplace};
+pub use layout::KittiRoot;
 pub use sidecar::{Sidecar, SidecarDetection};

@@ -11,8 +11,8 @@
 
 use cu_core::calib::{KITTI_IMAGE_SIZE, Rect};
 use cu_core::iou::iou_2d;
-use cu_core::kitti::{ObjectType, read_objects, read_split, read_velodyne};
-use cu_core::{Calib, Vec3};
+use cu_core::kitti::{ObjectType, read_objects, read_velodyne};
+use cu_core::{Calib, KittiRoot, Vec3};
 use std::path::{Path, PathBuf};
 
 fn committed() -> PathBuf {
@@ -40,15 +40,16 @@ fn quantile(v: &mut [f64], q: f64) -> f64 {
 #[test]
 fn labels_and_calibs_agree_with_projection() {
     let root = committed();
-    let ids = read_split(&root.join("ImageSets/val.txt")).unwrap();
+    let root = KittiRoot::new(root);
+    let ids = root.read_split("val").unwrap();
     assert_eq!(ids.len(), 15);
     let mut alpha_err = Vec::new();
     let mut ious = Vec::new();
     let mut edge_err = Vec::new();
     let mut n_objects = 0;
     for id in &ids {
-        let calib = Calib::from_file(&root.join(format!("training/calib/{id}.txt"))).unwrap();
-        let objs = read_objects(&root.join(format!("training/label_2/{id}.txt"))).unwrap();
+        let calib = Calib::from_file(&root.calib(id)).unwrap();
+        let objs = read_objects(&root.label(id)).unwrap();
         for o in objs.iter().filter(|o| o.kind != ObjectType::DontCare) {
             n_objects += 1;
             let d = cu_core::box3::wrap_angle(o.box3.alpha() - o.alpha).abs();
@@ -111,10 +112,11 @@ fn velodyne_scans_parse_and_land_in_front_of_the_camera() {
         eprintln!("skipped: no ../shared/kitti-sample beside the clone");
         return;
     };
-    let ids = read_split(&root.join("ImageSets/val.txt")).unwrap();
+    let root = KittiRoot::new(root);
+    let ids = root.read_split("val").unwrap();
     for id in &ids {
-        let pts = read_velodyne(&root.join(format!("training/velodyne/{id}.bin"))).unwrap();
-        let calib = Calib::from_file(&root.join(format!("training/calib/{id}.txt"))).unwrap();
+        let pts = read_velodyne(&root.velodyne(id)).unwrap();
+        let calib = Calib::from_file(&root.calib(id)).unwrap();
         assert!(pts.len() > 100_000, "{id}: {} points", pts.len());
         let in_view = pts
             .iter()

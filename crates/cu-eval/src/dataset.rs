@@ -1,8 +1,8 @@
 //! Loading ground truth and result files of a split from a KITTI object root.
 
 use crate::kitti_ap::FrameData;
-use cu_core::CoreError;
 use cu_core::kitti::{parse_objects, read_objects, read_split};
+use cu_core::{CoreError, KittiRoot};
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 
@@ -28,17 +28,6 @@ pub enum EvalError {
     },
 }
 
-/// The id-list file of a split: `split` itself if it is an existing file, else
-/// `ROOT/ImageSets/<split>.txt`.
-pub fn resolve_split(root: &Path, split: &str) -> PathBuf {
-    let as_path = Path::new(split);
-    if as_path.is_file() {
-        as_path.to_path_buf()
-    } else {
-        root.join("ImageSets").join(format!("{split}.txt"))
-    }
-}
-
 /// Loads the frames of a split: ground truth from `ROOT/training/label_2/<id>.txt`
 /// (required) and detections from `<pred_dir>/<id>.txt` (a missing file means no
 /// detections; files of ids outside the split are never read). Frames are read in
@@ -55,11 +44,11 @@ pub fn load_frames(
             path: split_file.to_path_buf(),
         });
     }
-    let label_dir = root.join("training").join("label_2");
+    let root = KittiRoot::new(root);
     let frames = ids
         .par_iter()
         .map(|id| {
-            let gt = read_objects(&label_dir.join(format!("{id}.txt")))?;
+            let gt = read_objects(&root.label(id))?;
             let det = read_results(&pred_dir.join(format!("{id}.txt")))?;
             progress();
             Ok(FrameData { gt, det })

@@ -23,7 +23,7 @@ fn data() -> PathBuf {
 fn compare(root: &Path, reference: &Value) -> (f64, f64) {
     let (_, frames) = load_frames(
         root,
-        &root.join("ImageSets/val.txt"),
+        &cu_core::KittiRoot::new(root).split_list("val"),
         &root.join("pred"),
         &|| {},
     )

@@ -10,7 +10,7 @@
 //! outside the ONNX graphs, and the ratio to `models/scripts/bench_torch.py` (2 torch threads).
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
-use cu_infer::files::{self, CalibSource, FrameJob};
+use cu_infer::files::{self, FrameJob};
 use cu_infer::{Bundle, Detector, DetectorOptions, StageTimes};
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
@@ -25,16 +25,13 @@ fn main() {
         .unwrap_or_else(|| repo.join("../shared/kitti-sample"));
     let split = args.get(1).cloned().unwrap_or_else(|| "val".into());
     let reps: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(3);
-    let ids =
-        cu_core::kitti::read_split(&root.join("ImageSets").join(format!("{split}.txt"))).unwrap();
+    let root = cu_core::KittiRoot::new(root);
+    let ids = root.read_split(&split).unwrap();
     let jobs: Vec<FrameJob> = ids
         .iter()
-        .map(|id| {
-            let v = root.join("training/velodyne").join(format!("{id}.bin"));
-            FrameJob {
-                calib: CalibSource::Beside.calib_for(&v),
-                velodyne: v,
-            }
+        .map(|id| FrameJob {
+            velodyne: root.velodyne(id),
+            calib: root.calib(id),
         })
         .collect();
     let bundle_dir = args
@@ -100,7 +97,7 @@ fn main() {
         |s: &StageTimes| 100.0 * (1.0 - s.graphs().as_secs_f64() / s.total().as_secs_f64());
     println!(
         "cu-infer, {n} full scans of {} ({}), 2 cores:",
-        root.display(),
+        root.path().display(),
         bundle_dir.display()
     );
     println!(
@@ -119,7 +116,7 @@ fn main() {
     let out = std::process::Command::new(&py)
         .arg(repo.join("models/scripts/bench_torch.py"))
         .arg("--kitti")
-        .arg(&root)
+        .arg(root.path())
         .args(["--split", &split, "--threads", "2", "--model"])
         .arg(&bundle_dir)
         .output();

@@ -8,6 +8,7 @@ use crate::pre;
 use cu_core::Calib;
 use cu_core::calib::Rect;
 use cu_core::kitti::{self, Object, ObjectType};
+use cu_core::layout::{self, frame_id};
 use cu_core::sidecar::{
     self, Conventions, GraphHashes, LogScaleLayout, Sidecar, SidecarDetection, SidecarModel,
 };
@@ -28,7 +29,7 @@ pub struct FrameJob {
 /// Where a calib comes from.
 #[derive(Debug, Clone, PartialEq)]
 pub enum CalibSource {
-    /// `.../velodyne/<id>.bin` -> `.../calib/<id>.txt`.
+    /// `.../velodyne/<id>.bin` -> `.../calib/<id>.txt` ([`layout::calib_beside`]).
     Beside,
     /// One file for every scan.
     File(PathBuf),
@@ -36,37 +37,15 @@ pub enum CalibSource {
     Dir(PathBuf),
 }
 
-fn stem(p: &Path) -> String {
-    p.file_stem()
-        .map_or_else(String::new, |s| s.to_string_lossy().into_owned())
-}
-
-/// The frame id of a scan: its file stem.
-pub fn frame_id(velodyne: &Path) -> String {
-    stem(velodyne)
-}
-
 impl CalibSource {
     /// The calib file of a scan.
     pub fn calib_for(&self, velodyne: &Path) -> PathBuf {
-        let file = format!("{}.txt", stem(velodyne));
         match self {
             Self::File(f) => f.clone(),
-            Self::Dir(d) => d.join(file),
-            Self::Beside => {
-                let dir = velodyne.parent().unwrap_or(Path::new("."));
-                let up = dir.parent().unwrap_or(Path::new("."));
-                up.join("calib").join(file)
-            }
+            Self::Dir(d) => d.join(format!("{}.txt", frame_id(velodyne))),
+            Self::Beside => layout::calib_beside(velodyne),
         }
     }
-}
-
-/// `.../velodyne/<id>.bin` -> `.../image_2/<id>.png`.
-pub fn image_for(velodyne: &Path) -> PathBuf {
-    let dir = velodyne.parent().unwrap_or(Path::new("."));
-    let up = dir.parent().unwrap_or(Path::new("."));
-    up.join("image_2").join(format!("{}.png", stem(velodyne)))
 }
 
 /// Reads a scan, its calib, and the size of its image when there is one (else `default_size`).
@@ -82,7 +61,7 @@ pub fn read_scan(job: &FrameJob, default_size: (f64, f64)) -> Result<Scan> {
         ));
     }
     let calib = Calib::from_file(&job.calib)?;
-    let img = image_for(&job.velodyne);
+    let img = layout::image_beside(&job.velodyne);
     let mut image_size = default_size;
     if let Ok(mut f) = std::fs::File::open(&img) {
         let mut head = [0u8; 24];

@@ -96,10 +96,10 @@ fn rust_pipeline_matches_pytorch() {
     let (mut d_box, mut d_score, mut d_ls, mut n_det) = (0.0f64, 0.0f64, 0.0f64, 0);
     for f in exp["frames"].as_array().unwrap() {
         let id = f["id"].as_str().unwrap();
-        let t = root.join("training");
+        let files = cu_core::KittiRoot::new(&root).frame(id);
         let job = FrameJob {
-            velodyne: t.join("velodyne").join(format!("{id}.bin")),
-            calib: t.join("calib").join(format!("{id}.txt")),
+            velodyne: files.velodyne,
+            calib: files.calib,
         };
         let p = &det.config().points;
         let scan = files::read_scan(&job, (p.image_size[0], p.image_size[1])).unwrap();

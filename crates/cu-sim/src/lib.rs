@@ -40,6 +40,7 @@ pub use label::{ActorTruth, LabelConfig, LabelNoise, LabelStatus};
 pub use scene::{Actor, Scene};
 pub use sensor::{Scan, SensorConfig};
 
+use cu_core::KittiRoot;
 use cu_core::calib::Calib;
 use cu_core::kitti::{self, Object, ObjectType};
 use rand::SeedableRng;
@@ -308,7 +309,7 @@ fn write_frames(
     cfg: &SynthConfig,
     calib: &Calib,
     calib_text: &str,
-    dirs: &[PathBuf; 4],
+    root: &KittiRoot,
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<Vec<(usize, Vec<ObjectType>)>, SimError> {
     let (tx, rx) = std::sync::mpsc::sync_channel::<FrameFiles>(2 * WRITERS);
@@ -340,20 +341,9 @@ fn write_frames(
                         continue;
                     }
                     let id = &job.id;
-                    let res =
-                        kitti::write_atomic(&dirs[0].join(format!("{id}.bin")), &job.velodyne)
-                            .and_then(|_| {
-                                kitti::write_atomic(
-                                    &dirs[1].join(format!("{id}.txt")),
-                                    job.label.as_bytes(),
-                                )
-                            })
-                            .and_then(|_| {
-                                kitti::write_atomic(
-                                    &dirs[2].join(format!("{id}.txt")),
-                                    calib_text.as_bytes(),
-                                )
-                            });
+                    let res = kitti::write_atomic(&root.velodyne(id), &job.velodyne)
+                        .and_then(|_| kitti::write_atomic(&root.label(id), job.label.as_bytes()))
+                        .and_then(|_| kitti::write_atomic(&root.calib(id), calib_text.as_bytes()));
                     match res {
                         Ok(()) => {
                             if let Ok(mut w) = written.lock() {
@@ -412,9 +402,7 @@ pub struct SynthReport {
 }
 
 /// The file name stem of frame `index` (`000042`).
-pub fn frame_id(index: usize) -> String {
-    format!("{index:06}")
-}
+pub use cu_core::layout::index_id as frame_id;
 
 fn ensure_dir(p: &Path) -> Result<(), SimError> {
     std::fs::create_dir_all(p).map_err(|e| SimError::io("create directory", p, e))
@@ -445,17 +433,16 @@ pub fn synthesize(
             });
         }
     }
-    let training = cfg.out.join("training");
-    let dirs = [
-        training.join("velodyne"),
-        training.join("label_2"),
-        training.join("calib"),
-        cfg.out.join("ImageSets"),
-    ];
-    for d in &dirs {
-        ensure_dir(d)?;
+    let root = KittiRoot::new(&cfg.out);
+    for d in [
+        root.velodyne_dir(),
+        root.label_dir(),
+        root.calib_dir(),
+        root.splits_dir(),
+    ] {
+        ensure_dir(&d)?;
     }
-    let per_frame = write_frames(cfg, &calib, &calib_text, &dirs, progress)?;
+    let per_frame = write_frames(cfg, &calib, &calib_text, &root, progress)?;
     let mut train = String::new();
     let mut val = String::new();
     let mut all = String::new();
@@ -471,12 +458,8 @@ pub fn synthesize(
         }
         all.push_str(&line);
     }
-    for (name, text) in [
-        ("train.txt", &train),
-        ("val.txt", &val),
-        ("trainval.txt", &all),
-    ] {
-        kitti::write_atomic(&dirs[3].join(name), text.as_bytes())?;
+    for (name, text) in [("train", &train), ("val", &val), ("trainval", &all)] {
+        kitti::write_atomic(&root.split_list(name), text.as_bytes())?;
     }
     let mut objects = BTreeMap::new();
     let mut points = 0;

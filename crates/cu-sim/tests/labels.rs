@@ -217,26 +217,22 @@ fn dataset_layout_parses_back_with_cu_core() {
     .unwrap();
     assert_eq!(calls.into_inner(), 4);
     assert_eq!((report.frames, report.train, report.val), (4, 2, 2));
-    let split = |n: &str| kitti::read_split(&out.join("ImageSets").join(n)).unwrap();
-    assert_eq!(
-        split("trainval.txt"),
-        ["000000", "000001", "000002", "000003"]
-    );
-    assert_eq!(split("val.txt").len() + split("train.txt").len(), 4);
+    let root = cu_core::KittiRoot::new(&out);
+    let split = |n: &str| root.read_split(n).unwrap();
+    assert_eq!(split("trainval"), ["000000", "000001", "000002", "000003"]);
+    assert_eq!(split("val").len() + split("train").len(), 4);
     let mut points = 0;
     let mut lines = 0;
-    for id in split("trainval.txt") {
-        let t = out.join("training");
-        let pts = kitti::read_velodyne(&t.join(format!("velodyne/{id}.bin"))).unwrap();
+    for id in split("trainval") {
+        let f = root.frame(&id);
+        let pts = kitti::read_velodyne(&f.velodyne).unwrap();
         assert!(pts.len() > 10_000);
         assert!(pts.iter().all(|p| (0.0..=1.0).contains(&p[3])));
         // Full 360 degrees: points behind the sensor too.
         assert!(pts.iter().filter(|p| p[0] < 0.0).count() > pts.len() / 5);
         points += pts.len();
-        lines += kitti::read_objects(&t.join(format!("label_2/{id}.txt")))
-            .unwrap()
-            .len();
-        let c = cu_core::Calib::from_file(&t.join(format!("calib/{id}.txt"))).unwrap();
+        lines += kitti::read_objects(&f.label).unwrap().len();
+        let c = cu_core::Calib::from_file(&f.calib).unwrap();
         assert_eq!(c, default_calib().unwrap());
     }
     assert_eq!(points, report.points);

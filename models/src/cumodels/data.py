@@ -1,6 +1,5 @@
-"""KITTI-layout data: ``ROOT/training/{velodyne,label_2,calib}/<id>.*`` and
-``ROOT/ImageSets/<split>.txt``; optional ``training/image_2/<id>.png`` (its size bounds the FOV
-crop, else ``points.image_size`` of the config).
+"""KITTI-layout data (the layout is :mod:`cumodels.layout`): scans, calibs and labels of a split;
+an optional image (its size bounds the FOV crop, else ``points.image_size`` of the config).
 
 Points go velodyne -> camera rect (``R0_rect @ Tr_velo_to_cam``), are cropped to the image
 (depth > 0, projection with P2 inside ``[0, W) x [0, H)``) and to ``points.area_{x,y,z}``.
@@ -16,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from . import geometry
+from .layout import KittiRoot
 
 
 @dataclass
@@ -124,12 +124,10 @@ class KittiDataset:
 
     def __init__(self, root, split: str, cfg: dict, require_labels: bool = True):
         self.root = Path(root)
+        self.layout = KittiRoot(root)
         self.cfg = cfg
         self.require_labels = require_labels
-        sp = Path(split) if Path(split).is_file() else self.root / "ImageSets" / f"{split}.txt"
-        if not sp.is_file():
-            raise FileNotFoundError(f"split file {sp} not found")
-        self.ids = [l.strip() for l in sp.read_text().splitlines() if l.strip()]
+        self.ids = self.layout.read_split(split)
         self.classes = cfg["classes"]
 
     def __len__(self):
@@ -137,15 +135,15 @@ class KittiDataset:
 
     def load(self, i: int) -> Frame:
         fid = self.ids[i]
-        t = self.root / "training"
-        calib = Calib.read(t / "calib" / f"{fid}.txt")
-        raw = read_velodyne(t / "velodyne" / f"{fid}.bin")
+        k = self.layout
+        calib = Calib.read(k.calib(fid))
+        raw = read_velodyne(k.velodyne(fid))
         rect = calib.velo_to_rect(raw[:, :3])
-        img = t / "image_2" / f"{fid}.png"
+        img = k.image(fid)
         size = png_size(img) if img.exists() else tuple(self.cfg["points"]["image_size"])
         m = fov_mask(self.cfg, calib, rect, size)
         boxes, ignore = np.zeros((0, 7)), np.zeros((0, 7))
-        lab = t / "label_2" / f"{fid}.txt"
+        lab = k.label(fid)
         if lab.exists() or self.require_labels:
             objs = read_labels(lab)
             boxes = np.array([o.box for o in objs if o.cls in self.classes]).reshape(-1, 7)

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from . import geometry
+from .layout import KittiRoot, index_id
 
 P2 = np.array([[721.5, 0, 609.6, 44.9], [0, 721.5, 172.9, 0.2], [0, 0, 1, 0.003]])
 # velodyne (x fwd, y left, z up) -> camera (x right, y down, z fwd), 1.73 m sensor height.
@@ -64,18 +65,15 @@ def make_frame(rng: np.random.Generator, n_cars: int = 3, ground_pts: int = 3000
 
 def write_dataset(root: Path, frames: int = 4, seed: int = 0, val: int | None = None, n_cars: int = 3) -> Path:
     root = Path(root)
-    t = root / "training"
-    for d in ("velodyne", "label_2", "calib"):
-        (t / d).mkdir(parents=True, exist_ok=True)
-    (root / "ImageSets").mkdir(parents=True, exist_ok=True)
+    k = KittiRoot(root).make_dirs()
     rng = np.random.default_rng(seed)
-    ids = [f"{i:06d}" for i in range(frames)]
+    ids = [index_id(i) for i in range(frames)]
     for fid in ids:
         rect, boxes = make_frame(rng, n_cars)
         velo = rect_to_velo(rect)
         inten = rng.uniform(0, 1, (len(velo), 1))
-        np.concatenate([velo, inten], 1).astype(np.float32).tofile(t / "velodyne" / f"{fid}.bin")
-        (t / "calib" / f"{fid}.txt").write_text(_calib_text())
+        np.concatenate([velo, inten], 1).astype(np.float32).tofile(k.velodyne(fid))
+        k.calib(fid).write_text(_calib_text())
         lines = []
         for b in boxes:
             c = geometry.corners(b[None])[0]
@@ -88,10 +86,10 @@ def write_dataset(root: Path, frames: int = 4, seed: int = 0, val: int | None = 
                 f"Car 0.00 0 {alpha:.2f} {x1:.2f} {y1:.2f} {x2:.2f} {y2:.2f} {b[3]:.2f} {b[4]:.2f} {b[5]:.2f} "
                 f"{b[0]:.2f} {b[1]:.2f} {b[2]:.2f} {b[6]:.2f}"
             )
-        (t / "label_2" / f"{fid}.txt").write_text("".join(l + "\n" for l in lines))
+        k.label(fid).write_text("".join(l + "\n" for l in lines))
     nv = val if val is not None else max(1, frames // 4)
-    (root / "ImageSets" / "train.txt").write_text("".join(i + "\n" for i in ids))
-    (root / "ImageSets" / "val.txt").write_text("".join(i + "\n" for i in ids[:nv]))
+    k.split_list("train").write_text("".join(i + "\n" for i in ids))
+    k.split_list("val").write_text("".join(i + "\n" for i in ids[:nv]))
     return root
 
 

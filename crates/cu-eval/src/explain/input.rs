@@ -121,11 +121,11 @@ pub struct FramePaths {
 impl FramePaths {
     /// The paths of frame `id` under `root`, with its sidecar in `det_dir`.
     pub fn new(root: &Path, det_dir: &Path, id: &str) -> Self {
-        let t = root.join("training");
+        let f = cu_core::KittiRoot::new(root).frame(id);
         Self {
-            label: t.join("label_2").join(format!("{id}.txt")),
-            calib: t.join("calib").join(format!("{id}.txt")),
-            velodyne: t.join("velodyne").join(format!("{id}.bin")),
+            label: f.label,
+            calib: f.calib,
+            velodyne: f.velodyne,
             sidecar: det_dir.join(format!("{id}.json")),
         }
     }
