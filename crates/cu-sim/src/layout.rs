@@ -126,8 +126,9 @@ pub fn parse_layout(text: &str, path: &Path, calib: &Calib) -> Result<Layout, Si
 
 /// The label files of a layout root, in frame order (see the module docs).
 pub fn layout_files(root: &Path) -> Result<Vec<PathBuf>, SimError> {
-    let labels = root.join("training").join("label_2");
-    let split = root.join("ImageSets").join("train.txt");
+    let kitti_root = cu_core::KittiRoot::new(root);
+    let labels = kitti_root.label_dir();
+    let split = kitti_root.split_list("train");
     let ids = if split.is_file() {
         kitti::read_split(&split)?
     } else {
@@ -152,10 +153,7 @@ pub fn layout_files(root: &Path) -> Result<Vec<PathBuf>, SimError> {
             labels.display()
         )));
     }
-    Ok(ids
-        .into_iter()
-        .map(|id| labels.join(format!("{id}.txt")))
-        .collect())
+    Ok(ids.into_iter().map(|id| kitti_root.label(&id)).collect())
 }
 
 /// Reads every layout of `root` (see the module docs), mapped with `calib`.
