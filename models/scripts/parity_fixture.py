@@ -5,6 +5,12 @@ with the weights of ``models/random-lite`` (``torch.manual_seed(0)``, as ``cumod
     .venv/bin/python models/scripts/parity_fixture.py --out crates/cu-infer/tests/data/parity
     .venv/bin/python models/scripts/parity_fixture.py --out /tmp/parity-real \
         --kitti ../shared/kitti-sample --split val          # the 15 real frames, full scans
+    .venv/bin/python models/scripts/parity_fixture.py --bundle models/lite \
+        --out crates/cu-infer/tests/data/parity-lite \
+        --kitti crates/cu-infer/tests/data/parity --split parity   # the shipped bundle
+
+A bundle with PyTorch weights beside it (``<bundle>/torch/{rpn,rcnn}.pt``, as the shipped
+``models/lite``) is run with those weights; one without, with the seeded initialisation.
 
 Proposals use ``proposals_stable`` (``train.proposals`` with equal scores ordered by point
 index; ``train_detect_same`` records whether ``train.detect`` with ``torch.topk`` happened to
@@ -130,7 +136,7 @@ def frame_record(cfg, rpn, rcnn, frame) -> dict:
     log_scales = np.asarray(rec["rcnn_log_scales"], dtype=np.float32).reshape(-1, 24)
     m = score >= r["score_thresh"]
     boxes, scores, log_scales = boxes[m], score[m], log_scales[m]
-    fin = geometry.nms_bev(boxes, scores, r["nms_thresh"], 100)
+    fin = geometry.nms_bev(boxes, scores, r["nms_thresh"], r["final_max_boxes"])
     boxes, scores, log_scales = boxes[fin], scores[fin], log_scales[fin]
     tb, ts, _ = detect(cfg, rpn, rcnn, frame)
     rec["train_detect_same"] = bool(tb.shape == boxes.shape and np.allclose(tb, boxes) and np.allclose(ts, scores))
@@ -163,11 +169,17 @@ def main():
     ap.add_argument("--split", default="val")
     ap.add_argument("--bundle", type=Path, default=REPO / "models" / "random-lite")
     a = ap.parse_args()
+    a.bundle = a.bundle.resolve()
     torch.set_num_threads(2)
     model = json.loads((a.bundle / "model.json").read_text())
     cfg = load_config(model["config"])
     torch.manual_seed(0)
     rpn, rcnn = build_models(cfg)
+    weights = a.bundle / "torch"
+    if (weights / "rpn.pt").exists():
+        # a trained bundle ships its PyTorch weights beside the graphs
+        rpn.load_state_dict(torch.load(weights / "rpn.pt", map_location="cpu", weights_only=True))
+        rcnn.load_state_dict(torch.load(weights / "rcnn.pt", map_location="cpu", weights_only=True))
     rpn.eval()
     rcnn.eval()
     a.out.mkdir(parents=True, exist_ok=True)
@@ -190,7 +202,7 @@ def main():
         print(f"{f.id}: {rec['n_fov']} FOV points, {len(rec['proposals'])} proposals, "
               f"{len(rec['detections']['scores'])} detections")
     if diff > 1e-4:
-        raise SystemExit(f"the seeded torch RPN does not match {a.bundle}/rpn.onnx (max abs diff {diff})")
+        raise SystemExit(f"the torch RPN does not match {a.bundle}/rpn.onnx (max abs diff {diff})")
     out = {"bundle": str(a.bundle.relative_to(REPO)) if a.bundle.is_relative_to(REPO) else str(a.bundle),
            "bundle_sha256": model["sha256"], "torch": torch.__version__, "ort_vs_torch_rpn_max_abs_diff": diff,
            "frames": frames}

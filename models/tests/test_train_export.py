@@ -11,6 +11,7 @@ import torch
 from cumodels import export, geometry, toydata, train
 from cumodels.config import load_config
 from cumodels.data import KittiDataset, augment
+from cumodels.losses import STAGE2_LOSSES
 
 # The real KITTI sample beside the clone (as CI lays it out), or $CU_KITTI_SAMPLE.
 KITTI_SAMPLE = Path(
@@ -274,3 +275,66 @@ def test_torchrun_ddp_two_cpu_processes(tmp_path):
     for loss in ("corner-laplace", "l1"):
         assert (out / loss / "rcnn.pt").exists()
         assert sorted(p.name for p in (out / loss / "val").glob("*.txt"))
+
+
+@pytest.mark.parametrize("name", ["random-lite", "lite"])
+def test_committed_bundle_has_no_absolute_path(name):
+    """model.json says where its data and command were without naming the machine."""
+    from cumodels.provenance import absolute_paths
+
+    m = json.loads((Path(__file__).resolve().parents[1] / name / "model.json").read_text())
+    assert absolute_paths(m) == []
+    assert m["rcnn"]["log_scales"] == export.LOG_SCALES[m["loss"]]
+    assert m["nms"]["final_max_boxes"] == m["config"]["rcnn"]["final_max_boxes"]
+
+
+def test_portable_paths_and_commands(tmp_path):
+    from cumodels.provenance import absolute_paths, portable_command, portable_meta, portable_path
+
+    repo, home = Path("/src/cu"), Path("/home/u")
+    assert portable_path("/src/cu/models/lite", repo, home) == "models/lite"
+    assert portable_path("/home/u/.cache/cu/data", repo, home) == "~/.cache/cu/data"
+    assert portable_path("/mnt/big/kitti/object", repo, home) == "<elsewhere>/kitti/object"
+    assert portable_path("rel/dir", repo, home) == "rel/dir"
+    cmd = portable_command(["/src/cu/models/src/cumodels/train.py", "--data", "/home/u/d", "--out=/src/cu/runs/x",
+                            "--epochs", "3"], repo, home)
+    assert cmd == "python -m cumodels.train --data ~/d --out=runs/x --epochs 3"
+    meta = portable_meta({"data": "/home/u/d", "command": "/x/cumodels/train.py --rpn /home/u/r", "seed": 0,
+                          "nested": {"list": ["/mnt/a/b/c"]}}, repo, home)
+    assert absolute_paths(meta) == [], meta
+    assert absolute_paths({"a": {"b": "x --out /abs/p"}}) == ["a.b: /abs/p"]
+
+
+def test_export_records_what_the_log_scales_mean(tmp_path):
+    """Every stage-2 loss has a log-scale layout, and Rust knows each name
+    (cu_core::sidecar::LogScaleLayout)."""
+    assert set(export.LOG_SCALES) == set(STAGE2_LOSSES) | {None}
+    rust = (Path(__file__).resolve().parents[2] / "crates/cu-core/src/sidecar.rs").read_text()
+    for name in set(export.LOG_SCALES.values()):
+        assert f'=> "{name}"' in rust, name
+
+
+def test_format_version_is_the_one_rust_reads():
+    """export.FORMAT_VERSION and cu-infer's contract::FORMAT_VERSION are the same number."""
+    import re
+
+    rust = (Path(__file__).resolve().parents[2] / "crates/cu-infer/src/contract.rs").read_text()
+    m = re.search(r"pub const FORMAT_VERSION: u32 = (\d+);", rust)
+    assert m and int(m.group(1)) == export.FORMAT_VERSION
+
+
+def test_migrate_upgrades_a_format_1_bundle_and_keeps_its_graphs():
+    b = Path(__file__).resolve().parents[1] / "lite"
+    m = json.loads((b / "model.json").read_text())
+    old = json.loads(json.dumps(m))
+    old["format_version"] = 1
+    del old["config"]["rcnn"]["final_max_boxes"]
+    del old["nms"]["final_max_boxes"]
+    old["training"]["command"] = "/abs/models/src/cumodels/train.py --data /nowhere/x"
+    new = export.migrate(old)
+    assert new["format_version"] == export.FORMAT_VERSION
+    assert new["config"]["rcnn"]["final_max_boxes"] == new["nms"]["final_max_boxes"] == 100
+    assert new["sha256"] == m["sha256"]
+    assert new["training"]["command"] == "python -m cumodels.train --data <elsewhere>/nowhere/x"
+    with pytest.raises(ValueError):
+        export.migrate({**m, "format_version": 99})

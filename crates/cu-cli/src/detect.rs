@@ -71,8 +71,12 @@ pub fn detect_frames(run: &DetectRun<'_>) -> Result<DetectSummary> {
     let threads = opts.sessions.min(run.jobs.len().max(1));
     opts.sessions = threads;
     let describe = bundle.describe();
+    let note = bundle.uncertainty_note();
     let det = Detector::new(bundle, opts).context("cannot start the detector")?;
     eprintln!("model: {describe}");
+    if let Some(note) = note {
+        eprintln!("cu: note: {note}");
+    }
     let start = Instant::now();
     let pb = bar(run.jobs.len(), "detect", run.quiet);
     let reports = files::run_frames(&det, run.jobs, run.out, threads, &|_| pb.inc(1))?;

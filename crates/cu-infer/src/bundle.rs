@@ -2,7 +2,7 @@
 //! version, the sha256 of each graph, and the tensor lists against the bundle's own
 //! configuration ([`crate::contract`]).
 
-use crate::contract::{self, ModelJson};
+use crate::contract::{self, BinLayout, ModelJson};
 use crate::error::{InferError, Result};
 use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
@@ -14,6 +14,8 @@ pub struct Bundle {
     pub model: ModelJson,
     /// Point feature channels `C` (from the RPN's `point_features [N, C]`).
     pub c_feat: usize,
+    /// The RPN bin layout (model.json's `rpn.bins.layout`, checked).
+    pub bins: BinLayout,
     /// Bytes of `rpn.onnx`.
     pub rpn_onnx: Vec<u8>,
     /// Bytes of `rcnn.onnx`.
@@ -41,8 +43,10 @@ impl Bundle {
     ///
     /// # Errors
     /// [`InferError::Io`] for a missing file, [`InferError::Bundle`] for a malformed
-    /// `model.json`, another format version, a graph whose sha256 differs from the one
-    /// recorded, or tensor lists that do not follow from the configuration.
+    /// `model.json` (a missing or unknown key), another format version, a graph whose sha256
+    /// differs from the one recorded, semantics that disagree with the config or with cu-core
+    /// (corner order, bins, NMS limits: [`contract::check_semantics`]), or tensor lists that
+    /// do not follow from the configuration.
     pub fn load(dir: &Path) -> Result<Self> {
         if !dir.join("model.json").is_file() {
             return Err(InferError::bundle(
@@ -71,15 +75,20 @@ impl Bundle {
         let value: serde_json::Value = serde_json::from_slice(model_json)
             .map_err(|e| InferError::bundle(format!("not JSON ({e})"), &json_path))?;
         let version = value.get("format_version").and_then(|v| v.as_u64());
-        if version != Some(u64::from(contract::FORMAT_VERSION)) {
-            return Err(InferError::bundle(
-                format!(
-                    "format_version {} is not the supported {}",
-                    version.map_or("missing".to_string(), |v| v.to_string()),
-                    contract::FORMAT_VERSION
+        let want = u64::from(contract::FORMAT_VERSION);
+        if version != Some(want) {
+            let msg = match version {
+                None => "no format_version (not a cumodels.export bundle)".to_string(),
+                Some(v) if v > want => {
+                    format!("format_version {v} is newer than this cu reads ({want}): update cu")
+                }
+                Some(v) => format!(
+                    "format_version {v} is older than this cu reads ({want}): migrate it with \
+                     `python -m cumodels.export --migrate --out {}`",
+                    source.display()
                 ),
-                &json_path,
-            ));
+            };
+            return Err(InferError::bundle(msg, &json_path));
         }
         let model: ModelJson = serde_json::from_value(value)
             .map_err(|e| InferError::bundle(format!("unexpected content ({e})"), &json_path))?;
@@ -97,15 +106,35 @@ impl Bundle {
                 ));
             }
         }
-        let c_feat =
-            contract::check_tensors(&model).map_err(|m| InferError::bundle(m, &json_path))?;
+        let checked = contract::check(&model).map_err(|m| InferError::bundle(m, &json_path))?;
         Ok(Self {
             model,
-            c_feat,
+            c_feat: checked.c_feat,
+            bins: checked.bins,
             rpn_onnx: rpn,
             rcnn_onnx: rcnn,
             source,
         })
+    }
+
+    /// What the RCNN's `log_scales` output means (`model.json` `rcnn.log_scales`).
+    pub fn log_scales(&self) -> cu_core::sidecar::LogScaleLayout {
+        self.model.rcnn.log_scales
+    }
+
+    /// Why the sidecars of this bundle carry no corner uncertainty, when they carry none (its
+    /// log scales are not `corners24`); `None` for a corner-Laplace bundle.
+    pub fn uncertainty_note(&self) -> Option<String> {
+        let loss = self.model.loss.as_deref().unwrap_or("none (untrained)");
+        match self.log_scales() {
+            cu_core::sidecar::LogScaleLayout::Corners24 => None,
+            cu_core::sidecar::LogScaleLayout::Box7 => Some(format!(
+                "the model was trained with loss {loss}: its log scales are of the 7 box residuals, not the corners; the sidecars carry those 7 raw log scales and no corner uncertainty"
+            )),
+            cu_core::sidecar::LogScaleLayout::Untrained => Some(format!(
+                "the model's scale head was not trained (loss {loss}): the sidecars carry no uncertainty"
+            )),
+        }
     }
 
     /// Short description: config name, training loss (or "untrained") and source.

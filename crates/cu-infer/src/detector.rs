@@ -169,15 +169,31 @@ fn flat3(p: &[[f32; 3]]) -> Vec<f32> {
     p.iter().flatten().copied().collect()
 }
 
-fn run(s: &mut Session, inputs: Inputs, names: &[&str], p: &Path) -> Result<Vec<Vec<f32>>> {
+/// Runs a graph and returns the named outputs, each checked to have the shape the contract
+/// gives for this run (`want`): a graph that disagrees with its model.json is an error
+/// naming the tensor, before any of its values is indexed.
+fn run(
+    s: &mut Session,
+    inputs: Inputs,
+    want: &[(&str, Vec<i64>)],
+    p: &Path,
+) -> Result<Vec<Vec<f32>>> {
     let out = s.run(inputs).map_err(|e| rt_err(p, e))?;
-    names
-        .iter()
-        .map(|n| {
+    want.iter()
+        .map(|(n, shape)| {
             let v = out
                 .get(*n)
                 .ok_or_else(|| rt_err(p, format!("no output {n}")))?;
-            let (_, d) = v.try_extract_tensor::<f32>().map_err(|e| rt_err(p, e))?;
+            let (got, d) = v.try_extract_tensor::<f32>().map_err(|e| rt_err(p, e))?;
+            if got.to_vec() != *shape {
+                return Err(InferError::bundle(
+                    format!(
+                        "the graph's output {n} has shape {:?} on this frame, model.json implies {shape:?}",
+                        got.to_vec()
+                    ),
+                    p,
+                ));
+            }
             Ok(d.to_vec())
         })
         .collect()
@@ -308,10 +324,16 @@ impl Detector {
                 &rpn_path,
             )?;
         }
+        let cf = n64(self.bundle.c_feat);
+        let reg_c = n64(self.bundle.bins.channels);
         let mut o = run(
             &mut g.rpn,
             feeds,
-            &[c::POINT_FEATURES, c::RPN_CLS, c::RPN_REG],
+            &[
+                (c::POINT_FEATURES, vec![n, cf]),
+                (c::RPN_CLS, vec![n]),
+                (c::RPN_REG, vec![n, reg_c]),
+            ],
             &rpn_path,
         )?
         .into_iter();
@@ -322,7 +344,7 @@ impl Detector {
         t.rpn_graph = t2.elapsed();
 
         let t3 = Instant::now();
-        let props = post::proposals(cfg, &input.points, &cls, &reg);
+        let props = post::proposals(cfg, &self.bundle.bins, &input.points, &cls, &reg);
         t.proposals = t3.elapsed();
         let t4 = Instant::now();
         let rin = post::rcnn_input(cfg, &input.points, &props);
@@ -341,7 +363,6 @@ impl Detector {
                 flat3(&input.points),
                 &p,
             )?;
-            let cf = n64(self.bundle.c_feat);
             push_f32(&mut feeds, c::POINT_FEATURES.into(), vec![n, cf], feat, &p)?;
             let ps: Vec<f32> = cls.iter().map(|&x| post::sigmoid(x)).collect();
             push_f32(&mut feeds, c::POINT_SCORES.into(), vec![n], ps, &p)?;
@@ -376,7 +397,11 @@ impl Detector {
             let mut o = run(
                 &mut g.rcnn,
                 feeds,
-                &[c::RCNN_CLS, c::LOG_SCALES, c::BOXES],
+                &[
+                    (c::RCNN_CLS, vec![r]),
+                    (c::LOG_SCALES, vec![r, 24]),
+                    (c::BOXES, vec![r, 7]),
+                ],
                 &p,
             )?
             .into_iter();
@@ -389,6 +414,7 @@ impl Detector {
         let t6 = Instant::now();
         let detections = post::finalize(
             cfg,
+            self.bundle.log_scales(),
             self.score_threshold,
             &rcnn_cls,
             &rcnn_boxes,

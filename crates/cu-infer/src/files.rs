@@ -97,8 +97,9 @@ pub fn kitti_objects(dets: &[Detection]) -> Vec<Object> {
 }
 
 /// The sidecar of a frame ([`cu_core::sidecar`], the one definition): per detection the box,
-/// score, 2D box, corners (cu-core's order), log scales, scales `b`, corner variances
-/// `2 b^2`, `pairs` variances and the `wls` covariance.
+/// score, 2D box, corners (cu-core's order) and what the bundle's log scales give: for
+/// `corners24` the log scales, scales `b`, corner variances `2 b^2`, `pairs` variances and
+/// the `wls` covariance; for `box7` the 7 raw log scales; for `untrained` nothing.
 pub fn sidecar(
     id: &str,
     job: &FrameJob,
@@ -107,16 +108,22 @@ pub fn sidecar(
     image_size: (f64, f64),
 ) -> Sidecar {
     let b = det.bundle();
+    let layout = b.log_scales();
     let detections = dets
         .iter()
         .map(|d| {
             let bbox = d.bbox.map(|r: Rect| [r.x1, r.y1, r.x2, r.y2]);
-            SidecarDetection::new(d.class.clone(), d.score, d.box3, bbox).with_corner_scales(
-                &d.log_scales,
-                d.scales,
-                d.pairs.as_ref(),
-                d.wls.as_ref(),
-            )
+            let out = SidecarDetection::new(d.class.clone(), d.score, d.box3, bbox);
+            match (layout, d.scales) {
+                (LogScaleLayout::Corners24, Some(scales)) => {
+                    out.with_corner_scales(&d.log_scales, scales, d.pairs.as_ref(), d.wls.as_ref())
+                }
+                (LogScaleLayout::Box7, _) => SidecarDetection {
+                    log_scales: Some(d.log_scales[..7].to_vec()),
+                    ..out
+                },
+                _ => out,
+            }
         })
         .collect();
     Sidecar {
@@ -135,7 +142,7 @@ pub fn sidecar(
             },
         },
         score_threshold: det.score_threshold(),
-        log_scales: LogScaleLayout::Corners24,
+        log_scales: layout,
         conventions: Conventions::default(),
         detections,
     }

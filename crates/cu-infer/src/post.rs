@@ -11,6 +11,7 @@ use crate::index_ops::{self, P3};
 use cu_core::box3::Box3;
 use cu_core::calib::Rect;
 use cu_core::recovery::{self, MidpointRule, PairsRecovery, ParamCovariance};
+use cu_core::sidecar::LogScaleLayout;
 use cu_core::{Calib, CornerScales, Corners, iou};
 
 /// `1 / (1 + exp(-x))` in `f32`.
@@ -134,8 +135,13 @@ pub struct Proposals {
 /// Proposals (`cumodels.train.proposals`, inference): the `nms_test.pre` best points by
 /// `sigmoid(rpn_cls)`, decoded, reduced by BEV NMS at `nms_test.thresh` to `nms_test.post`.
 /// `reg` is `[N, lay.channels]` row-major.
-pub fn proposals(cfg: &NetConfig, points: &[P3], cls: &[f32], reg: &[f32]) -> Proposals {
-    let lay = BinLayout::of(&cfg.rpn);
+pub fn proposals(
+    cfg: &NetConfig,
+    lay: &BinLayout,
+    points: &[P3],
+    cls: &[f32],
+    reg: &[f32],
+) -> Proposals {
     let scores: Vec<f32> = cls.iter().map(|&c| sigmoid(c)).collect();
     let nms = cfg.rpn.nms_test;
     let top = top_k(&scores, nms.pre.min(scores.len()));
@@ -144,7 +150,7 @@ pub fn proposals(cfg: &NetConfig, points: &[P3], cls: &[f32], reg: &[f32]) -> Pr
         .map(|&i| {
             decode_rpn(
                 cfg,
-                &lay,
+                lay,
                 &points[i],
                 &reg[i * lay.channels..(i + 1) * lay.channels],
             )
@@ -218,16 +224,20 @@ pub struct Detection {
     pub box3: Box3,
     /// The 8 corners in cu-core's fixed order.
     pub corners: Corners,
-    /// The 24 predicted log scales `s = ln b` as output (index `3 k + j`).
+    /// The 24 log-scale outputs as the graph gave them (what they mean: the bundle's
+    /// [`LogScaleLayout`]; corners24: `s = ln b`, index `3 k + j`).
     pub log_scales: [f32; 24],
-    /// Laplace scales `b = exp(clamp(s))` per corner and axis, metres (variance `2 b^2`).
-    pub scales: CornerScales,
+    /// Laplace scales `b = exp(clamp(s))` per corner and axis, metres (variance `2 b^2`);
+    /// `None` unless the bundle's log scales are `corners24`.
+    pub scales: Option<CornerScales>,
     /// Projection into image 2 clipped to the image (`None` if a corner is behind the
     /// camera; such a box is left out of the KITTI file).
     pub bbox: Option<Rect>,
-    /// `pairs` recovery (paper Section V, correct midpoint rule); `None` if it failed.
+    /// `pairs` recovery (paper Section V, correct midpoint rule); `None` if it failed or
+    /// there are no corner scales.
     pub pairs: Option<PairsRecovery>,
-    /// `wls` 7x7 covariance of `(x, y, z, h, w, l, ry)`; `None` if it failed.
+    /// `wls` 7x7 covariance of `(x, y, z, h, w, l, ry)`; `None` if it failed or there are no
+    /// corner scales.
     pub wls: Option<ParamCovariance>,
 }
 
@@ -243,10 +253,13 @@ pub fn scales_from_log(log_scales: &[f32; 24], clamp: f64) -> CornerScales {
 }
 
 /// Final selection (`cumodels.train.detect`): scores `sigmoid(rcnn_cls) >= score_thresh`,
-/// BEV NMS at `rcnn.nms_thresh` (at most [`crate::contract::FINAL_MAX_BOXES`]), then per box
-/// its 2D box, scales and both recoveries. `boxes` `[R, 7]`, `log_scales` `[R, 24]`.
+/// BEV NMS at `rcnn.nms_thresh` (at most `rcnn.final_max_boxes`), then per box its 2D box
+/// and, when `layout` is `corners24`, its corner scales and both recoveries. `boxes`
+/// `[R, 7]`, `log_scales` `[R, 24]`.
+#[allow(clippy::too_many_arguments)]
 pub fn finalize(
     cfg: &NetConfig,
+    layout: LogScaleLayout,
     score_thresh: f64,
     cls: &[f32],
     boxes: &[f32],
@@ -268,18 +281,14 @@ pub fn finalize(
         })
         .collect();
     let s: Vec<f32> = sel.iter().map(|&i| scores[i]).collect();
-    let keep = nms_bev(
-        &b,
-        &s,
-        cfg.rcnn.nms_thresh,
-        crate::contract::FINAL_MAX_BOXES,
-    );
+    let keep = nms_bev(&b, &s, cfg.rcnn.nms_thresh, cfg.rcnn.final_max_boxes);
     keep.iter()
         .map(|&k| {
             let i = sel[k];
             let mut ls = [0.0f32; 24];
             ls.copy_from_slice(&log_scales[24 * i..24 * i + 24]);
-            let scales = scales_from_log(&ls, cfg.rcnn.log_scale_clamp);
+            let scales = (layout == LogScaleLayout::Corners24)
+                .then(|| scales_from_log(&ls, cfg.rcnn.log_scale_clamp));
             let bx = b[k];
             Detection {
                 class: cfg.classes[0].clone(),
@@ -289,8 +298,8 @@ pub fn finalize(
                 log_scales: ls,
                 scales,
                 bbox: calib.box_to_rect(&bx, image_size),
-                pairs: recovery::pairs(&bx, &scales, MidpointRule::Correct).ok(),
-                wls: recovery::wls(&bx, &scales).ok(),
+                pairs: scales.and_then(|s| recovery::pairs(&bx, &s, MidpointRule::Correct).ok()),
+                wls: scales.and_then(|s| recovery::wls(&bx, &s).ok()),
             }
         })
         .collect()

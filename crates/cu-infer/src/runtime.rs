@@ -3,11 +3,12 @@
 //! sessions for the two graphs checked against the bundle's tensor names.
 
 use crate::bundle::Bundle;
-use crate::contract::GraphTensors;
+use crate::contract::{self, Dim, GraphTensors};
 use crate::error::{InferError, Result};
 use ort::environment::Environment;
 use ort::session::Session;
 use ort::session::builder::GraphOptimizationLevel;
+use ort::value::{TensorElementType, ValueType};
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
@@ -133,6 +134,27 @@ pub struct Graphs {
     pub rcnn: Session,
 }
 
+fn dtype_name(t: &ValueType) -> String {
+    match t.tensor_type() {
+        Some(TensorElementType::Float32) => "float32".into(),
+        Some(TensorElementType::Int64) => "int64".into(),
+        Some(other) => format!("{other:?}"),
+        None => format!("{t:?}"),
+    }
+}
+
+/// Whether a graph's declared shape (`-1`: dynamic) fits the contract's: same rank, each
+/// fixed dimension equal or dynamic, each named (`R`) dimension dynamic.
+fn shape_fits(got: &[i64], want: &[Dim]) -> bool {
+    got.len() == want.len()
+        && got.iter().zip(want).all(|(g, w)| match w {
+            Dim::Fixed(n) => *g == -1 || usize::try_from(*g).is_ok_and(|g| g == *n),
+            Dim::Named(_) => *g == -1,
+        })
+}
+
+/// Checks a session's inputs and outputs against model.json's lists: names in order, element
+/// types and declared shapes ([`shape_fits`]); the error names the tensor.
 fn check_io(s: &Session, want: &GraphTensors, path: &Path) -> Result<()> {
     let ins: Vec<&str> = s.inputs().iter().map(|o| o.name()).collect();
     let outs: Vec<&str> = s.outputs().iter().map(|o| o.name()).collect();
@@ -145,6 +167,29 @@ fn check_io(s: &Session, want: &GraphTensors, path: &Path) -> Result<()> {
             ),
             path,
         ));
+    }
+    for (kind, got, specs) in [
+        ("input", s.inputs(), &want.inputs),
+        ("output", s.outputs(), &want.outputs),
+    ] {
+        for (o, t) in got.iter().zip(specs) {
+            let dtype = dtype_name(o.dtype());
+            let shape: Vec<i64> = o
+                .dtype()
+                .tensor_shape()
+                .map_or_else(Vec::new, |s| s.to_vec());
+            if dtype != t.dtype || !shape_fits(&shape, &t.shape) {
+                return Err(InferError::bundle(
+                    format!(
+                        "the graph's {kind} {} is {dtype} {shape:?} (-1: dynamic), model.json says {} {}",
+                        t.name,
+                        t.dtype,
+                        contract::show_shape(&t.shape)
+                    ),
+                    path,
+                ));
+            }
+        }
     }
     Ok(())
 }
@@ -169,12 +214,12 @@ fn session(env: &Environment, bytes: &[u8], path: &Path, intra_threads: usize) -
 }
 
 impl Graphs {
-    /// Builds both sessions with `intra_threads` threads each and checks their input and
-    /// output names against model.json.
+    /// Builds both sessions with `intra_threads` threads each and checks their inputs and
+    /// outputs (names, element types, declared shapes) against model.json.
     ///
     /// # Errors
     /// [`InferError::Library`], [`InferError::Runtime`] (a graph ONNX Runtime refuses) or
-    /// [`InferError::Bundle`] (names differ).
+    /// [`InferError::Bundle`] (a name, type or shape differs; the message names the tensor).
     pub fn new(bundle: &Bundle, intra_threads: usize) -> Result<Self> {
         let (env, _) = environment()?;
         let rpn_path = bundle.source.join("rpn.onnx");

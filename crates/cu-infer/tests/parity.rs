@@ -1,13 +1,18 @@
 //! Parity of the Rust pipeline (ONNX Runtime) with the PyTorch pipeline of `cumodels` on the
-//! committed fixture `tests/data/parity/` (three small frames, the `models/random-lite`
-//! weights), written by
+//! committed fixtures: three small frames (`tests/data/parity/`), run with the untrained
+//! `models/random-lite` (`tests/data/parity/expected.json`) and with the shipped, trained
+//! `models/lite` and its PyTorch weights (`tests/data/parity-lite/expected.json`), written by
 //!
 //!     .venv/bin/python models/scripts/parity_fixture.py --out crates/cu-infer/tests/data/parity
+//!     .venv/bin/python models/scripts/parity_fixture.py --bundle models/lite \
+//!         --out crates/cu-infer/tests/data/parity-lite \
+//!         --kitti crates/cu-infer/tests/data/parity --split parity
 //!
-//! Same sampling and index inputs (sha256 of every array), box parameters within 1e-3,
-//! scores within 1e-4. `CU_PARITY_DIR=DIR` (an `expected.json` written with `--kitti ROOT`)
-//! and `CU_PARITY_ROOT=ROOT` check other frames, e.g. the 15 real ones of
-//! `../shared/kitti-sample`. Needs libonnxruntime (`make venv`).
+//! Same sampling and index inputs (sha256 of every array); box parameters, scores, log
+//! scales and RPN logits within [`RANDOM_LITE_TOL`] / [`LITE_TOL`], a little above the
+//! largest differences measured (printed with `--nocapture`). `CU_PARITY_DIR=DIR` (an
+//! `expected.json` written with `--kitti ROOT`) and `CU_PARITY_ROOT=ROOT` check other frames,
+//! e.g. the 15 real ones of `../shared/kitti-sample`. Needs libonnxruntime (`make venv`).
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
 use cu_infer::files::{self, FrameJob};
@@ -66,23 +71,53 @@ fn repo() -> PathBuf {
     Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap()).join("../..")
 }
 
-#[test]
-fn rust_pipeline_matches_pytorch() {
-    let fixture = std::env::var_os("CU_PARITY_DIR")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap()).join("tests/data/parity")
-        });
-    let root = std::env::var_os("CU_PARITY_ROOT")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| fixture.clone());
+/// random-lite: measured 2.4e-7 (boxes), 6.0e-8 (scores), 1.7e-10 (log scales).
+const RANDOM_LITE_TOL: Diffs = Diffs {
+    boxes: 1e-5,
+    scores: 1e-6,
+    log_scales: 1e-6,
+    rpn_cls: 1e-5,
+};
+
+/// The shipped models/lite: measured 3.8e-6 (boxes), 1.1e-6 (scores), 9.5e-7 (log scales),
+/// 2.4e-6 (RPN logits).
+const LITE_TOL: Diffs = Diffs {
+    boxes: 1e-5,
+    scores: 1e-5,
+    log_scales: 1e-5,
+    rpn_cls: 1e-5,
+};
+
+fn data(rel: &str) -> PathBuf {
+    Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap())
+        .join("tests/data")
+        .join(rel)
+}
+
+/// The largest differences found, over all frames.
+#[derive(Debug, Default)]
+struct Diffs {
+    boxes: f64,
+    scores: f64,
+    log_scales: f64,
+    rpn_cls: f64,
+}
+
+/// Runs the bundle named by the fixture's `expected.json` on its frames under `root` and
+/// checks every index input bit for bit and the numbers within `tol`; returns the largest
+/// differences.
+fn check(fixture: &Path, root: &Path, tol: &Diffs) -> Diffs {
     let exp: Value =
         serde_json::from_str(&std::fs::read_to_string(fixture.join("expected.json")).unwrap())
             .unwrap();
-    let bundle = Bundle::load(&repo().join("models/random-lite")).unwrap();
+    let bundle = Bundle::load(&repo().join(exp["bundle"].as_str().unwrap())).unwrap();
     assert_eq!(
         exp["bundle_sha256"]["rpn.onnx"],
         bundle.model.sha256.rpn.as_str()
+    );
+    assert_eq!(
+        exp["bundle_sha256"]["rcnn.onnx"],
+        bundle.model.sha256.rcnn.as_str()
     );
     let det = Detector::new(
         bundle,
@@ -93,7 +128,8 @@ fn rust_pipeline_matches_pytorch() {
         },
     )
     .unwrap();
-    let (mut d_box, mut d_score, mut d_ls, mut n_det) = (0.0f64, 0.0f64, 0.0f64, 0);
+    let (mut d_box, mut d_score, mut d_ls, mut d_cls, mut n_det) =
+        (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0);
     for f in exp["frames"].as_array().unwrap() {
         let id = f["id"].as_str().unwrap();
         let files = cu_core::KittiRoot::new(&root).frame(id);
@@ -137,17 +173,14 @@ fn rust_pipeline_matches_pytorch() {
             );
         }
         let head: Vec<f64> = o.rpn_cls[..32].iter().map(|&x| f64::from(x)).collect();
-        assert!(
-            max_diff(&head, &f64s(&f["rpn_cls_head"])) < 1e-4,
-            "{id}: rpn_cls"
-        );
+        d_cls = d_cls.max(max_diff(&head, &f64s(&f["rpn_cls_head"])));
         // proposals
         let pb: Vec<f64> = o.proposals.boxes.iter().flatten().copied().collect();
         let ps: Vec<f64> = o.proposals.scores.iter().map(|&x| f64::from(x)).collect();
         let db = box_diff(&pb, &f64s(&f["proposals"]));
         let ds = max_diff(&ps, &f64s(&f["proposal_scores"]));
         assert!(
-            db < 1e-3 && ds < 1e-4,
+            db < tol.boxes && ds < tol.scores,
             "{id}: proposals differ: boxes {db}, scores {ds}"
         );
         let empty: Vec<bool> = f["rcnn_empty"]
@@ -204,10 +237,44 @@ fn rust_pipeline_matches_pytorch() {
         n_det += o.detections.len();
     }
     eprintln!(
-        "parity over {} frames, {n_det} detections: max |box| diff {d_box:.3e}, max |score| diff {d_score:.3e}, max |log scale| diff {d_ls:.3e}",
+        "parity of {} over {} frames, {n_det} detections: max |box| diff {d_box:.3e}, max |score| diff {d_score:.3e}, max |log scale| diff {d_ls:.3e}, max |rpn_cls| diff {d_cls:.3e}",
+        exp["bundle"],
         exp["frames"].as_array().unwrap().len()
     );
-    assert!(d_box < 1e-3, "box parameters differ by {d_box}");
-    assert!(d_score < 1e-4, "scores differ by {d_score}");
-    assert!(d_ls < 1e-3, "log scales differ by {d_ls}");
+    assert!(n_det > 0, "no detection to compare");
+    let got = Diffs {
+        boxes: d_box,
+        scores: d_score,
+        log_scales: d_ls,
+        rpn_cls: d_cls,
+    };
+    assert!(got.boxes < tol.boxes, "box parameters differ by {d_box}");
+    assert!(got.scores < tol.scores, "scores differ by {d_score}");
+    assert!(
+        got.log_scales < tol.log_scales,
+        "log scales differ by {d_ls}"
+    );
+    assert!(got.rpn_cls < tol.rpn_cls, "rpn_cls differs by {d_cls}");
+    got
+}
+
+/// The untrained `models/random-lite` on the three fixture frames (README: boxes within
+/// 2.4e-7, scores 6e-8, log scales 1.7e-10). `CU_PARITY_DIR` / `CU_PARITY_ROOT` point it at
+/// another fixture.
+#[test]
+fn rust_pipeline_matches_pytorch() {
+    let fixture = std::env::var_os("CU_PARITY_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| data("parity"));
+    let root = std::env::var_os("CU_PARITY_ROOT")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| fixture.clone());
+    check(&fixture, &root, &RANDOM_LITE_TOL);
+}
+
+/// The shipped, trained `models/lite` (its PyTorch weights `models/lite/torch/`) on the same
+/// three frames.
+#[test]
+fn the_shipped_bundle_matches_pytorch() {
+    check(&data("parity-lite"), &data("parity"), &LITE_TOL);
 }

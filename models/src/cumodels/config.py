@@ -27,10 +27,17 @@ def config_path(name_or_path: str | Path) -> Path:
 def load_config(name_or_path: str | Path | dict) -> dict:
     """The config as a plain dict (a deep copy when a dict is given)."""
     if isinstance(name_or_path, dict):
-        return copy.deepcopy(name_or_path)
+        return upgrade(copy.deepcopy(name_or_path))
     with open(config_path(name_or_path)) as f:
         cfg = json.load(f)
     validate(cfg)
+    return upgrade(cfg)
+
+
+def upgrade(cfg: dict) -> dict:
+    """Fills keys that configs written before them lack (run directories, bundles of format
+    1), with the value every such config used: ``rcnn.final_max_boxes`` 100."""
+    cfg["rcnn"].setdefault("final_max_boxes", 100)
     return cfg
 
 

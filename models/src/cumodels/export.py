@@ -3,7 +3,8 @@
 Writes ``rpn.onnx``, ``rcnn.onnx`` (standard operators only, opset 17, IR version 8) and
 ``model.json`` (the contract with cu-infer), then runs both graphs in ONNX Runtime on sample
 inputs built from a toy frame with the reference index ops and prints the max abs difference
-to PyTorch. ``--random --config lite --seed 0`` exports an untrained model instead of a run.
+to PyTorch. ``--random --config lite --seed 0`` exports an untrained model instead of a run;
+``--migrate --out models/<name>/`` upgrades an older bundle's ``model.json`` in place.
 """
 
 from __future__ import annotations
@@ -21,10 +22,15 @@ from torch import nn
 
 from . import geometry, pipeline, toydata
 from .config import load_config, reg_channels
-from .losses import bin_layout
+from .losses import STAGE2_LOSSES, bin_layout
+from .provenance import portable_meta
 from .train import build_models, rpn_sample, sample_rois
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+# What each stage-2 loss trains the 24 log-scale outputs to mean (model.json rcnn.log_scales;
+# cu_core::sidecar::LogScaleLayout); None: an untrained bundle.
+LOG_SCALES = {"corner-laplace": "corners24", "laplace": "box7", "l1": "untrained", "corner-l1": "untrained",
+              None: "untrained"}
 OPSET = 17
 IR_VERSION = 8  # ONNX Runtime 1.31 reads IR <= 13; opset 17 needs IR >= 8.
 ALLOWED_OPS = {
@@ -192,6 +198,9 @@ def export_bundle(cfg: dict, rpn, rcnn, out: Path, meta: dict, seed: int = 0) ->
     diff_rcnn_r2 = parity(rcnn_m, sub, out / "rcnn.onnx", [o[0] for o in rcnn_out])
     r = cfg["rcnn"]
     lay = bin_layout(cfg)
+    if meta.get("loss") not in LOG_SCALES:
+        raise ValueError(f"unknown stage-2 loss {meta.get('loss')!r}: one of {sorted(STAGE2_LOSSES)} or None")
+    log_scales = LOG_SCALES[meta.get("loss")]
     tensors = lambda io: [{"name": n, "dtype": d, "shape": s} for n, d, s in io]  # noqa: E731
     model = {
         "format_version": FORMAT_VERSION,
@@ -227,17 +236,17 @@ def export_bundle(cfg: dict, rpn, rcnn, out: Path, meta: dict, seed: int = 0) ->
         "rcnn": {
             "decode": "network.decode_residual (boxes output is already decoded)",
             "score_thresh": r["score_thresh"], "nms_thresh": r["nms_thresh"],
-            "log_scales": "corners24" if meta.get("loss") == "corner-laplace" else ("box7" if meta.get("loss") == "laplace" else "untrained"),
-            "log_scales_layout": "s = ln b; index 3*k + j: corner k (corner_order), component j = x, y, z (camera rect); box7: first 7 = x y z h w l ry residuals",
+            "log_scales": log_scales,
+            "log_scales_layout": "corners24: s = ln b; index 3*k + j: corner k (corner_order), component j = x, y, z (camera rect); box7: first 7 = log scales of the x y z h w l ry residuals; untrained: the scale head was not trained (no uncertainty)",
         },
-        "nms": {"rpn": cfg["rpn"]["nms_test"], "final_bev_iou": r["nms_thresh"]},
+        "nms": {"rpn": cfg["rpn"]["nms_test"], "final_bev_iou": r["nms_thresh"], "final_max_boxes": r["final_max_boxes"]},
         "corner_order": {"signs_x_top_z": [list(s) for s in geometry.CORNER_SIGNS],
                          "doc": "crates/cu-core/src/box3.rs: local (x*l/2, -top*h, z*w/2), camera = R(ry) local + location"},
         "tensors": {"rpn": {"inputs": tensors(rpn_in), "outputs": tensors(rpn_out)},
                     "rcnn": {"inputs": tensors(rcnn_in), "outputs": tensors(rcnn_out)}},
         "onnx": {"opset": OPSET, "ir_version": IR_VERSION, "ops": {"rpn": ops_rpn, "rcnn": ops_rcnn}},
         "loss": meta.get("loss"),
-        "training": {k: v for k, v in meta.items() if k not in ("loss", "metrics")},
+        "training": portable_meta({k: v for k, v in meta.items() if k not in ("loss", "metrics")}),
         "metrics": meta.get("metrics", {}),
         "parity_max_abs_diff": {"rpn": diff_rpn, "rcnn": diff_rcnn, "rcnn_R2": diff_rcnn_r2},
         "sha256": {"rpn.onnx": sha256(out / "rpn.onnx"), "rcnn.onnx": sha256(out / "rcnn.onnx")},
@@ -248,6 +257,29 @@ def export_bundle(cfg: dict, rpn, rcnn, out: Path, meta: dict, seed: int = 0) ->
     return model
 
 
+def migrate(model: dict) -> dict:
+    """A format-1 ``model.json`` upgraded to the current format, graphs untouched (their sha256
+    stay valid): ``config.rcnn.final_max_boxes`` and ``nms.final_max_boxes`` (100, what every
+    format-1 bundle's pipeline kept), ``rcnn.log_scales`` from the loss, and portable paths in
+    ``training``."""
+    if model.get("format_version") == FORMAT_VERSION:
+        return model
+    if model.get("format_version") != 1:
+        raise ValueError(f"cannot migrate format_version {model.get('format_version')!r} (only 1)")
+    m = json.loads(json.dumps(model))
+    m["format_version"] = FORMAT_VERSION
+    m["config"]["rcnn"].setdefault("final_max_boxes", 100)
+    m["nms"]["final_max_boxes"] = m["config"]["rcnn"]["final_max_boxes"]
+    if m.get("loss") not in LOG_SCALES:
+        raise ValueError(f"unknown stage-2 loss {m.get('loss')!r}")
+    m["rcnn"]["log_scales"] = LOG_SCALES[m.get("loss")]
+    m["rcnn"]["log_scales_layout"] = (
+        "corners24: s = ln b; index 3*k + j: corner k (corner_order), component j = x, y, z (camera rect); box7: "
+        "first 7 = log scales of the x y z h w l ry residuals; untrained: the scale head was not trained (no uncertainty)")
+    m["training"] = portable_meta(m.get("training", {}))
+    return m
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m cumodels.export", description=__doc__.split("\n")[0])
     ap.add_argument("run", nargs="?", type=Path, help="run directory (config.json, rpn.pt, rcnn.pt)")
@@ -255,7 +287,17 @@ def main(argv=None):
     ap.add_argument("--random", action="store_true", help="export an untrained model")
     ap.add_argument("--config", default="lite")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--migrate", action="store_true",
+                    help="upgrade the model.json of the bundle --out to the current format (graphs untouched)")
     a = ap.parse_args(argv)
+    if a.migrate:
+        p = a.out / "model.json"
+        m = migrate(json.loads(p.read_text()))
+        tmp = p.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(m, indent=2) + "\n")
+        tmp.replace(p)
+        print(f"{p}: format_version {m['format_version']}")
+        return
     torch.set_num_threads(2)
     if a.random:
         cfg = load_config(a.config)

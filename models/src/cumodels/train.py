@@ -42,6 +42,7 @@ from .losses import (
     stage2_reg_loss,
 )
 from .network import RCNN, RPN
+from .provenance import portable_meta
 
 
 # ----------------------------------------------------------------------------- models
@@ -250,7 +251,7 @@ def detect_many(cfg: dict, rpn, rcnns: list, frame: Frame, device="cpu", sample:
         r = cfg["rcnn"]
         m = score >= r["score_thresh"]
         boxes, score, ls = boxes[m], score[m], ls.cpu().numpy()[m]
-        keep = geometry.nms_bev(boxes, score, r["nms_thresh"], 100)
+        keep = geometry.nms_bev(boxes, score, r["nms_thresh"], r["final_max_boxes"])
         outs.append((boxes[keep], score[keep], ls[keep]))
     return outs
 
@@ -659,12 +660,13 @@ def main(argv=None):
         for loss, d in [*outs.items(), *([] if len(losses) == 1 else [(None, out)])]:
             d.mkdir(parents=True, exist_ok=True)
             (d / "config.json").write_text(json.dumps(cfg, indent=2))
-            meta = {"data": str(Path(args.data).resolve()), "seed": args.seed, "config": cfg["name"],
-                    "train_split": args.train_split, "command": " ".join(sys.argv),
-                    "mix": args.mix, "data_repeat": args.data_repeat, "init": args.init,
-                    "real_aug": {"gt_db": args.gt_db, "gt_target": args.gt_target,
-                                 "object_dropout": args.object_dropout, "beam_dropout": list(args.beam_dropout),
-                                 "point_dropout": args.point_dropout}}
+            meta = portable_meta({"data": str(Path(args.data).resolve()), "seed": args.seed, "config": cfg["name"],
+                                  "train_split": args.train_split, "command": " ".join(sys.argv),
+                                  "mix": args.mix, "data_repeat": args.data_repeat, "init": args.init,
+                                  "real_aug": {"gt_db": args.gt_db, "gt_target": args.gt_target,
+                                               "object_dropout": args.object_dropout,
+                                               "beam_dropout": list(args.beam_dropout),
+                                               "point_dropout": args.point_dropout}})
             if loss is not None and args.stage != "rpn":
                 meta["loss"] = loss
             mp = d / "meta.json"

@@ -160,8 +160,24 @@ fn detect_refuses_a_corrupt_or_mismatched_bundle_and_a_missing_library() {
             .arg(model)
             .arg(&scan))
     };
-    // the shipped bundle from a directory works
-    assert!(detect(&model).status.success());
+    // an untrained bundle from a directory works, says once that it has no uncertainty, and
+    // its sidecars carry none
+    let o = detect(&model);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(
+        stderr(&o).matches("scale head was not trained").count(),
+        1,
+        "{}",
+        stderr(&o)
+    );
+    let id = scan.file_stem().unwrap().to_string_lossy().into_owned();
+    let side = Sidecar::read(&tmp.path().join("det").join(format!("{id}.json"))).unwrap();
+    assert_eq!(side.log_scales, LogScaleLayout::Untrained);
+    assert!(!side.detections.is_empty());
+    assert!(side.detections.iter().all(|d| d.log_scales.is_none()
+        && d.scales.is_none()
+        && d.pairs_variances.is_none()
+        && d.wls_covariance.is_none()));
     // a flipped byte in a graph
     let mut rpn = std::fs::read(model.join("rpn.onnx")).unwrap();
     let n = rpn.len() / 2;
@@ -179,7 +195,7 @@ fn detect_refuses_a_corrupt_or_mismatched_bundle_and_a_missing_library() {
     let json = std::fs::read_to_string(model.join("model.json")).unwrap();
     std::fs::write(
         model.join("model.json"),
-        json.replacen("\"format_version\": 1", "\"format_version\": 7", 1),
+        json.replacen("\"format_version\": 2", "\"format_version\": 7", 1),
     )
     .unwrap();
     let o = detect(&model);

@@ -1,0 +1,217 @@
+//! Tampered bundles are refused with an error naming the file and the key or tensor, never a
+//! panic: a `model.json` with a missing or unknown key, semantics that disagree with the config
+//! or with cu-core (corner order, NMS limits, bin layout, log-scale layout), a sha256
+//! mismatch, another format version (older: the migrate command; newer: update cu), a
+//! truncated graph, and graphs whose output shapes disagree with `model.json`, at load time
+//! and on the first run.
+//!
+//! The two wrong-shape graphs (about 1 kB each, `tests/data/tampered/`) are written by
+//!
+//!     .venv/bin/python crates/cu-infer/tests/data/tampered/make_graphs.py
+//!
+//! (`onnx` helper API: random-lite's RPN inputs, zeros of shape `[4096, 75]` for `rpn_reg`,
+//! declared as such or as symbolic dimensions). The tests that build sessions need
+//! libonnxruntime (`make venv`).
+#![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
+
+use cu_core::sidecar::LogScaleLayout;
+use cu_infer::bundle::sha256_hex;
+use cu_infer::files::{self, FrameJob};
+use cu_infer::{Bundle, Detector, DetectorOptions, InferError};
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+
+fn repo() -> PathBuf {
+    Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap()).join("../..")
+}
+
+fn tampered(name: &str) -> PathBuf {
+    Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap())
+        .join("tests/data/tampered")
+        .join(name)
+}
+
+struct Parts {
+    json: Value,
+    rpn: Vec<u8>,
+    rcnn: Vec<u8>,
+}
+
+fn random_lite() -> Parts {
+    let dir = repo().join("models/random-lite");
+    Parts {
+        json: serde_json::from_slice(&std::fs::read(dir.join("model.json")).unwrap()).unwrap(),
+        rpn: std::fs::read(dir.join("rpn.onnx")).unwrap(),
+        rcnn: std::fs::read(dir.join("rcnn.onnx")).unwrap(),
+    }
+}
+
+fn load(p: Parts) -> Result<Bundle, InferError> {
+    Bundle::from_parts(
+        PathBuf::from("tampered"),
+        &serde_json::to_vec(&p.json).unwrap(),
+        p.rpn,
+        p.rcnn,
+    )
+}
+
+fn load_err(p: Parts) -> String {
+    load(p).unwrap_err().to_string()
+}
+
+/// A modified copy of random-lite: `edit` changes its model.json.
+fn edited(edit: impl FnOnce(&mut Value)) -> String {
+    let mut p = random_lite();
+    edit(&mut p.json);
+    load_err(p)
+}
+
+/// Replaces the RPN graph and records its sha256, so that only the graph is wrong.
+fn with_rpn(rpn: Vec<u8>) -> Bundle {
+    let mut p = random_lite();
+    p.json["sha256"]["rpn.onnx"] = sha256_hex(&rpn).into();
+    p.rpn = rpn;
+    load(p).unwrap()
+}
+
+fn detector(b: Bundle) -> Result<Detector, InferError> {
+    Detector::new(
+        b,
+        DetectorOptions {
+            sessions: 1,
+            intra_threads: 1,
+            ..Default::default()
+        },
+    )
+}
+
+#[test]
+fn the_shipped_bundles_load_and_say_what_their_log_scales_are() {
+    let lite = Bundle::load(&repo().join("models/lite")).unwrap();
+    assert_eq!(lite.log_scales(), LogScaleLayout::Corners24);
+    assert_eq!(lite.uncertainty_note(), None);
+    assert_eq!(lite.bins.channels, 76);
+    assert_eq!(lite.model.config.rcnn.final_max_boxes, 100);
+    let random = load(random_lite()).unwrap();
+    assert_eq!(random.log_scales(), LogScaleLayout::Untrained);
+    assert!(random.uncertainty_note().unwrap().contains("not trained"));
+}
+
+#[test]
+fn a_missing_or_unknown_key_is_refused_naming_it_and_the_file() {
+    let e = edited(|j| {
+        j.as_object_mut().unwrap().remove("corner_order");
+    });
+    assert!(
+        e.contains("corner_order") && e.ends_with("tampered/model.json"),
+        "{e}"
+    );
+    let e = edited(|j| {
+        j["calibration"] = Value::Null;
+    });
+    assert!(e.contains("unknown field `calibration`"), "{e}");
+    let e = edited(|j| {
+        j["config"]["rcnn"]
+            .as_object_mut()
+            .unwrap()
+            .remove("final_max_boxes");
+    });
+    assert!(e.contains("final_max_boxes"), "{e}");
+    let e = edited(|j| {
+        j["nms"]["extra"] = 1.into();
+    });
+    assert!(e.contains("unknown field `extra`"), "{e}");
+}
+
+#[test]
+fn semantics_that_disagree_with_the_config_or_cu_core_are_refused() {
+    let e = edited(|j| {
+        let c = j["corner_order"]["signs_x_top_z"].as_array_mut().unwrap();
+        c.swap(0, 1);
+    });
+    assert!(e.contains("corner_order: corner 0"), "{e}");
+    let e = edited(|j| j["nms"]["final_max_boxes"] = 50.into());
+    assert!(e.contains("nms.final_max_boxes"), "{e}");
+    let e = edited(|j| j["config"]["rcnn"]["final_max_boxes"] = 0.into());
+    assert!(e.contains("nms.final_max_boxes"), "{e}");
+    let e = edited(|j| {
+        j["config"]["rcnn"]["final_max_boxes"] = 0.into();
+        j["nms"]["final_max_boxes"] = 0.into();
+    });
+    assert!(e.contains("final_max_boxes must be > 0"), "{e}");
+    let e = edited(|j| j["rpn"]["bins"]["layout"]["x_res"] = 25.into());
+    assert!(e.contains("rpn.bins.layout"), "{e}");
+    let e = edited(|j| j["rpn"]["bins"]["layout"]["nh"] = 11.into());
+    assert!(e.contains("rpn.bins.layout"), "{e}");
+    let e = edited(|j| j["rcnn"]["log_scales"] = "corners25".into());
+    assert!(e.contains("corners25"), "{e}");
+    let e = edited(|j| j["rcnn"]["nms_thresh"] = 0.5.into());
+    assert!(e.contains("rcnn.score_thresh / rcnn.nms_thresh"), "{e}");
+}
+
+#[test]
+fn a_sha256_mismatch_names_the_graph() {
+    let mut p = random_lite();
+    let n = p.rcnn.len() / 3;
+    p.rcnn[n] ^= 1;
+    let e = load_err(p);
+    assert!(
+        e.contains("sha256") && e.ends_with("tampered/rcnn.onnx"),
+        "{e}"
+    );
+}
+
+#[test]
+fn other_format_versions_are_refused_with_the_way_out() {
+    let e = edited(|j| j["format_version"] = 3.into());
+    assert!(e.contains("format_version 3 is newer"), "{e}");
+    let e = edited(|j| j["format_version"] = 1.into());
+    assert!(
+        e.contains("format_version 1 is older") && e.contains("cumodels.export --migrate"),
+        "{e}"
+    );
+    let e = edited(|j| {
+        j.as_object_mut().unwrap().remove("format_version");
+    });
+    assert!(e.contains("no format_version"), "{e}");
+}
+
+#[test]
+fn a_truncated_graph_is_an_error_naming_it() {
+    let rpn = random_lite().rpn;
+    let b = with_rpn(rpn[..rpn.len() / 2].to_vec());
+    let e = detector(b).err().unwrap().to_string();
+    assert!(e.ends_with("tampered/rpn.onnx"), "{e}");
+}
+
+#[test]
+fn a_graph_whose_declared_output_shape_disagrees_is_refused_at_load() {
+    let b = with_rpn(std::fs::read(tampered("rpn_reg75.onnx")).unwrap());
+    let e = detector(b).err().unwrap().to_string();
+    assert!(
+        e.contains("output rpn_reg is float32 [4096, 75]")
+            && e.contains("model.json says float32 [4096, 76]")
+            && e.ends_with("tampered/rpn.onnx"),
+        "{e}"
+    );
+}
+
+#[test]
+fn a_graph_whose_output_shape_disagrees_on_a_frame_is_refused_on_the_first_run() {
+    let b = with_rpn(std::fs::read(tampered("rpn_reg75_dynamic.onnx")).unwrap());
+    let det = detector(b).unwrap();
+    let t = Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap())
+        .join("tests/data/parity/training");
+    let job = FrameJob {
+        velodyne: t.join("velodyne/000001.bin"),
+        calib: t.join("calib/000001.txt"),
+    };
+    let scan = files::read_scan(&job, (1242.0, 375.0)).unwrap();
+    let e = det.detect(&scan).unwrap_err().to_string();
+    assert!(
+        e.contains("output rpn_reg has shape [4096, 75]")
+            && e.contains("[4096, 76]")
+            && e.ends_with("tampered/rpn.onnx"),
+        "{e}"
+    );
+}
