@@ -277,7 +277,7 @@ def test_torchrun_ddp_two_cpu_processes(tmp_path):
         assert sorted(p.name for p in (out / loss / "val").glob("*.txt"))
 
 
-@pytest.mark.parametrize("name", ["random-lite", "lite"])
+@pytest.mark.parametrize("name", ["random-lite", "lite", "lite-realft"])
 def test_committed_bundle_has_no_absolute_path(name):
     """model.json says where its data and command were without naming the machine."""
     from cumodels.provenance import absolute_paths

@@ -132,7 +132,7 @@ fn check(fixture: &Path, root: &Path, tol: &Diffs) -> Diffs {
         (0.0f64, 0.0f64, 0.0f64, 0.0f64, 0);
     for f in exp["frames"].as_array().unwrap() {
         let id = f["id"].as_str().unwrap();
-        let files = cu_core::KittiRoot::new(&root).frame(id);
+        let files = cu_core::KittiRoot::new(root).frame(id);
         let job = FrameJob {
             velodyne: files.velodyne,
             calib: files.calib,
