@@ -30,10 +30,8 @@ fn validate_with(args: &ExplainArgs, det: Option<&std::path::Path>) -> Result<Re
     if !(args.min_iou > 0.0 && args.min_iou <= 1.0) {
         bail!("--min-iou {} is not in (0, 1]", args.min_iou);
     }
-    if args.rrd.is_some() && !cu_explain::HAS_RERUN {
-        // Before any detection runs; cu-explain refuses it too.
-        bail!("{}", cu_explain::NO_RERUN);
-    }
+    // Before any detection runs.
+    cu_explain::check_rrd(args.rrd.as_deref(), cu_explain::HAS_RERUN)?;
     let classes: Vec<ObjectType> = args
         .classes
         .iter()

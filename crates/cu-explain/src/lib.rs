@@ -30,6 +30,18 @@ pub const NO_RERUN: &str = "--rrd: this cu was built without the rerun feature \
 /// Whether this build can write rerun recordings (the `rerun` feature).
 pub const HAS_RERUN: bool = cfg!(feature = "rerun");
 
+/// Refuses a recording request (`rrd` set) in a build without rerun (`has_rerun` false;
+/// [`explain`] and the CLI pass [`HAS_RERUN`]) with [`NO_RERUN`], before anything runs.
+///
+/// # Errors
+/// [`RenderError::Config`] with [`NO_RERUN`].
+pub fn check_rrd(rrd: Option<&std::path::Path>, has_rerun: bool) -> Result<()> {
+    if rrd.is_some() && !has_rerun {
+        return Err(RenderError::Config(NO_RERUN.to_string()));
+    }
+    Ok(())
+}
+
 /// The configuration of one `cu explain` run: the analysis and what is rendered beyond the
 /// figures and `summary.md`.
 #[derive(Debug, Clone, PartialEq)]
@@ -86,9 +98,7 @@ impl FrameVisitor for Visitor<'_> {
 /// `rrd` set in a build without the `rerun` feature ([`NO_RERUN`]), any error of
 /// [`cu_eval::explain::analyse`], or a failure to draw or write an output.
 pub fn explain(cfg: &RenderConfig, progress: &(dyn Fn() + Sync)) -> Result<ExplainOutput> {
-    if cfg.rrd.is_some() && !HAS_RERUN {
-        return Err(RenderError::Config(NO_RERUN.to_string()));
-    }
+    check_rrd(cfg.rrd.as_deref(), HAS_RERUN)?;
     let a = &cfg.analysis;
     let visitor = Visitor {
         progress,
@@ -140,4 +150,46 @@ pub fn explain(cfg: &RenderConfig, progress: &(dyn Fn() + Sync)) -> Result<Expla
         files.push(r.finish()?);
     }
     Ok(ExplainOutput { analysis, files })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::Path;
+
+    #[test]
+    fn a_recording_is_refused_without_rerun_and_accepted_with_it() {
+        let rrd = Path::new("x.rrd");
+        let e = check_rrd(Some(rrd), false).unwrap_err();
+        assert!(
+            e.to_string().contains("built without the rerun feature"),
+            "{e}"
+        );
+        assert!(check_rrd(Some(rrd), true).is_ok());
+        assert!(check_rrd(None, false).is_ok());
+    }
+
+    #[test]
+    fn explain_refuses_rrd_exactly_when_built_without_rerun() {
+        // Without the feature, explain stops before reading anything; with it, the missing
+        // split is the error, and the unfinished recording leaves no file.
+        let dir = std::env::temp_dir().join(format!("cu-explain-norrd-{}", std::process::id()));
+        let cfg = RenderConfig {
+            analysis: ExplainConfig::new(
+                dir.clone(),
+                dir.join("val.txt"),
+                dir.clone(),
+                dir.join("out"),
+            ),
+            rrd: Some(dir.join("x.rrd")),
+        };
+        let e = explain(&cfg, &|| {}).unwrap_err().to_string();
+        assert_eq!(
+            e.contains("built without the rerun feature"),
+            !HAS_RERUN,
+            "{e}"
+        );
+        assert!(!dir.join("x.rrd").exists() && !dir.join("x.rrd.part").exists());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }
