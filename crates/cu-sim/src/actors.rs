@@ -368,6 +368,33 @@ fn cyclist<R: Rng>(dims: [f64; 3], rng: &mut R) -> MeshBuilder {
     m
 }
 
+/// A parked bicycle without a rider (unlabelled in KITTI): two wheels and a frame, about
+/// 1.75 m long, 1.0 m high.
+pub fn bicycle<R: Rng>(rng: &mut R) -> MeshBuilder {
+    let mut m = MeshBuilder::new();
+    let l = rng.random_range(1.6..1.85);
+    let wr = 0.34;
+    let (xf, xr) = (l / 2.0 - wr, -l / 2.0 + wr);
+    for x in [xf, xr] {
+        m.add_tube([x, -0.025, wr], [x, 0.025, wr], wr, 12, LM_RUBBER);
+    }
+    let crank = [0.0, 0.0, 0.3];
+    let seat = [-0.2, 0.0, 0.9];
+    let head = [0.38, 0.0, 0.95];
+    for (a, b) in [
+        ([xr, 0.0, wr], crank),
+        ([xr, 0.0, wr], seat),
+        (crank, seat),
+        (crank, head),
+        (seat, head),
+        (head, [xf, 0.0, wr]),
+    ] {
+        m.add_tube(a, b, 0.025, 4, LM_METAL);
+    }
+    m.add_tube([0.38, -0.28, 1.0], [0.38, 0.28, 1.0], 0.02, 4, LM_METAL);
+    m
+}
+
 /// A truck or bus: a cab at the front and a box body behind it (a bus when the body reaches
 /// the front), on three axles.
 fn truck<R: Rng>(dims: [f64; 3], rng: &mut R) -> MeshBuilder {

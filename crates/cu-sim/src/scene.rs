@@ -71,6 +71,8 @@ pub const M_SKIN: MatId = 9;
 pub const M_METAL: MatId = 10;
 /// Material of low walls.
 pub const M_WALL: MatId = 11;
+/// Material of chain-link and lattice fence panels: most of the beam passes through.
+pub const M_FENCE: MatId = 12;
 
 fn base_materials() -> Vec<Material> {
     let m = |albedo, dropout, range_noise| Material {
@@ -98,6 +100,7 @@ fn base_materials() -> Vec<Material> {
         m(0.50, 0.0, 0.0),  // skin
         m(0.70, 0.2, 0.0),  // thin metal tubes
         m(0.45, 0.0, 0.0),  // wall
+        m(0.50, 0.65, 0.0), // fence panel
     ]
 }
 
@@ -405,15 +408,44 @@ impl<R: Rng> Builder<'_, R> {
                 let depth = self.rng.random_range(8.0..16.0);
                 let albedo = self.rng.random_range(0.2..0.75);
                 let mat = self.new_material(albedo, 0.0, ROUGH);
-                let (ya, yb) = (yc + side * v0, yc + side * (v0 + depth));
-                if !self.blocked(x, x + len, ya, yb) {
-                    m.add_box([x, ya.min(yb), z], [x + len, ya.max(yb), z + h + 0.3], mat);
+                // Set back further (up to 9 m) where a layout object stands in front.
+                let mut back = 0.0;
+                while back <= 9.0 {
+                    let (ya, yb) = (yc + side * (v0 + back), yc + side * (v0 + back + depth));
+                    if !self.blocked(x, x + len, ya, yb) {
+                        m.add_box([x, ya.min(yb), z], [x + len, ya.max(yb), z + h + 0.3], mat);
+                        break;
+                    }
+                    back += 3.0;
                 }
-            } else if kind < 0.8 {
+            } else if kind < 0.7 {
                 let h = self.rng.random_range(0.8..2.5);
                 let ya = yc + side * v0;
                 if !self.blocked(x, x + len, ya - 0.15, ya + 0.15) {
                     m.add_box([x, ya - 0.15, z], [x + len, ya + 0.15, z + h + 0.3], M_WALL);
+                }
+            } else if kind < 0.8 {
+                // A fence: posts, a top rail and a see-through panel.
+                let h = self.rng.random_range(0.9..2.0);
+                let ya = yc + side * (v0 - 0.3);
+                if !self.blocked(x, x + len, ya - 0.1, ya + 0.1) {
+                    let mut px = x;
+                    while px <= x + len {
+                        let pz = self.ground_z(px, ya);
+                        m.add_tube([px, ya, pz - 0.1], [px, ya, pz + h], 0.04, 5, M_POLE);
+                        px += 2.5;
+                    }
+                    let gz = self.ground_z(x + len / 2.0, ya);
+                    m.add_box(
+                        [x, ya - 0.03, gz + h - 0.06],
+                        [x + len, ya + 0.03, gz + h],
+                        M_POLE,
+                    );
+                    m.add_box(
+                        [x, ya - 0.01, gz + 0.05],
+                        [x + len, ya + 0.01, gz + h - 0.06],
+                        M_FENCE,
+                    );
                 }
             } else {
                 lots.push((x, x + len));
@@ -617,10 +649,82 @@ impl<R: Rng> Builder<'_, R> {
     }
 
     fn vehicle_kind(&mut self) -> ActorKind {
-        if self.rng.random::<f64>() < 0.08 {
+        let u = self.rng.random::<f64>();
+        if u < 0.08 {
             ActorKind::Van
+        } else if u < 0.115 {
+            ActorKind::Truck
+        } else if u < 0.135 {
+            ActorKind::Misc
         } else {
             ActorKind::Car
+        }
+    }
+
+    /// Unlabelled things on the sidewalk (`side` = -1 right, +1 left): parked bicycles
+    /// (alone or in a row) and sign posts.
+    fn add_street_clutter(&mut self, side: f64, sidewalk_w: f64, extent: f64) {
+        let yc = self.road.center_y;
+        let hw = self.road.half_width;
+        let n = self.rng.random_range(0..5u32);
+        for _ in 0..n {
+            let x = self.rng.random_range(-45.0..65.0);
+            let bikes = if self.rng.random::<f64>() < 0.3 {
+                self.rng.random_range(2..5usize)
+            } else {
+                1
+            };
+            let v = hw + self.rng.random_range(0.4..sidewalk_w.max(0.8));
+            let along = self.rng.random::<f64>() < 0.5;
+            for k in 0..bikes {
+                let bx = x + k as f64 * if along { 1.9 } else { 0.7 };
+                let by = yc + side * v;
+                if self.hits_cross(bx, bx, 1.0) || bx.abs() > extent - 2.0 {
+                    continue;
+                }
+                let yaw = if along { 0.0 } else { FRAC_PI_2 } + 0.15 * gauss(self.rng);
+                let fp = Footprint {
+                    c: [bx, by],
+                    half: [0.95, 0.35],
+                    yaw,
+                };
+                if self.taken.iter().any(|t| t.overlaps(&fp)) {
+                    continue;
+                }
+                let local = actors::bicycle(self.rng);
+                let z = self.ground_z(bx, by);
+                self.mesh
+                    .append_posed(&local, yaw, [bx, by, z], |m| match m {
+                        LM_RUBBER => M_RUBBER,
+                        _ => M_METAL,
+                    });
+                self.owner.resize(self.mesh.len(), STATIC);
+                self.taken.push(fp);
+            }
+        }
+        // Sign posts near the curb.
+        let n = self.rng.random_range(0..4u32);
+        for _ in 0..n {
+            let x = self.rng.random_range(-45.0..65.0);
+            let y = yc + side * (hw + 0.35);
+            if self.hits_cross(x, x, 1.0) || self.blocked(x - 0.4, x + 0.4, y - 0.4, y + 0.4) {
+                continue;
+            }
+            let z = self.ground_z(x, y);
+            let top = z + self.rng.random_range(2.0..2.8);
+            let mut m = MeshBuilder::new();
+            m.add_tube([x, y, z - 0.1], [x, y, top], 0.035, 5, M_POLE);
+            m.add_box(
+                [x - 0.03, y - 0.32, top - 0.6],
+                [x + 0.03, y + 0.32, top],
+                M_POLE,
+            );
+            self.push_static(&m);
+            self.taken.push(Footprint {
+                c: [x, y],
+                half: [0.3, 0.3],
+                yaw: 0.0,
+            });
         }
     }
 }
@@ -811,6 +915,7 @@ pub fn build_scene_with<R: Rng>(
         let facade = half_width + sidewalk_w[i];
         lots.push(b.add_frontage(side, facade, extent));
         b.add_poles_and_trees(side, sidewalk_w[i], extent, trees);
+        b.add_street_clutter(side, sidewalk_w[i], extent);
     }
     if procedural {
         add_procedural_actors(&mut b, &lots, sidewalk_w, parking, park_w, extent);
@@ -864,7 +969,11 @@ fn add_procedural_actors<R: Rng>(
                 continue;
             }
             let kind = b.vehicle_kind();
-            let step = if kind == ActorKind::Van { 6.0 } else { 4.5 };
+            let step = match kind {
+                ActorKind::Van => 6.0,
+                ActorKind::Truck => 11.0,
+                _ => 4.5,
+            };
             if b.rng.random::<f64>() < occupancy {
                 let mut yaw = flow + 0.03 * gauss(b.rng);
                 if b.rng.random::<f64>() < 0.08 {
@@ -876,7 +985,15 @@ fn add_procedural_actors<R: Rng>(
                     yaw += b.rng.random_range(0.15..0.5) * if b.rng.random() { 1.0 } else { -1.0 };
                     off += side * 0.3;
                 }
-                b.try_place(kind, x, center_y + v + off, yaw, false);
+                let placed = b.try_place(kind, x, center_y + v + off, yaw, false);
+                if placed && b.rng.random::<f64>() < 0.08 {
+                    // Someone getting in or out, beside the car.
+                    let s = if b.rng.random() { 1.0 } else { -1.0 };
+                    let px = x + b.rng.random_range(-1.5..1.5);
+                    let pyaw = b.rng.random_range(-PI..PI);
+                    let py = center_y + v + off + s * 1.75;
+                    b.try_place(ActorKind::Pedestrian, px, py, pyaw, false);
+                }
             }
             x += step + b.rng.random_range(0.5..3.5);
         }
@@ -919,6 +1036,14 @@ fn add_procedural_actors<R: Rng>(
                 x += b.rng.random_range(30.0..140.0);
             }
         }
+    }
+    // Now and then a tram in an inner lane.
+    if b.rng.random::<f64>() < 0.08 {
+        let side = if b.rng.random() { 1.0 } else { -1.0 };
+        let v = side * 0.5 * lane_width;
+        let flow = if side < 0.0 { 0.0 } else { PI };
+        let x = b.rng.random_range(-30.0..60.0);
+        b.try_place(ActorKind::Tram, x, center_y + v, flow, true);
     }
     // Traffic in the cross street (drives on the right: +y at the far lane), some turning.
     if let Some((xc, cw)) = b.road.cross {
