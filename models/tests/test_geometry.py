@@ -197,3 +197,20 @@ def test_fast_nms_threshold_ties_and_edge_cases():
     for mk in (0, 1, 3):
         assert geometry.nms_bev(boxes, scores, 0.5, mk).tolist() == geometry.nms_bev_reference(boxes, scores, 0.5, mk).tolist()
     assert geometry.nms_bev(np.zeros((0, 7)), np.zeros(0), 0.5, 10).tolist() == []
+
+
+def test_wrap_angle_matches_the_shared_vectors():
+    """models/testdata/angles.json pins wrap_angle bit for bit (cu-core checks the same file)."""
+    import json
+    from pathlib import Path
+
+    from cumodels.testvectors import angle_vectors
+
+    path = Path(__file__).resolve().parents[1] / "testdata" / "angles.json"
+    stored = json.loads(path.read_text())
+    assert stored == angle_vectors()
+    for kind, dt in (("f64", np.float64), ("f32", np.float32)):
+        pi = dt(math.pi)
+        for _, y in stored[kind]:
+            w = np.array([y], dtype=np.uint64 if kind == "f64" else np.uint32).view(dt)[0]
+            assert -pi <= w <= pi

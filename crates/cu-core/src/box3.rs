@@ -114,14 +114,8 @@ pub fn rot_y(ry: f64) -> Matrix3<f64> {
     Matrix3::new(c, 0.0, s, 0.0, 1.0, 0.0, -s, 0.0, c)
 }
 
-/// Wraps an angle into (-pi, pi].
-pub fn wrap_angle(a: f64) -> f64 {
-    let mut r = (a + PI).rem_euclid(2.0 * PI) - PI;
-    if r <= -PI {
-        r += 2.0 * PI;
-    }
-    r
-}
+/// Wraps an angle into [-pi, pi): the project's one convention, [`crate::angle`].
+pub use crate::angle::wrap_angle;
 
 impl Box3 {
     /// Builds a box from KITTI's label fields in their file order: `h w l x y z ry`.
@@ -140,6 +134,18 @@ impl Box3 {
     /// Bottom-face centre `(x, y, z)`.
     pub fn location(&self) -> Vec3 {
         Vec3::new(self.x, self.y, self.z)
+    }
+
+    /// The box grown by `extra` metres on every side: `h, w, l` plus `2 * extra`, the bottom
+    /// moved down (`y + extra`), as `cumodels.geometry.enlarge`.
+    pub fn enlarged(&self, extra: f64) -> Self {
+        Self {
+            y: self.y + extra,
+            h: self.h + 2.0 * extra,
+            w: self.w + 2.0 * extra,
+            l: self.l + 2.0 * extra,
+            ..*self
+        }
     }
 
     /// Geometric centre: the bottom centre moved up (towards -y) by `h / 2`.
@@ -317,11 +323,11 @@ mod tests {
     }
 
     #[test]
-    fn wrap_angle_range() {
-        assert_relative_eq!(wrap_angle(3.0 * PI), PI, epsilon = 1e-12);
-        assert_relative_eq!(wrap_angle(-PI), PI, epsilon = 1e-12);
-        assert_relative_eq!(wrap_angle(0.5), 0.5);
-        assert_relative_eq!(wrap_angle(-0.5 - 2.0 * PI), -0.5, epsilon = 1e-12);
+    fn turning_by_pi_twice_is_the_same_box() {
+        let b = sample();
+        let back = b.flipped().flipped();
+        assert_relative_eq!(back.ry, b.ry, epsilon = 1e-12);
+        assert!((-PI..PI).contains(&b.flipped().ry));
     }
 
     #[test]

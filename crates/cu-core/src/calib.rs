@@ -40,7 +40,39 @@ impl Rect {
     pub fn area(&self) -> f64 {
         self.width().max(0.0) * self.height().max(0.0)
     }
+
+    /// The rectangle clipped to an image of `image_size` (width, height) px: every edge
+    /// clamped to `[0, W - 1] x [0, H - 1]`, as KITTI's 2D boxes are.
+    pub fn clip(&self, image_size: (f64, f64)) -> Self {
+        let (w, h) = image_size;
+        Self {
+            x1: self.x1.clamp(0.0, w - 1.0),
+            y1: self.y1.clamp(0.0, h - 1.0),
+            x2: self.x2.clamp(0.0, w - 1.0),
+            y2: self.y2.clamp(0.0, h - 1.0),
+        }
+    }
+
+    /// The empty start of a bounding rectangle (`+inf` corners, see [`Rect::add`]).
+    const EMPTY: Self = Self {
+        x1: f64::INFINITY,
+        y1: f64::INFINITY,
+        x2: f64::NEG_INFINITY,
+        y2: f64::NEG_INFINITY,
+    };
+
+    /// Grows the rectangle to hold the point `(u, v)`.
+    fn add(&mut self, u: f64, v: f64) {
+        self.x1 = self.x1.min(u);
+        self.y1 = self.y1.min(v);
+        self.x2 = self.x2.max(u);
+        self.y2 = self.y2.max(v);
+    }
 }
+
+/// Corners nearer than this depth (metres) make a 3D box have no 2D box
+/// ([`Calib::box_to_rect`]): KITTI labels only boxes in front of the camera.
+pub const NEAR_DEPTH: f64 = 0.1;
 
 /// Width and height of KITTI's colour images in pixels (most frames; a few are 1224-1241 px
 /// wide).
@@ -193,12 +225,24 @@ impl Calib {
         )
     }
 
-    /// Velodyne point (x forward, y left, z up) to camera rect coordinates.
+    /// Velodyne point (x forward, y left, z up) to camera rect coordinates: the one
+    /// velo -> rect of the project.
+    ///
+    /// `f64`, first `Tr_velo_to_cam` then `R0_rect`, each row summed left to right
+    /// (`x t0 + y t1 + z t2 + t3`, then `c0 r0 + c1 r1 + c2 r2`): the operation order of
+    /// `cumodels.data.Calib.velo_to_rect`, so that the network's input points (cast to `f32`)
+    /// are the ones PyTorch sees.
     pub fn velo_to_rect(&self, p: &Vec3) -> Vec3 {
-        (self.velo_to_rect * Vector4::new(p.x, p.y, p.z, 1.0)).xyz()
+        let t = &self.tr_velo_to_cam;
+        let c = |r: usize| p.x * t[(r, 0)] + p.y * t[(r, 1)] + p.z * t[(r, 2)] + t[(r, 3)];
+        let cam = [c(0), c(1), c(2)];
+        let r0 = &self.r0_rect;
+        let r = |r: usize| cam[0] * r0[(r, 0)] + cam[1] * r0[(r, 1)] + cam[2] * r0[(r, 2)];
+        Vec3::new(r(0), r(1), r(2))
     }
 
-    /// Camera rect point to velodyne coordinates (inverse of [`Self::velo_to_rect`]).
+    /// Camera rect point to velodyne coordinates (inverse of [`Self::velo_to_rect`], through
+    /// the inverted 4x4 transform).
     pub fn rect_to_velo(&self, p: &Vec3) -> Vec3 {
         (self.rect_to_velo * Vector4::new(p.x, p.y, p.z, 1.0)).xyz()
     }
@@ -210,43 +254,69 @@ impl Calib {
 
     /// Projects a rect point into image 2: `(u, v, depth)`, where depth is the homogeneous
     /// coordinate (> 0 in front of the camera). `u, v` are meaningless for depth <= 0.
+    ///
+    /// The one projection of the project, in `f64`: `h_r = x P_r0 + y P_r1 + z P_r2 + P_r3`
+    /// (left to right, as `cumodels.data.Calib.project`), `u = h_0 / h_2`, `v = h_1 / h_2`.
     pub fn project(&self, p: &Vec3) -> (f64, f64, f64) {
-        let q = self.p2 * Vector4::new(p.x, p.y, p.z, 1.0);
-        (q.x / q.z, q.y / q.z, q.z)
+        let m = &self.p2;
+        let h = |r: usize| p.x * m[(r, 0)] + p.y * m[(r, 1)] + p.z * m[(r, 2)] + m[(r, 3)];
+        let depth = h(2);
+        (h(0) / depth, h(1) / depth, depth)
     }
 
     /// The 2D box of a 3D box: the bounding rectangle of its 8 projected corners, clipped to
     /// an image of `image_size` (width, height) px. `None` if a corner is behind the camera
     /// (depth < 0.1 m), as KITTI labels only boxes in front of it.
     pub fn box_to_rect(&self, b: &Box3, image_size: (f64, f64)) -> Option<Rect> {
-        let mut r = self.box_to_rect_unclipped(b)?;
-        r.x1 = r.x1.clamp(0.0, image_size.0 - 1.0);
-        r.x2 = r.x2.clamp(0.0, image_size.0 - 1.0);
-        r.y1 = r.y1.clamp(0.0, image_size.1 - 1.0);
-        r.y2 = r.y2.clamp(0.0, image_size.1 - 1.0);
-        Some(r)
+        Some(self.box_to_rect_unclipped(b)?.clip(image_size))
     }
 
     /// The bounding rectangle of the 8 projected corners without clipping; `None` if a
     /// corner is behind the camera (depth < 0.1 m).
     pub fn box_to_rect_unclipped(&self, b: &Box3) -> Option<Rect> {
-        let mut r = Rect {
-            x1: f64::INFINITY,
-            y1: f64::INFINITY,
-            x2: f64::NEG_INFINITY,
-            y2: f64::NEG_INFINITY,
-        };
+        let mut r = Rect::EMPTY;
         for c in b.corners() {
             let (u, v, d) = self.project(&c);
-            if d < 0.1 {
+            if d < NEAR_DEPTH {
                 return None;
             }
-            r.x1 = r.x1.min(u);
-            r.y1 = r.y1.min(v);
-            r.x2 = r.x2.max(u);
-            r.y2 = r.y2.max(v);
+            r.add(u, v);
         }
         Some(r)
+    }
+
+    /// The bounding rectangle of the projection of a box's part in front of the plane at
+    /// depth `near` (metres): its 12 edges ([`crate::box3::BOX_EDGES`]) are clipped at that
+    /// depth before projecting. Equals [`Self::box_to_rect_unclipped`] when every corner is
+    /// in front of [`NEAR_DEPTH`]; `None` if the box lies entirely behind `near`. Unclipped
+    /// to the image (see [`Rect::clip`]).
+    pub fn visible_rect(&self, b: &Box3, near: f64) -> Option<Rect> {
+        if near <= NEAR_DEPTH
+            && let Some(r) = self.box_to_rect_unclipped(b)
+        {
+            return Some(r);
+        }
+        let c = b.corners();
+        let depth = |p: &Vec3| self.project(p).2;
+        let mut r = Rect::EMPTY;
+        let mut any = false;
+        let mut add = |p: &Vec3| {
+            let (u, v, _) = self.project(p);
+            r.add(u, v);
+            any = true;
+        };
+        for (i, j) in crate::box3::BOX_EDGES {
+            let (a, bb) = (c[i], c[j]);
+            let (da, db) = (depth(&a), depth(&bb));
+            if da >= near {
+                add(&a);
+            }
+            if (da >= near) != (db >= near) {
+                let t = (near - da) / (db - da);
+                add(&(a + (bb - a) * t));
+            }
+        }
+        any.then_some(r)
     }
 
     /// True if the rect point projects inside an image of `image_size` px and lies in front

@@ -1,6 +1,7 @@
 //! `cu-core`: the geometry, uncertainty maths and KITTI file formats that every part of `cu`
 //! shares.
 //!
+//! - [`angle`]: the one angle convention, [-pi, pi) ([`angle::wrap_angle`], `f32` or `f64`).
 //! - [`box3`]: the one box type ([`Box3`], KITTI camera-rect convention) and its corner order.
 //! - [`calib`]: KITTI calibration, velodyne <-> camera rect <-> image.
 //! - [`iou`]: rotated IoU (2D image boxes, bird's-eye view and 3D) in f64.
@@ -19,6 +20,7 @@
 //! cu-core depends on no other crate of the workspace and never on `ort`, `clap` or `rerun`.
 #![cfg_attr(test, allow(clippy::float_cmp))]
 
+pub mod angle;
 pub mod box3;
 pub mod calib;
 pub mod calibration;

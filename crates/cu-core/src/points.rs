@@ -3,11 +3,15 @@
 use crate::box3::{Box3, Vec3};
 
 /// Tests many points against one box, optionally enlarged, with the box's transform
-/// computed once.
+/// computed once: the one points-in-box rule of the project.
 ///
-/// A point is inside when, in the box's local frame (origin at the bottom centre, see
-/// [`Box3::to_local`]), `|x| <= l/2 + m`, `|z| <= w/2 + m` and `-h - m <= y <= m` for the
-/// margin `m` (0 for the tight box; PointRCNN's ROI pooling uses an extra width of 1 m).
+/// The box is first enlarged by the margin `m` ([`Box3::enlarged`]: `h, w, l` grow by `2m`,
+/// the bottom moves down by `m`; 0 for the tight box, PointRCNN's ROI pooling uses an
+/// extra width of 1 m). A point is inside when, in the enlarged box's local frame (origin at
+/// the bottom centre, see [`Box3::to_local`]), `|x| <= l/2`, `|z| <= w/2` and
+/// `-h <= y <= 0`, boundaries included. The arithmetic is `f64` and operation for operation
+/// `cumodels.geometry.points_in_box(points, enlarge(box, m))`, so that ROI pooling in
+/// cu-infer picks the points PyTorch picks (`f32` coordinates are widened exactly).
 #[derive(Debug, Clone, Copy)]
 pub struct BoxTest {
     loc: Vec3,
@@ -15,30 +19,35 @@ pub struct BoxTest {
     cos: f64,
     half_l: f64,
     half_w: f64,
-    y_min: f64,
-    y_max: f64,
+    h: f64,
 }
 
 impl BoxTest {
     /// The test for `b` enlarged by `margin` metres on every side.
     pub fn new(b: &Box3, margin: f64) -> Self {
+        let b = b.enlarged(margin);
         let (sin, cos) = b.ry.sin_cos();
         Self {
             loc: b.location(),
             sin,
             cos,
-            half_l: b.l / 2.0 + margin,
-            half_w: b.w / 2.0 + margin,
-            y_min: -b.h - margin,
-            y_max: margin,
+            half_l: b.l / 2.0,
+            half_w: b.w / 2.0,
+            h: b.h,
         }
     }
 
     /// True if `p` (camera rect, metres) is in the (enlarged) box.
     #[inline]
     pub fn contains(&self, p: &Vec3) -> bool {
-        let (dx, dy, dz) = (p.x - self.loc.x, p.y - self.loc.y, p.z - self.loc.z);
-        if dy < self.y_min || dy > self.y_max {
+        self.contains_xyz(p.x, p.y, p.z)
+    }
+
+    /// [`BoxTest::contains`] of the point `(x, y, z)`.
+    #[inline]
+    pub fn contains_xyz(&self, x: f64, y: f64, z: f64) -> bool {
+        let (dx, dy, dz) = (x - self.loc.x, y - self.loc.y, z - self.loc.z);
+        if dy > 0.0 || dy < -self.h {
             return false;
         }
         let lx = self.cos * dx - self.sin * dz;

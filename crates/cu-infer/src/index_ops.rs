@@ -6,6 +6,9 @@
 //! `dx*dx + dy*dy + dz*dz` (left to right, `d = p - q`), so that both sides make the same
 //! comparisons. Indices are `i64` as the ONNX graphs take them.
 
+use cu_core::Box3;
+use cu_core::points::BoxTest;
+
 /// A point as the network sees it: camera rect frame, metres, `f32`.
 pub type P3 = [f32; 3];
 
@@ -124,30 +127,25 @@ pub fn three_nn(unknown: &[P3], known: &[P3]) -> Option<ThreeNn> {
 /// KITTI camera rect) enlarged by `extra` metres on every side, and whether the ROI is
 /// empty.
 ///
-/// Enlarging adds `2 * extra` to `h, w, l` and moves the bottom down (`y += extra`); a point
-/// is inside when, in the enlarged box's local frame (f64), `|lx| <= l/2`, `|lz| <= w/2` and
-/// `-h <= ly <= 0`. With `cnt` inside points (ascending indices) `inside`: `cnt >= p` takes
+/// Which points are inside is cu-core's one rule, [`BoxTest`] (the box enlarged by `extra`,
+/// boundaries included, `f64`). With `cnt` inside points (ascending indices) `inside`: `cnt >= p` takes
 /// `inside[(k * cnt) / p]`, `0 < cnt < p` takes `inside[k % cnt]`, and `cnt == 0` gives all
 /// zeros and `empty = true`.
 pub fn roi_pool(xyz: &[P3], bbox: &[f64; 7], extra: f64, p: usize) -> (Vec<i64>, bool) {
-    let (x, y, z) = (bbox[0], bbox[1] + extra, bbox[2]);
-    let (h, w, l) = (
-        bbox[3] + 2.0 * extra,
-        bbox[4] + 2.0 * extra,
-        bbox[5] + 2.0 * extra,
-    );
-    let (s, c) = bbox[6].sin_cos();
+    let b = Box3 {
+        x: bbox[0],
+        y: bbox[1],
+        z: bbox[2],
+        h: bbox[3],
+        w: bbox[4],
+        l: bbox[5],
+        ry: bbox[6],
+    };
+    let t = BoxTest::new(&b, extra);
     let inside: Vec<usize> = xyz
         .iter()
         .enumerate()
-        .filter(|(_, q)| {
-            let dx = q[0] as f64 - x;
-            let dy = q[1] as f64 - y;
-            let dz = q[2] as f64 - z;
-            let lx = c * dx - s * dz;
-            let lz = s * dx + c * dz;
-            lx.abs() <= l / 2.0 && lz.abs() <= w / 2.0 && dy <= 0.0 && dy >= -h
-        })
+        .filter(|(_, q)| t.contains_xyz(f64::from(q[0]), f64::from(q[1]), f64::from(q[2])))
         .map(|(i, _)| i)
         .collect();
     let cnt = inside.len();

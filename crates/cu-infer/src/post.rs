@@ -8,6 +8,7 @@
 
 use crate::contract::{BinLayout, NetConfig};
 use crate::index_ops::{self, P3};
+use cu_core::angle::wrap_angle;
 use cu_core::box3::Box3;
 use cu_core::calib::Rect;
 use cu_core::recovery::{self, MidpointRule, PairsRecovery, ParamCovariance};
@@ -32,22 +33,6 @@ pub fn top_k(scores: &[f32], k: usize) -> Vec<usize> {
     });
     idx.truncate(k);
     idx
-}
-
-/// torch's `remainder` for `f32` (result has the sign of `b`).
-fn remainder(a: f32, b: f32) -> f32 {
-    let m = a % b;
-    if m != 0.0 && ((b < 0.0) != (m < 0.0)) {
-        m + b
-    } else {
-        m
-    }
-}
-
-/// `geometry.wrap_angle` in `f32`: `(a + pi) mod 2 pi - pi`, in `[-pi, pi)`.
-pub fn wrap_angle_f32(a: f32) -> f32 {
-    let pi = std::f32::consts::PI;
-    remainder(a + pi, (2.0 * std::f64::consts::PI) as f32) - pi
 }
 
 fn argmax(v: &[f32]) -> usize {
@@ -79,7 +64,7 @@ pub fn decode_rpn(cfg: &NetConfig, lay: &BinLayout, p: &P3, reg: &[f32]) -> [f32
     let hb = argmax(&reg[lay.ry_bin..lay.ry_bin + lay.nh]);
     let hr = reg[lay.ry_res + hb];
     let apc = 2.0 * std::f64::consts::PI / lay.nh as f64;
-    let ry = wrap_angle_f32(hb as f32 * apc as f32 + hr * (apc / 2.0) as f32);
+    let ry = wrap_angle(hb as f32 * apc as f32 + hr * (apc / 2.0) as f32);
     let mean = cfg.mean_size_hwl[0];
     let size = |j: usize| (mean[j] as f32 * (1.0 + reg[lay.size_res + j])).max(0.1f32);
     let (h, w, l) = (size(0), size(1), size(2));
@@ -314,21 +299,6 @@ mod tests {
         let s = [0.5, f32::NAN, 0.9, 0.5, 0.9, 0.1];
         assert_eq!(top_k(&s, 6), vec![2, 4, 0, 3, 5, 1]);
         assert_eq!(top_k(&s, 2), vec![2, 4]);
-    }
-
-    #[test]
-    fn wrap_angle_f32_is_in_minus_pi_pi() {
-        for a in [-10.0f32, -3.2, 0.0, 3.1, 3.2, 7.0, 100.0] {
-            let w = wrap_angle_f32(a);
-            assert!(
-                (-std::f32::consts::PI..std::f32::consts::PI + 1e-6).contains(&w),
-                "{a} -> {w}"
-            );
-            assert!(
-                (f64::from(w) - cu_core::box3::wrap_angle(f64::from(a))).abs() < 1e-5
-                    || (w.abs() - std::f32::consts::PI).abs() < 1e-5
-            );
-        }
     }
 
     #[test]

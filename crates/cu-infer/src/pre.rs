@@ -1,46 +1,22 @@
 //! Pre-processing, as `cumodels` does it at inference (pure functions, no ONNX Runtime):
-//! velodyne points to the camera rect frame, the field-of-view crop, the deterministic point
+//! velodyne points to the camera rect frame and the field-of-view crop (through cu-core's
+//! [`Calib`], the one velo -> rect and projection), the deterministic point
 //! budget and every index input of the RPN ([`crate::index_ops`]).
 
 use crate::contract::{NetConfig, PointsConfig};
 use crate::index_ops::{self, P3};
-use cu_core::Calib;
 use cu_core::kitti::VeloPoint;
-
-/// Velodyne point (x forward, y left, z up) to camera rect, in `f64`, in the order of
-/// `cumodels.data.Calib.velo_to_rect`: first `Tr_velo_to_cam`, then `R0_rect`.
-pub fn velo_to_rect(calib: &Calib, p: &VeloPoint) -> [f64; 3] {
-    let (x, y, z) = (f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
-    let t = &calib.tr_velo_to_cam;
-    let mut c = [0.0; 3];
-    for (r, cr) in c.iter_mut().enumerate() {
-        *cr = x * t[(r, 0)] + y * t[(r, 1)] + z * t[(r, 2)] + t[(r, 3)];
-    }
-    let r0 = &calib.r0_rect;
-    let mut out = [0.0; 3];
-    for (r, o) in out.iter_mut().enumerate() {
-        *o = c[0] * r0[(r, 0)] + c[1] * r0[(r, 1)] + c[2] * r0[(r, 2)];
-    }
-    out
-}
+use cu_core::{Calib, Vec3};
 
 /// Whether a rect point is kept by the crop of `cumodels.data.fov_mask`: in front of the
-/// camera (homogeneous depth > 0), projecting with P2 into `[0, W) x [0, H)`, and inside the
-/// configured `area_x/y/z` (inclusive).
-pub fn in_fov(cfg: &PointsConfig, calib: &Calib, p: &[f64; 3], image_size: (f64, f64)) -> bool {
-    let m = &calib.p2;
-    let h = |r: usize| p[0] * m[(r, 0)] + p[1] * m[(r, 1)] + p[2] * m[(r, 2)] + m[(r, 3)];
-    let depth = h(2);
-    let (u, v) = (h(0) / depth, h(1) / depth);
+/// camera and projecting into the image ([`Calib::in_image`], cu-core's one projection), and
+/// inside the configured `area_x/y/z` (inclusive).
+pub fn in_fov(cfg: &PointsConfig, calib: &Calib, p: &Vec3, image_size: (f64, f64)) -> bool {
     let inside = |x: f64, r: &[f64; 2]| x >= r[0] && x <= r[1];
-    depth > 0.0
-        && u >= 0.0
-        && u < image_size.0
-        && v >= 0.0
-        && v < image_size.1
-        && inside(p[0], &cfg.area_x)
-        && inside(p[1], &cfg.area_y)
-        && inside(p[2], &cfg.area_z)
+    calib.in_image(p, image_size)
+        && inside(p.x, &cfg.area_x)
+        && inside(p.y, &cfg.area_y)
+        && inside(p.z, &cfg.area_z)
 }
 
 /// The frame's points in the field of view, in file order: rect coordinates as `f32` and
@@ -54,9 +30,13 @@ pub fn fov_points(
     let mut pts = Vec::new();
     let mut inten = Vec::new();
     for p in scan {
-        let r = velo_to_rect(calib, p);
+        let r = calib.velo_to_rect(&Vec3::new(
+            f64::from(p[0]),
+            f64::from(p[1]),
+            f64::from(p[2]),
+        ));
         if in_fov(cfg, calib, &r, image_size) {
-            pts.push([r[0] as f32, r[1] as f32, r[2] as f32]);
+            pts.push([r.x as f32, r.y as f32, r.z as f32]);
             inten.push(p[3]);
         }
     }
@@ -156,14 +136,9 @@ mod tests {
     }
 
     #[test]
-    fn velo_to_rect_matches_cu_core_and_the_crop_keeps_points_ahead() {
+    fn the_crop_keeps_points_ahead_in_the_image_and_the_area() {
         let c = calib();
         let p = [10.0f32, 1.0, -1.0, 0.5];
-        let r = velo_to_rect(&c, &p);
-        let q = c.velo_to_rect(&cu_core::Vec3::new(10.0, 1.0, -1.0));
-        assert!(
-            (r[0] - q.x).abs() < 1e-12 && (r[1] - q.y).abs() < 1e-12 && (r[2] - q.z).abs() < 1e-12
-        );
         let cfg: PointsConfig = serde_json::from_str(
             r#"{"num_points": 4, "use_intensity": false, "area_x": [-40, 40], "area_y": [-1, 3], "area_z": [0, 70.4], "image_size": [1242, 375]}"#,
         )

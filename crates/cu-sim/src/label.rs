@@ -7,7 +7,7 @@ use crate::math as m;
 use crate::scene::{Actor, Scene};
 use crate::sensor::{RayCaster, SceneCaster, direction};
 use cu_core::box3::{Box3, Vec3, wrap_angle};
-use cu_core::calib::{Calib, KITTI_IMAGE_SIZE, Rect};
+use cu_core::calib::{Calib, KITTI_IMAGE_SIZE, NEAR_DEPTH, Rect};
 use cu_core::kitti::{Object, ObjectType};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -153,11 +153,6 @@ pub fn actor_box(actor: &Actor, calib: &Calib) -> Box3 {
     )
 }
 
-/// Wraps an angle into (-pi, pi] (cu-core's [`wrap_angle`]).
-pub fn wrap(a: f64) -> f64 {
-    wrap_angle(a)
-}
-
 /// Corners of an actor's tight box in the LiDAR frame (bottom four, then top four).
 pub fn actor_corners_velo(actor: &Actor) -> [[f64; 3]; 8] {
     let [h, w, l] = actor.dims;
@@ -179,63 +174,14 @@ pub fn round_box(b: &Box3) -> Box3 {
     Box3::from_kitti(r(b.h), r(b.w), r(b.l), r(b.x), r(b.y), r(b.z), r(b.ry))
 }
 
-/// The bounding rectangle of the projection of a box's visible part in front of the camera:
-/// its 12 edges are clipped at depth `near` (metres) before projecting with P2. Equals
-/// [`Calib::box_to_rect_unclipped`] when every corner is in front of the near plane.
-/// `None` if the box lies entirely behind it.
-pub fn projected_rect(calib: &Calib, b: &Box3, near: f64) -> Option<Rect> {
-    if let Some(r) = calib.box_to_rect_unclipped(b) {
-        return Some(r);
-    }
-    let c = b.corners();
-    let depth = |p: &Vec3| calib.project(p).2;
-    let mut r = Rect {
-        x1: f64::INFINITY,
-        y1: f64::INFINITY,
-        x2: f64::NEG_INFINITY,
-        y2: f64::NEG_INFINITY,
-    };
-    let mut any = false;
-    let mut add = |p: &Vec3| {
-        let (u, v, _) = calib.project(p);
-        r.x1 = r.x1.min(u);
-        r.y1 = r.y1.min(v);
-        r.x2 = r.x2.max(u);
-        r.y2 = r.y2.max(v);
-        any = true;
-    };
-    for (i, j) in cu_core::box3::BOX_EDGES {
-        let (a, bb) = (c[i], c[j]);
-        let (da, db) = (depth(&a), depth(&bb));
-        if da >= near {
-            add(&a);
-        }
-        if (da >= near) != (db >= near) {
-            let t = (near - da) / (db - da);
-            add(&(a + (bb - a) * t));
-        }
-    }
-    any.then_some(r)
-}
-
-/// Clips a rectangle to an image the way [`Calib::box_to_rect`] does.
-pub fn clip_rect(r: &Rect, image_size: (f64, f64)) -> Rect {
-    Rect {
-        x1: r.x1.clamp(0.0, image_size.0 - 1.0),
-        x2: r.x2.clamp(0.0, image_size.0 - 1.0),
-        y1: r.y1.clamp(0.0, image_size.1 - 1.0),
-        y2: r.y2.clamp(0.0, image_size.1 - 1.0),
-    }
-}
-
 /// 2D box (clipped) and truncation of a box; `None` when it is not in the image at all.
 pub fn image_box(calib: &Calib, b: &Box3, image_size: (f64, f64)) -> Option<(Rect, f64)> {
-    let full = projected_rect(calib, b, 0.1)?;
+    let full = calib.visible_rect(b, NEAR_DEPTH)?;
     let (w, h) = image_size;
     if full.x2 < 0.0 || full.y2 < 0.0 || full.x1 > w - 1.0 || full.y1 > h - 1.0 {
         return None;
     }
-    let clipped = clip_rect(&full, image_size);
+    let clipped = full.clip(image_size);
     if clipped.area() <= 0.0 {
         return None;
     }
@@ -360,7 +306,7 @@ mod tests {
     fn projected_rect_matches_cu_core_in_front_and_clips_behind() {
         let c = calib();
         let b = Box3::from_kitti(1.5, 1.6, 3.9, 2.0, 1.7, 15.0, 0.3);
-        assert_eq!(projected_rect(&c, &b, 0.1), c.box_to_rect_unclipped(&b));
+        assert_eq!(c.visible_rect(&b, 0.1), c.box_to_rect_unclipped(&b));
         let (r, t) = image_box(&c, &b, KITTI_IMAGE_SIZE).unwrap();
         assert_eq!(Some(r), c.box_to_rect(&b, KITTI_IMAGE_SIZE));
         assert!(t.abs() < 1e-12);

@@ -861,7 +861,7 @@ pub fn build_scene_with<R: Rng>(
                 let [x, y, z] = o.bottom_center;
                 LayoutObject {
                     bottom_center: [c * x + s * y, -s * x + c * y, z],
-                    yaw: crate::label::wrap(o.yaw - yaw),
+                    yaw: cu_core::angle::wrap_angle(o.yaw - yaw),
                     ..o.clone()
                 }
             })
@@ -1115,7 +1115,7 @@ fn turn_about_sensor(scene: &mut Scene, yaw: f64) {
     for a in &mut scene.actors {
         let [x, y, z] = a.bottom_center;
         a.bottom_center = [c * x - s * y, s * x + c * y, z];
-        a.yaw = crate::label::wrap(a.yaw + yaw);
+        a.yaw = cu_core::angle::wrap_angle(a.yaw + yaw);
     }
 }
 

@@ -8,7 +8,7 @@ use cu_core::box3::Vec3;
 use cu_core::calib::KITTI_IMAGE_SIZE;
 use cu_core::kitti::{self, ObjectType};
 use cu_core::points::BoxTest;
-use cu_sim::label::{actor_mesh, clip_rect, projected_rect};
+use cu_sim::label::actor_mesh;
 use cu_sim::sensor::{RayCaster, direction};
 use cu_sim::{
     Frame, LabelNoise, LabelStatus, SimError, SynthConfig, default_calib, generate_frame,
@@ -84,10 +84,10 @@ fn two_d_boxes_are_the_clipped_projections_of_the_3d_boxes() {
             }
             let expect = match calib.box_to_rect(&o.box3, KITTI_IMAGE_SIZE) {
                 Some(r) => r,
-                None => clip_rect(
-                    &projected_rect(&calib, &o.box3, 0.1).unwrap(),
-                    KITTI_IMAGE_SIZE,
-                ),
+                None => calib
+                    .visible_rect(&o.box3, 0.1)
+                    .unwrap()
+                    .clip(KITTI_IMAGE_SIZE),
             };
             for (a, b) in [
                 (o.bbox.x1, expect.x1),

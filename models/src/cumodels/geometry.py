@@ -47,7 +47,13 @@ def _is_torch(a) -> bool:
 
 
 def wrap_angle(a):
-    """Wraps angles into [-pi, pi) (numpy or torch)."""
+    """Wraps angles into [-pi, pi) (numpy or torch): ``(a + pi) mod 2 pi - pi`` with the
+    floor modulo (result of the sign of 2 pi), in the input's precision.
+
+    The one convention of the project, defined in crates/cu-core/src/angle.rs; the shared
+    vectors ``models/testdata/angles.json`` (``python -m cumodels.testvectors --angles``) pin
+    the two bit for bit in float64 and float32. Rounding can give exactly +pi when ``a + pi``
+    is a hair below a multiple of 2 pi (both sides alike)."""
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 

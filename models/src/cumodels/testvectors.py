@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -100,12 +101,52 @@ def run_case(c: dict):
     raise ValueError(f"unknown op {op}")
 
 
+#: Inputs of the angle vectors: both sides of +-pi and its multiples, ulps around them, zeros.
+def _angle_inputs() -> list[float]:
+    pi = math.pi
+    xs = [0.0, -0.0, 0.5, -0.5, 1.0, -3.0, 3.0, 7.0, -7.0, 100.0, -100.0, 1e4 + 0.1]
+    for k in (-3, -1, 1, 3):
+        for d in (-1e-12, 0.0, 1e-12):
+            xs.append(k * pi + d)
+        xs += [math.nextafter(k * pi, math.inf), math.nextafter(k * pi, -math.inf)]
+    xs += [2 * pi, -2 * pi, math.nextafter(pi, 0.0), math.nextafter(-pi, 0.0)]
+    rng = np.random.default_rng(7)
+    xs += rng.uniform(-20, 20, 24).tolist()
+    return xs
+
+
+def angle_vectors() -> dict:
+    """``wrap_angle`` of :func:`_angle_inputs` in float64 and float32, as IEEE bit patterns
+    (JSON integers), so that Rust (cu-core ``angle::wrap_angle``) can compare bit for bit."""
+    import torch
+
+    from . import geometry
+
+    xs = _angle_inputs()
+    f64 = np.array(xs, dtype=np.float64)
+    f32 = torch.tensor(xs, dtype=torch.float32)
+    w64 = geometry.wrap_angle(f64)
+    w32 = geometry.wrap_angle(f32).numpy()
+    return {
+        "version": 1,
+        "rule": "wrap_angle(a) = (a + pi) mod 2pi - pi, floor modulo, in [-pi, pi); float64 by numpy, float32 by torch",
+        "made_by": "python -m cumodels.testvectors --angles models/testdata/angles.json",
+        "f64": [[int(x), int(y)] for x, y in zip(f64.view(np.uint64), w64.view(np.uint64))],
+        "f32": [[int(x), int(y)] for x, y in zip(f32.numpy().view(np.uint32), w32.view(np.uint32))],
+    }
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(prog="python -m cumodels.testvectors")
     g = ap.add_mutually_exclusive_group(required=True)
     g.add_argument("--out", type=Path)
     g.add_argument("--check", type=Path)
+    g.add_argument("--angles", type=Path, help="write the angle-wrapping vectors")
     a = ap.parse_args(argv)
+    if a.angles:
+        a.angles.write_text(json.dumps(angle_vectors()) + "\n")
+        print(f"wrote {a.angles}")
+        return
     if a.out:
         a.out.parent.mkdir(parents=True, exist_ok=True)
         a.out.write_text(json.dumps(build(), indent=1) + "\n")
