@@ -20,6 +20,7 @@ pub mod calibration;
 pub mod error;
 pub mod input;
 pub mod matching;
+pub mod recalibration;
 pub mod run;
 pub mod stats;
 pub mod summary;
