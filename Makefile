@@ -7,8 +7,17 @@ CARGO_TARGET_DIR ?= $(HOME)/.cache/cu/target
 export CARGO_TARGET_DIR
 CU := $(CARGO_TARGET_DIR)/release/cu
 DEMO := demo-out
+# The real KITTI sample with velodyne scans, beside the clone (a fresh clone has none). The
+# tests that need it are #[ignore]d with reason "needs ../shared/kitti-sample" and named
+# shared_sample_*; `make test` runs them when the sample is there, and says how many it skipped
+# when it is not. CU_REQUIRE_SHARED=1 (set by .ci/run) makes a missing sample an error.
+CU_KITTI_SAMPLE ?= $(abspath ../shared/kitti-sample)
+export CU_KITTI_SAMPLE
+SHARED_TESTS := shared_sample_
+# What `cargo test` covers in `make test-rust` (e.g. CARGO_TEST="-p cu-core" to try one crate).
+CARGO_TEST ?= --workspace
 
-.PHONY: all setup build test lint demo bench-eval bench-iou clean-demo
+.PHONY: all setup build test test-rust test-scripts shared-check lint demo bench-eval bench-iou clean-demo
 
 
 all: build
@@ -32,11 +41,30 @@ lint: setup
 	cargo clippy --workspace --all-targets --locked -- -D warnings
 	scripts/check_deps.sh
 
-test: lint test-models test-py
-	cargo build --locked -p cu-cli
-	cargo test --workspace --locked
+test: shared-check lint test-scripts test-models test-py test-rust
 
-demo: build
+shared-check:
+	@if [ "$(CU_REQUIRE_SHARED)" = 1 ] && [ ! -d "$(CU_KITTI_SAMPLE)/training/velodyne" ]; then \
+	    echo "make test: CU_REQUIRE_SHARED=1 but the KITTI sample is missing: $(CU_KITTI_SAMPLE)"; exit 2; fi
+
+# The shell scripts' own tests (seconds): check_deps.sh, venv.sh, the order of `make demo`.
+test-scripts:
+	scripts/test_scripts.sh
+
+test-rust: setup shared-check
+	cargo build --locked -p cu-cli
+	cargo test $(CARGO_TEST) --locked
+	@if [ -d "$(CU_KITTI_SAMPLE)/training/velodyne" ]; then \
+	    echo "== the tests that need $(CU_KITTI_SAMPLE)"; \
+	    cargo test $(CARGO_TEST) --locked -- --ignored $(SHARED_TESTS); \
+	else \
+	    n=$$(cargo test $(CARGO_TEST) --locked -q -- --list --ignored 2>/dev/null | grep -c '$(SHARED_TESTS).*: test$$'); \
+	    echo "make test: SKIPPED $$n tests that need $(CU_KITTI_SAMPLE) (not there; CU_REQUIRE_SHARED=1 makes that an error)"; \
+	fi
+
+# The venv step comes first (GNU make builds prerequisites left to right): a Python that
+# cannot make a virtual environment is reported before the long release build.
+demo: venv-runtime build
 	@rm -rf $(DEMO) && mkdir -p $(DEMO)
 	@echo "== cu synth: 40 synthetic KITTI-layout frames (the embedded default data)"
 	$(CU) synth --out $(DEMO)/synth --frames 40 --seed 1

@@ -3,6 +3,7 @@
 # environment .venv at the repository root (ignored by git).
 #
 #   make venv          create .venv and install models/ (editable) with its test deps
+#   make venv-runtime  create .venv and install only ONNX Runtime (what `make demo` needs)
 #   make test-models   run the Python test suite (a few minutes on 2 cores)
 #   make testvectors   regenerate models/testdata/index_ops.json (committed)
 #   make random-lite   re-export the untrained bundle models/random-lite/ (committed)
@@ -10,16 +11,30 @@ PYTHON ?= python3
 VENV := .venv
 VPY := $(VENV)/bin/python
 
-.PHONY: venv test-models testvectors random-lite
+# The ONNX Runtime that cu-infer loads, as models/pyproject.toml pins it.
+ORT_VERSION := $(shell sed -n 's/^ *"onnxruntime==\([^"]*\)".*/\1/p' models/pyproject.toml)
 
-# The stamp is rebuilt when pyproject.toml changes.
+.PHONY: venv venv-runtime test-models testvectors random-lite
+
+# Each stamp is rebuilt when pyproject.toml changes. scripts/venv.sh creates the environment
+# (or says which package the system lacks for it).
 $(VENV)/.installed: models/pyproject.toml
-	@test -x $(VPY) || $(PYTHON) -m venv $(VENV)
+	@PYTHON=$(PYTHON) scripts/venv.sh $(VENV)
 	$(VPY) -m pip install --quiet --upgrade pip
 	$(VPY) -m pip install --quiet -e 'models[dev]'
 	@touch $@
 
+# `make demo` needs only libonnxruntime.so (the onnxruntime wheel and its dependencies, about
+# 40 MB), not torch; its own stamp, so that a later `make venv` still installs models[dev].
+$(VENV)/.runtime-installed: models/pyproject.toml
+	@test -n "$(ORT_VERSION)" || { echo "no onnxruntime==VERSION in models/pyproject.toml"; exit 2; }
+	@PYTHON=$(PYTHON) scripts/venv.sh $(VENV)
+	$(VPY) -m pip install --quiet onnxruntime==$(ORT_VERSION)
+	@touch $@
+
 venv: $(VENV)/.installed
+
+venv-runtime: $(VENV)/.runtime-installed
 
 test-models: venv
 	OMP_NUM_THREADS=2 $(VPY) -m pytest models/tests -q

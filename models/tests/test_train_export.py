@@ -17,8 +17,9 @@ from cumodels.losses import STAGE2_LOSSES
 KITTI_SAMPLE = Path(
     os.environ.get("CU_KITTI_SAMPLE", Path(__file__).resolve().parents[2] / ".." / "shared" / "kitti-sample")
 )
-if os.environ.get("CI") and not KITTI_SAMPLE.exists():
-    raise RuntimeError(f"the KITTI sample is missing: {KITTI_SAMPLE}")
+# `make test` sets CU_REQUIRE_SHARED=1 under CI (.ci/run): there a missing sample fails the run.
+if os.environ.get("CU_REQUIRE_SHARED") == "1" and not KITTI_SAMPLE.exists():
+    raise RuntimeError(f"CU_REQUIRE_SHARED=1 but the KITTI sample is missing: {KITTI_SAMPLE}")
 
 
 def tiny_cfg():
@@ -31,7 +32,7 @@ def tiny_cfg():
     return cfg
 
 
-@pytest.mark.skipif(not KITTI_SAMPLE.exists(), reason="no kitti-sample")
+@pytest.mark.skipif(not KITTI_SAMPLE.exists(), reason="needs ../shared/kitti-sample")
 def test_real_kitti_frame():
     cfg = load_config("lite")
     ds = KittiDataset(KITTI_SAMPLE, "val", cfg)

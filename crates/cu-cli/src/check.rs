@@ -1,10 +1,11 @@
 //! `cu check`: every file of a split parses; a summary of what it holds.
 
 use crate::args::CheckArgs;
+use crate::output::{errln, outln};
 use crate::progress::bar;
 use anyhow::Result;
 use cu_core::Calib;
-use cu_core::kitti::{ObjectType, read_objects, read_split, read_velodyne};
+use cu_core::kitti::{ObjectType, read_objects_with_lines, read_split, read_velodyne, size_errors};
 use rayon::prelude::*;
 use std::collections::BTreeMap;
 use std::process::ExitCode;
@@ -20,18 +21,28 @@ pub fn run(args: CheckArgs) -> Result<ExitCode> {
     let split_file = crate::split::split_file(&args.data, &args.split)?;
     let ids = read_split(&split_file)?;
     let root = cu_core::KittiRoot::new(&args.data);
+    if ids.is_empty() {
+        anyhow::bail!("the split lists no frame: {}", split_file.display());
+    }
     let pb = bar(ids.len(), "checking", args.quiet);
-    let results: Vec<Result<FrameSummary, cu_core::CoreError>> = ids
+    // Per frame its summary, or every error found in it.
+    let results: Vec<Result<FrameSummary, Vec<cu_core::CoreError>>> = ids
         .par_iter()
         .map(|id| {
             let f = root.frame(id);
-            let objects = read_objects(&f.label)?;
-            Calib::from_file(&f.calib)?;
-            let points = read_velodyne(&f.velodyne)?.len();
+            let objects = read_objects_with_lines(&f.label).map_err(|e| vec![e])?;
+            // A box of zero, negative or absurd size parses (the devkit accepts it) but is
+            // no object: an error here, a warning in `cu eval`.
+            let sizes = size_errors(&f.label, &objects);
+            if !sizes.is_empty() {
+                return Err(sizes);
+            }
+            Calib::from_file(&f.calib).map_err(|e| vec![e])?;
+            let points = read_velodyne(&f.velodyne).map_err(|e| vec![e])?.len();
             pb.inc(1);
             Ok(FrameSummary {
                 points,
-                objects: objects.into_iter().map(|o| o.kind).collect(),
+                objects: objects.into_iter().map(|(_, o)| o.kind).collect(),
             })
         })
         .collect();
@@ -47,31 +58,33 @@ pub fn run(args: CheckArgs) -> Result<ExitCode> {
                     *classes.entry(k.to_string()).or_default() += 1;
                 }
             }
-            Err(e) => {
+            Err(errors) => {
                 bad += 1;
-                eprintln!("cu: error: {e}");
+                for e in errors {
+                    errln!("cu: error: {e}");
+                }
             }
         }
     }
     let good = ids.len() - bad;
-    println!(
+    outln!(
         "{good} of {} frames read: {}",
         ids.len(),
         split_file.display()
     );
     if good > 0 {
-        println!(
+        outln!(
             "points per scan: {:.0} on average",
             points as f64 / good as f64
         );
     }
     for (k, n) in &classes {
-        println!("  {k:<15} {n:>7}");
+        outln!("  {k:<15} {n:>7}");
     }
     Ok(if bad == 0 {
         ExitCode::SUCCESS
     } else {
-        eprintln!("cu: {bad} frame(s) failed");
+        errln!("cu: {bad} frame(s) failed");
         ExitCode::from(2)
     })
 }

@@ -1,6 +1,7 @@
 //! `cu detect`: flags -> bundle + frame jobs -> `cu_infer::files::run_frames` -> summary.
 
 use crate::args::DetectArgs;
+use crate::output::{errln, outln};
 use crate::progress::bar;
 use anyhow::{Context, Result, bail};
 use cu_infer::files::{self, CalibSource, FrameJob};
@@ -73,13 +74,20 @@ pub fn detect_frames(run: &DetectRun<'_>) -> Result<DetectSummary> {
     let describe = bundle.describe();
     let note = bundle.uncertainty_note();
     let det = Detector::new(bundle, opts).context("cannot start the detector")?;
-    eprintln!("model: {describe}");
+    errln!("model: {describe}");
     if let Some(note) = note {
-        eprintln!("cu: note: {note}");
+        errln!("cu: note: {note}");
     }
     let start = Instant::now();
     let pb = bar(run.jobs.len(), "detect", run.quiet);
-    let reports = files::run_frames(&det, run.jobs, run.out, threads, &|_| pb.inc(1))?;
+    let reports = files::run_frames_until(
+        &det,
+        run.jobs,
+        run.out,
+        threads,
+        crate::interrupt::flag(),
+        &|_| pb.inc(1),
+    )?;
     pb.finish_and_clear();
     let wall = start.elapsed();
     let mut times = StageTimes::default();
@@ -93,11 +101,11 @@ pub fn detect_frames(run: &DetectRun<'_>) -> Result<DetectSummary> {
             }
             Err(e) => {
                 failed += 1;
-                eprintln!("cu: error: frame {}: {e}", r.id);
+                errln!("cu: error: frame {}: {e}", r.id);
             }
         }
     }
-    println!(
+    outln!(
         "detected {ok} of {} frames ({failed} failed): {boxes} boxes, {:.1} ms/frame ({:.1} ms/frame of work, {threads} in parallel), results in {}",
         run.jobs.len(),
         ms(wall, ok + failed),
@@ -105,16 +113,16 @@ pub fn detect_frames(run: &DetectRun<'_>) -> Result<DetectSummary> {
         run.out.display()
     );
     if run.timing && ok > 0 {
-        println!("stage            ms/frame   share");
+        outln!("stage            ms/frame   share");
         let total = times.total().as_secs_f64().max(1e-12);
         for (name, d) in times.stages() {
-            println!(
+            outln!(
                 "{name:<15} {:>9.2} {:>6.1}%",
                 ms(d, ok),
                 100.0 * d.as_secs_f64() / total
             );
         }
-        println!(
+        outln!(
             "outside the ONNX graphs: {:.1}% of the work",
             100.0 * (1.0 - times.graphs().as_secs_f64() / total)
         );
@@ -163,7 +171,7 @@ pub fn detect_split(s: &SplitDetection<'_>) -> Result<PathBuf> {
             PathBuf::from("cu-cache").join(format!("{split}-{sha}"))
         }
     };
-    eprintln!(
+    errln!(
         "no detections given: detecting {} frames into {}",
         jobs.len(),
         out.display()
@@ -177,6 +185,12 @@ pub fn detect_split(s: &SplitDetection<'_>) -> Result<PathBuf> {
         quiet: s.quiet,
         timing: false,
     })?;
+    if crate::interrupt::requested() {
+        bail!(
+            "detection interrupted; not going on (the frames detected are in {})",
+            out.display()
+        );
+    }
     if summary.failed > 0 {
         bail!(
             "detection failed on {} of {} frames (see above); not going on: {}",
@@ -186,6 +200,37 @@ pub fn detect_split(s: &SplitDetection<'_>) -> Result<PathBuf> {
         );
     }
     Ok(out)
+}
+
+/// Refuses scans that would write the same output files (`<out>/<id>.txt`, `<id>.json`, the
+/// id being the file stem): `a/000001.bin` and `b/000001.bin`, or one scan given twice. One
+/// result would silently replace the other.
+fn refuse_shared_outputs(scans: &[PathBuf], out: &Path) -> Result<()> {
+    let mut first: std::collections::HashMap<String, &PathBuf> = std::collections::HashMap::new();
+    let mut clashes = Vec::new();
+    for s in scans {
+        let id = cu_core::layout::frame_id(s);
+        match first.get(&id) {
+            Some(prev) => clashes.push(format!(
+                "{} and {} both write {}",
+                prev.display(),
+                s.display(),
+                out.join(format!("{id}.txt")).display()
+            )),
+            None => {
+                first.insert(id, s);
+            }
+        }
+    }
+    if !clashes.is_empty() {
+        bail!(
+            "{} scan(s) map to the output of another (results are named by the scan's file name); \
+             detect them into separate --out directories: {}",
+            clashes.len(),
+            clashes.join("; ")
+        );
+    }
+    Ok(())
 }
 
 /// Runs `cu detect`.
@@ -207,6 +252,7 @@ pub fn run(a: DetectArgs) -> Result<ExitCode> {
             p.display()
         ),
     };
+    refuse_shared_outputs(&a.scans, &a.out)?;
     let jobs: Vec<FrameJob> = a
         .scans
         .iter()

@@ -2,11 +2,12 @@
 
 use crate::args::EvalArgs;
 use crate::detect::{SplitDetection, detect_split};
+use crate::output::{errln, out};
 use crate::progress::bar;
 use crate::render::eval_table;
 use anyhow::{Context, Result, bail};
 use cu_eval::diagnose::{Diagnosis, diagnose};
-use cu_eval::{Class, evaluate, load_frames};
+use cu_eval::{Class, evaluate, load_split};
 use std::fmt::Write as _;
 use std::process::ExitCode;
 use std::time::Instant;
@@ -63,10 +64,23 @@ pub fn run(args: EvalArgs) -> Result<ExitCode> {
     };
     let start = Instant::now();
     let pb = bar(ids.len(), "loading", cfg.args.quiet);
-    let (ids, frames) = load_frames(&cfg.args.data, &cfg.split_file, &pred, &|| pb.inc(1))?;
+    let split = load_split(&cfg.args.data, &cfg.split_file, &pred, &|| pb.inc(1))?;
+    let (ids, frames) = (&split.ids, &split.frames);
     pb.finish_and_clear();
-    let report = evaluate(&frames, &cfg.classes);
-    print!("{}", eval_table(&report));
+    for w in &split.warnings {
+        let more = match w.count {
+            1 => String::new(),
+            n => format!(" (and {} more lines of this file)", n - 1),
+        };
+        errln!(
+            "cu: warning: {}{more}; evaluated as it is, as the devkit does: {}:{}",
+            w.msg,
+            w.path.display(),
+            w.line
+        );
+    }
+    let report = evaluate(&split.frames, &cfg.classes);
+    out!("{}", eval_table(&report));
     if let Some(path) = &cfg.args.json {
         let json = serde_json::to_vec_pretty(&report)?;
         cu_core::kitti::write_atomic(path, &json)
@@ -76,16 +90,16 @@ pub fn run(args: EvalArgs) -> Result<ExitCode> {
         let all: Vec<Diagnosis> = cfg
             .classes
             .iter()
-            .map(|&c| diagnose(&ids, &frames, c))
+            .map(|&c| diagnose(ids, frames, c))
             .collect();
         for d in &all {
-            print!("{}", diagnosis_table(d));
+            out!("{}", diagnosis_table(d));
         }
         let json = serde_json::to_vec_pretty(&all)?;
         cu_core::kitti::write_atomic(path, &json)
             .with_context(|| format!("writing the diagnosis {}", path.display()))?;
     }
-    eprintln!(
+    errln!(
         "evaluated {} frames in {:.3} s",
         report.frames,
         start.elapsed().as_secs_f64()

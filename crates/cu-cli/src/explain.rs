@@ -2,6 +2,7 @@
 
 use crate::args::ExplainArgs;
 use crate::detect::{SplitDetection, detect_split};
+use crate::output::{errln, outln};
 use crate::progress::bar;
 use anyhow::{Context, Result, bail};
 use cu_core::kitti::ObjectType;
@@ -99,7 +100,7 @@ pub fn run(args: ExplainArgs) -> Result<ExitCode> {
         .with_context(|| format!("cu explain over {}", cfg.analysis.split_file.display()))?;
     pb.finish_and_clear();
     let s = &out.analysis.summary;
-    println!(
+    outln!(
         "analysed {} detections ({} matched, {} with points) in {} of {} frames; wrote {} files to {}",
         s.detections,
         s.matched,
@@ -115,7 +116,7 @@ pub fn run(args: ExplainArgs) -> Result<ExitCode> {
         None => "not testable",
     };
     let c = &s.claims;
-    println!(
+    outln!(
         "variance grows with distance beyond 10 m: {}; total variance falls with IoU: {} (r = {}); confident corners on the dense side: {}",
         claim(c.variance_grows_with_distance.holds),
         claim(c.variance_falls_with_iou.holds),
@@ -125,18 +126,18 @@ pub fn run(args: ExplainArgs) -> Result<ExitCode> {
             .map_or_else(|| "-".to_string(), |r| format!("{r:.3}")),
         claim(c.confident_corners_on_dense_side.holds)
     );
-    println!(
+    outln!(
         "summary: {}",
         cfg.analysis.out_dir.join("summary.md").display()
     );
     if let Some(rrd) = &cfg.rrd {
-        println!(
+        outln!(
             "rerun recording: {} ({} frames; open with `rerun {}`)",
             rrd.display(),
             s.frames,
             rrd.display()
         );
     }
-    eprintln!("explained in {:.2} s", start.elapsed().as_secs_f64());
+    errln!("explained in {:.2} s", start.elapsed().as_secs_f64());
     Ok(ExitCode::SUCCESS)
 }

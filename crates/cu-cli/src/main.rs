@@ -1,22 +1,38 @@
 //! The `cu` command: flags are parsed into [`args::Cli`], validated into a per-command
 //! config, handed to one library call, and the result rendered. Every error is printed once,
-//! here, and mapped to an exit code: 0 success, 2 bad input or failure.
+//! here, and mapped to an exit code: 0 success, 2 bad input or failure, 130 interrupted
+//! (SIGINT / SIGTERM, [`interrupt`]), 141 stdout closed by its reader ([`output`]).
 
 mod args;
 mod check;
 mod detect;
 mod eval;
 mod explain;
+mod interrupt;
+mod output;
 mod progress;
 mod render;
 mod split;
 mod synth;
 
 use clap::Parser;
+use output::errln;
 use std::process::ExitCode;
 
 fn main() -> ExitCode {
     let cli = args::Cli::parse();
+    // The commands whose long loops stop cleanly on a signal (the others keep the default:
+    // they write their few files at the end, atomically).
+    let graceful = match &cli.command {
+        args::Command::Detect(_) | args::Command::Synth(_) => true,
+        args::Command::Eval(a) => a.pred.is_none(),
+        args::Command::Explain(a) => a.det.is_none(),
+        args::Command::Check(_) => false,
+    };
+    if graceful && let Err(e) = interrupt::install() {
+        errln!("cu: error: cannot install the SIGINT / SIGTERM handlers: {e}");
+        return ExitCode::from(2);
+    }
     let result = match cli.command {
         args::Command::Eval(a) => eval::run(a),
         args::Command::Check(a) => check::run(a),
@@ -24,11 +40,16 @@ fn main() -> ExitCode {
         args::Command::Detect(a) => detect::run(a),
         args::Command::Explain(a) => explain::run(a),
     };
-    match result {
+    let code = match result {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("cu: error: {e:#}");
+            errln!("cu: error: {e:#}");
             ExitCode::from(2)
         }
+    };
+    if interrupt::requested() {
+        errln!("cu: interrupted: every file written is complete; the rest was not started");
+        return ExitCode::from(interrupt::EXIT);
     }
+    code
 }

@@ -1,10 +1,11 @@
 //! `cu synth`: flags -> `cu_sim::SynthConfig` -> `cu_sim::synthesize`.
 
 use crate::args::SynthArgs;
+use crate::output::outln;
 use crate::progress::bar;
 use anyhow::Result;
 use cu_sim::layout::load_layouts;
-use cu_sim::{LabelNoise, SynthConfig, default_calib, synthesize};
+use cu_sim::{LabelNoise, SynthConfig, default_calib, synthesize_until};
 use std::process::ExitCode;
 use std::time::Instant;
 
@@ -22,18 +23,20 @@ pub fn run(a: SynthArgs) -> Result<ExitCode> {
     cfg.validate()?;
     let start = Instant::now();
     let pb = bar(cfg.frames, "synth", a.quiet);
-    let report = synthesize(&cfg, &|done, _| pb.set_position(done as u64))?;
+    let report = synthesize_until(&cfg, crate::interrupt::flag(), &|done, _| {
+        pb.set_position(done as u64)
+    })?;
     pb.finish_and_clear();
     let secs = start.elapsed().as_secs_f64();
     if let Some(dir) = &a.layouts {
-        println!(
+        outln!(
             "layouts: {} label files of {} (frame i takes file i mod {})",
             cfg.layouts.len(),
             dir.display(),
             cfg.layouts.len()
         );
     }
-    println!(
+    outln!(
         "wrote {} frames ({} train, {} val) to {} in {:.1} s ({:.1} frames/s)",
         report.frames,
         report.train,
@@ -42,12 +45,12 @@ pub fn run(a: SynthArgs) -> Result<ExitCode> {
         secs,
         report.frames as f64 / secs.max(1e-9)
     );
-    println!(
+    outln!(
         "{:.0} points per scan on average",
         report.points as f64 / report.frames.max(1) as f64
     );
     for (k, n) in &report.objects {
-        println!("  {k:<15} {n:>7}");
+        outln!("  {k:<15} {n:>7}");
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -125,13 +125,13 @@ impl Calib {
     }
 
     /// Parses the text of a KITTI calib file; `path` only names the file in errors.
-    /// Tolerates CRLF, blank lines and unknown keys; requires `P2`, `R0_rect` and
+    /// Tolerates CRLF, blank lines, a leading UTF-8 byte order mark and unknown keys; requires `P2`, `R0_rect` and
     /// `Tr_velo_to_cam` (the raw-data name `Tr_velo_cam` is accepted too).
     pub fn parse(text: &str, path: &Path) -> Result<Self> {
         let mut p2 = None;
         let mut r0 = None;
         let mut tr = None;
-        for (i, raw) in text.lines().enumerate() {
+        for (i, raw) in crate::kitti::strip_bom(text).lines().enumerate() {
             let line = raw.trim();
             if line.is_empty() {
                 continue;
@@ -151,13 +151,17 @@ impl Calib {
                     .map_err(|e| CoreError::Parse {
                         path: path.into(),
                         line: i + 1,
-                        msg: format!("{key}: not a number ({e})"),
+                        msg: format!("{}: not a number ({e})", crate::kitti::shorten(key)),
                     })?;
                 if v.len() != n || v.iter().any(|x| !x.is_finite()) {
                     return Err(CoreError::Parse {
                         path: path.into(),
                         line: i + 1,
-                        msg: format!("{key}: expected {n} finite numbers, found {}", v.len()),
+                        msg: format!(
+                            "{}: expected {n} finite numbers, found {}",
+                            crate::kitti::shorten(key),
+                            v.len()
+                        ),
                     });
                 }
                 Ok(v)
@@ -188,7 +192,7 @@ impl Calib {
 
     /// Reads and parses a KITTI calib file.
     pub fn from_file(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|e| CoreError::io("read", path, e))?;
+        let text = crate::kitti::read_text(path)?;
         Self::parse(&text, path)
     }
 

@@ -2,7 +2,8 @@
 //! (`velodyne/*.bin`), split lists (`ImageSets/*.txt`), and an atomic writer.
 //!
 //! Parsing is strict: a wrong field count, a non-number or a non-finite value is an error
-//! naming the file and the 1-based line. CRLF line endings and blank lines are tolerated.
+//! naming the file and the 1-based line, as is text that is not UTF-8. CRLF line endings,
+//! blank lines and a leading UTF-8 byte order mark are tolerated.
 
 use crate::box3::Box3;
 use crate::calib::Rect;
@@ -10,6 +11,7 @@ use crate::error::{CoreError, Result};
 use std::fmt;
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
 
 /// The object classes of KITTI's label files.
 #[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -96,6 +98,31 @@ pub struct Object {
     pub score: Option<f64>,
 }
 
+/// At most 40 characters of `s`, for an error message (a field may be megabytes long).
+pub(crate) fn shorten(s: &str) -> String {
+    const MAX: usize = 40;
+    match s.char_indices().nth(MAX) {
+        None => s.to_string(),
+        Some((i, _)) => format!("{}... ({} bytes)", &s[..i], s.len()),
+    }
+}
+
+/// `text` without a leading UTF-8 byte order mark (as some Windows editors write).
+pub(crate) fn strip_bom(text: &str) -> &str {
+    text.strip_prefix('\u{feff}').unwrap_or(text)
+}
+
+/// Reads a text file: an error naming the file if it cannot be read, and the file and line
+/// of the first byte that is not UTF-8.
+pub(crate) fn read_text(path: &Path) -> Result<String> {
+    let bytes = std::fs::read(path).map_err(|e| CoreError::io("read", path, e))?;
+    String::from_utf8(bytes).map_err(|e| {
+        let at = e.utf8_error().valid_up_to();
+        let line = 1 + e.as_bytes()[..at].iter().filter(|&&b| b == b'\n').count();
+        parse_err(path, line, format!("not UTF-8 text (byte {at})"))
+    })
+}
+
 fn parse_err(path: &Path, line: usize, msg: impl Into<String>) -> CoreError {
     CoreError::Parse {
         path: path.into(),
@@ -121,14 +148,14 @@ impl Object {
                 parse_err(
                     path,
                     line,
-                    format!("field {} is not a number: {s:?}", i + 1),
+                    format!("field {} is not a number: {:?}", i + 1, shorten(s)),
                 )
             })?;
             if !x.is_finite() {
                 return Err(parse_err(
                     path,
                     line,
-                    format!("field {} is not finite: {s:?}", i + 1),
+                    format!("field {} is not finite: {:?}", i + 1, shorten(s)),
                 ));
             }
             if i < 15 {
@@ -201,17 +228,74 @@ impl Object {
 
 /// Parses the text of a label or result file; `path` names the file in errors.
 pub fn parse_objects(text: &str, path: &Path) -> Result<Vec<Object>> {
-    text.lines()
+    Ok(parse_objects_with_lines(text, path)?
+        .into_iter()
+        .map(|(_, o)| o)
+        .collect())
+}
+
+/// [`parse_objects`], each object with its 1-based line number.
+pub fn parse_objects_with_lines(text: &str, path: &Path) -> Result<Vec<(usize, Object)>> {
+    strip_bom(text)
+        .lines()
         .enumerate()
         .filter(|(_, l)| !l.trim().is_empty())
-        .map(|(i, l)| Object::parse_line(l, path, i + 1))
+        .map(|(i, l)| Object::parse_line(l, path, i + 1).map(|o| (i + 1, o)))
         .collect()
 }
 
 /// Reads a label or result file.
 pub fn read_objects(path: &Path) -> Result<Vec<Object>> {
-    let text = std::fs::read_to_string(path).map_err(|e| CoreError::io("read", path, e))?;
+    let text = read_text(path)?;
     parse_objects(&text, path)
+}
+
+/// [`read_objects`], each object with its 1-based line number.
+pub fn read_objects_with_lines(path: &Path) -> Result<Vec<(usize, Object)>> {
+    let text = read_text(path)?;
+    parse_objects_with_lines(&text, path)
+}
+
+/// The largest height, width or length of a box that makes sense, metres. KITTI's largest
+/// objects (trams, trucks) are under 40 m long; anything above this is a broken label.
+pub const MAX_BOX_SIZE_M: f64 = 100.0;
+
+/// Why an object's 3D size makes no sense, or `None`: a height, width or length that is zero,
+/// negative, not finite, or above [`MAX_BOX_SIZE_M`]. `DontCare` regions (sizes `-1` by
+/// KITTI's convention) are never flagged. The parsers accept such boxes (the official devkit
+/// does too); `cu check` reports them as errors and `cu eval` warns.
+pub fn implausible_size(o: &Object) -> Option<String> {
+    if o.kind == ObjectType::DontCare {
+        return None;
+    }
+    let b = &o.box3;
+    let bad: Vec<String> = [("h", b.h), ("w", b.w), ("l", b.l)]
+        .into_iter()
+        .filter(|&(_, v)| !(v > 0.0 && v <= MAX_BOX_SIZE_M))
+        .map(|(n, v)| {
+            if v.abs() >= 1e6 {
+                format!("{n} = {v:e}")
+            } else {
+                format!("{n} = {v}")
+            }
+        })
+        .collect();
+    (!bad.is_empty()).then(|| {
+        format!(
+            "{} box with an implausible size ({}; sizes must be in (0, {MAX_BOX_SIZE_M}] m)",
+            o.kind,
+            bad.join(", ")
+        )
+    })
+}
+
+/// The objects of a file whose size makes no sense ([`implausible_size`]), as parse errors
+/// naming `path` and the line.
+pub fn size_errors(path: &Path, objects: &[(usize, Object)]) -> Vec<CoreError> {
+    objects
+        .iter()
+        .filter_map(|(line, o)| implausible_size(o).map(|msg| parse_err(path, *line, msg)))
+        .collect()
 }
 
 /// Formats objects as the text of a label or result file (one line each, `\n` endings).
@@ -273,21 +357,37 @@ pub fn encode_velodyne(points: &[VeloPoint]) -> Vec<u8> {
     out
 }
 
+/// The longest frame id, bytes: `<id>.txt` must fit a file name (255 bytes on Linux).
+pub const MAX_ID_BYTES: usize = 200;
+
 /// Parses a split list (one frame id a line, e.g. `000123`). Ids must be non-empty, free
-/// of whitespace and path separators, and unique.
+/// of whitespace, control characters and path separators, not `.` or `..` (an id names files
+/// under the dataset root, never outside it), at most [`MAX_ID_BYTES`] long, and unique.
 pub fn parse_split(text: &str, path: &Path) -> Result<Vec<String>> {
     let mut ids = Vec::new();
     let mut seen = std::collections::HashSet::new();
-    for (i, raw) in text.lines().enumerate() {
+    for (i, raw) in strip_bom(text).lines().enumerate() {
         let id = raw.trim();
         if id.is_empty() {
             continue;
         }
-        if id.contains(|c: char| c.is_whitespace() || c == '/' || c == '\\') || id == ".." {
-            return Err(parse_err(path, i + 1, format!("not a frame id: {id:?}")));
+        if id.contains(|c: char| c.is_whitespace() || c.is_control() || c == '/' || c == '\\')
+            || id == ".."
+            || id == "."
+            || id.len() > MAX_ID_BYTES
+        {
+            return Err(parse_err(
+                path,
+                i + 1,
+                format!("not a frame id: {:?}", shorten(id)),
+            ));
         }
         if !seen.insert(id.to_string()) {
-            return Err(parse_err(path, i + 1, format!("duplicate frame id {id}")));
+            return Err(parse_err(
+                path,
+                i + 1,
+                format!("duplicate frame id {}", shorten(id)),
+            ));
         }
         ids.push(id.to_string());
     }
@@ -296,13 +396,28 @@ pub fn parse_split(text: &str, path: &Path) -> Result<Vec<String>> {
 
 /// Reads a split list (see [`parse_split`]).
 pub fn read_split(path: &Path) -> Result<Vec<String>> {
-    let text = std::fs::read_to_string(path).map_err(|e| CoreError::io("read", path, e))?;
+    let text = read_text(path)?;
     parse_split(&text, path)
 }
 
-/// Writes `bytes` to `path` atomically: into a temporary file in the same directory, then
-/// renamed over `path`, so that a reader never sees a half-written file and an existing
-/// file is replaced whole or not at all.
+/// The temporary name [`write_atomic`] writes `name` under: `.<name>.tmp.<pid>.<thread>.<n>`,
+/// unique per writer (process id, thread id and a process-wide counter), so that two threads
+/// or processes writing the same path never share a temporary file.
+fn temp_name(name: &str) -> String {
+    static NEXT: AtomicU64 = AtomicU64::new(0);
+    let n = NEXT.fetch_add(1, Ordering::Relaxed);
+    // `ThreadId` prints as `ThreadId(7)`: keep the digits.
+    let thread: String = format!("{:?}", std::thread::current().id())
+        .chars()
+        .filter(char::is_ascii_digit)
+        .collect();
+    format!(".{name}.tmp.{}.{thread}.{n}", std::process::id())
+}
+
+/// Writes `bytes` to `path` atomically: into a temporary file in the same directory (a name
+/// unique to this call), then renamed over `path`, so that a reader never sees a half-written
+/// file and an existing file is replaced whole or not at all. Concurrent writers of one path
+/// each replace it whole; the last rename wins.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let dir = match path.parent() {
         Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
@@ -311,11 +426,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let name = path
         .file_name()
         .ok_or_else(|| CoreError::Invalid(format!("not a file path: {}", path.display())))?;
-    let tmp = dir.join(format!(
-        ".{}.tmp{}",
-        name.to_string_lossy(),
-        std::process::id()
-    ));
+    let tmp = dir.join(temp_name(&name.to_string_lossy()));
     let write = || -> std::io::Result<()> {
         let mut f = std::fs::File::create(&tmp)?;
         f.write_all(bytes)?;
@@ -347,6 +458,76 @@ DontCare -1 -1 -10 503.89 169.71 590.61 190.13 -1 -1 -1 -1000 -1000 -1000 -10\r\
         assert_eq!(objs[0].score, None);
         let again = parse_objects(&format_objects(&objs), Path::new("l.txt")).unwrap();
         assert_eq!(again, objs);
+    }
+
+    #[test]
+    fn implausible_sizes_are_named_with_their_line() {
+        let text = "Car 0 0 0 1 2 3 4 1.5 1.6 3.9 1 2 30 0.1\n\n\
+Car 0 0 0 1 2 3 4 0 1.6 3.9 1 2 30 0.1\n\
+Van 0 0 0 1 2 3 4 1.5 -1.6 1e308 1 2 30 0.1\n\
+Truck 0 0 0 1 2 3 4 1.5 1.6 100.5 1 2 30 0.1\n\
+Tram 0 0 0 1 2 3 4 3.5 2.6 100 1 2 30 0.1\n\
+DontCare -1 -1 -10 503.89 169.71 590.61 190.13 -1 -1 -1 -1000 -1000 -1000 -10\n";
+        let p = Path::new("label_2/000007.txt");
+        let objs = parse_objects_with_lines(text, p).unwrap();
+        assert_eq!(
+            objs.iter().map(|(l, _)| *l).collect::<Vec<_>>(),
+            [1, 3, 4, 5, 6, 7]
+        );
+        let errs: Vec<String> = size_errors(p, &objs)
+            .iter()
+            .map(|e| e.to_string())
+            .collect();
+        assert_eq!(errs.len(), 3, "{errs:?}");
+        assert!(
+            errs[0].contains("h = 0") && errs[0].ends_with("label_2/000007.txt:3"),
+            "{}",
+            errs[0]
+        );
+        assert!(
+            errs[1].contains("w = -1.6")
+                && errs[1].contains("l = 1e308")
+                && errs[1].ends_with(":4"),
+            "{}",
+            errs[1]
+        );
+        assert!(errs[2].contains("l = 100.5") && errs[2].ends_with(":5"));
+        let mut nan = objs[0].1.clone();
+        nan.box3.h = f64::NAN;
+        assert!(implausible_size(&nan).is_some());
+    }
+
+    #[test]
+    fn bom_tolerated_long_fields_shortened_non_utf8_located() {
+        let bom = format!("\u{feff}{LABEL}");
+        let objs = parse_objects(&bom, Path::new("l.txt")).unwrap();
+        assert_eq!(objs[0].kind, ObjectType::Car);
+        assert_eq!(
+            parse_split("\u{feff}000001\n", Path::new("s.txt")).unwrap(),
+            ["000001"]
+        );
+        let long = format!(
+            "Car 0 0 0 1 2 3 4 1 1 1 1 1 {} 1",
+            "9".repeat(1_000_000) + "x"
+        );
+        let msg = parse_objects(&long, Path::new("l.txt"))
+            .unwrap_err()
+            .to_string();
+        assert!(msg.len() < 200 && msg.ends_with("l.txt:1"), "{}", msg.len());
+        assert!(parse_split(&"7".repeat(100_000).replace('7', "../"), Path::new("s.txt")).is_err());
+        for bad in [".", "..", "a\u{0}b", "a\u{7}"] {
+            assert!(parse_split(bad, Path::new("s.txt")).is_err(), "{bad:?}");
+        }
+        let dir = std::env::temp_dir().join(format!("cu-core-utf8-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("bin.txt");
+        std::fs::write(&p, b"000001\n000002\n\xff\xfe\n").unwrap();
+        let msg = read_split(&p).unwrap_err().to_string();
+        assert!(
+            msg.contains("not UTF-8") && msg.ends_with("bin.txt:3"),
+            "{msg}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
@@ -422,6 +603,52 @@ DontCare -1 -1 -10 503.89 169.71 590.61 190.13 -1 -1 -1 -1000 -1000 -1000 -10\r\
         write_atomic(&p, b"two").unwrap();
         assert_eq!(std::fs::read(&p).unwrap(), b"two");
         assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 1);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn temp_names_differ_per_call_and_thread() {
+        let a = temp_name("x.txt");
+        let b = temp_name("x.txt");
+        assert_ne!(a, b);
+        let c = std::thread::spawn(|| temp_name("x.txt")).join().unwrap();
+        assert_ne!(a, c);
+        assert!(a.starts_with(".x.txt.tmp."), "{a}");
+    }
+
+    /// Many threads writing one path at once: with a temporary name per process (as before),
+    /// two writers shared one temporary file, so one's rename failed or moved the other's
+    /// half-written bytes into place. Now every write succeeds, the file is always one whole
+    /// payload, and no temporary file is left.
+    #[test]
+    fn concurrent_writers_of_one_path_never_collide() {
+        let dir = std::env::temp_dir().join(format!("cu-core-awc-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("same.txt");
+        // Payloads of different lengths and bytes: a mix of two shows as a wrong length or
+        // a wrong byte.
+        let payload = |t: usize, i: usize| vec![b'a' + (t % 26) as u8; 1000 + 97 * t + i % 7];
+        let threads = 16;
+        let rounds = 50;
+        std::thread::scope(|s| {
+            for t in 0..threads {
+                let (p, payload) = (&p, &payload);
+                s.spawn(move || {
+                    for i in 0..rounds {
+                        write_atomic(p, &payload(t, i)).unwrap();
+                        let got = std::fs::read(p).unwrap();
+                        let ok = (0..threads).any(|u| (0..7).any(|k| got == payload(u, k)));
+                        assert!(ok, "a torn file of {} bytes", got.len());
+                    }
+                });
+            }
+        });
+        let names: Vec<String> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        assert_eq!(names, ["same.txt"]);
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

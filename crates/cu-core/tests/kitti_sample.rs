@@ -21,15 +21,22 @@ fn committed() -> PathBuf {
 }
 
 /// The full sample with velodyne scans: `CU_KITTI_SAMPLE`, else `../shared/kitti-sample`
-/// beside the clone.
-fn full_sample() -> Option<PathBuf> {
+/// beside the clone. Its tests are `#[ignore]`d (a clone has no `../shared`); `make test` runs
+/// them (`-- --ignored shared_sample_`) when the sample is there, and a test run this way
+/// fails if it is not.
+fn full_sample() -> PathBuf {
     let p = std::env::var_os("CU_KITTI_SAMPLE")
         .map(PathBuf::from)
         .unwrap_or_else(|| {
             Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap())
                 .join("../../../shared/kitti-sample")
         });
-    p.join("training/velodyne").is_dir().then_some(p)
+    assert!(
+        p.join("training/velodyne").is_dir(),
+        "the KITTI sample with velodyne scans is missing: {}",
+        p.display()
+    );
+    p
 }
 
 fn quantile(v: &mut [f64], q: f64) -> f64 {
@@ -103,16 +110,9 @@ fn labels_and_calibs_agree_with_projection() {
 }
 
 #[test]
-fn velodyne_scans_parse_and_land_in_front_of_the_camera() {
-    let Some(root) = full_sample() else {
-        assert!(
-            std::env::var_os("CI").is_none(),
-            "the KITTI sample with velodyne scans is missing (../shared/kitti-sample)"
-        );
-        eprintln!("skipped: no ../shared/kitti-sample beside the clone");
-        return;
-    };
-    let root = KittiRoot::new(root);
+#[ignore = "needs ../shared/kitti-sample"]
+fn shared_sample_velodyne_scans_parse_and_land_in_front_of_the_camera() {
+    let root = KittiRoot::new(full_sample());
     let ids = root.read_split("val").unwrap();
     for id in &ids {
         let pts = read_velodyne(&root.velodyne(id)).unwrap();

@@ -1,7 +1,9 @@
 //! Loading ground truth and result files of a split from a KITTI object root.
 
 use crate::kitti_ap::FrameData;
-use cu_core::kitti::{parse_objects, read_objects, read_split};
+use cu_core::kitti::{
+    Object, implausible_size, parse_objects, read_objects_with_lines, read_split,
+};
 use cu_core::{CoreError, KittiRoot};
 use rayon::prelude::*;
 use std::path::{Path, PathBuf};
@@ -28,6 +30,32 @@ pub enum EvalError {
     },
 }
 
+/// A label file with boxes of a size that makes no sense (zero, negative or absurd h, w or
+/// l: [`cu_core::kitti::implausible_size`]). They are evaluated as they are, as the official
+/// devkit does; the CLI warns once per file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LabelWarning {
+    /// The label file.
+    pub path: PathBuf,
+    /// The first such line, 1-based.
+    pub line: usize,
+    /// What is wrong with that line's box.
+    pub msg: String,
+    /// How many lines of the file have such a box.
+    pub count: usize,
+}
+
+/// The frames of a split, as [`load_split`] loaded them.
+#[derive(Debug, Clone)]
+pub struct LoadedSplit {
+    /// Frame ids, in split order.
+    pub ids: Vec<String>,
+    /// Ground truth and detections per frame, in split order.
+    pub frames: Vec<FrameData>,
+    /// Label files with implausible box sizes, in split order (at most one per file).
+    pub warnings: Vec<LabelWarning>,
+}
+
 /// Loads the frames of a split: ground truth from `ROOT/training/label_2/<id>.txt`
 /// (required) and detections from `<pred_dir>/<id>.txt` (a missing file means no
 /// detections; files of ids outside the split are never read). Frames are read in
@@ -38,6 +66,17 @@ pub fn load_frames(
     pred_dir: &Path,
     progress: &(dyn Fn() + Sync),
 ) -> Result<(Vec<String>, Vec<FrameData>), EvalError> {
+    let s = load_split(root, split_file, pred_dir, progress)?;
+    Ok((s.ids, s.frames))
+}
+
+/// [`load_frames`], with the label files whose boxes have implausible sizes.
+pub fn load_split(
+    root: &Path,
+    split_file: &Path,
+    pred_dir: &Path,
+    progress: &(dyn Fn() + Sync),
+) -> Result<LoadedSplit, EvalError> {
     let ids = read_split(split_file)?;
     if ids.is_empty() {
         return Err(EvalError::EmptySplit {
@@ -45,16 +84,42 @@ pub fn load_frames(
         });
     }
     let root = KittiRoot::new(root);
-    let frames = ids
+    let loaded = ids
         .par_iter()
         .map(|id| {
-            let gt = read_objects(&root.label(id))?;
+            let label = root.label(id);
+            let gt = read_objects_with_lines(&label)?;
+            let warning = first_implausible(&label, &gt);
             let det = read_results(&pred_dir.join(format!("{id}.txt")))?;
             progress();
-            Ok(FrameData { gt, det })
+            let gt = gt.into_iter().map(|(_, o)| o).collect();
+            Ok((FrameData { gt, det }, warning))
         })
         .collect::<Result<Vec<_>, EvalError>>()?;
-    Ok((ids, frames))
+    let mut frames = Vec::with_capacity(loaded.len());
+    let mut warnings = Vec::new();
+    for (f, w) in loaded {
+        frames.push(f);
+        warnings.extend(w);
+    }
+    Ok(LoadedSplit {
+        ids,
+        frames,
+        warnings,
+    })
+}
+
+fn first_implausible(path: &Path, objects: &[(usize, Object)]) -> Option<LabelWarning> {
+    let mut bad = objects
+        .iter()
+        .filter_map(|(line, o)| implausible_size(o).map(|m| (*line, m)));
+    let (line, msg) = bad.next()?;
+    Some(LabelWarning {
+        path: path.to_path_buf(),
+        line,
+        msg,
+        count: 1 + bad.count(),
+    })
 }
 
 /// Reads a result file (every line with a score); a missing file is an empty one.

@@ -15,6 +15,6 @@ pub mod frames;
 pub mod kitti_ap;
 pub mod report;
 
-pub use dataset::{EvalError, load_frames};
+pub use dataset::{EvalError, LabelWarning, LoadedSplit, load_frames, load_split};
 pub use kitti_ap::{Class, FrameData, Metric, evaluate_frames};
 pub use report::{ApValues, EvalReport, evaluate};

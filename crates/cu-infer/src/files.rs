@@ -15,6 +15,7 @@ use cu_core::sidecar::{
 use rayon::prelude::*;
 use std::io::Read;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 /// One frame to detect.
@@ -217,6 +218,24 @@ pub fn run_frames(
     threads: usize,
     on_done: &(dyn Fn(&FrameReport) + Sync),
 ) -> Result<Vec<FrameReport>> {
+    run_frames_until(det, jobs, out, threads, &AtomicBool::new(false), on_done)
+}
+
+/// [`run_frames`], stopping early once `stop` is set (by a signal handler, say): no frame is
+/// started after that, the frames under way finish and are written whole (each file is
+/// written atomically, so none is partial and no temporary file is left). Reports are in
+/// job order and cover only the frames that ran.
+///
+/// # Errors
+/// Only if the output directory cannot be created or the thread pool cannot start.
+pub fn run_frames_until(
+    det: &Detector,
+    jobs: &[FrameJob],
+    out: &Path,
+    threads: usize,
+    stop: &AtomicBool,
+    on_done: &(dyn Fn(&FrameReport) + Sync),
+) -> Result<Vec<FrameReport>> {
     std::fs::create_dir_all(out).map_err(|e| InferError::Io {
         op: "create directory",
         path: out.into(),
@@ -231,14 +250,17 @@ pub fn run_frames(
         })?;
     Ok(pool.install(|| {
         jobs.par_iter()
-            .map(|job| {
+            .filter_map(|job| {
+                if stop.load(Ordering::SeqCst) {
+                    return None;
+                }
                 let r = FrameReport {
                     id: frame_id(&job.velodyne),
                     job: job.clone(),
                     result: run_frame(det, job, out),
                 };
                 on_done(&r);
-                r
+                Some(r)
             })
             .collect()
     }))

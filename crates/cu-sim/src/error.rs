@@ -29,6 +29,17 @@ pub enum SimError {
     /// A configuration value is out of its documented range.
     #[error("invalid configuration: {0}")]
     Config(String),
+    /// [`crate::synthesize_until`] was asked to stop: the frames written are whole, the split
+    /// lists were not written.
+    #[error("interrupted after {written} of {frames} frames (each written whole; no split lists written): {}", path.display())]
+    Interrupted {
+        /// Frames written whole.
+        written: usize,
+        /// Frames asked for.
+        frames: usize,
+        /// The dataset root.
+        path: PathBuf,
+    },
     /// parry3d refused a scene mesh (should not happen for the built-in scenes).
     #[error("could not build the scene mesh: {0}")]
     Mesh(String),

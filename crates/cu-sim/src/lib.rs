@@ -49,7 +49,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
 /// The default calibration: KITTI object training frame 000001's calib file, verbatim.
 pub const KITTI_CALIB: &str = include_str!("../data/kitti_calib_000001.txt");
@@ -310,6 +310,7 @@ fn write_frames(
     calib: &Calib,
     calib_text: &str,
     root: &KittiRoot,
+    stop: &AtomicBool,
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<Vec<(usize, Vec<ObjectType>)>, SimError> {
     let (tx, rx) = std::sync::mpsc::sync_channel::<FrameFiles>(2 * WRITERS);
@@ -361,6 +362,10 @@ fn write_frames(
         let produced = (0..cfg.frames).into_par_iter().try_for_each_with(
             tx,
             |tx, i| -> Result<(), SimError> {
+                // Asked to stop: start no more frames (the queued ones are still written).
+                if stop.load(Ordering::SeqCst) {
+                    return Ok(());
+                }
                 let f = generate_frame_with(cfg, calib, i)?;
                 let job = FrameFiles {
                     id: frame_id(i),
@@ -415,6 +420,18 @@ pub fn synthesize(
     cfg: &SynthConfig,
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<SynthReport, SimError> {
+    synthesize_until(cfg, &AtomicBool::new(false), progress)
+}
+
+/// [`synthesize`], stopping early once `stop` is set (by a signal handler, say): no frame is
+/// started after that, the frames already generated are written whole (each of their three
+/// files complete, no temporary file left), the split lists are not written, and the result
+/// is [`SimError::Interrupted`].
+pub fn synthesize_until(
+    cfg: &SynthConfig,
+    stop: &AtomicBool,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<SynthReport, SimError> {
     cfg.validate()?;
     let calib = match &cfg.calib {
         Some(c) => c.clone(),
@@ -442,7 +459,14 @@ pub fn synthesize(
     ] {
         ensure_dir(&d)?;
     }
-    let per_frame = write_frames(cfg, &calib, &calib_text, &root, progress)?;
+    let per_frame = write_frames(cfg, &calib, &calib_text, &root, stop, progress)?;
+    if stop.load(Ordering::SeqCst) {
+        return Err(SimError::Interrupted {
+            written: per_frame.len(),
+            frames: cfg.frames,
+            path: cfg.out.clone(),
+        });
+    }
     let mut train = String::new();
     let mut val = String::new();
     let mut all = String::new();

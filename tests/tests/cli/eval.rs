@@ -204,3 +204,74 @@ fn split_may_be_a_path_and_missing_result_files_mean_no_detections() {
     assert_eq!(r["frames"], 2);
     assert_eq!(r["ap"]["Car"]["3d"]["R40"][1], 0.0);
 }
+
+/// A ground-truth box of zero, negative or absurd size: `cu eval` warns once per file,
+/// naming the file and the first such line, and evaluates it as it is, as the devkit does.
+#[test]
+fn implausible_label_sizes_warn_once_per_file_and_change_nothing() {
+    let tmp = TempDir::new("eval-sizes");
+    let root = tmp.path().join("k");
+    copy_tree(&fixture(), &root);
+    let (before, _) = eval_json(
+        &tmp,
+        &root,
+        &root.join("pred"),
+        &["--split".as_ref(), "val".as_ref()],
+    );
+    // Frame 000000: the 3D height of its first box to 0 and of a second to 1e308; frame
+    // 000001: a negative length. The 2D boxes, truncation and occlusion stay.
+    let set = |id: &str, edits: &[(usize, usize, &str)]| {
+        let p = root.join(format!("training/label_2/{id}.txt"));
+        let text = std::fs::read_to_string(&p).unwrap();
+        let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+        for &(line, field, value) in edits {
+            let mut f: Vec<&str> = lines[line].split_whitespace().collect();
+            assert_ne!(f[0], "DontCare");
+            f[field] = value;
+            lines[line] = f.join(" ");
+        }
+        std::fs::write(&p, lines.join("\n") + "\n").unwrap();
+    };
+    set("000000", &[(0, 8, "0"), (1, 8, "1e308")]);
+    set("000001", &[(0, 10, "-3.5")]);
+    let json = tmp.path().join("after.json");
+    let out = run(cu()
+        .args(["eval", "--data"])
+        .arg(&root)
+        .arg("--pred")
+        .arg(root.join("pred"))
+        .arg("--json")
+        .arg(&json));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    let warnings: Vec<&str> = err.lines().filter(|l| l.contains("warning")).collect();
+    assert_eq!(warnings.len(), 2, "{err}");
+    assert!(
+        warnings[0].contains("h = 0")
+            && warnings[0].contains("and 1 more line")
+            && warnings[0].ends_with("label_2/000000.txt:1"),
+        "{}",
+        warnings[0]
+    );
+    assert!(
+        warnings[1].contains("l = -3.5") && warnings[1].ends_with("label_2/000001.txt:1"),
+        "{}",
+        warnings[1]
+    );
+    // The boxes stay in the ground truth (as in the devkit): the same GT counts, and the
+    // same 2D AP (which the 3D size does not enter).
+    let after: Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    assert_eq!(after["gt"], before["gt"]);
+    assert_eq!(after["frames"], before["frames"]);
+    assert_eq!(after["detections"], before["detections"]);
+    for class in ["Car", "Pedestrian", "Cyclist"] {
+        assert_eq!(
+            after["ap"][class]["bbox"], before["ap"][class]["bbox"],
+            "{class}"
+        );
+    }
+}

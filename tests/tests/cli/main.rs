@@ -10,4 +10,5 @@ mod check;
 mod detect;
 mod eval;
 mod explain;
+mod integrity;
 mod synth;
