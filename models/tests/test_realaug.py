@@ -111,6 +111,7 @@ def test_train_cli_with_mix_init_and_real_aug(toy, tmp_path):
     train.main(common + ["--stage", "rpn", "--out", str(out)])
     train.main(common + ["--stage", "rcnn", "--rpn", str(out), "--out", str(out)])
     meta = json.loads((out / "meta.json").read_text())
-    assert meta["init"] == str(first) and meta["mix"] == [f"{toy}:val:2"]
+    # paths are recorded portably (cumodels.provenance: relative to the repository, or "<elsewhere>/...")
+    assert meta["init"].endswith("/first") and len(meta["mix"]) == 1 and meta["mix"][0].endswith(":val:2")
     assert meta["real_aug"]["gt_target"] == 5
     assert (out / "rcnn.pt").exists()
