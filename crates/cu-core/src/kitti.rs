@@ -116,6 +116,12 @@ pub(crate) fn strip_bom(text: &str) -> &str {
 /// of the first byte that is not UTF-8.
 pub(crate) fn read_text(path: &Path) -> Result<String> {
     let bytes = std::fs::read(path).map_err(|e| CoreError::io("read", path, e))?;
+    decode_text(path, bytes)
+}
+
+/// The bytes read from `path` as text: an error naming the file and the line of the first
+/// byte that is not UTF-8 (for readers that handle the reading, e.g. a missing file, apart).
+pub fn decode_text(path: &Path, bytes: Vec<u8>) -> Result<String> {
     String::from_utf8(bytes).map_err(|e| {
         let at = e.utf8_error().valid_up_to();
         let line = 1 + e.as_bytes()[..at].iter().filter(|&&b| b == b'\n').count();

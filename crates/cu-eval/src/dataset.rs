@@ -124,8 +124,8 @@ fn first_implausible(path: &Path, objects: &[(usize, Object)]) -> Option<LabelWa
 
 /// Reads a result file (every line with a score); a missing file is an empty one.
 pub(crate) fn read_results(path: &Path) -> Result<Vec<cu_core::kitti::Object>, EvalError> {
-    let text = match std::fs::read_to_string(path) {
-        Ok(t) => t,
+    let text = match std::fs::read(path) {
+        Ok(b) => cu_core::kitti::decode_text(path, b)?,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
         Err(e) => return Err(CoreError::io("read", path, e).into()),
     };

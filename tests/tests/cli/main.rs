@@ -11,4 +11,5 @@ mod detect;
 mod eval;
 mod explain;
 mod integrity;
+mod robust;
 mod synth;
