@@ -2,16 +2,17 @@
 # Enforces the dependency direction of ARCHITECTURE.md: cu-core depends on no crate of the
 # workspace and on neither ort, clap nor rerun; only cu-cli may depend on clap; only
 # cu-infer may depend on ort; cu-eval depends on neither plotters nor rerun (rendering is
-# cu-explain's). A failing `cargo tree` fails the check (it never passes unseen;
+# cu-explain's); cu-cli is thin: it depends directly on neither rayon, ort, plotters nor
+# rerun (its loops, runtime and rendering live in the libraries). A failing `cargo tree` fails the check (it never passes unseen;
 # scripts/test_scripts.sh runs it with a broken cargo).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 fail=0
 err=$(mktemp)
 trap 'rm -f "$err"' EXIT
-check() { # crate, forbidden-regex, why
+check() { # crate, forbidden-regex, why[, extra cargo tree flags]
   local deps bad
-  if ! deps=$(cargo tree -q --locked -p "$1" -e normal --prefix none --no-dedupe 2>"$err"); then
+  if ! deps=$(cargo tree -q --locked -p "$1" -e normal --prefix none --no-dedupe ${4:-} 2>"$err"); then
     echo "dependency check: \`cargo tree -p $1\` failed:"
     sed 's/^/  /' "$err"
     fail=1
@@ -34,5 +35,6 @@ for c in cu-sim cu-eval cu-explain; do
   check "$c" 'cu-cli|cu-infer|clap|ort' "library crates take no CLI or runtime"
 done
 check cu-eval 'plotters|rerun' "rendering belongs to cu-explain"
+check cu-cli 'rayon|ort|plotters|rerun' "cu-cli is argument parsing and printing; loops, runtime and rendering are the libraries'" "--depth 1"
 if [ $fail -ne 0 ]; then exit 1; fi
 echo "dependency check: ok"

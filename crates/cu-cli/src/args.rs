@@ -97,8 +97,11 @@ pub struct EvalArgs {
     /// `cu detect --help`).
     #[arg(long, value_name = "DIR", conflicts_with = "pred")]
     pub model: Option<PathBuf>,
-    /// Without --pred: where detection writes its results (default:
-    /// cu-cache/<split>-<first 12 hex digits of the model's rpn.onnx sha256>).
+    /// Without --pred: the detection cache, where detection writes its results and keeps
+    /// them: a frame is detected again only when the model (its three files, calibration
+    /// included), the score threshold, cu, or the frame's scan, calib or image changed
+    /// (manifest DIR/cu-cache.json). Default: $XDG_CACHE_HOME/cu/detections/<split>-<hash>
+    /// (or ~/.cache/...), the hash covering the data root's path and the model.
     #[arg(long, value_name = "DIR", conflicts_with = "pred")]
     pub det_cache: Option<PathBuf>,
     /// Also write the report as JSON to FILE.
@@ -168,7 +171,8 @@ pub struct ExplainArgs {
     /// Without --det: the model bundle to detect with (default: the embedded bundle).
     #[arg(long, value_name = "DIR", conflicts_with = "det")]
     pub model: Option<PathBuf>,
-    /// Without --det: where detection writes (default: cu-cache/<split>-<model hash>).
+    /// Without --det: the detection cache (as `cu eval --det-cache`: only frames whose model
+    /// or inputs changed are detected again; default $XDG_CACHE_HOME/cu/detections/...).
     #[arg(long, value_name = "DIR", conflicts_with = "det")]
     pub det_cache: Option<PathBuf>,
     /// Output directory (created).

@@ -1,14 +1,15 @@
-//! `cu detect`: flags -> bundle + frame jobs -> `cu_infer::files::run_frames` -> summary.
+//! `cu detect`: flags -> bundle + frame jobs -> `cu_infer::files::run_frames_until` -> summary;
+//! and the detection that `cu eval` / `cu explain` run first, through `cu_infer::cache`.
 
 use crate::args::DetectArgs;
 use crate::output::{errln, outln};
 use crate::progress::bar;
 use anyhow::{Context, Result, bail};
-use cu_infer::files::{self, CalibSource, FrameJob};
-use cu_infer::{Bundle, Detector, DetectorOptions, StageTimes};
+use cu_infer::files::{self, CalibSource, FrameJob, FrameReport};
+use cu_infer::{Bundle, Detector, DetectorOptions, RunSummary, cache};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 /// The bundle shipped inside the binary: models/lite, the trained `lite` network
 /// (corner-laplace on synthetic KITTI-layout data, models/README.md).
@@ -30,7 +31,7 @@ pub fn load_bundle(dir: Option<&Path>) -> Result<Bundle> {
     })
 }
 
-fn ms(d: std::time::Duration, n: usize) -> f64 {
+fn ms(d: Duration, n: usize) -> f64 {
     d.as_secs_f64() * 1e3 / n.max(1) as f64
 }
 
@@ -58,18 +59,23 @@ pub struct DetectRun<'a> {
     pub timing: bool,
 }
 
-/// Runs detection over `run.jobs`, prints the summary (and the stage times with `timing`),
-/// reports each failed frame once, and returns the counts.
-pub fn detect_frames(run: &DetectRun<'_>) -> Result<DetectSummary> {
-    let bundle = load_bundle(run.model)?;
+/// Starts the detector of `model` (or the embedded bundle) and prints which model it is;
+/// returns it with the number of frames it runs at a time.
+fn start_detector(
+    model: Option<&Path>,
+    score_threshold: Option<f64>,
+    sessions: Option<usize>,
+    frames: usize,
+) -> Result<(Detector, usize)> {
+    let bundle = load_bundle(model)?;
     let mut opts = DetectorOptions {
-        score_threshold: run.score_threshold,
+        score_threshold,
         ..Default::default()
     };
-    if let Some(j) = run.sessions {
+    if let Some(j) = sessions {
         opts.sessions = j;
     }
-    let threads = opts.sessions.min(run.jobs.len().max(1));
+    let threads = opts.sessions.min(frames.max(1));
     opts.sessions = threads;
     let describe = bundle.describe();
     let note = bundle.uncertainty_note();
@@ -78,6 +84,57 @@ pub fn detect_frames(run: &DetectRun<'_>) -> Result<DetectSummary> {
     if let Some(note) = note {
         errln!("cu: note: {note}");
     }
+    Ok((det, threads))
+}
+
+/// Reports each failed frame once on stderr and prints the run's summary line (and the stage
+/// times with `timing`).
+fn print_reports(
+    reports: &[FrameReport],
+    wall: Duration,
+    threads: usize,
+    out: &Path,
+    timing: bool,
+) -> RunSummary {
+    for r in reports {
+        if let Err(e) = &r.result {
+            errln!("cu: error: frame {}: {e}", r.id);
+        }
+    }
+    let s = RunSummary::of(reports);
+    outln!(
+        "detected {} of {} frames ({} failed): {} boxes, {:.1} ms/frame ({:.1} ms/frame of work, {threads} in parallel), results in {}",
+        s.ok,
+        reports.len(),
+        s.failed,
+        s.boxes,
+        ms(wall, s.ok + s.failed),
+        ms(s.times.total(), s.ok),
+        out.display()
+    );
+    if timing && s.ok > 0 {
+        outln!("stage            ms/frame   share");
+        let total = s.times.total().as_secs_f64().max(1e-12);
+        for (name, d) in s.times.stages() {
+            outln!(
+                "{name:<15} {:>9.2} {:>6.1}%",
+                ms(d, s.ok),
+                100.0 * d.as_secs_f64() / total
+            );
+        }
+        outln!(
+            "outside the ONNX graphs: {:.1}% of the work",
+            100.0 * (1.0 - s.times.graphs().as_secs_f64() / total)
+        );
+    }
+    s
+}
+
+/// Runs detection over `run.jobs`, prints the summary (and the stage times with `timing`),
+/// reports each failed frame once, and returns the counts.
+pub fn detect_frames(run: &DetectRun<'_>) -> Result<DetectSummary> {
+    let (det, threads) =
+        start_detector(run.model, run.score_threshold, run.sessions, run.jobs.len())?;
     let start = Instant::now();
     let pb = bar(run.jobs.len(), "detect", run.quiet);
     let reports = files::run_frames_until(
@@ -89,45 +146,8 @@ pub fn detect_frames(run: &DetectRun<'_>) -> Result<DetectSummary> {
         &|_| pb.inc(1),
     )?;
     pb.finish_and_clear();
-    let wall = start.elapsed();
-    let mut times = StageTimes::default();
-    let (mut ok, mut boxes, mut failed) = (0usize, 0usize, 0usize);
-    for r in &reports {
-        match &r.result {
-            Ok(d) => {
-                ok += 1;
-                boxes += d.detections;
-                times.add(&d.times);
-            }
-            Err(e) => {
-                failed += 1;
-                errln!("cu: error: frame {}: {e}", r.id);
-            }
-        }
-    }
-    outln!(
-        "detected {ok} of {} frames ({failed} failed): {boxes} boxes, {:.1} ms/frame ({:.1} ms/frame of work, {threads} in parallel), results in {}",
-        run.jobs.len(),
-        ms(wall, ok + failed),
-        ms(times.total(), ok),
-        run.out.display()
-    );
-    if run.timing && ok > 0 {
-        outln!("stage            ms/frame   share");
-        let total = times.total().as_secs_f64().max(1e-12);
-        for (name, d) in times.stages() {
-            outln!(
-                "{name:<15} {:>9.2} {:>6.1}%",
-                ms(d, ok),
-                100.0 * d.as_secs_f64() / total
-            );
-        }
-        outln!(
-            "outside the ONNX graphs: {:.1}% of the work",
-            100.0 * (1.0 - times.graphs().as_secs_f64() / total)
-        );
-    }
-    Ok(DetectSummary { failed })
+    let s = print_reports(&reports, start.elapsed(), threads, run.out, run.timing);
+    Ok(DetectSummary { failed: s.failed })
 }
 
 /// A split to detect on before `cu eval` or `cu explain` (when they get no detections).
@@ -140,15 +160,15 @@ pub struct SplitDetection<'a> {
     pub ids: &'a [String],
     /// `--model`.
     pub model: Option<&'a Path>,
-    /// `--det-cache`, or `None` for `cu-cache/<split>-<first 12 hex of the rpn sha256>`.
+    /// `--det-cache`, or `None` for the default ([`cache::default_dir`]).
     pub cache: Option<&'a Path>,
     /// `--quiet`.
     pub quiet: bool,
 }
 
-/// Runs detection on every scan of a split into its cache directory (named on stderr) and
-/// returns that directory. Fails if any frame failed: an analysis over missing detections
-/// would be wrong without saying so.
+/// Brings the split's detection cache up to date (detecting only the frames whose model or
+/// inputs changed, [`cache`]) and returns its directory. Fails if any frame failed: an
+/// analysis over missing detections would be wrong without saying so.
 pub fn detect_split(s: &SplitDetection<'_>) -> Result<PathBuf> {
     let root = cu_core::KittiRoot::new(s.root);
     let jobs: Vec<FrameJob> = s
@@ -159,35 +179,49 @@ pub fn detect_split(s: &SplitDetection<'_>) -> Result<PathBuf> {
             calib: root.calib(id),
         })
         .collect();
+    let (det, threads) = start_detector(s.model, None, None, jobs.len())?;
     let out = match s.cache {
         Some(d) => d.to_path_buf(),
         None => {
-            let bundle = load_bundle(s.model)?;
-            let sha: String = bundle.model.sha256.rpn.chars().take(12).collect();
             let split = s
                 .split_file
                 .file_stem()
                 .map_or_else(|| "split".to_string(), |n| n.to_string_lossy().into_owned());
-            PathBuf::from("cu-cache").join(format!("{split}-{sha}"))
+            cache::default_dir(s.root, &split, &det).context(
+                "neither XDG_CACHE_HOME nor HOME is set: name the detection cache with --det-cache DIR",
+            )?
         }
     };
+    let start = Instant::now();
+    let pb = bar(jobs.len(), "detect", s.quiet);
+    let run = cache::detect_cached(
+        &det,
+        &jobs,
+        &out,
+        threads,
+        crate::interrupt::flag(),
+        &|_| pb.inc(1),
+    )?;
+    pb.finish_and_clear();
+    let why = run
+        .stale_reason
+        .as_deref()
+        .map_or_else(String::new, |r| format!(" ({r})"));
     errln!(
-        "no detections given: detecting {} frames into {}",
+        "detection cache {}: {} of {} frames up to date, {} detected{why}",
+        out.display(),
+        run.reused,
         jobs.len(),
-        out.display()
+        run.reports.len()
     );
-    let summary = detect_frames(&DetectRun {
-        jobs: &jobs,
-        model: s.model,
-        score_threshold: None,
-        sessions: None,
-        out: &out,
-        quiet: s.quiet,
-        timing: false,
-    })?;
+    let summary = if run.reports.is_empty() {
+        RunSummary::default()
+    } else {
+        print_reports(&run.reports, start.elapsed(), threads, &out, false)
+    };
     if crate::interrupt::requested() {
         bail!(
-            "detection interrupted; not going on (the frames detected are in {})",
+            "detection interrupted; not going on (the frames detected are kept in {})",
             out.display()
         );
     }

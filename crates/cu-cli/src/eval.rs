@@ -20,20 +20,7 @@ struct EvalConfig {
 }
 
 fn validate(args: EvalArgs) -> Result<EvalConfig> {
-    let mut classes = Vec::new();
-    for name in &args.classes {
-        let name = name.trim();
-        if name.is_empty() {
-            continue;
-        }
-        match Class::parse(name) {
-            Some(c) => classes.push(c),
-            None => bail!("unknown class {name:?} in --classes (known: Car, Pedestrian, Cyclist)"),
-        }
-    }
-    if classes.is_empty() {
-        bail!("--classes names no class");
-    }
+    let classes = Class::parse_list(&args.classes)?;
     let split_file = crate::split::split_file(&args.data, &args.split)?;
     if let Some(pred) = &args.pred
         && !pred.is_dir()

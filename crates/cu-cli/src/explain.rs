@@ -1,97 +1,50 @@
-//! `cu explain`: validate flags, run the analysis over the split, print where it wrote.
+//! `cu explain`: flags -> `ExplainOptions` (validated once) -> detection when needed ->
+//! `cu_explain::explain` -> where it wrote.
 
 use crate::args::ExplainArgs;
 use crate::detect::{SplitDetection, detect_split};
 use crate::output::{errln, outln};
 use crate::progress::bar;
-use anyhow::{Context, Result, bail};
-use cu_core::kitti::ObjectType;
-use cu_eval::explain::ExplainConfig;
-use cu_eval::explain::matching::MatchConfig;
+use anyhow::{Context, Result};
+use cu_eval::explain::{ExplainConfig, ExplainOptions};
 use cu_explain::{RenderConfig, explain};
 use std::process::ExitCode;
 use std::time::Instant;
 
-fn validate(args: &ExplainArgs) -> Result<RenderConfig> {
-    validate_with(args, None)
-}
-
-/// Validates the flags; `det` overrides `--det` (the cache directory of a detection run).
-fn validate_with(args: &ExplainArgs, det: Option<&std::path::Path>) -> Result<RenderConfig> {
+/// Runs `cu explain`: the options are validated once, before any detection runs.
+pub fn run(args: ExplainArgs) -> Result<ExitCode> {
     let split_file = crate::split::split_file(&args.data, &args.split)?;
-    let Some(det) = det
-        .map(std::path::Path::to_path_buf)
-        .or_else(|| args.det.clone())
-    else {
-        bail!("no detections: pass --det DIR (or let cu explain run detection)");
-    };
-    if !det.is_dir() {
-        bail!("detection directory not found: {}", det.display());
-    }
-    if !(args.min_iou > 0.0 && args.min_iou <= 1.0) {
-        bail!("--min-iou {} is not in (0, 1]", args.min_iou);
-    }
+    let opts = ExplainOptions::new(
+        &args.classes,
+        args.min_iou,
+        args.bin_width,
+        args.frames.as_deref(),
+    )?;
     // Before any detection runs.
     cu_explain::check_rrd(args.rrd.as_deref(), cu_explain::HAS_RERUN)?;
-    let classes: Vec<ObjectType> = args
-        .classes
-        .iter()
-        .map(|c| c.trim())
-        .filter(|c| !c.is_empty())
-        .map(ObjectType::parse)
-        .collect();
-    if classes.is_empty() {
-        bail!("--classes names no class");
-    }
-    let mut cfg = ExplainConfig::new(args.data.clone(), split_file, det, args.out.clone());
-    cfg.classes = classes;
-    cfg.matching = MatchConfig {
-        min_iou: args.min_iou,
-    };
-    if !(args.bin_width > 0.0 && args.bin_width.is_finite()) {
-        bail!(
-            "--bin-width {} is not a positive number of metres",
-            args.bin_width
-        );
-    }
-    cfg.bin_width = args.bin_width;
-    if let Some(fr) = &args.frames {
-        let fr: Vec<String> = fr
-            .iter()
-            .map(|f| f.trim().to_string())
-            .filter(|f| !f.is_empty())
-            .collect();
-        if fr.is_empty() {
-            bail!("--frames names no frame");
-        }
-        cfg.max_samples = 24;
-        cfg.frames = Some(fr);
-    }
-    Ok(RenderConfig {
-        analysis: cfg,
-        rrd: args.rrd.clone(),
-    })
-}
-
-/// Runs `cu explain`.
-pub fn run(args: ExplainArgs) -> Result<ExitCode> {
-    let cfg = match &args.det {
-        Some(_) => validate(&args)?,
+    let det = match &args.det {
+        Some(d) => d.clone(),
         None => {
-            // Validate everything else first (a placeholder detection directory), then
-            // detect on the split and validate again with the real one.
-            let pre = validate_with(&args, Some(&args.data))?;
-            let ids = cu_core::kitti::read_split(&pre.analysis.split_file)?;
-            let det = detect_split(&SplitDetection {
+            let ids = cu_core::kitti::read_split(&split_file)?;
+            detect_split(&SplitDetection {
                 root: &args.data,
-                split_file: &pre.analysis.split_file,
+                split_file: &split_file,
                 ids: &ids,
                 model: args.model.as_deref(),
                 cache: args.det_cache.as_deref(),
                 quiet: args.quiet,
-            })?;
-            validate_with(&args, Some(&det))?
+            })?
         }
+    };
+    let cfg = RenderConfig {
+        analysis: ExplainConfig::with_options(
+            args.data.clone(),
+            split_file,
+            det,
+            args.out.clone(),
+            &opts,
+        )?,
+        rrd: args.rrd.clone(),
     };
     let start = Instant::now();
     let n = cu_core::kitti::read_split(&cfg.analysis.split_file)?.len();

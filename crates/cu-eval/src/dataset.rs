@@ -22,6 +22,15 @@ pub enum EvalError {
         /// 1-based line number.
         line: usize,
     },
+    /// A class name that is not one of the evaluated classes.
+    #[error("unknown class {name:?} in --classes (known: Car, Pedestrian, Cyclist)")]
+    UnknownClass {
+        /// The name as given.
+        name: String,
+    },
+    /// No class to evaluate.
+    #[error("--classes names no class")]
+    NoClass,
     /// The split names no frame.
     #[error("the split lists no frame: {}", path.display())]
     EmptySplit {

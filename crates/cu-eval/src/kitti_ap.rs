@@ -64,6 +64,29 @@ impl Class {
             .find(|c| c.name().eq_ignore_ascii_case(s.trim()))
     }
 
+    /// The classes of a comma-separated list as a user gives it (blank names skipped).
+    ///
+    /// # Errors
+    /// [`crate::EvalError::UnknownClass`] for a name that is not a class,
+    /// [`crate::EvalError::NoClass`] if the list names none.
+    pub fn parse_list(names: &[String]) -> Result<Vec<Self>, crate::EvalError> {
+        let mut out = Vec::new();
+        for name in names.iter().map(|n| n.trim()).filter(|n| !n.is_empty()) {
+            match Self::parse(name) {
+                Some(c) => out.push(c),
+                None => {
+                    return Err(crate::EvalError::UnknownClass {
+                        name: name.to_string(),
+                    });
+                }
+            }
+        }
+        if out.is_empty() {
+            return Err(crate::EvalError::NoClass);
+        }
+        Ok(out)
+    }
+
     fn object_type(self) -> ObjectType {
         match self {
             Class::Car => ObjectType::Car,
@@ -572,6 +595,23 @@ pub fn evaluate_frames(frames: &[FrameData], classes: &[Class]) -> Vec<ClassCurv
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn class_lists_parse_and_bad_names_are_named() {
+        let v = |x: &[&str]| x.iter().map(|s| (*s).to_string()).collect::<Vec<_>>();
+        assert_eq!(
+            Class::parse_list(&v(&["car", " Cyclist ", ""])).unwrap(),
+            vec![Class::Car, Class::Cyclist]
+        );
+        let e = Class::parse_list(&v(&["Car", "Truck"]))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("\"Truck\""), "{e}");
+        assert!(matches!(
+            Class::parse_list(&v(&[" "])),
+            Err(crate::EvalError::NoClass)
+        ));
+    }
     use std::path::Path;
 
     fn obj(line: &str) -> Object {

@@ -8,6 +8,7 @@
 //! - [`report`]: the typed report ([`EvalReport`]) that the CLI renders as a table or JSON.
 #![cfg_attr(test, allow(clippy::float_cmp))]
 
+pub mod check;
 pub mod dataset;
 pub mod diagnose;
 pub mod explain;

@@ -20,6 +20,8 @@ pub struct Bundle {
     pub rpn_onnx: Vec<u8>,
     /// Bytes of `rcnn.onnx`.
     pub rcnn_onnx: Vec<u8>,
+    /// sha256 (lower-case hex) of the `model.json` bytes (keys detection caches).
+    pub json_sha256: String,
     /// Where it came from (a directory, or a description of an embedded bundle).
     pub source: PathBuf,
 }
@@ -113,6 +115,7 @@ impl Bundle {
             bins: checked.bins,
             rpn_onnx: rpn,
             rcnn_onnx: rcnn,
+            json_sha256: sha256_hex(model_json),
             source,
         })
     }

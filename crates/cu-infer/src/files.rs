@@ -160,6 +160,37 @@ pub struct FrameReport {
     pub result: Result<FrameDone>,
 }
 
+/// The totals of a run's [`FrameReport`]s.
+#[derive(Debug, Clone, Default)]
+pub struct RunSummary {
+    /// Frames written.
+    pub ok: usize,
+    /// Frames that failed.
+    pub failed: usize,
+    /// Detections written, over all frames.
+    pub boxes: usize,
+    /// Stage times summed over the frames written.
+    pub times: StageTimes,
+}
+
+impl RunSummary {
+    /// Sums `reports`.
+    pub fn of(reports: &[FrameReport]) -> Self {
+        let mut s = Self::default();
+        for r in reports {
+            match &r.result {
+                Ok(d) => {
+                    s.ok += 1;
+                    s.boxes += d.detections;
+                    s.times.add(&d.times);
+                }
+                Err(_) => s.failed += 1,
+            }
+        }
+        s
+    }
+}
+
 /// A frame that was written.
 #[derive(Debug, Clone)]
 pub struct FrameDone {

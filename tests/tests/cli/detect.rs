@@ -224,8 +224,35 @@ fn detect_refuses_a_corrupt_or_mismatched_bundle_and_a_missing_library() {
     );
 }
 
+/// `cu eval` on the root with `--det-cache cache` (extra arguments after).
+fn eval_cached(root: &Path, cache: &Path, extra: &[&std::ffi::OsStr]) -> std::process::Output {
+    run(cu()
+        .args(["eval", "-q", "--split", "parity", "--data"])
+        .arg(root)
+        .arg("--det-cache")
+        .arg(cache)
+        .args(extra))
+}
+
+fn bytes_and_mtimes(dir: &Path) -> Vec<(String, Vec<u8>, std::time::SystemTime)> {
+    let mut v: Vec<_> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| {
+            let p = e.unwrap().path();
+            let m = std::fs::metadata(&p).unwrap().modified().unwrap();
+            (
+                p.file_name().unwrap().to_string_lossy().into_owned(),
+                std::fs::read(&p).unwrap(),
+                m,
+            )
+        })
+        .collect();
+    v.sort();
+    v
+}
+
 #[test]
-fn eval_without_pred_detects_the_split_first() {
+fn eval_without_pred_detects_the_split_first_into_a_real_cache() {
     let tmp = TempDir::new("eval-detect");
     let root = tmp.path().join("k");
     copy_tree(&fixture().join(".."), &root);
@@ -238,14 +265,10 @@ fn eval_without_pred_detects_the_split_first() {
         std::fs::write(labels.join(format!("{id}.txt")), "").unwrap();
     }
     let cache = tmp.path().join("cache");
-    let o = run(cu()
-        .args(["eval", "-q", "--split", "parity", "--data"])
-        .arg(&root)
-        .arg("--det-cache")
-        .arg(&cache));
+    let o = eval_cached(&root, &cache, &[]);
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(
-        stderr(&o).contains("no detections given: detecting 3 frames into"),
+        stderr(&o).contains("0 of 3 frames up to date, 3 detected"),
         "{}",
         stderr(&o)
     );
@@ -256,17 +279,113 @@ fn eval_without_pred_detects_the_split_first() {
     );
     assert!(stdout.contains("Car AP R40"), "{stdout}");
     assert!(cache.join("000001.txt").is_file() && cache.join("000001.json").is_file());
-    // A frame whose scan is broken: detection fails, eval refuses to go on, exit 2.
+    let first = bytes_and_mtimes(&cache);
+
+    // Again: nothing changed, nothing is detected, no file is rewritten but the manifest.
+    let o = eval_cached(&root, &cache, &[]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("3 of 3 frames up to date, 0 detected"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!String::from_utf8_lossy(&o.stdout).contains("detected 3 of"));
+    let again = bytes_and_mtimes(&cache);
+    let outputs = |v: &[(String, Vec<u8>, std::time::SystemTime)]| -> Vec<_> {
+        v.iter()
+            .filter(|f| f.0 != "cu-cache.json")
+            .cloned()
+            .collect()
+    };
+    assert_eq!(outputs(&first), outputs(&again));
+
+    // A scan touched (same bytes, a later time) and a sidecar edited: those two frames only.
+    let scan = root.join("training/velodyne/000001.bin");
+    let f = std::fs::File::options().write(true).open(&scan).unwrap();
+    f.set_modified(std::time::SystemTime::now() + std::time::Duration::from_secs(5))
+        .unwrap();
+    drop(f);
+    let side = cache.join("100000.json");
+    let good_side = std::fs::read(&side).unwrap();
+    std::fs::write(&side, b"{}").unwrap();
+    let o = eval_cached(&root, &cache, &[]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("1 of 3 frames up to date, 2 detected"),
+        "{}",
+        stderr(&o)
+    );
+    assert_eq!(std::fs::read(&side).unwrap(), good_side);
+
+    // Another model.json (the same graphs, other bytes): every frame, and the reason.
+    let model = tmp.path().join("model");
+    copy_tree(&workspace().join("models/lite"), &model);
+    let _ = std::fs::remove_dir_all(model.join("torch"));
+    let json = std::fs::read_to_string(model.join("model.json")).unwrap();
+    std::fs::write(model.join("model.json"), json.replace('\n', "\r\n")).unwrap();
+    let o = eval_cached(&root, &cache, &["--model".as_ref(), model.as_os_str()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("0 of 3 frames up to date, 3 detected (the model"),
+        "{}",
+        stderr(&o)
+    );
+
+    // A frame whose scan is broken: detection fails, eval refuses to go on, exit 2; the
+    // other two stay valid in the cache.
     std::fs::write(root.join("training/velodyne/100000.bin"), [0u8; 7]).unwrap();
-    let o = run(cu()
-        .args(["eval", "-q", "--split", "parity", "--data"])
-        .arg(&root)
-        .arg("--det-cache")
-        .arg(&cache));
+    let o = eval_cached(&root, &cache, &[]);
     assert_eq!(o.status.code(), Some(2));
     assert!(
         stderr(&o).contains("detection failed on 1 of 3 frames"),
         "{}",
         stderr(&o)
     );
+    assert!(
+        stderr(&o).contains("2 of 3 frames up to date, 1 detected")
+            || stderr(&o).contains("0 of 3 frames up to date, 3 detected"),
+        "{}",
+        stderr(&o)
+    );
+    let o = eval_cached(&root, &cache, &[]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains("2 of 3 frames up to date, 1 detected"),
+        "{}",
+        stderr(&o)
+    );
+}
+
+#[test]
+fn the_default_detection_cache_is_in_the_user_cache_not_the_current_directory() {
+    let tmp = TempDir::new("eval-default-cache");
+    let root = tmp.path().join("k");
+    copy_tree(&fixture().join(".."), &root);
+    let labels = root.join("training/label_2");
+    std::fs::create_dir_all(&labels).unwrap();
+    for s in scans(&root.join("training")) {
+        let id = s.file_stem().unwrap().to_string_lossy().into_owned();
+        std::fs::write(labels.join(format!("{id}.txt")), "").unwrap();
+    }
+    let cwd = tmp.path().join("cwd");
+    std::fs::create_dir_all(&cwd).unwrap();
+    let xdg = tmp.path().join("xdg");
+    let o = run(cu()
+        .current_dir(&cwd)
+        .env("XDG_CACHE_HOME", &xdg)
+        .args(["eval", "-q", "--split", "parity", "--data"])
+        .arg(&root));
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(
+        std::fs::read_dir(&cwd).unwrap().count(),
+        0,
+        "wrote into the cwd"
+    );
+    let dirs: Vec<_> = std::fs::read_dir(xdg.join("cu/detections"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(dirs.len(), 1, "{dirs:?}");
+    assert!(dirs[0].starts_with("parity-"), "{dirs:?}");
+    assert!(stderr(&o).contains(&dirs[0]), "{}", stderr(&o));
 }

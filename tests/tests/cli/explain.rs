@@ -249,7 +249,7 @@ fn explain_without_det_detects_first_and_bad_input_is_a_clear_error() {
         .arg("--out")
         .arg(&out0));
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("no detections given: detecting"));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("0 of 5 frames up to date, 5 detected"));
     assert!(out0.join("summary.json").is_file());
     // An empty detection directory: no sidecar at all.
     let det = tmp.path().join("det");

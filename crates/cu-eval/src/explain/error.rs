@@ -30,6 +30,22 @@ pub enum ExplainError {
         #[source]
         source: std::io::Error,
     },
+    /// An option has a value it cannot take.
+    #[error("{option}: {msg}")]
+    InvalidOption {
+        /// The option, as the command line spells it.
+        option: &'static str,
+        /// What is wrong.
+        msg: String,
+    },
+    /// A path that must be a directory is not one.
+    #[error("{what} not found: {}", path.display())]
+    NotADirectory {
+        /// What the directory is for.
+        what: &'static str,
+        /// The path.
+        path: PathBuf,
+    },
     /// The split names no frame.
     #[error("the split lists no frame: {}", path.display())]
     EmptySplit {

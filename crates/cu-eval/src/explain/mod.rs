@@ -20,11 +20,13 @@ pub mod calibration;
 pub mod error;
 pub mod input;
 pub mod matching;
+pub mod options;
 pub mod recalibration;
 pub mod run;
 pub mod stats;
 pub mod summary;
 
 pub use error::{ExplainError, Result};
+pub use options::ExplainOptions;
 pub use run::{Analysis, ExplainConfig, FrameVisitor, Progress, SampleView, analyse};
 pub use summary::ExplainSummary;
