@@ -45,10 +45,12 @@ pub struct SynthArgs {
     /// Master seed.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Annotation noise: position jitter SIGMA m, size SIGMA/2 m, heading SIGMA/2 rad (0: exact
-    /// labels).
-    #[arg(long, default_value_t = 0.0, value_name = "SIGMA")]
-    pub label_noise: f64,
+    /// Annotator-like noise on the train split's labels (val labels stay exact): `none`,
+    /// `kitti` (centre errors along / across the line of sight growing with range, size and
+    /// yaw errors, 2 % gross errors; crates/cu-sim/README.md gives the model and its sources)
+    /// or `kitti:K` (its magnitudes times K).
+    #[arg(long, default_value = "none", value_name = "MODEL", value_parser = cu_sim::LabelNoise::parse)]
+    pub label_noise: cu_sim::LabelNoise,
     /// Share of frames listed in ImageSets/val.txt (the rest in train.txt).
     #[arg(long, default_value_t = 0.5, value_name = "F")]
     pub val_fraction: f64,

@@ -5,7 +5,7 @@ use crate::output::outln;
 use crate::progress::bar;
 use anyhow::Result;
 use cu_sim::layout::load_layouts;
-use cu_sim::{LabelNoise, SynthConfig, default_calib, synthesize_until};
+use cu_sim::{SynthConfig, default_calib, synthesize_until};
 use std::process::ExitCode;
 use std::time::Instant;
 
@@ -16,7 +16,7 @@ pub fn run(a: SynthArgs) -> Result<ExitCode> {
     cfg.seed = a.seed;
     cfg.val_fraction = a.val_fraction;
     cfg.overwrite = a.overwrite;
-    cfg.labels.noise = LabelNoise::from_sigma(a.label_noise);
+    cfg.labels.noise = a.label_noise;
     if let Some(dir) = &a.layouts {
         cfg.layouts = load_layouts(dir, &default_calib()?)?;
     }

@@ -12,36 +12,166 @@ use cu_core::kitti::{Object, ObjectType};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
-/// Annotation jitter added to labelled boxes (all zero by default: exact labels).
+/// Annotator-like noise added to the labelled boxes of the **train** split (val labels stay
+/// exact; all zero by default: exact labels). Sources and which values are estimates: the
+/// crate README, "Label noise".
 ///
-/// Each labelled box gets independent Gaussian noise: its bottom centre moves by
-/// `position` metres (standard deviation) in x and z and half that in y, each dimension
-/// changes by `size` metres, and `ry` by `heading` radians. The 2D box, alpha and
-/// truncation are recomputed from the noisy box, as an annotator's tool would.
+/// Per labelled box, independently (Gaussian unless said otherwise), with `r` its ground range
+/// from the camera, metres:
+/// - the bottom centre moves along the line of sight (horizontal, camera -> box) by
+///   `radial * (1 + growth * r)` and across it by `lateral * (1 + growth * r)`, and vertically
+///   by `vertical`: an annotator sees the near side of a car, and fewer points farther away;
+/// - height, width and length change by `height`, `width`, `length`;
+/// - `ry` changes by `heading * (1 + growth * r)` radians;
+/// - with probability `gross_rate`, a gross error on top: with probability `flip_share` the
+///   heading is flipped by pi, otherwise the box moves by `gross_shift` metres (uniform in
+///   [0.5, 1.5] times it) in a uniformly random horizontal direction.
+///
+/// The 2D box, alpha and truncation are recomputed from the noisy box, as an annotator's tool
+/// would; the scan is unchanged.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
 pub struct LabelNoise {
-    /// Standard deviation of the position jitter, metres.
-    pub position: f64,
-    /// Standard deviation of the size jitter, metres.
-    pub size: f64,
-    /// Standard deviation of the heading jitter, radians.
+    /// Centre error along the line of sight at range 0, metres (standard deviation).
+    pub radial: f64,
+    /// Centre error across the line of sight (horizontal) at range 0, metres.
+    pub lateral: f64,
+    /// Centre height error, metres.
+    pub vertical: f64,
+    /// Relative growth of the centre and heading errors per metre of range.
+    pub growth: f64,
+    /// Height error, metres.
+    pub height: f64,
+    /// Width error, metres.
+    pub width: f64,
+    /// Length error, metres.
+    pub length: f64,
+    /// Heading error at range 0, radians.
     pub heading: f64,
+    /// Probability of a gross error per box, in [0, 1].
+    pub gross_rate: f64,
+    /// Size of a gross shift, metres.
+    pub gross_shift: f64,
+    /// Share of the gross errors that are heading flips, in [0, 1].
+    pub flip_share: f64,
 }
 
 impl LabelNoise {
-    /// The noise of `cu synth --label-noise SIGMA`: position `sigma` m, size `sigma / 2` m,
-    /// heading `sigma / 2` rad.
-    pub fn from_sigma(sigma: f64) -> Self {
+    /// The default annotator model, `cu synth --label-noise kitti` (values and sources: the
+    /// crate README): centre 0.08 m along and 0.05 m across the line of sight near the
+    /// sensor, growing by 4 % per metre (0.24 / 0.15 m at 50 m), height 0.03 m; h / w / l
+    /// 0.05 / 0.05 / 0.10 m; heading 0.03 rad growing alike; 2 % gross errors, a third of them
+    /// heading flips, the others 0.4 m shifts.
+    pub const KITTI: Self = Self {
+        radial: 0.08,
+        lateral: 0.05,
+        vertical: 0.03,
+        growth: 0.04,
+        height: 0.05,
+        width: 0.05,
+        length: 0.10,
+        heading: 0.03,
+        gross_rate: 0.02,
+        gross_shift: 0.4,
+        flip_share: 1.0 / 3.0,
+    };
+
+    /// Every magnitude (not the growth and the shares) multiplied by `k`, the gross-error
+    /// rate too (capped at 1).
+    pub fn scaled(&self, k: f64) -> Self {
         Self {
-            position: sigma,
-            size: sigma / 2.0,
-            heading: sigma / 2.0,
+            radial: self.radial * k,
+            lateral: self.lateral * k,
+            vertical: self.vertical * k,
+            growth: self.growth,
+            height: self.height * k,
+            width: self.width * k,
+            length: self.length * k,
+            heading: self.heading * k,
+            gross_rate: (self.gross_rate * k).min(1.0),
+            gross_shift: self.gross_shift * k,
+            flip_share: self.flip_share,
         }
     }
 
-    /// True if every component is zero.
+    /// Parses `--label-noise`: `none` (exact labels), `kitti` (the default model, [`Self::KITTI`])
+    /// or `kitti:K` (its magnitudes times K >= 0).
+    ///
+    /// # Errors
+    /// A message naming what is wrong.
+    pub fn parse(text: &str) -> Result<Self, String> {
+        let t = text.trim();
+        if t.eq_ignore_ascii_case("none") || t == "0" {
+            return Ok(Self::default());
+        }
+        let (name, k) = match t.split_once(':') {
+            Some((n, k)) => (n, Some(k)),
+            None => (t, None),
+        };
+        if !name.eq_ignore_ascii_case("kitti") {
+            return Err(format!(
+                "unknown label-noise model {t:?} (known: none, kitti, kitti:SCALE)"
+            ));
+        }
+        let k = match k {
+            None => 1.0,
+            Some(k) => match k.trim().parse::<f64>() {
+                Ok(v) if v.is_finite() && v >= 0.0 => v,
+                _ => return Err(format!("label-noise scale {k:?} is not a number >= 0")),
+            },
+        };
+        Ok(Self::KITTI.scaled(k))
+    }
+
+    /// True if no box is changed.
     pub fn is_zero(&self) -> bool {
-        self.position == 0.0 && self.size == 0.0 && self.heading == 0.0
+        [
+            self.radial,
+            self.lateral,
+            self.vertical,
+            self.height,
+            self.width,
+            self.length,
+            self.heading,
+            self.gross_rate,
+        ]
+        .iter()
+        .all(|v| *v == 0.0)
+    }
+
+    /// Checks the documented ranges (finite, >= 0; the rate and the share <= 1).
+    ///
+    /// # Errors
+    /// A message naming the field.
+    pub fn validate(&self) -> Result<(), String> {
+        let fields = [
+            ("radial", self.radial),
+            ("lateral", self.lateral),
+            ("vertical", self.vertical),
+            ("growth", self.growth),
+            ("height", self.height),
+            ("width", self.width),
+            ("length", self.length),
+            ("heading", self.heading),
+            ("gross_rate", self.gross_rate),
+            ("gross_shift", self.gross_shift),
+            ("flip_share", self.flip_share),
+        ];
+        for (name, v) in fields {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(format!(
+                    "label noise {name} must be finite and >= 0, got {v}"
+                ));
+            }
+        }
+        for (name, v) in [
+            ("gross_rate", self.gross_rate),
+            ("flip_share", self.flip_share),
+        ] {
+            if v > 1.0 {
+                return Err(format!("label noise {name} must be <= 1, got {v}"));
+            }
+        }
+        Ok(())
     }
 }
 
@@ -258,16 +388,37 @@ pub fn dont_care(bbox: Rect) -> Object {
     }
 }
 
-/// Adds annotation noise to a box.
+/// Adds annotation noise to a box ([`LabelNoise`] says how).
 pub fn jitter<R: Rng>(b: &Box3, noise: &LabelNoise, rng: &mut R) -> Box3 {
     let mut o = *b;
-    o.x += noise.position * gauss(rng);
-    o.y += 0.5 * noise.position * gauss(rng);
-    o.z += noise.position * gauss(rng);
-    o.h = (o.h + noise.size * gauss(rng)).max(0.1);
-    o.w = (o.w + noise.size * gauss(rng)).max(0.1);
-    o.l = (o.l + noise.size * gauss(rng)).max(0.1);
-    o.ry = wrap_angle(o.ry + noise.heading * gauss(rng));
+    let r = m::hypot(b.x, b.z);
+    let grow = 1.0 + noise.growth * r;
+    // The horizontal line of sight from the camera (x right, z forward in rect).
+    let (ux, uz) = if r > 1e-9 {
+        (b.x / r, b.z / r)
+    } else {
+        (0.0, 1.0)
+    };
+    let along = noise.radial * grow * gauss(rng);
+    let across = noise.lateral * grow * gauss(rng);
+    o.x += along * ux - across * uz;
+    o.z += along * uz + across * ux;
+    o.y += noise.vertical * gauss(rng);
+    o.h = (o.h + noise.height * gauss(rng)).max(0.1);
+    o.w = (o.w + noise.width * gauss(rng)).max(0.1);
+    o.l = (o.l + noise.length * gauss(rng)).max(0.1);
+    o.ry += noise.heading * grow * gauss(rng);
+    if noise.gross_rate > 0.0 && rng.random::<f64>() < noise.gross_rate {
+        if rng.random::<f64>() < noise.flip_share {
+            o.ry += std::f64::consts::PI;
+        } else {
+            let d = noise.gross_shift * (0.5 + rng.random::<f64>());
+            let a = std::f64::consts::TAU * rng.random::<f64>();
+            o.x += d * m::cos(a);
+            o.z += d * m::sin(a);
+        }
+    }
+    o.ry = wrap_angle(o.ry);
     o
 }
 

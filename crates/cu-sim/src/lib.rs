@@ -119,14 +119,7 @@ impl SynthConfig {
                 self.val_fraction
             )));
         }
-        if ![n.position, n.size, n.heading]
-            .iter()
-            .all(|v| v.is_finite() && *v >= 0.0)
-        {
-            return Err(SimError::Config(format!(
-                "label noise must be finite and >= 0, got {n:?}"
-            )));
-        }
+        n.validate().map_err(SimError::Config)?;
         if !(self.scene_extent.is_finite() && self.scene_extent >= 20.0) {
             return Err(SimError::Config(format!(
                 "scene extent must be at least 20 m, got {}",
@@ -234,7 +227,8 @@ fn generate_frame_with(cfg: &SynthConfig, calib: &Calib, index: usize) -> Result
             let line = if far || small || sparse || cut {
                 None
             } else {
-                let b = if lc.noise.is_zero() {
+                // Annotation noise on train labels only: val stays exact.
+                let b = if lc.noise.is_zero() || cfg.is_val(index) {
                     boxes[k]
                 } else {
                     label::jitter(&boxes[k], &lc.noise, &mut noise_rng)

@@ -190,7 +190,7 @@ fn output_is_byte_identical_on_one_and_two_threads() {
     for threads in [1, 2] {
         let out = tmp.path().join(format!("t{threads}"));
         let mut cfg = small_config(&out);
-        cfg.labels.noise = LabelNoise::from_sigma(0.1);
+        cfg.labels.noise = LabelNoise::KITTI.scaled(3.0);
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
             .build()
@@ -255,22 +255,135 @@ fn refuses_a_non_empty_directory_unless_told_to_overwrite() {
 }
 
 #[test]
-fn label_noise_moves_boxes_but_not_the_scan() {
+fn label_noise_moves_train_boxes_but_not_the_scan_nor_val() {
     let mut cfg = small_config(Path::new("unused"));
-    let exact = generate_frame(&cfg, 1).unwrap();
-    cfg.labels.noise = LabelNoise::from_sigma(0.2);
-    let noisy = generate_frame(&cfg, 1).unwrap();
-    assert_eq!(exact.scan.points, noisy.scan.points);
-    let mut moved = 0;
-    for (t, n) in exact.truth.iter().zip(&noisy.truth) {
-        if let (LabelStatus::Labelled(a), LabelStatus::Labelled(b)) = (t.status, n.status) {
-            let (ea, nb) = (&exact.objects[a].box3, &noisy.objects[b].box3);
-            let d = (ea.location() - nb.location()).norm();
-            assert!(d < 2.0, "{d}");
-            moved += usize::from(d > 0.0);
+    cfg.val_fraction = 0.5;
+    let (train, val) = (
+        (0..4).find(|&i| !cfg.is_val(i)).unwrap(),
+        (0..4).find(|&i| cfg.is_val(i)).unwrap(),
+    );
+    let exact = [
+        generate_frame(&cfg, train).unwrap(),
+        generate_frame(&cfg, val).unwrap(),
+    ];
+    cfg.labels.noise = LabelNoise::KITTI.scaled(2.0);
+    let noisy = [
+        generate_frame(&cfg, train).unwrap(),
+        generate_frame(&cfg, val).unwrap(),
+    ];
+    for (e, n) in exact.iter().zip(&noisy) {
+        assert_eq!(e.scan.points, n.scan.points);
+    }
+    let moved = |e: &Frame, n: &Frame| {
+        let mut moved = 0;
+        for (t, u) in e.truth.iter().zip(&n.truth) {
+            if let (LabelStatus::Labelled(a), LabelStatus::Labelled(b)) = (t.status, u.status) {
+                let (ea, nb) = (&e.objects[a].box3, &n.objects[b].box3);
+                let d = (ea.location() - nb.location()).norm();
+                assert!(d < 3.0, "{d}");
+                moved += usize::from(d > 0.0);
+            }
+        }
+        moved
+    };
+    assert!(moved(&exact[0], &noisy[0]) > 0, "train labels unchanged");
+    assert_eq!(moved(&exact[1], &noisy[1]), 0, "val labels moved");
+    assert_eq!(exact[1].objects, noisy[1].objects);
+}
+
+/// The noise model's statistics over many boxes, against its definition: the centre error
+/// along the line of sight is larger than across it and grows with range as
+/// `1 + growth * r`; size and heading errors have the documented spread (gross errors off);
+/// alone, gross errors occur at the documented rate, a third of them heading flips, the
+/// others shifts of 0.5-1.5 times `gross_shift`.
+#[test]
+fn label_noise_statistics_follow_the_documented_model() {
+    use cu_core::box3::Box3;
+    use rand::SeedableRng;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let draws = 20_000;
+    let sd = |v: &[f64]| {
+        let m = v.iter().sum::<f64>() / v.len() as f64;
+        (v.iter().map(|x| (x - m) * (x - m)).sum::<f64>() / v.len() as f64).sqrt()
+    };
+    // A box at `range` in a direction 30 degrees right of the optical axis.
+    let (ux, uz) = (0.5f64, 0.75f64.sqrt());
+    let at = |range: f64| Box3::from_kitti(1.5, 1.6, 3.9, range * ux, 1.6, range * uz, 0.3);
+    let gaussian = LabelNoise {
+        gross_rate: 0.0,
+        ..LabelNoise::KITTI
+    };
+    for range in [10.0f64, 50.0] {
+        let b = at(range);
+        let mut cols: [Vec<f64>; 5] = Default::default();
+        for _ in 0..draws {
+            let o = cu_sim::label::jitter(&b, &gaussian, &mut rng);
+            let (dx, dz) = (o.x - b.x, o.z - b.z);
+            cols[0].push(dx * ux + dz * uz);
+            cols[1].push(-dx * uz + dz * ux);
+            cols[2].push(o.l - b.l);
+            cols[3].push(o.w - b.w);
+            cols[4].push(cu_core::angle::wrap_angle(o.ry - b.ry));
+        }
+        let grow = 1.0 + gaussian.growth * range;
+        let want = [
+            ("along the line of sight", gaussian.radial * grow),
+            ("across it", gaussian.lateral * grow),
+            ("length", gaussian.length),
+            ("width", gaussian.width),
+            ("heading", gaussian.heading * grow),
+        ];
+        for (c, (what, w)) in cols.iter().zip(want) {
+            let got = sd(c);
+            assert!(
+                (got / w - 1.0).abs() < 0.05,
+                "{what} at {range} m: sd {got}, model {w}"
+            );
+        }
+        assert!(sd(&cols[0]) > 1.4 * sd(&cols[1]));
+    }
+    let gross = LabelNoise {
+        gross_rate: 0.2,
+        ..LabelNoise::KITTI.scaled(0.0)
+    };
+    let gross = LabelNoise {
+        gross_shift: 0.4,
+        flip_share: 1.0 / 3.0,
+        ..gross
+    };
+    let b = at(20.0);
+    let (mut flips, mut shifts) = (0usize, 0usize);
+    for _ in 0..draws {
+        let o = cu_sim::label::jitter(&b, &gross, &mut rng);
+        let d = (o.x - b.x).hypot(o.z - b.z);
+        if cu_core::angle::wrap_angle(o.ry - b.ry).abs() > 3.0 {
+            flips += 1;
+            assert!(d < 1e-12);
+        } else if d > 0.0 {
+            shifts += 1;
+            assert!((0.2 - 1e-9..=0.6 + 1e-9).contains(&d), "shift {d}");
         }
     }
-    assert!(moved > 0);
+    let rate = (flips + shifts) as f64 / draws as f64;
+    assert!((rate - 0.2).abs() < 0.015, "gross rate {rate}");
+    let share = flips as f64 / (flips + shifts) as f64;
+    assert!((share - 1.0 / 3.0).abs() < 0.03, "flip share {share}");
+}
+
+#[test]
+fn label_noise_parses_its_models_and_refuses_others() {
+    assert_eq!(LabelNoise::parse("none").unwrap(), LabelNoise::default());
+    assert!(LabelNoise::parse("none").unwrap().is_zero());
+    assert_eq!(LabelNoise::parse("kitti").unwrap(), LabelNoise::KITTI);
+    assert_eq!(
+        LabelNoise::parse("KITTI:2").unwrap(),
+        LabelNoise::KITTI.scaled(2.0)
+    );
+    assert!(LabelNoise::parse("kitti:0").unwrap().is_zero());
+    for bad in ["gauss", "kitti:-1", "kitti:x", "kitti:inf", "0.2"] {
+        let e = LabelNoise::parse(bad).unwrap_err();
+        assert!(e.contains("label-noise"), "{bad}: {e}");
+    }
 }
 
 #[test]
@@ -282,7 +395,10 @@ fn invalid_configurations_are_refused() {
     cfg.frames = 0;
     assert!(cfg.validate().is_err());
     let mut cfg = small_config(Path::new("unused"));
-    cfg.labels.noise.position = -1.0;
+    cfg.labels.noise.radial = -1.0;
+    assert!(cfg.validate().is_err());
+    let mut cfg = small_config(Path::new("unused"));
+    cfg.labels.noise.gross_rate = 1.5;
     assert!(cfg.validate().is_err());
     let mut cfg = small_config(Path::new("unused"));
     cfg.sensor.beams = 1;
