@@ -190,7 +190,14 @@ def test_several_losses_side_by_side_equal_separate_runs(tmp_path):
     train.main(common + ["--out", str(rpn_run), "--stage", "rpn", "--epochs", "1"])
     both = tmp_path / "both"
     train.main(common + ["--out", str(both), "--stage", "rcnn", "--epochs", "2", "--rpn", str(rpn_run),
-                         "--loss", "l1,corner-laplace", "--ckpt-every", "1"])
+                         "--loss", "l1,corner-laplace", "--ckpt-every", "1", "--save-epochs"])
+    # --save-epochs keeps each epoch's weights; the last equals the final rcnn.pt
+    for loss in ("l1", "corner-laplace"):
+        saved = sorted(p.name for p in (both / loss / "epochs").iterdir())
+        assert saved == ["rcnn-e1.pt", "rcnn-e2.pt"]
+        last = torch.load(both / loss / "epochs" / "rcnn-e2.pt", weights_only=True)
+        final = torch.load(both / loss / "rcnn.pt", weights_only=True)
+        assert all(torch.equal(last[k], final[k]) for k in final)
     alone = tmp_path / "alone"
     train.main(common + ["--out", str(alone), "--stage", "rcnn", "--epochs", "2", "--rpn", str(rpn_run),
                          "--loss", "corner-laplace"])

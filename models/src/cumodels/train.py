@@ -528,6 +528,10 @@ def train_stage(args, cfg, stage: str, outs: dict, device, rank: int, world: int
             for h in heads:
                 h.sums = {}
             checkpoint(epoch + 1, 0, 0, 0.0)
+            if args.save_epochs:  # the weights after each epoch, for the per-epoch val curve
+                for h in heads:
+                    (h.out / "epochs").mkdir(exist_ok=True)
+                    save_atomic(h.model.state_dict(), h.out / "epochs" / f"{stage}-e{epoch + 1}.pt")
     if rank == 0:
         for h in heads:
             save_atomic(h.model.state_dict(), h.out / f"{stage}.pt")
@@ -616,6 +620,8 @@ def parse_args(argv=None):
     ap.add_argument("--stage", default="both", choices=["rpn", "rcnn", "both", "val"])
     ap.add_argument("--rpn", help="RPN run dir or rpn.pt for --stage rcnn / val (default: OUT/rpn.pt)")
     ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--save-epochs", action="store_true",
+                    help="also keep the weights after each epoch as OUT/<loss>/epochs/<stage>-e<N>.pt")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--epochs", type=int, help="override the config's epochs")
     ap.add_argument("--batch-size", type=int)

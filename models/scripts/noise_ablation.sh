@@ -1,0 +1,137 @@
+#!/usr/bin/env bash
+# The label-noise ablation of issue 13: the four stage-2 losses under exact and under noisy
+# (`cu synth --label-noise kitti`) train labels, on one shared RPN, 2 seeds for corner-l1 and
+# corner-laplace; val labels exact. Scaled to this 2-core machine (FRAMES train frames, EPOCHS
+# stage-2 epochs, VAL val frames: say so next to any table made with it).
+# Defaults: 400 train frames, 6 epochs, 300 val frames (about 2 h on 2 shared cores).
+#
+#   models/scripts/noise_ablation.sh data     # the three datasets (exact train, noisy train, val)
+#   models/scripts/noise_ablation.sh train    # the 4 stage-2 processes, in the background, resumable
+#   models/scripts/noise_ablation.sh status   # where each process is (last log line)
+#   models/scripts/noise_ablation.sh curve    # export + `cu eval` each saved epoch (EVAL_EPOCHS)
+#   models/scripts/noise_ablation.sh table    # the ablation table and the per-epoch curves
+#
+# Environment: ROOT (default $HOME/.cache/cu/abl13), FRAMES (800 generated), TRAIN_FRAMES (400
+# of them trained on), EPOCHS (6), VAL (300), EVAL_EPOCHS (default "2 4 6"), RPN (default models/lite/torch: the shipped model's RPN,
+# shared by every run), CU (the cu binary), VPY (the venv's python).
+# Same RPN, batches, ROIs and initial weights: the losses of one process share them by
+# construction (cumodels.train --loss a,b,...), and both conditions use the same frames, seed
+# and order, so they differ only in the labels.
+set -euo pipefail
+here=$(cd "$(dirname "$0")/../.." && pwd)
+ROOT=${ROOT:-$HOME/.cache/cu/abl13}
+FRAMES=${FRAMES:-800}
+EPOCHS=${EPOCHS:-6}
+TRAIN_FRAMES=${TRAIN_FRAMES:-400}
+VAL=${VAL:-300}
+EVAL_EPOCHS=${EVAL_EPOCHS:-"2 4 6"}
+RPN=${RPN:-$here/models/lite/torch}
+CU=${CU:-${CARGO_TARGET_DIR:-$HOME/.cache/cu/target}/release/cu}
+VPY=${VPY:-$here/.venv/bin/python}
+ALL=l1,corner-l1,laplace,corner-laplace
+TWO=corner-l1,corner-laplace
+# condition:seed:losses of each process
+PROCS=("exact:1:$ALL" "noisy:1:$ALL" "exact:2:$TWO" "noisy:2:$TWO")
+
+need_cu() { [ -x "$CU" ] || { echo "noise_ablation: no cu binary at $CU (make build, or set CU)" >&2; exit 2; }; }
+
+case "${1:-}" in
+data)
+    need_cu
+    mkdir -p "$ROOT"
+    # The same scans twice (the seed decides them); only the labels differ.
+    "$CU" synth -q --frames "$FRAMES" --seed 13 --val-fraction 0 --label-noise none --out "$ROOT/exact" --overwrite
+    "$CU" synth -q --frames "$FRAMES" --seed 13 --val-fraction 0 --label-noise kitti --out "$ROOT/noisy" --overwrite
+    "$CU" synth -q --frames "$VAL" --seed 2027 --val-fraction 1 --out "$ROOT/val" --overwrite
+    ;;
+train)
+    mkdir -p "$ROOT/runs"
+    for p in "${PROCS[@]}"; do
+        IFS=: read -r cond seed losses <<<"$p"
+        out="$ROOT/runs/$cond-s$seed"
+        mkdir -p "$out"
+        (cd "$here/models" && OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 setsid nohup nice -n 19 \
+            "$VPY" -m cumodels.train --data "$ROOT/$cond" --config lite --loss "$losses" --stage rcnn \
+            --rpn "$RPN" --out "$out" --epochs "$EPOCHS" --max-frames "$TRAIN_FRAMES" --seed "$seed" --threads 1 --workers 1 \
+            --log-every 10 --ckpt-every 50 --resume --save-epochs --no-val \
+            >>"$out/train.out" 2>&1 &)
+        echo "started $cond seed $seed ($losses): $out (log $out/train.out)"
+    done
+    ;;
+status)
+    for p in "${PROCS[@]}"; do
+        IFS=: read -r cond seed losses <<<"$p"
+        out="$ROOT/runs/$cond-s$seed"
+        first=${losses%%,*}
+        log="$out/$first/log.jsonl"
+        [ -f "$log" ] || log="$out/log.jsonl"
+        echo "$cond-s$seed: $(tail -n 1 "$log" 2>/dev/null || echo 'no log yet')"
+    done
+    ;;
+curve)
+    need_cu
+    for p in "${PROCS[@]}"; do
+        IFS=: read -r cond seed losses <<<"$p"
+        out="$ROOT/runs/$cond-s$seed"
+        for loss in ${losses//,/ }; do
+            run="$out/$loss"
+            for e in $EVAL_EPOCHS; do
+                w="$run/epochs/rcnn-e$e.pt"
+                [ -f "$w" ] || continue
+                d="$run/e$e"
+                [ -f "$d/eval.json" ] && [ "$d/eval.json" -nt "$w" ] && continue
+                mkdir -p "$d"
+                for f in config.json meta.json rpn.pt; do ln -sf "../$f" "$d/$f"; done
+                ln -sf "../epochs/rcnn-e$e.pt" "$d/rcnn.pt"
+                (cd "$here/models" && OMP_NUM_THREADS=1 nice -n 10 "$VPY" -m cumodels.export "$d" --out "$d/bundle") >/dev/null
+                nice -n 10 "$CU" eval --data "$ROOT/val" --split val --model "$d/bundle" --det-cache "$d/val-cu" \
+                    --classes Car --json "$d/eval.json" --quiet >"$d/eval.txt" 2>"$d/eval.err"
+                echo "$cond-s$seed $loss epoch $e: $d/eval.txt" >&2
+            done
+        done
+    done
+    ;;
+table)
+    "$VPY" - "$ROOT" "$EVAL_EPOCHS" "${PROCS[@]}" <<'PY'
+import json, statistics, sys
+from pathlib import Path
+root, epochs, procs = Path(sys.argv[1]), [int(e) for e in sys.argv[2].split()], sys.argv[3:]
+def ap(cond, seed, loss, e):
+    p = root / "runs" / f"{cond}-s{seed}" / loss / f"e{e}" / "eval.json"
+    if not p.exists():
+        return None
+    return json.loads(p.read_text())["ap"]["Car"]["3d"]["R40"][1]
+rows = []
+for p in procs:
+    cond, seed, losses = p.split(":")
+    for loss in losses.split(","):
+        rows.append((cond, int(seed), loss))
+print("Car 3D R40 moderate on the val set, per saved epoch (- : not there yet)\n")
+print("| labels | seed | stage-2 loss | " + " | ".join(f"epoch {e}" for e in epochs) + " |")
+print("| --- | --- | --- | " + " | ".join("---" for _ in epochs) + " |")
+for cond, seed, loss in sorted(rows):
+    cells = [ap(cond, seed, loss, e) for e in epochs]
+    print(f"| {cond} | {seed} | {loss} | " + " | ".join("-" if c is None else f"{c:.2f}" for c in cells) + " |")
+last = epochs[-1]
+print(f"\nAt epoch {last}, mean over seeds (spread = max - min):\n")
+print("| stage-2 loss | exact labels | noisy labels | noisy - exact |")
+print("| --- | --- | --- | --- |")
+for loss in ["l1", "corner-l1", "laplace", "corner-laplace"]:
+    cols = []
+    for cond in ("exact", "noisy"):
+        v = [a for s in (1, 2) if (a := ap(cond, s, loss, last)) is not None]
+        cols.append(v)
+    def fmt(v):
+        if not v:
+            return "-"
+        m = statistics.mean(v)
+        return f"{m:.2f}" + (f" (spread {max(v) - min(v):.2f}, {len(v)} seeds)" if len(v) > 1 else " (1 seed)")
+    diff = f"{statistics.mean(cols[1]) - statistics.mean(cols[0]):+.2f}" if cols[0] and cols[1] else "-"
+    print(f"| {loss} | {fmt(cols[0])} | {fmt(cols[1])} | {diff} |")
+PY
+    ;;
+*)
+    sed -n '2,20p' "$0" >&2
+    exit 2
+    ;;
+esac
