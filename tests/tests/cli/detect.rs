@@ -224,6 +224,20 @@ fn detect_refuses_a_corrupt_or_mismatched_bundle_and_a_missing_library() {
     );
 }
 
+/// A KITTI root of the parity frames under `tmp`. They have no labels: empty ones (no GT,
+/// AP 0) are all the detect -> evaluate chain needs.
+fn parity_root(tmp: &TempDir) -> PathBuf {
+    let root = tmp.path().join("k");
+    copy_tree(&fixture().join(".."), &root);
+    let labels = root.join("training/label_2");
+    std::fs::create_dir_all(&labels).unwrap();
+    for s in scans(&root.join("training")) {
+        let id = s.file_stem().unwrap().to_string_lossy().into_owned();
+        std::fs::write(labels.join(format!("{id}.txt")), "").unwrap();
+    }
+    root
+}
+
 /// `cu eval` on the root with `--det-cache cache` (extra arguments after).
 fn eval_cached(root: &Path, cache: &Path, extra: &[&std::ffi::OsStr]) -> std::process::Output {
     run(cu()
@@ -254,16 +268,7 @@ fn bytes_and_mtimes(dir: &Path) -> Vec<(String, Vec<u8>, std::time::SystemTime)>
 #[test]
 fn eval_without_pred_detects_the_split_first_into_a_real_cache() {
     let tmp = TempDir::new("eval-detect");
-    let root = tmp.path().join("k");
-    copy_tree(&fixture().join(".."), &root);
-    // The parity frames have no labels: use empty ones (no GT, AP 0), which is all this
-    // test needs to see the detect -> evaluate chain run.
-    let labels = root.join("training/label_2");
-    std::fs::create_dir_all(&labels).unwrap();
-    for s in scans(&root.join("training")) {
-        let id = s.file_stem().unwrap().to_string_lossy().into_owned();
-        std::fs::write(labels.join(format!("{id}.txt")), "").unwrap();
-    }
+    let root = parity_root(&tmp);
     let cache = tmp.path().join("cache");
     let o = eval_cached(&root, &cache, &[]);
     assert!(o.status.success(), "{}", stderr(&o));
@@ -359,14 +364,7 @@ fn eval_without_pred_detects_the_split_first_into_a_real_cache() {
 #[test]
 fn the_default_detection_cache_is_in_the_user_cache_not_the_current_directory() {
     let tmp = TempDir::new("eval-default-cache");
-    let root = tmp.path().join("k");
-    copy_tree(&fixture().join(".."), &root);
-    let labels = root.join("training/label_2");
-    std::fs::create_dir_all(&labels).unwrap();
-    for s in scans(&root.join("training")) {
-        let id = s.file_stem().unwrap().to_string_lossy().into_owned();
-        std::fs::write(labels.join(format!("{id}.txt")), "").unwrap();
-    }
+    let root = parity_root(&tmp);
     let cwd = tmp.path().join("cwd");
     std::fs::create_dir_all(&cwd).unwrap();
     let xdg = tmp.path().join("xdg");
