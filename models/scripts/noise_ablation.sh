@@ -3,17 +3,21 @@
 # (`cu synth --label-noise kitti`) train labels, on one shared RPN, 2 seeds for corner-l1 and
 # corner-laplace; val labels exact. Scaled to this 2-core machine (FRAMES train frames, EPOCHS
 # stage-2 epochs, VAL val frames: say so next to any table made with it).
-# Defaults: 400 train frames, 6 epochs, 300 val frames (about 2 h on 2 shared cores).
+# Defaults: 400 train frames, 3 epochs, 150 val frames (about 1.5 h on 2 shared cores).
 #
 #   models/scripts/noise_ablation.sh data     # the three datasets (exact train, noisy train, val)
 #   models/scripts/noise_ablation.sh train    # the 4 stage-2 processes, in the background, resumable
 #   models/scripts/noise_ablation.sh status   # where each process is (last log line)
 #   models/scripts/noise_ablation.sh curve    # export + `cu eval` each saved epoch (EVAL_EPOCHS)
+#   models/scripts/noise_ablation.sh baseline # the initial weights (models/lite) on the same val frames
 #   models/scripts/noise_ablation.sh table    # the ablation table and the per-epoch curves
 #
 # Environment: ROOT (default $HOME/.cache/cu/abl13), FRAMES (800 generated), TRAIN_FRAMES (400
-# of them trained on), EPOCHS (6), VAL (300), EVAL_EPOCHS (default "2 4 6"), RPN (default models/lite/torch: the shipped model's RPN,
-# shared by every run), CU (the cu binary), VPY (the venv's python).
+# of them trained on), EPOCHS (3), VAL (300 generated), VAL_SPLIT (val150: its first 150 frames),
+# EVAL_EPOCHS (default "1 2 3"), RPN (default models/lite/torch: the shipped model's RPN,
+# shared by every run), INIT (default models/lite/torch: every stage-2 run starts from the
+# shipped RCNN's weights, trained with corner-laplace; from scratch, 400 frames x 3 epochs reach
+# only a few AP), CU (the cu binary), VPY (the venv's python).
 # Same RPN, batches, ROIs and initial weights: the losses of one process share them by
 # construction (cumodels.train --loss a,b,...), and both conditions use the same frames, seed
 # and order, so they differ only in the labels.
@@ -21,10 +25,12 @@ set -euo pipefail
 here=$(cd "$(dirname "$0")/../.." && pwd)
 ROOT=${ROOT:-$HOME/.cache/cu/abl13}
 FRAMES=${FRAMES:-800}
-EPOCHS=${EPOCHS:-6}
+EPOCHS=${EPOCHS:-3}
+INIT=${INIT:-$here/models/lite/torch}
+VAL_SPLIT=${VAL_SPLIT:-val150}
 TRAIN_FRAMES=${TRAIN_FRAMES:-400}
 VAL=${VAL:-300}
-EVAL_EPOCHS=${EVAL_EPOCHS:-"2 4 6"}
+EVAL_EPOCHS=${EVAL_EPOCHS:-"1 2 3"}
 RPN=${RPN:-$here/models/lite/torch}
 CU=${CU:-${CARGO_TARGET_DIR:-$HOME/.cache/cu/target}/release/cu}
 VPY=${VPY:-$here/.venv/bin/python}
@@ -43,6 +49,7 @@ data)
     "$CU" synth -q --frames "$FRAMES" --seed 13 --val-fraction 0 --label-noise none --out "$ROOT/exact" --overwrite
     "$CU" synth -q --frames "$FRAMES" --seed 13 --val-fraction 0 --label-noise kitti --out "$ROOT/noisy" --overwrite
     "$CU" synth -q --frames "$VAL" --seed 2027 --val-fraction 1 --out "$ROOT/val" --overwrite
+    head -n 150 "$ROOT/val/ImageSets/val.txt" >"$ROOT/val/ImageSets/val150.txt"
     ;;
 train)
     mkdir -p "$ROOT/runs"
@@ -52,7 +59,7 @@ train)
         mkdir -p "$out"
         (cd "$here/models" && OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 setsid nohup nice -n 19 \
             "$VPY" -m cumodels.train --data "$ROOT/$cond" --config lite --loss "$losses" --stage rcnn \
-            --rpn "$RPN" --out "$out" --epochs "$EPOCHS" --max-frames "$TRAIN_FRAMES" --seed "$seed" --threads 1 --workers 1 \
+            --rpn "$RPN" --init "$INIT" --out "$out" --epochs "$EPOCHS" --max-frames "$TRAIN_FRAMES" --seed "$seed" --threads 1 --workers 1 \
             --log-every 10 --ckpt-every 50 --resume --save-epochs --no-val \
             >>"$out/train.out" 2>&1 &)
         echo "started $cond seed $seed ($losses): $out (log $out/train.out)"
@@ -84,12 +91,18 @@ curve)
                 for f in config.json meta.json rpn.pt; do ln -sf "../$f" "$d/$f"; done
                 ln -sf "../epochs/rcnn-e$e.pt" "$d/rcnn.pt"
                 (cd "$here/models" && OMP_NUM_THREADS=1 nice -n 10 "$VPY" -m cumodels.export "$d" --out "$d/bundle") >/dev/null
-                nice -n 10 "$CU" eval --data "$ROOT/val" --split val --model "$d/bundle" --det-cache "$d/val-cu" \
+                nice -n 10 "$CU" eval --data "$ROOT/val" --split "$VAL_SPLIT" --model "$d/bundle" --det-cache "$d/val-cu" \
                     --classes Car --json "$d/eval.json" --quiet >"$d/eval.txt" 2>"$d/eval.err"
                 echo "$cond-s$seed $loss epoch $e: $d/eval.txt" >&2
             done
         done
     done
+    ;;
+baseline)
+    # The initial weights (the shipped models/lite) on the same val frames: epoch 0 of every run.
+    need_cu
+    "$CU" eval --data "$ROOT/val" --split "$VAL_SPLIT" --det-cache "$ROOT/init-val-cu" --model "$here/models/lite" \
+        --classes Car --json "$ROOT/init-eval.json" --quiet
     ;;
 table)
     "$VPY" - "$ROOT" "$EVAL_EPOCHS" "${PROCS[@]}" <<'PY'
@@ -106,11 +119,14 @@ for p in procs:
     cond, seed, losses = p.split(":")
     for loss in losses.split(","):
         rows.append((cond, int(seed), loss))
-print("Car 3D R40 moderate on the val set, per saved epoch (- : not there yet)\n")
-print("| labels | seed | stage-2 loss | " + " | ".join(f"epoch {e}" for e in epochs) + " |")
-print("| --- | --- | --- | " + " | ".join("---" for _ in epochs) + " |")
+init = root / "init-eval.json"
+init_ap = json.loads(init.read_text())["ap"]["Car"]["3d"]["R40"][1] if init.exists() else None
+print("Car 3D R40 moderate on the val set, per saved epoch; epoch 0 = the initial weights")
+print("(models/lite, `noise_ablation.sh baseline`); - : not there yet\n")
+print("| labels | seed | stage-2 loss | epoch 0 | " + " | ".join(f"epoch {e}" for e in epochs) + " |")
+print("| --- | --- | --- | --- | " + " | ".join("---" for _ in epochs) + " |")
 for cond, seed, loss in sorted(rows):
-    cells = [ap(cond, seed, loss, e) for e in epochs]
+    cells = [init_ap] + [ap(cond, seed, loss, e) for e in epochs]
     print(f"| {cond} | {seed} | {loss} | " + " | ".join("-" if c is None else f"{c:.2f}" for c in cells) + " |")
 last = epochs[-1]
 print(f"\nAt epoch {last}, mean over seeds (spread = max - min):\n")
