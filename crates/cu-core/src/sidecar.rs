@@ -18,6 +18,7 @@
 //! change the version: readers ignore unknown keys and absent optional ones are `None`.
 
 use crate::box3::Box3;
+use crate::calibration::CalibrationMethod;
 use crate::error::{CoreError, Result};
 use crate::laplace::CornerScales;
 use crate::recovery::{PairsRecovery, ParamCovariance, ParamVariances};
@@ -145,15 +146,58 @@ impl From<&PairsRecovery> for PairsVariances {
     }
 }
 
-/// Calibrated box-parameter variances (reserved: no writer fills it yet). A calibration
-/// step maps the raw variances of [`SidecarDetection::pairs_variances`] /
-/// [`SidecarDetection::wls_covariance`] to calibrated ones; the raw ones stay where they are.
+/// The calibrated uncertainty of one detection, written when the bundle has a `calibration`
+/// section ([`crate::calibration::CalibrationSection::apply`]). The raw values
+/// ([`SidecarDetection::scales`], [`SidecarDetection::pairs_variances`],
+/// [`SidecarDetection::wls_covariance`]) stay where they are.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CalibratedVariances {
-    /// How they were calibrated (method and the data it was fitted on).
-    pub method: String,
-    /// The calibrated variances of x y z h w l ry.
+    /// The map applied (`scaling` or `isotonic`; the top-level
+    /// [`Sidecar::calibration`] says what it was fitted on).
+    pub method: CalibrationMethod,
+    /// The correlation-aware recovery's variances with the bundle's fitted shares, before
+    /// the map (x y z h w l ry).
+    pub recovered_variances: ParamVariances,
+    /// The calibrated variances of x y z h w l ry (metres squared, radians squared for ry).
     pub variances: ParamVariances,
+    /// The calibrated 7x7 covariance, order x y z h w l ry.
+    pub covariance: [[f64; 7]; 7],
+    /// The calibrated corner Laplace scales `b`, metres (variance `2 b^2`).
+    pub scales: CornerScales,
+}
+
+impl CalibratedVariances {
+    /// The sidecar form of a [`crate::calibration::CalibratedBox`].
+    pub fn new(method: CalibrationMethod, c: &crate::calibration::CalibratedBox) -> Self {
+        Self {
+            method,
+            recovered_variances: ParamVariances::from_array(c.recovered),
+            variances: ParamVariances::from_array(c.variances),
+            covariance: c.covariance,
+            scales: c.scales,
+        }
+    }
+}
+
+/// Whether a sidecar's detections carry calibrated values (its top-level `calibration`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SidecarCalibration {
+    /// Whether each detection with corner scales has [`SidecarDetection::calibrated`].
+    pub applied: bool,
+    /// What was applied (method, dataset, split, boxes), or why nothing was.
+    pub note: String,
+}
+
+impl SidecarCalibration {
+    /// The status written for a bundle without a `calibration` section.
+    pub fn none() -> Self {
+        Self {
+            applied: false,
+            note: "the bundle has no calibration section: only the raw uncertainty is written \
+                   (fit one with `cu calibrate`)"
+                .into(),
+        }
+    }
 }
 
 /// One detection of a sidecar.
@@ -189,7 +233,8 @@ pub struct SidecarDetection {
     /// failed).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub wls_covariance: Option<[[f64; 7]; 7]>,
-    /// Calibrated variances (reserved for a calibrating detector; absent today).
+    /// The calibrated uncertainty (when the bundle has a calibration; the default a
+    /// consumer should use); the raw fields above stay.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub calibrated: Option<CalibratedVariances>,
 }
@@ -253,6 +298,10 @@ pub struct Sidecar {
     pub log_scales: LogScaleLayout,
     /// Plain-text conventions.
     pub conventions: Conventions,
+    /// Whether the detections carry calibrated values (absent in files written before it:
+    /// read as `None`, nothing calibrated).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<SidecarCalibration>,
     /// The detections, best score first.
     pub detections: Vec<SidecarDetection>,
 }
@@ -304,6 +353,7 @@ impl Sidecar {
                     score_threshold: v1.score_threshold,
                     log_scales: LogScaleLayout::Corners24,
                     conventions: Conventions::default(),
+                    calibration: None,
                     detections: v1.detections,
                 }
             }
@@ -374,6 +424,31 @@ impl Sidecar {
             if d.log_scales.iter().flatten().any(|s| !s.is_finite()) {
                 return Err(err("a log scale is not finite".into()));
             }
+            if let Some(c) = &d.calibrated {
+                if d.scales.is_none() {
+                    return Err(err("calibrated values without corner scales".into()));
+                }
+                let vars = c
+                    .variances
+                    .to_array()
+                    .into_iter()
+                    .chain(c.recovered_variances.to_array())
+                    .chain(c.scales.iter().flatten().copied());
+                if vars.into_iter().any(|v| !v.is_finite() || v <= 0.0) {
+                    return Err(err(
+                        "a calibrated variance or scale is not finite and > 0".into()
+                    ));
+                }
+                if c.covariance.iter().flatten().any(|v| !v.is_finite()) {
+                    return Err(err("a calibrated covariance entry is not finite".into()));
+                }
+            }
+            let applied = self.calibration.as_ref().is_some_and(|c| c.applied);
+            if d.calibrated.is_some() && !applied {
+                return Err(err(
+                    "calibrated values, but the sidecar's calibration.applied is not true".into(),
+                ));
+            }
             let corner_fields = d.scales.is_some()
                 || d.corner_variances.is_some()
                 || d.pairs_variances.is_some()
@@ -428,6 +503,7 @@ mod tests {
             score_threshold: 0.3,
             log_scales: layout,
             conventions: Conventions::default(),
+            calibration: None,
             detections,
         }
     }
