@@ -107,6 +107,20 @@ impl Bundle {
             }
         }
         let checked = contract::check(&model).map_err(|m| InferError::bundle(m, &json_path))?;
+        if let Some(c) = &model.calibration {
+            c.validate()
+                .map_err(|e| InferError::bundle(e.to_string(), &json_path))?;
+            if model.rcnn.log_scales != cu_core::sidecar::LogScaleLayout::Corners24 {
+                return Err(InferError::bundle(
+                    format!(
+                        "calibration: the bundle has a calibration section, but its log scales \
+                         are {} (a calibration maps corner scales: corners24 only)",
+                        model.rcnn.log_scales.name()
+                    ),
+                    &json_path,
+                ));
+            }
+        }
         Ok(Self {
             model,
             c_feat: checked.c_feat,
@@ -122,12 +136,17 @@ impl Bundle {
         self.model.rcnn.log_scales
     }
 
-    /// Why the sidecars of this bundle carry no corner uncertainty, when they carry none (its
-    /// log scales are not `corners24`); `None` for a corner-Laplace bundle.
+    /// What the sidecars of this bundle's uncertainty lack, if anything: no corner
+    /// uncertainty (its log scales are not `corners24`), or no calibration (a `corners24`
+    /// bundle without a `calibration` section writes raw values only); `None` for a
+    /// calibrated corner-Laplace bundle.
     pub fn uncertainty_note(&self) -> Option<String> {
         let loss = self.model.loss.as_deref().unwrap_or("none (untrained)");
         match self.log_scales() {
-            cu_core::sidecar::LogScaleLayout::Corners24 => None,
+            cu_core::sidecar::LogScaleLayout::Corners24 => match &self.model.calibration {
+                Some(_) => None,
+                None => Some(cu_core::sidecar::SidecarCalibration::none().note),
+            },
             cu_core::sidecar::LogScaleLayout::Box7 => Some(format!(
                 "the model was trained with loss {loss}: its log scales are of the 7 box residuals, not the corners; the sidecars carry those 7 raw log scales and no corner uncertainty"
             )),
@@ -137,10 +156,19 @@ impl Bundle {
         }
     }
 
-    /// Short description: config name, training loss (or "untrained") and source.
+    /// The calibration a detector applies (model.json's `calibration`, validated).
+    pub fn calibration(&self) -> Option<&cu_core::calibration::CalibrationSection> {
+        self.model.calibration.as_ref()
+    }
+
+    /// Short description: config name, training loss (or "untrained"), source, and the
+    /// calibration when there is one.
     pub fn describe(&self) -> String {
+        let cal = self
+            .calibration()
+            .map_or_else(String::new, |c| format!(", calibrated: {}", c.describe()));
         format!(
-            "{} ({}) from {}",
+            "{} ({}) from {}{cal}",
             self.model.config_name,
             self.model.loss.as_deref().unwrap_or("untrained"),
             self.source.display()

@@ -124,6 +124,10 @@ pub struct ModelJson {
     pub parity_max_abs_diff: Value,
     /// sha256 (hex) of `rpn.onnx` and `rcnn.onnx`.
     pub sha256: GraphHashes,
+    /// The post-hoc calibration `cu calibrate` fitted (absent: the bundle writes raw
+    /// uncertainty only). Validated at load ([`crate::Bundle::load`]).
+    #[serde(default)]
+    pub calibration: Option<cu_core::calibration::CalibrationSection>,
 }
 
 /// `model.json`'s `rpn`.

@@ -10,7 +10,8 @@ use cu_core::calib::Rect;
 use cu_core::kitti::{self, Object, ObjectType};
 use cu_core::layout::{self, frame_id};
 use cu_core::sidecar::{
-    self, Conventions, GraphHashes, LogScaleLayout, Sidecar, SidecarDetection, SidecarModel,
+    self, CalibratedVariances, Conventions, GraphHashes, LogScaleLayout, Sidecar,
+    SidecarCalibration, SidecarDetection, SidecarModel,
 };
 use rayon::prelude::*;
 use std::io::Read;
@@ -100,7 +101,10 @@ pub fn kitti_objects(dets: &[Detection]) -> Vec<Object> {
 /// The sidecar of a frame ([`cu_core::sidecar`], the one definition): per detection the box,
 /// score, 2D box, corners (cu-core's order) and what the bundle's log scales give: for
 /// `corners24` the log scales, scales `b`, corner variances `2 b^2`, `pairs` variances and
-/// the `wls` covariance; for `box7` the 7 raw log scales; for `untrained` nothing.
+/// the `wls` covariance, and with a calibrated bundle the calibrated values (`calibrated`,
+/// [`cu_core::calibration::CalibrationSection::apply`]) and a top-level `calibration` saying
+/// what was applied (or that nothing was); for `box7` the 7 raw log scales; for `untrained`
+/// nothing.
 pub fn sidecar(
     id: &str,
     job: &FrameJob,
@@ -110,6 +114,7 @@ pub fn sidecar(
 ) -> Sidecar {
     let b = det.bundle();
     let layout = b.log_scales();
+    let cal = b.calibration();
     let detections = dets
         .iter()
         .map(|d| {
@@ -117,7 +122,20 @@ pub fn sidecar(
             let out = SidecarDetection::new(d.class.clone(), d.score, d.box3, bbox);
             match (layout, d.scales) {
                 (LogScaleLayout::Corners24, Some(scales)) => {
-                    out.with_corner_scales(&d.log_scales, scales, d.pairs.as_ref(), d.wls.as_ref())
+                    let mut o = out.with_corner_scales(
+                        &d.log_scales,
+                        scales,
+                        d.pairs.as_ref(),
+                        d.wls.as_ref(),
+                    );
+                    // A box whose recovery fails (a singular fit) keeps its raw values only,
+                    // as its `pairs` / `wls` fields do.
+                    o.calibrated = cal.and_then(|c| {
+                        c.apply(&d.box3, &scales)
+                            .ok()
+                            .map(|cb| CalibratedVariances::new(c.method, &cb))
+                    });
+                    o
                 }
                 (LogScaleLayout::Box7, _) => SidecarDetection {
                     log_scales: Some(d.log_scales[..7].to_vec()),
@@ -145,6 +163,18 @@ pub fn sidecar(
         score_threshold: det.score_threshold(),
         log_scales: layout,
         conventions: Conventions::default(),
+        calibration: match (layout, cal) {
+            (LogScaleLayout::Corners24, Some(c)) => Some(SidecarCalibration {
+                applied: true,
+                note: format!(
+                    "calibrated: {}; each detection's `calibrated` holds the calibrated values, \
+                     its other uncertainty fields the raw ones",
+                    c.describe()
+                ),
+            }),
+            (LogScaleLayout::Corners24, None) => Some(SidecarCalibration::none()),
+            _ => None,
+        },
         detections,
     }
 }

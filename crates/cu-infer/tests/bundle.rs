@@ -89,6 +89,9 @@ fn detector(b: Bundle) -> Result<Detector, InferError> {
 fn the_shipped_bundles_load_and_say_what_their_log_scales_are() {
     let lite = Bundle::load(&repo().join("models/lite")).unwrap();
     assert_eq!(lite.log_scales(), LogScaleLayout::Corners24);
+    // The shipped default is calibrated (models/scripts/calibrate_bundle.sh), never on val.
+    let cal = lite.calibration().expect("models/lite is calibrated");
+    assert_ne!(cal.split, "val");
     assert_eq!(lite.uncertainty_note(), None);
     assert_eq!(lite.bins.channels, 76);
     assert_eq!(lite.model.config.rcnn.final_max_boxes, 100);
@@ -107,9 +110,9 @@ fn a_missing_or_unknown_key_is_refused_naming_it_and_the_file() {
         "{e}"
     );
     let e = edited(|j| {
-        j["calibration"] = Value::Null;
+        j["calibrations"] = Value::Null;
     });
-    assert!(e.contains("unknown field `calibration`"), "{e}");
+    assert!(e.contains("unknown field `calibrations`"), "{e}");
     let e = edited(|j| {
         j["config"]["rcnn"]
             .as_object_mut()
@@ -214,4 +217,140 @@ fn a_graph_whose_output_shape_disagrees_on_a_frame_is_refused_on_the_first_run()
             && e.ends_with("tampered/rpn.onnx"),
         "{e}"
     );
+}
+
+/// The shipped models/lite as parts, its model.json edited by `edit`.
+fn lite_with(edit: impl FnOnce(&mut Value)) -> Result<Bundle, InferError> {
+    let dir = repo().join("models/lite");
+    let mut json: Value =
+        serde_json::from_slice(&std::fs::read(dir.join("model.json")).unwrap()).unwrap();
+    edit(&mut json);
+    Bundle::from_parts(
+        PathBuf::from("tampered"),
+        &serde_json::to_vec(&json).unwrap(),
+        std::fs::read(dir.join("rpn.onnx")).unwrap(),
+        std::fs::read(dir.join("rcnn.onnx")).unwrap(),
+    )
+}
+
+fn sidecar_of(b: Bundle) -> cu_core::sidecar::Sidecar {
+    let det = detector(b).unwrap();
+    let t = Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap())
+        .join("tests/data/parity/training");
+    let job = FrameJob {
+        velodyne: t.join("velodyne/000001.bin"),
+        calib: t.join("calib/000001.txt"),
+    };
+    let scan = files::read_scan(&job, (1242.0, 375.0)).unwrap();
+    let fo = det.detect(&scan).unwrap();
+    let side = files::sidecar("000001", &job, &det, &fo.detections, scan.image_size);
+    // What is written parses back (and passes the reader's checks).
+    let text = side.to_json(Path::new("000001.json")).unwrap();
+    cu_core::sidecar::Sidecar::parse(&text, Path::new("000001.json")).unwrap()
+}
+
+#[test]
+fn a_calibrated_bundle_writes_raw_and_calibrated_values_and_an_uncalibrated_one_says_so() {
+    let cal = sidecar_of(lite_with(|_| {}).unwrap());
+    let raw = sidecar_of(
+        lite_with(|j| {
+            j.as_object_mut().unwrap().remove("calibration");
+        })
+        .unwrap(),
+    );
+    let (cs, rs) = (
+        cal.calibration.clone().unwrap(),
+        raw.calibration.clone().unwrap(),
+    );
+    assert!(
+        cs.applied && cs.note.contains("calibrated: scaling fitted on split"),
+        "{cs:?}"
+    );
+    assert!(
+        !rs.applied && rs.note.contains("no calibration section"),
+        "{rs:?}"
+    );
+    assert!(!cal.detections.is_empty());
+    assert_eq!(cal.detections.len(), raw.detections.len());
+    let section = lite_with(|_| {}).unwrap().model.calibration.unwrap();
+    for (c, r) in cal.detections.iter().zip(&raw.detections) {
+        assert!(r.calibrated.is_none());
+        let mut c_raw = c.clone();
+        let k = c_raw.calibrated.take().expect("calibrated values");
+        // The raw values are the same with and without a calibration.
+        assert_eq!(&c_raw, r);
+        let want = section.apply(&c.box3, &c.scales.unwrap()).unwrap();
+        assert_eq!(k.variances.to_array(), want.variances);
+        let f: [f64; 7] = std::array::from_fn(|p| {
+            section
+                .method
+                .variance_factor(section.maps.params.as_array()[p])
+        });
+        for p in 0..7 {
+            let v = k.variances.to_array()[p];
+            let rec = k.recovered_variances.to_array()[p];
+            assert!((v - f[p] * rec).abs() <= 1e-12 * v.abs().max(1e-30));
+            assert!((k.covariance[p][p] - v).abs() <= 1e-12 * v.abs().max(1e-30));
+        }
+    }
+    // The stderr note of an uncalibrated bundle, once per run (cu detect prints it).
+    let plain = lite_with(|j| {
+        j.as_object_mut().unwrap().remove("calibration");
+    })
+    .unwrap();
+    assert!(
+        plain
+            .uncertainty_note()
+            .unwrap()
+            .contains("no calibration section")
+    );
+    assert!(plain.describe().ends_with("models/lite") || !plain.describe().contains("calibrated"));
+}
+
+#[test]
+fn a_tampered_calibration_is_refused_naming_the_field() {
+    for (edit, field) in [
+        (
+            Box::new(|j: &mut Value| {
+                j["calibration"]["maps"]["params"]["x"]["scaling"]["factor"] = (-1.0).into();
+            }) as Box<dyn FnOnce(&mut Value)>,
+            "calibration.maps.params.x.scaling.factor",
+        ),
+        (
+            Box::new(|j: &mut Value| {
+                j["calibration"]["maps"]["share"]["translation"] = 1.5.into();
+            }),
+            "calibration.maps.share",
+        ),
+        (
+            Box::new(|j: &mut Value| {
+                j["calibration"]["split"] = "other".into();
+            }),
+            "calibration.maps.fitted_on",
+        ),
+        (
+            Box::new(|j: &mut Value| {
+                j["calibration"]["maps"]["corner_axes"]["y"]["isotonic"]["raw"][1] = 2.0.into();
+            }),
+            "calibration.maps.corner_axes.y.isotonic",
+        ),
+        (
+            Box::new(|j: &mut Value| {
+                j["calibration"]["method"] = "magic".into();
+            }),
+            "unknown variant `magic`",
+        ),
+        (
+            Box::new(|j: &mut Value| {
+                j["calibration"]["extra"] = 1.into();
+            }),
+            "unknown field `extra`",
+        ),
+    ] {
+        let e = lite_with(edit).unwrap_err().to_string();
+        assert!(
+            e.contains(field) && e.ends_with("tampered/model.json"),
+            "{field}: {e}"
+        );
+    }
 }
