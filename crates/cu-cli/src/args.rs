@@ -31,6 +31,52 @@ pub enum Command {
     /// The paper's uncertainty analysis over a split: figures (variance vs distance and IoU,
     /// KLD-UD, KLD-R, sample views), calibration, summary.json and summary.md.
     Explain(ExplainArgs),
+    /// Fits a bundle's post-hoc calibration (the correlation-aware recovery's shares and the
+    /// per-parameter and per-corner-axis maps) on a split that is not val, and writes a copy
+    /// of the bundle whose model.json carries it; `cu detect` with that bundle then writes
+    /// calibrated values beside the raw ones.
+    Calibrate(CalibrateArgs),
+}
+
+/// Flags of `cu calibrate`.
+#[derive(Debug, Args)]
+pub struct CalibrateArgs {
+    /// KITTI object root (with training/{label_2,calib,velodyne} and ImageSets/).
+    #[arg(long, value_name = "ROOT")]
+    pub data: PathBuf,
+    /// The calibration split: a name (ROOT/ImageSets/<SPLIT>.txt) or a path to an id list.
+    /// Never val: a split named val, or sharing a frame with ROOT/ImageSets/val.txt, is
+    /// refused.
+    #[arg(long)]
+    pub split: String,
+    /// The model bundle to calibrate (a directory with model.json, rpn.onnx, rcnn.onnx).
+    #[arg(long, value_name = "DIR")]
+    pub model: PathBuf,
+    /// Where to write the calibrated bundle (created; may be --model itself, then only its
+    /// model.json is rewritten).
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// Sidecars of the split detected with --model (default: detect the split now, into
+    /// --det-cache).
+    #[arg(long, value_name = "DIR")]
+    pub det: Option<PathBuf>,
+    /// Without --det: where detection writes (default: cu-cache/<split>-<model hash>).
+    #[arg(long, value_name = "DIR", conflicts_with = "det")]
+    pub det_cache: Option<PathBuf>,
+    /// The map `cu detect` applies: `scaling` (variance times k: the calibrated
+    /// distribution stays Gaussian / Laplace) or `isotonic` (the second moment of the
+    /// isotonic CDF map).
+    #[arg(long, default_value = "scaling", value_parser = ["scaling", "isotonic"])]
+    pub method: String,
+    /// A detection counts when it is matched to a GT box at this 3D IoU.
+    #[arg(long, default_value_t = 0.5, value_name = "IOU")]
+    pub min_iou: f64,
+    /// How to name the dataset in model.json (default: --data as given).
+    #[arg(long, value_name = "TEXT")]
+    pub dataset: Option<String>,
+    /// Print no progress bar.
+    #[arg(long, short)]
+    pub quiet: bool,
 }
 
 /// Flags of `cu synth`.

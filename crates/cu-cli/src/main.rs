@@ -4,6 +4,7 @@
 //! (SIGINT / SIGTERM, [`interrupt`]), 141 stdout closed by its reader ([`output`]).
 
 mod args;
+mod calibrate;
 mod check;
 mod detect;
 mod eval;
@@ -27,6 +28,7 @@ fn main() -> ExitCode {
         args::Command::Detect(_) | args::Command::Synth(_) => true,
         args::Command::Eval(a) => a.pred.is_none(),
         args::Command::Explain(a) => a.det.is_none(),
+        args::Command::Calibrate(a) => a.det.is_none(),
         args::Command::Check(_) => false,
     };
     if graceful && let Err(e) = interrupt::install() {
@@ -39,6 +41,7 @@ fn main() -> ExitCode {
         args::Command::Synth(a) => synth::run(a),
         args::Command::Detect(a) => detect::run(a),
         args::Command::Explain(a) => explain::run(a),
+        args::Command::Calibrate(a) => calibrate::run(a),
     };
     let code = match result {
         Ok(code) => code,

@@ -5,9 +5,12 @@
 //! - [`dataset`]: loading a split's labels and result files from a KITTI object root.
 //! - [`diagnose`]: per-object recall, false positives and box errors ([`diagnose::Diagnosis`]).
 //! - [`frames`]: frames from column arrays (Python annotation dicts) or a bare label directory.
+//! - [`calibrate`]: fitting a bundle's post-hoc calibration on a split that is not val
+//!   (`cu calibrate`).
 //! - [`report`]: the typed report ([`EvalReport`]) that the CLI renders as a table or JSON.
 #![cfg_attr(test, allow(clippy::float_cmp))]
 
+pub mod calibrate;
 pub mod dataset;
 pub mod diagnose;
 pub mod explain;

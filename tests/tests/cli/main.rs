@@ -6,6 +6,7 @@
     missing_docs
 )]
 
+mod calibrate;
 mod check;
 mod detect;
 mod eval;

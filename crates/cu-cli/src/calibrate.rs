@@ -1,0 +1,144 @@
+//! `cu calibrate`: validate flags, detect the split when no sidecars are given, call
+//! `cu_eval::calibrate`, write and reload the calibrated bundle, print the report.
+
+use crate::args::CalibrateArgs;
+use crate::detect::{SplitDetection, detect_split};
+use crate::output::{errln, outln};
+use crate::progress::bar;
+use anyhow::{Context, Result, bail};
+use cu_core::calibration::{CalibrationMethod, Scores};
+use cu_core::kitti::ObjectType;
+use cu_eval::calibrate::{CalibrateConfig, calibrate, refuse_val, write_bundle};
+use cu_infer::Bundle;
+use std::process::ExitCode;
+
+fn cell(s: Option<&Scores>) -> String {
+    s.map_or_else(
+        || "-".to_string(),
+        |s| {
+            format!(
+                "ECE {:.3}  cov90 {:.3}  z2 {:.2}",
+                s.ece, s.coverage_50_90_95[1], s.mean_z2
+            )
+        },
+    )
+}
+
+/// Runs `cu calibrate`.
+pub fn run(a: CalibrateArgs) -> Result<ExitCode> {
+    let split_file = crate::split::split_file(&a.data, &a.split)?;
+    let split = split_file
+        .file_stem()
+        .map_or_else(|| a.split.clone(), |s| s.to_string_lossy().into_owned());
+    if !(a.min_iou > 0.0 && a.min_iou <= 1.0) {
+        bail!("--min-iou {} is not in (0, 1]", a.min_iou);
+    }
+    let method = match a.method.as_str() {
+        "isotonic" => CalibrationMethod::Isotonic,
+        _ => CalibrationMethod::Scaling,
+    };
+    let bundle = Bundle::load(&a.model)?;
+    let ids = cu_core::kitti::read_split(&split_file)?;
+    // Before any detection runs.
+    refuse_val(&a.data, &split, &ids)?;
+    let det = match &a.det {
+        Some(d) if d.is_dir() => d.clone(),
+        Some(d) => bail!("detection directory not found: {}", d.display()),
+        None => detect_split(&SplitDetection {
+            root: &a.data,
+            split_file: &split_file,
+            ids: &ids,
+            model: Some(&a.model),
+            cache: a.det_cache.as_deref(),
+            quiet: a.quiet,
+        })?,
+    };
+    let cfg = CalibrateConfig {
+        root: a.data.clone(),
+        split: split.clone(),
+        split_file: split_file.clone(),
+        det_dir: det.clone(),
+        dataset: a
+            .dataset
+            .clone()
+            .unwrap_or_else(|| a.data.display().to_string()),
+        method,
+        min_iou: a.min_iou,
+        classes: bundle
+            .model
+            .class_names
+            .iter()
+            .map(|c| ObjectType::parse(c))
+            .collect(),
+    };
+    let pb = bar(ids.len(), "calibrate", a.quiet);
+    let report = calibrate(&cfg, &|| pb.inc(1))
+        .with_context(|| format!("cu calibrate on {}", split_file.display()))?;
+    pb.finish_and_clear();
+    let files = write_bundle(&a.model, &a.out, &report.section)?;
+    // The bundle written must load (and so validate) like any other.
+    let back = Bundle::load(&a.out).context("the calibrated bundle does not load")?;
+    let s = &report.section;
+    outln!(
+        "fitted {} on {} matched boxes (3D IoU >= {}) of {} detections in {} of {} frames of split {split} ({})",
+        s.method.name(),
+        s.n_boxes,
+        s.matching.min_iou,
+        report.detections,
+        report.frames_with_sidecar,
+        report.frames,
+        det.display()
+    );
+    if let Some(sh) = &s.maps.share {
+        outln!(
+            "shares of the correlated recovery: translation {:.4}, size {:.4}, yaw {:.4}",
+            sh.translation,
+            sh.size,
+            sh.yaw
+        );
+    }
+    outln!("in-sample (a check of the fit; measure on val with `cu explain`):");
+    for (p, c) in report
+        .in_sample
+        .all
+        .params
+        .iter()
+        .zip(s.maps.params.as_array())
+    {
+        let cal = match method {
+            CalibrationMethod::Scaling => p.scaled.as_ref(),
+            CalibrationMethod::Isotonic => p.isotonic.as_ref(),
+        };
+        outln!(
+            "  {:<9} k {:>8.4}  raw wls: {}  calibrated: {}",
+            p.name,
+            c.scaling.factor,
+            cell(p.wls.as_ref()),
+            cell(cal)
+        );
+    }
+    for (ax, c) in report
+        .in_sample
+        .all
+        .corner_axes
+        .iter()
+        .zip(s.maps.corner_axes.as_array())
+    {
+        let cal = match method {
+            CalibrationMethod::Scaling => ax.scaled.as_ref(),
+            CalibrationMethod::Isotonic => ax.isotonic.as_ref(),
+        };
+        outln!(
+            "  corner {:<2} k {:>8.4}  raw: {}  calibrated: {}",
+            ax.name,
+            c.scaling.factor,
+            cell(ax.raw.as_ref()),
+            cell(cal)
+        );
+    }
+    for f in &files {
+        errln!("wrote {}", f.display());
+    }
+    outln!("calibrated bundle: {}", back.describe());
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,306 @@
+//! `cu calibrate`'s library side: fit a bundle's post-hoc calibration on one split that is
+//! not val, and write the bundle's `model.json` with it.
+//!
+//! [`calibrate`] reads the split's detection sidecars (of the bundle being calibrated) with
+//! `cu explain`'s analysis ([`crate::explain::analyse`]: greedy matching by score, per
+//! class, at [`CalibrateConfig::min_iou`]; errors against the GT box or the GT box turned by
+//! pi, whichever has the closer corners), fits the correlation-aware recovery's shares and
+//! the per-parameter and per-corner-axis maps ([`crate::explain::recalibration::fit`], from
+//! the *raw* corner scales, so an already calibrated bundle refits the same way), and
+//! returns the [`CalibrationSection`] with the in-sample scores. [`refuse_val`] refuses a
+//! split named `val` or one sharing a frame id with the dataset's `ImageSets/val.txt`.
+//! [`model_json_with`] and [`write_bundle`] put the section into a copy of the bundle.
+//!
+//! Everything is deterministic: the frames are read in split order, the fits sort with
+//! `total_cmp` and draw no random numbers.
+
+use crate::explain::recalibration::{self, FitConfig, RecalibrationReport};
+use crate::explain::{ExplainConfig, ExplainError, Progress, Result, analyse};
+use cu_core::calibration::{CalibrationMethod, CalibrationSection, MatchingRule};
+use cu_core::kitti::{ObjectType, read_split, write_atomic};
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+
+/// The matching rule, in words, written into the section.
+pub const MATCHING_RULE: &str = "cu explain's matching: detections of the class sorted by \
+    score, each takes the unmatched GT box of its class with the highest 3D IoU >= min_iou \
+    (greedy); its errors are against that GT box or the GT box turned by pi, whichever has \
+    the closer corners (the heading-flip choice of the corner loss). Both cut off the \
+    largest errors: the maps describe matched detections only";
+
+/// What [`calibrate`] needs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CalibrateConfig {
+    /// KITTI object root (`training/{label_2,calib,velodyne}`, `ImageSets`).
+    pub root: PathBuf,
+    /// The split's name (its list is `ImageSets/<split>.txt`).
+    pub split: String,
+    /// The split list.
+    pub split_file: PathBuf,
+    /// Directory of the split's `cu detect` sidecars.
+    pub det_dir: PathBuf,
+    /// How the dataset is named in the section (provenance: a path or a description).
+    pub dataset: String,
+    /// The map `cu detect` applies.
+    pub method: CalibrationMethod,
+    /// A detection counts when its best 3D IoU with a GT box of its class is at least this.
+    pub min_iou: f64,
+    /// The classes fitted on (the bundle's classes).
+    pub classes: Vec<ObjectType>,
+}
+
+/// What [`calibrate`] fitted.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CalibrateReport {
+    /// The section for `model.json`.
+    pub section: CalibrationSection,
+    /// Frames in the split.
+    pub frames: usize,
+    /// Frames with a sidecar.
+    pub frames_with_sidecar: usize,
+    /// Detections of the classes read.
+    pub detections: usize,
+    /// Raw against calibrated on the fit split itself (in-sample: a check of the fit, not a
+    /// measurement; measure on val with `cu explain`).
+    pub in_sample: RecalibrationReport,
+}
+
+/// Refuses to calibrate on `split` of `root`: a split named `val`, or one that shares a
+/// frame id with `ROOT/ImageSets/val.txt` (when that file exists).
+///
+/// # Errors
+/// [`ExplainError::Config`] naming the split (and a shared id), or a malformed `val.txt`.
+pub fn refuse_val(root: &Path, split: &str, ids: &[String]) -> Result<()> {
+    if split.eq_ignore_ascii_case("val") {
+        return Err(ExplainError::Config(format!(
+            "refusing to calibrate on the split named {split:?}: val measures the calibration, \
+             so it is never fitted on (use a calibration split, e.g. one written by \
+             `cu synth --val-fraction 0` with another seed)"
+        )));
+    }
+    let val = cu_core::KittiRoot::new(root).split_list("val");
+    if val.is_file() {
+        let val_ids: BTreeSet<String> = read_split(&val)?.into_iter().collect();
+        let shared: Vec<&String> = ids.iter().filter(|i| val_ids.contains(*i)).collect();
+        if let Some(first) = shared.first() {
+            return Err(ExplainError::Config(format!(
+                "refusing to calibrate on split {split:?}: {} of its {} frames are in the val \
+                 split (first: {first}), which measures the calibration: {}",
+                shared.len(),
+                ids.len(),
+                val.display()
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// Fits the calibration on the split's matched detections (see the [module docs](self)).
+///
+/// # Errors
+/// A split named val or overlapping val ([`refuse_val`]), an empty split, a missing or
+/// malformed label or sidecar (naming the file), no sidecar at all, a `min_iou` outside
+/// `(0, 1]`, no matched detection, or a failed fit.
+pub fn calibrate(cfg: &CalibrateConfig, on_frame: &(dyn Fn() + Sync)) -> Result<CalibrateReport> {
+    if !(cfg.min_iou > 0.0 && cfg.min_iou <= 1.0) {
+        return Err(ExplainError::Config(format!(
+            "matching IoU {} is not in (0, 1]",
+            cfg.min_iou
+        )));
+    }
+    let ids = read_split(&cfg.split_file)?;
+    refuse_val(&cfg.root, &cfg.split, &ids)?;
+    let mut ecfg = ExplainConfig::new(
+        cfg.root.clone(),
+        cfg.split_file.clone(),
+        cfg.det_dir.clone(),
+        PathBuf::new(),
+    );
+    ecfg.classes = cfg.classes.clone();
+    ecfg.matching.min_iou = cfg.min_iou;
+    ecfg.max_samples = 0;
+    let analysis = analyse(&ecfg, &Progress(on_frame))?;
+    let fit_cfg = FitConfig {
+        min_iou: cfg.min_iou,
+        ..FitConfig::default()
+    };
+    let maps = recalibration::fit(&analysis.records, &cfg.split, &fit_cfg)
+        .map_err(|e| ExplainError::Config(format!("{e} (split {})", cfg.split_file.display())))?;
+    let in_sample = recalibration::report(&analysis.records, &maps, cfg.min_iou, 10.0)?;
+    let section = CalibrationSection {
+        method: cfg.method,
+        dataset: cfg.dataset.clone(),
+        split: cfg.split.clone(),
+        n_boxes: maps.n_boxes,
+        matching: MatchingRule {
+            min_iou: cfg.min_iou,
+            rule: MATCHING_RULE.to_string(),
+        },
+        maps,
+    };
+    section.validate()?;
+    Ok(CalibrateReport {
+        section,
+        frames: analysis.summary.frames,
+        frames_with_sidecar: analysis.summary.frames_with_sidecar,
+        detections: analysis.summary.detections,
+        in_sample,
+    })
+}
+
+/// The text of `model.json` with `section` as its `calibration` (replacing any there). The
+/// other keys keep their order and formatting: the section is appended as the last key
+/// (2-space indentation, as `cumodels.export` writes); a `model.json` that already has a
+/// `calibration` is rewritten whole (keys sorted). `path` names the file in errors.
+///
+/// # Errors
+/// [`ExplainError::Sidecar`]-free: [`ExplainError::Config`] for text that is not a JSON
+/// object, naming `path`.
+pub fn model_json_with(text: &str, section: &CalibrationSection, path: &Path) -> Result<String> {
+    let bad = |msg: String| ExplainError::Config(format!("{msg}: {}", path.display()));
+    let mut value: serde_json::Value =
+        serde_json::from_str(text).map_err(|e| bad(format!("model.json is not JSON ({e})")))?;
+    let Some(obj) = value.as_object_mut() else {
+        return Err(bad("model.json is not a JSON object".into()));
+    };
+    let sec = serde_json::to_value(section)
+        .map_err(|e| bad(format!("cannot encode the calibration ({e})")))?;
+    let pretty = |v: &serde_json::Value| {
+        serde_json::to_string_pretty(v).map_err(|e| bad(format!("cannot encode ({e})")))
+    };
+    if obj.contains_key("calibration") {
+        obj.insert("calibration".into(), sec);
+        return Ok(pretty(&value)? + "\n");
+    }
+    let body = text.trim_end();
+    let Some(head) = body.strip_suffix('}') else {
+        return Err(bad("model.json does not end with }".into()));
+    };
+    let head = head.trim_end();
+    let sec_text = pretty(&sec)?.replace('\n', "\n  ");
+    let sep = if obj.is_empty() { "" } else { "," };
+    Ok(format!("{head}{sep}\n  \"calibration\": {sec_text}\n}}\n"))
+}
+
+/// Writes the bundle of `model_dir` with `section` into `out_dir` (created): `rpn.onnx` and
+/// `rcnn.onnx` copied (unless `out_dir` is `model_dir`), `model.json` with the section
+/// ([`model_json_with`]), each written atomically. Returns the files written.
+///
+/// # Errors
+/// [`ExplainError::Io`] for a file that cannot be read or written, as
+/// [`model_json_with`].
+pub fn write_bundle(
+    model_dir: &Path,
+    out_dir: &Path,
+    section: &CalibrationSection,
+) -> Result<Vec<PathBuf>> {
+    let io = |op: &'static str, path: &Path| {
+        let path = path.to_path_buf();
+        move |source| ExplainError::Io { op, path, source }
+    };
+    std::fs::create_dir_all(out_dir).map_err(io("create directory", out_dir))?;
+    let same = match (model_dir.canonicalize(), out_dir.canonicalize()) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
+    };
+    let mut written = Vec::new();
+    if !same {
+        for name in ["rpn.onnx", "rcnn.onnx"] {
+            let (src, dst) = (model_dir.join(name), out_dir.join(name));
+            let bytes = std::fs::read(&src).map_err(io("read", &src))?;
+            write_atomic(&dst, &bytes)?;
+            written.push(dst);
+        }
+    }
+    let src = model_dir.join("model.json");
+    let text = std::fs::read_to_string(&src).map_err(io("read", &src))?;
+    let json = model_json_with(&text, section, &src)?;
+    let dst = out_dir.join("model.json");
+    write_atomic(&dst, json.as_bytes())?;
+    written.push(dst);
+    Ok(written)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cu_core::calibration::ParamCalibrators;
+    use cu_core::calibration::{AxisCalibrators, BoxCalibration, Calibrator, Family};
+    use cu_core::recovery::SharedShare;
+
+    fn section() -> CalibrationSection {
+        let g = || Calibrator::identity(Family::Gaussian);
+        let l = || Calibrator::identity(Family::Laplace);
+        CalibrationSection {
+            method: CalibrationMethod::Scaling,
+            dataset: "synth".into(),
+            split: "calib".into(),
+            n_boxes: 3,
+            matching: MatchingRule {
+                min_iou: 0.5,
+                rule: MATCHING_RULE.into(),
+            },
+            maps: BoxCalibration {
+                fitted_on: "calib".into(),
+                n_boxes: 3,
+                recovery: "correlated".into(),
+                share: Some(SharedShare::INDEPENDENT),
+                params: ParamCalibrators::from_array(std::array::from_fn(|_| g())),
+                corner_axes: AxisCalibrators {
+                    x: l(),
+                    y: l(),
+                    z: l(),
+                },
+            },
+        }
+    }
+
+    #[test]
+    fn the_section_is_appended_keeping_the_other_keys_and_replaced_on_refit() {
+        let p = Path::new("model.json");
+        let text = "{\n  \"z\": 1,\n  \"a\": [\n    2\n  ]\n}\n";
+        let Ok(out) = model_json_with(text, &section(), p) else {
+            panic!("not written");
+        };
+        assert!(out.starts_with("{\n  \"z\": 1,\n  \"a\": [\n    2\n  ],\n  \"calibration\": {"));
+        let v: serde_json::Value = serde_json::from_str(&out).unwrap_or_default();
+        let back: Option<CalibrationSection> =
+            serde_json::from_value(v["calibration"].clone()).ok();
+        assert_eq!(back, Some(section()));
+        // Refit: replaced, not duplicated.
+        let mut s2 = section();
+        s2.split = "calib2".into();
+        s2.maps.fitted_on = "calib2".into();
+        let Ok(again) = model_json_with(&out, &s2, p) else {
+            panic!("not rewritten");
+        };
+        let v: serde_json::Value = serde_json::from_str(&again).unwrap_or_default();
+        assert_eq!(v["calibration"]["split"], "calib2");
+        assert_eq!(v["z"], 1);
+        assert!(model_json_with("[1]", &section(), p).is_err());
+        assert!(model_json_with("{", &section(), p).is_err());
+    }
+
+    #[test]
+    fn val_is_refused_by_name_and_by_overlap() {
+        let dir = std::env::temp_dir().join(format!("cu-refuse-val-{}", std::process::id()));
+        let sets = dir.join("ImageSets");
+        std::fs::create_dir_all(&sets).unwrap_or_else(|e| panic!("{e}"));
+        std::fs::write(sets.join("val.txt"), "000001\n000002\n").unwrap_or_else(|e| panic!("{e}"));
+        let ids = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        let e = refuse_val(&dir, "val", &ids(&["000009"]))
+            .err()
+            .map(|e| e.to_string());
+        assert!(e.is_some_and(|e| e.contains("named \"val\"")));
+        let e = refuse_val(&dir, "calib", &ids(&["000003", "000002"]))
+            .err()
+            .map(|e| e.to_string());
+        assert!(
+            e.as_deref()
+                .is_some_and(|e| e.contains("1 of its 2 frames") && e.contains("000002")),
+            "{e:?}"
+        );
+        assert!(refuse_val(&dir, "calib", &ids(&["000003"])).is_ok());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
