@@ -1,7 +1,9 @@
 //! `summary.md`: the Markdown rendering of cu-eval's typed [`ExplainSummary`] (which
 //! cu-eval writes as `summary.json`).
 
+use cu_core::calibration::{CalibrationMethod, Scores};
 use cu_eval::explain::calibration::ParamCalibration;
+use cu_eval::explain::recalibrated::{CheckSet, RecalibratedReport, ThresholdCheck};
 use cu_eval::explain::stats::{COMPONENTS, KLD_UD_HIGH, MeanStd};
 use cu_eval::explain::summary::ExplainSummary;
 use std::fmt::Write as _;
@@ -52,6 +54,118 @@ fn calib_table(out: &mut String, title: &str, items: &[ParamCalibration], unit: 
             f(at(0.9), 2),
             f(at(0.99), 2)
         );
+    }
+}
+
+fn score_cells(s: Option<&Scores>) -> String {
+    match s {
+        Some(s) => format!(
+            "{} | {} / {} / {} | {} | {} | {}",
+            f(Some(s.ece), 3),
+            f(Some(s.coverage_50_90_95[0]), 3),
+            f(Some(s.coverage_50_90_95[1]), 3),
+            f(Some(s.coverage_50_90_95[2]), 3),
+            f(Some(s.mean_z2), 3),
+            f(Some(s.mean_nll), 3),
+            f(Some(s.sharpness), 4)
+        ),
+        None => "– | – | – | – | –".into(),
+    }
+}
+
+fn check_table(o: &mut String, set: &CheckSet) {
+    let _ = writeln!(
+        o,
+        "| quantity | uncertainty | ECE | coverage 50 / 90 / 95 % | mean z² | mean NLL | sharpness |"
+    );
+    let _ = writeln!(o, "|---|---|---|---|---|---|---|");
+    for q in set.params.iter().chain(&set.corner_axes) {
+        let corner = q.name.starts_with("corner");
+        let rows: [(&str, Option<&Scores>); 4] = [
+            ("raw pairs", q.pairs.as_ref()),
+            (if corner { "raw" } else { "raw wls" }, q.raw.as_ref()),
+            ("correlated, before the map", q.recovered.as_ref()),
+            ("**calibrated**", q.calibrated.as_ref()),
+        ];
+        for (what, sc) in rows {
+            let skip = corner && what != "raw" && what != "**calibrated**";
+            if skip || (sc.is_none() && what != "**calibrated**") {
+                continue;
+            }
+            let _ = writeln!(o, "| {} | {what} | {} |", q.name, score_cells(sc));
+        }
+    }
+}
+
+fn bin_table(o: &mut String, t: &ThresholdCheck) {
+    let _ = writeln!(
+        o,
+        "| distance (m) | n | quantity | ECE raw → calibrated | 90 % coverage raw → calibrated | mean z² raw → calibrated |"
+    );
+    let _ = writeln!(o, "|---|---|---|---|---|---|");
+    let pair = |a: Option<&Scores>, b: Option<&Scores>, g: fn(&Scores) -> f64, p: usize| {
+        format!("{} → {}", f(a.map(g), p), f(b.map(g), p))
+    };
+    for b in &t.by_distance {
+        for q in b.scores.params.iter().chain(&b.scores.corner_axes) {
+            let (r, c) = (q.raw.as_ref(), q.calibrated.as_ref());
+            let _ = writeln!(
+                o,
+                "| {:.0}–{:.0} | {} | {} | {} | {} | {} |",
+                b.lo,
+                b.hi,
+                b.scores.n_boxes,
+                q.name,
+                pair(r, c, |s| s.ece, 3),
+                pair(r, c, |s| s.coverage_50_90_95[1], 3),
+                pair(r, c, |s| s.mean_z2, 2)
+            );
+        }
+    }
+}
+
+/// The section on raw against calibrated ([`RecalibratedReport`]).
+fn recalibrated(o: &mut String, r: &RecalibratedReport) {
+    let _ = writeln!(o, "\n## Recalibration: raw against calibrated\n");
+    match r.method {
+        Some(m) => {
+            let _ = writeln!(
+                o,
+                "The sidecars' bundle applies the `{}` calibration of its model.json (`cu calibrate`, fitted on a split that is not val); each detection carries the raw values and the calibrated ones. The calibrated distribution is scored as the raw family (Gaussian for the parameters, Laplace for the corners) with the calibrated variance{}.",
+                m.name(),
+                if m == CalibrationMethod::Isotonic {
+                    ": the isotonic map's second moment, not its CDF"
+                } else {
+                    ""
+                }
+            );
+        }
+        None => {
+            let _ = writeln!(
+                o,
+                "The sidecars carry **no calibrated values** (their bundle has no calibration section; fit one with `cu calibrate`): raw only."
+            );
+        }
+    }
+    if r.thresholds.is_empty() {
+        return;
+    }
+    let _ = writeln!(
+        o,
+        "\n*Matching rule*: {}. *Heading flip*: {}. Both cut off the largest errors, so the figures describe matched detections only. ECE: mean |observed − level| over the levels 0.1 … 0.9, 0.95, 0.99; mean z² against the (raw or calibrated) variance, 1 when calibrated; sharpness: mean predicted standard deviation (m, rad for ry).",
+        r.matching_rule, r.heading_flip
+    );
+    for t in &r.thresholds {
+        let _ = writeln!(
+            o,
+            "\n### 3D IoU >= {} ({} matched boxes, {} with calibrated values)\n",
+            t.min_iou, t.all.n_boxes, t.all.n_calibrated
+        );
+        check_table(o, &t.all);
+        if !t.by_distance.is_empty() {
+            let _ = writeln!(o, "\nPer distance bin (raw: `wls` for the parameters):\n");
+            bin_table(o, t);
+        }
     }
 }
 
@@ -215,6 +329,7 @@ pub fn to_markdown(s: &ExplainSummary) -> String {
         &s.calibration.wls,
         "mean σ, m / rad",
     );
+    recalibrated(&mut o, &s.recalibrated);
     let fg = &s.figures;
     let _ = writeln!(o, "\n## Figures\n");
     for (t, p) in [
@@ -228,7 +343,10 @@ pub fn to_markdown(s: &ExplainSummary) -> String {
             &fg.kld_ud_vs_distance,
         ),
         ("KLD-R vs KLD-UD, coloured by IoU", &fg.kld_r_vs_kld_ud),
-        ("Reliability diagram", &fg.reliability),
+        (
+            "Reliability diagram: raw against calibrated",
+            &fg.reliability,
+        ),
     ] {
         let _ = writeln!(o, "### {t}\n\n![{t}]({p})\n");
     }

@@ -10,8 +10,10 @@
 
 use crate::error::{RenderError, Result};
 use cu_core::Vec3;
+use cu_core::calibration::{LEVELS, Scores};
 use cu_eval::explain::SampleView;
 use cu_eval::explain::calibration::{CalibrationReport, ParamCalibration};
+use cu_eval::explain::recalibrated::{QuantityScores, RecalibratedReport};
 use cu_eval::explain::stats::{Correlation, DetectionRecord, DistanceBin, KLD_UD_HIGH};
 use plotters::coord::Shift;
 use plotters::prelude::*;
@@ -455,47 +457,115 @@ pub fn kld_r_vs_kld_ud(records: &[DetectionRecord], path: &Path) -> Result<()> {
     )
 }
 
-/// The reliability diagram: observed vs expected coverage for the corner components
-/// (Laplace) and the 7 parameters under the `pairs` and `wls` variances (Gaussian).
+/// The reliability diagram, raw against calibrated: observed vs expected coverage of the
+/// corner components (Laplace) and of the 7 parameters (Gaussian; raw: the `wls`
+/// variances), before (left) and after (right) the bundle's calibration, at the first
+/// threshold of `recal` (the run's matching). Without calibrated values the right-hand
+/// panels say so; without any threshold the raw panels come from `cal`.
 ///
 /// # Errors
 /// [`RenderError::Plot`] if the PNG cannot be drawn or written.
-pub fn reliability(cal: &CalibrationReport, path: &Path) -> Result<()> {
+pub fn reliability(cal: &CalibrationReport, recal: &RecalibratedReport, path: &Path) -> Result<()> {
     register_font()?;
-    finish(path, draw_reliability(cal, path))
+    finish(path, draw_reliability(cal, recal, path))
 }
 
-fn draw_reliability(cal: &CalibrationReport, path: &Path) -> DrawResult {
-    let root = BitMapBackend::new(path, (1800, 700)).into_drawing_area();
+/// One curve of a reliability panel: name, observed coverage at [`LEVELS`], ECE, n.
+type Curve = (String, Vec<f64>, f64, usize);
+
+fn curves_of(items: &[QuantityScores], pick: fn(&QuantityScores) -> Option<&Scores>) -> Vec<Curve> {
+    items
+        .iter()
+        .filter_map(|q| {
+            pick(q).map(|s| {
+                (
+                    q.name.trim_start_matches("corner ").to_string(),
+                    s.observed.clone(),
+                    s.ece,
+                    s.n,
+                )
+            })
+        })
+        .collect()
+}
+
+fn curves_of_report(items: &[ParamCalibration]) -> Vec<Curve> {
+    items
+        .iter()
+        .filter(|it| !it.reliability.observed.is_empty())
+        .map(|it| {
+            let r = &it.reliability;
+            (
+                it.name.clone(),
+                r.observed.clone(),
+                r.ece.unwrap_or(f64::NAN),
+                r.n,
+            )
+        })
+        .collect()
+}
+
+fn draw_reliability(
+    cal: &CalibrationReport,
+    recal: &RecalibratedReport,
+    path: &Path,
+) -> DrawResult {
+    let root = BitMapBackend::new(path, (1500, 1250)).into_drawing_area();
     root.fill(&WHITE)?;
-    let root = root.margin(12, 0, 0, 0).titled(
-        &format!(
-            "Reliability of the predicted intervals ({} matched boxes): observed vs expected coverage",
+    let first = recal.thresholds.first();
+    let title = match first {
+        Some(t) => format!(
+            "Reliability, raw against calibrated ({} boxes matched at 3D IoU >= {}): observed vs expected coverage",
+            t.all.n_boxes, t.min_iou
+        ),
+        None => format!(
+            "Reliability of the raw intervals ({} matched boxes): observed vs expected coverage",
             cal.n_boxes
         ),
-        font(26),
-    )?;
-    let panels = root.split_evenly((1, 3));
-    let groups: [(&str, &[ParamCalibration], &[RGBColor]); 3] = [
+    };
+    let root = root.margin(12, 0, 0, 0).titled(&title, font(24))?;
+    let panels = root.split_evenly((2, 2));
+    let (corner_raw, param_raw, corner_cal, param_cal) = match first {
+        Some(t) => (
+            curves_of(&t.all.corner_axes, |q| q.raw.as_ref()),
+            curves_of(&t.all.params, |q| q.raw.as_ref()),
+            curves_of(&t.all.corner_axes, |q| q.calibrated.as_ref()),
+            curves_of(&t.all.params, |q| q.calibrated.as_ref()),
+        ),
+        None => (
+            curves_of_report(&cal.corners),
+            curves_of_report(&cal.wls),
+            Vec::new(),
+            Vec::new(),
+        ),
+    };
+    let none = "no calibrated values in the sidecars";
+    let method = recal.method.map_or(none, |m| m.name());
+    let groups: [(String, Vec<Curve>, &[RGBColor]); 4] = [
         (
-            "Corner components (Laplace, 8 corners)",
-            &cal.corners,
+            "Corner components, raw (Laplace, 8 corners)".into(),
+            corner_raw,
             &COMPONENT_COLOURS,
         ),
         (
-            "Box parameters, pairs variances (Gaussian)",
-            &cal.pairs,
+            format!("Corner components, calibrated ({method})"),
+            corner_cal,
+            &COMPONENT_COLOURS,
+        ),
+        (
+            "Box parameters, raw wls variances (Gaussian)".into(),
+            param_raw,
             &PARAM_COLOURS,
         ),
         (
-            "Box parameters, wls variances (Gaussian)",
-            &cal.wls,
+            format!("Box parameters, calibrated ({method})"),
+            param_cal,
             &PARAM_COLOURS,
         ),
     ];
     for (area, (title, items, colours)) in panels.iter().zip(groups) {
         let mut c = ChartBuilder::on(area)
-            .caption(title, font(20))
+            .caption(&title, font(20))
             .margin(15)
             .x_label_area_size(55)
             .y_label_area_size(65)
@@ -513,25 +583,27 @@ fn draw_reliability(cal: &CalibrationReport, path: &Path) -> DrawResult {
         ))?
         .label("ideal")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], RGBColor(120, 120, 120)));
-        for (i, it) in items.iter().enumerate() {
-            let rel = &it.reliability;
-            if rel.observed.is_empty() {
-                continue;
-            }
+        for (i, (name, observed, ece, n)) in items.iter().enumerate() {
             let col = colours[i % colours.len()];
-            let pts: Vec<(f64, f64)> = rel
-                .levels
+            let pts: Vec<(f64, f64)> = LEVELS
                 .iter()
                 .copied()
-                .zip(rel.observed.iter().copied())
+                .zip(observed.iter().copied())
                 .collect();
-            let ece = rel.ece.map_or_else(|| "-".into(), |e| format!("{e:.3}"));
+            let ece = if ece.is_finite() {
+                format!("{ece:.3}")
+            } else {
+                "-".into()
+            };
             c.draw_series(LineSeries::new(pts.clone(), col.stroke_width(2)))?
-                .label(format!("{} (ECE {ece}, n {})", it.name, rel.n))
+                .label(format!("{name} (ECE {ece}, n {n})"))
                 .legend(move |(x, y)| {
                     PathElement::new(vec![(x, y), (x + 24, y)], col.stroke_width(3))
                 });
             c.draw_series(pts.iter().map(|p| Circle::new(*p, 3, col.filled())))?;
+        }
+        if items.is_empty() {
+            c.draw_series(std::iter::once(Text::new(none, (0.05, 0.5), font(18))))?;
         }
         c.configure_series_labels()
             .position(SeriesLabelPosition::UpperLeft)

@@ -79,6 +79,7 @@ fn fake_sidecars(root: &Path, det: &Path) {
             score_threshold: 0.3,
             log_scales: LogScaleLayout::Corners24,
             conventions: Conventions::default(),
+            calibration: None,
             detections: dets,
         };
         let path = det.join(format!("{id}.json"));

@@ -27,6 +27,8 @@ pub struct DetInput {
     pub pairs: Option<[f64; 7]>,
     /// The `wls` 7x7 covariance (same order), if the sidecar has it.
     pub wls: Option<[[f64; 7]; 7]>,
+    /// The calibrated values, if the sidecar has them (a calibrated bundle).
+    pub calibrated: Option<super::stats::Calibrated>,
 }
 
 /// Everything `cu explain` needs of one frame.
@@ -84,6 +86,12 @@ pub fn parse_sidecar(text: &str, path: &Path) -> Result<Vec<DetInput>> {
                 scales,
                 pairs: d.pairs_variances.map(|p| p.variances.to_array()),
                 wls: d.wls_covariance,
+                calibrated: d.calibrated.map(|c| super::stats::Calibrated {
+                    method: c.method,
+                    recovered: c.recovered_variances.to_array(),
+                    variances: c.variances.to_array(),
+                    scales: c.scales,
+                }),
             })
         })
         .collect()
@@ -202,6 +210,7 @@ mod tests {
             score_threshold: 0.3,
             log_scales: LogScaleLayout::Corners24,
             conventions: Conventions::default(),
+            calibration: None,
             detections: vec![
                 SidecarDetection::new("Car", 0.9, b, None).with_corner_scales(
                     &ls,

@@ -11,6 +11,9 @@
 //!   claims);
 //! - [`calibration`]: reliability, ECE, NLL and sharpness of the corner Laplace
 //!   distributions and of the recovered parameter variances;
+//! - [`recalibrated`]: raw against calibrated, as the sidecars of a calibrated bundle have
+//!   them (at 3D IoU >= 0.5 and >= 0.3, per distance bin);
+//! - [`recalibration`]: fitting the recalibration maps on one split's records;
 //! - [`summary`]: the typed summary (`summary.json`);
 //! - [`run`]: the whole analysis over a split ([`analyse`]), with a per-frame hook.
 //!
@@ -20,6 +23,7 @@ pub mod calibration;
 pub mod error;
 pub mod input;
 pub mod matching;
+pub mod recalibrated;
 pub mod recalibration;
 pub mod run;
 pub mod stats;

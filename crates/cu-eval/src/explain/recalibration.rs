@@ -385,6 +385,7 @@ mod tests {
             gt: Some(gt_errors(&pred, &scales, truth)),
             pairs_variances: pairs,
             wls_variances: wls,
+            calibrated: None,
         }
     }
 

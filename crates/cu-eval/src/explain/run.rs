@@ -6,6 +6,7 @@ use super::calibration::calibration;
 use super::error::{ExplainError, Result};
 use super::input::{FrameInput, load_frame};
 use super::matching::{DetBox, MatchConfig, match_frame};
+use super::recalibrated;
 use super::stats::{self, DetectionRecord, DifficultyLevel, KLD_UD_HIGH};
 use super::summary::{self, ExplainSummary, Figures, SampleInfo};
 use cu_core::kitti::{ObjectType, read_split, write_atomic};
@@ -283,15 +284,28 @@ pub fn analyse<V: FrameVisitor>(cfg: &ExplainConfig, visitor: &V) -> Result<Anal
         }
     }
     let with_points = visitor.wants_points();
-    let per_frame: Vec<(bool, Vec<DetectionRecord>)> = ids
+    // The calibration report also looks at a looser matching than the run's own.
+    let thresholds = recalibrated::thresholds_for(cfg.matching.min_iou);
+    let loosest = thresholds
+        .iter()
+        .copied()
+        .fold(cfg.matching.min_iou, f64::min);
+    let loose_matching = MatchConfig { min_iou: loosest };
+    type FrameOut = (bool, Vec<DetectionRecord>, Vec<DetectionRecord>);
+    let per_frame: Vec<FrameOut> = ids
         .par_iter()
         .enumerate()
         .map(|(step, id)| {
             let frame = load_frame(&cfg.root, &cfg.det_dir, id, with_points)?;
             let recs =
                 frame_records(&frame, &cfg.classes, &cfg.matching).map_err(ExplainError::from)?;
+            let loose = if loosest < cfg.matching.min_iou {
+                frame_records(&frame, &cfg.classes, &loose_matching).map_err(ExplainError::from)?
+            } else {
+                Vec::new()
+            };
             visitor.frame(step, &frame, &recs)?;
-            Ok((frame.has_sidecar, recs))
+            Ok((frame.has_sidecar, recs, loose))
         })
         .collect::<Result<Vec<_>, V::Error>>()?;
     let frames_with_sidecar = per_frame.iter().filter(|p| p.0).count();
@@ -302,7 +316,13 @@ pub fn analyse<V: FrameVisitor>(cfg: &ExplainConfig, visitor: &V) -> Result<Anal
         }
         .into());
     }
-    let records: Vec<DetectionRecord> = per_frame.into_iter().flat_map(|p| p.1).collect();
+    let (mut records, mut loose) = (Vec::new(), Vec::new());
+    for (_, r, l) in per_frame {
+        records.extend(r);
+        loose.extend(l);
+    }
+    let loose = if loose.is_empty() { &records } else { &loose };
+    let recal = recalibrated::report(&records, cfg.matching.min_iou, loose, &thresholds);
 
     let bins = stats::distance_bins(&records, cfg.bin_width);
     let claims = stats::claims(&records);
@@ -367,6 +387,7 @@ pub fn analyse<V: FrameVisitor>(cfg: &ExplainConfig, visitor: &V) -> Result<Anal
         paper_corner_loss: summary::PAPER_CORNER_LOSS,
         claims,
         calibration: cal,
+        recalibrated: recal,
         figures: Figures::default(),
         samples,
     };

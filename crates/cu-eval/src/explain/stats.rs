@@ -192,6 +192,24 @@ pub struct DetectionRecord {
     pub pairs_variances: Option<[f64; 7]>,
     /// Diagonal of the `wls` covariance (sidecar's, else recomputed).
     pub wls_variances: Option<[f64; 7]>,
+    /// The calibrated values of the sidecar (a calibrated bundle); absent otherwise, and in
+    /// records written before calibration existed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibrated: Option<Calibrated>,
+}
+
+/// A detection's calibrated uncertainty, as its sidecar has it
+/// ([`cu_core::sidecar::CalibratedVariances`], without the covariance).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Calibrated {
+    /// The map the bundle applied.
+    pub method: cu_core::calibration::CalibrationMethod,
+    /// The correlation-aware recovery's variances before the map (x y z h w l ry).
+    pub recovered: [f64; 7],
+    /// Calibrated variances of x y z h w l ry.
+    pub variances: [f64; 7],
+    /// Calibrated corner Laplace scales.
+    pub scales: CornerScales,
 }
 
 /// Computes the record of one detection. `points` are the points inside its predicted box
@@ -246,6 +264,7 @@ pub fn detection_record(
         gt: matched.map(|g| gt_errors(&det.box3, &det.scales, &g.box3)),
         pairs_variances: pairs,
         wls_variances: wls,
+        calibrated: det.calibrated,
     })
 }
 
@@ -673,6 +692,7 @@ mod tests {
             scales,
             pairs: None,
             wls: None,
+            calibrated: None,
         }
     }
 

@@ -88,6 +88,10 @@ pub struct ExplainSummary {
     pub claims: Claims,
     /// Calibration of corners and recovered parameters.
     pub calibration: CalibrationReport,
+    /// Raw against calibrated as the sidecars have them, at 3D IoU >= 0.5 and >= 0.3 and
+    /// per distance bin (absent in summaries written before it: empty).
+    #[serde(default)]
+    pub recalibrated: super::recalibrated::RecalibratedReport,
     /// The figures.
     pub figures: Figures,
     /// The sample views.

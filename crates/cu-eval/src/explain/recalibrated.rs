@@ -1,0 +1,328 @@
+//! Raw against calibrated, as the sidecars have them: the report of `cu explain` on the
+//! calibration a bundle applied (`cu calibrate` fits it, `cu detect` writes the calibrated
+//! values beside the raw ones).
+//!
+//! Per box parameter (Gaussian, [`cu_core::calibration::score`]): the raw `pairs` and `wls`
+//! variances, the correlation-aware recovery before the map (`recovered`) and the calibrated
+//! variances. Per corner axis (Laplace, 8 corners per box): the raw and the calibrated
+//! scales. Scores: ECE over [`cu_core::calibration::LEVELS`], coverage of the 50 / 90 / 95 %
+//! central intervals, mean `z^2`, mean NLL and sharpness. The calibrated distribution is
+//! scored as the raw family with the calibrated variance: exactly the calibrated
+//! distribution for the `scaling` method; for `isotonic`, the Gaussian / Laplace of the
+//! isotonic map's second moment (the variance a tracker would use), not the map's CDF.
+//!
+//! At two matching thresholds ([`THRESHOLDS`] and the explain run's own), overall and in
+//! distance bins of [`BIN_WIDTH`] metres. See [`MATCHING_RULE`] and [`HEADING_FLIP`].
+
+use super::stats::DetectionRecord;
+use cu_core::calibration::{Applied, CalibrationMethod, Family, Sample, Scores, score};
+use cu_core::recovery::PARAM_NAMES;
+use serde::{Deserialize, Serialize};
+
+/// The matching thresholds reported (3D IoU), besides the run's own.
+pub const THRESHOLDS: [f64; 2] = [0.5, 0.3];
+
+/// Width of the distance bins, metres.
+pub const BIN_WIDTH: f64 = 10.0;
+
+/// The matching rule, in words.
+pub const MATCHING_RULE: &str = "detections of a class sorted by score; each takes the \
+    unmatched ground-truth box of its class with the highest 3D IoU, if that IoU is at least \
+    the threshold (greedy); unmatched detections (false positives) and missed ground truth \
+    are left out";
+
+/// The heading-flip choice, in words.
+pub const HEADING_FLIP: &str = "a detection's errors are taken against its ground-truth box or \
+    that box turned by pi, whichever has the closer corners (the corner loss's choice); so a \
+    heading off by about pi counts as a small error";
+
+/// The scores of one quantity; `None` where there is nothing to score.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct QuantityScores {
+    /// `x` ... `ry`, or `corner x` ... `corner z`.
+    pub name: String,
+    /// Raw `pairs` variances (box parameters only).
+    pub pairs: Option<Scores>,
+    /// Raw `wls` variances (box parameters), or the raw corner scales.
+    pub raw: Option<Scores>,
+    /// The correlation-aware recovery with the bundle's shares, before the map (box
+    /// parameters only).
+    pub recovered: Option<Scores>,
+    /// Calibrated.
+    pub calibrated: Option<Scores>,
+}
+
+/// The scores of a set of matched records.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CheckSet {
+    /// Matched records scored.
+    pub n_boxes: usize,
+    /// Of them, with calibrated values.
+    pub n_calibrated: usize,
+    /// Per box parameter, x y z h w l ry.
+    pub params: Vec<QuantityScores>,
+    /// Per corner axis, x y z.
+    pub corner_axes: Vec<QuantityScores>,
+}
+
+/// One distance bin.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BinCheck {
+    /// Lower edge (ground range of the predicted box), metres.
+    pub lo: f64,
+    /// Upper edge, metres.
+    pub hi: f64,
+    /// Its scores.
+    pub scores: CheckSet,
+}
+
+/// The report at one matching threshold.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ThresholdCheck {
+    /// 3D IoU threshold of the matching.
+    pub min_iou: f64,
+    /// All matched records.
+    pub all: CheckSet,
+    /// Per distance bin (`[lo, hi)`), empty bins left out.
+    pub by_distance: Vec<BinCheck>,
+}
+
+/// Raw against calibrated over a split ([`report`]).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct RecalibratedReport {
+    /// The map the sidecars' bundle applied; `None` when no record has calibrated values
+    /// (a bundle without calibration).
+    pub method: Option<CalibrationMethod>,
+    /// [`MATCHING_RULE`].
+    pub matching_rule: String,
+    /// [`HEADING_FLIP`].
+    pub heading_flip: String,
+    /// One per threshold, highest first.
+    pub thresholds: Vec<ThresholdCheck>,
+}
+
+fn opt(family: Family, samples: &[Sample]) -> Option<Scores> {
+    let s: Vec<Sample> = samples
+        .iter()
+        .copied()
+        .filter(|s| s.pred.is_finite() && s.pred > 0.0 && s.residual.is_finite())
+        .collect();
+    if s.is_empty() {
+        None
+    } else {
+        score(family, &s, Applied::Raw).ok()
+    }
+}
+
+fn check_set(m: &[&DetectionRecord]) -> CheckSet {
+    let g = Family::Gaussian;
+    let params = (0..7)
+        .map(|p| {
+            let pick = |v: &dyn Fn(&DetectionRecord) -> Option<f64>| -> Vec<Sample> {
+                m.iter()
+                    .filter_map(|r| {
+                        let e = r.gt.as_ref()?.param_errors[p];
+                        v(r).map(|pred| Sample { pred, residual: e })
+                    })
+                    .collect()
+            };
+            QuantityScores {
+                name: PARAM_NAMES[p].to_string(),
+                pairs: opt(g, &pick(&|r| r.pairs_variances.map(|v| v[p]))),
+                raw: opt(g, &pick(&|r| r.wls_variances.map(|v| v[p]))),
+                recovered: opt(g, &pick(&|r| r.calibrated.map(|c| c.recovered[p]))),
+                calibrated: opt(g, &pick(&|r| r.calibrated.map(|c| c.variances[p]))),
+            }
+        })
+        .collect();
+    let l = Family::Laplace;
+    let corner_axes = (0..3)
+        .map(|j| {
+            let pick = |cal: bool| -> Vec<Sample> {
+                m.iter()
+                    .filter_map(|r| Some((r, r.gt.as_ref()?)))
+                    .flat_map(|(r, g)| {
+                        let scales = if cal {
+                            r.calibrated.map(|c| c.scales)
+                        } else {
+                            Some(r.scales)
+                        };
+                        scales.into_iter().flat_map(move |s| {
+                            (0..8).map(move |k| Sample {
+                                pred: s[k][j],
+                                residual: g.corner_errors[k][j],
+                            })
+                        })
+                    })
+                    .collect()
+            };
+            QuantityScores {
+                name: format!("corner {}", ["x", "y", "z"][j]),
+                pairs: None,
+                raw: opt(l, &pick(false)),
+                recovered: None,
+                calibrated: opt(l, &pick(true)),
+            }
+        })
+        .collect();
+    CheckSet {
+        n_boxes: m.len(),
+        n_calibrated: m.iter().filter(|r| r.calibrated.is_some()).count(),
+        params,
+        corner_axes,
+    }
+}
+
+fn threshold_check(records: &[DetectionRecord], min_iou: f64) -> ThresholdCheck {
+    let m: Vec<&DetectionRecord> = records
+        .iter()
+        .filter(|r| r.matched_gt.is_some() && r.gt.is_some() && r.iou >= min_iou)
+        .collect();
+    let max_d = m
+        .iter()
+        .map(|r| r.distance)
+        .filter(|d| d.is_finite())
+        .fold(0.0, f64::max);
+    let n_bins = (max_d / BIN_WIDTH).floor() as usize + 1;
+    let by_distance = (0..n_bins)
+        .filter_map(|b| {
+            let (lo, hi) = (b as f64 * BIN_WIDTH, (b + 1) as f64 * BIN_WIDTH);
+            let sub: Vec<&DetectionRecord> = m
+                .iter()
+                .copied()
+                .filter(|r| r.distance >= lo && r.distance < hi)
+                .collect();
+            (!sub.is_empty()).then(|| BinCheck {
+                lo,
+                hi,
+                scores: check_set(&sub),
+            })
+        })
+        .collect();
+    ThresholdCheck {
+        min_iou,
+        all: check_set(&m),
+        by_distance,
+    }
+}
+
+/// The report: for each threshold `t` of `thresholds` (highest first), the records of
+/// `strict` (matched at the explain run's IoU `strict_iou`) when `t >= strict_iou`, else of
+/// `loose` (the same detections matched at `t`), counted when matched with a best 3D IoU
+/// `>= t`.
+pub fn report(
+    strict: &[DetectionRecord],
+    strict_iou: f64,
+    loose: &[DetectionRecord],
+    thresholds: &[f64],
+) -> RecalibratedReport {
+    let method = strict
+        .iter()
+        .chain(loose)
+        .find_map(|r| r.calibrated.map(|c| c.method));
+    let thresholds = thresholds
+        .iter()
+        .map(|t| threshold_check(if *t >= strict_iou { strict } else { loose }, *t))
+        .collect();
+    RecalibratedReport {
+        method,
+        matching_rule: MATCHING_RULE.to_string(),
+        heading_flip: HEADING_FLIP.to_string(),
+        thresholds,
+    }
+}
+
+/// The thresholds of a run matched at `min_iou`: [`THRESHOLDS`] and `min_iou`, highest
+/// first, without repeats.
+pub fn thresholds_for(min_iou: f64) -> Vec<f64> {
+    let mut t: Vec<f64> = THRESHOLDS.to_vec();
+    if !t.iter().any(|v| (v - min_iou).abs() < 1e-12) {
+        t.push(min_iou);
+    }
+    t.sort_by(|a, b| b.total_cmp(a));
+    t
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::explain::stats::{Calibrated, gt_errors};
+    use cu_core::Box3;
+    use cu_core::kld::KldValue;
+
+    fn rec(iou: f64, cal: bool, shift: f64, d: f64) -> DetectionRecord {
+        let truth = Box3::from_kitti(1.5, 1.6, 3.9, 1.0, 1.6, d, 0.3);
+        let pred = Box3 {
+            x: truth.x + shift,
+            ..truth
+        };
+        let scales = [[0.1; 3]; 8];
+        DetectionRecord {
+            frame: "000000".into(),
+            index: 0,
+            class: "Car".into(),
+            score: 0.9,
+            box3: pred,
+            distance: pred.ground_range(),
+            iou,
+            matched_gt: Some(0),
+            difficulty: None,
+            scales,
+            corner_variances: [0.0; 8],
+            component_variance: [0.0; 3],
+            total_variance: 0.0,
+            n_points: 0,
+            kld_ud: KldValue::Value(0.0),
+            kld_ud_uniform: KldValue::Value(0.0),
+            kld_r: KldValue::Value(0.0),
+            nearest_corner: None,
+            least_uncertain_corner: 0,
+            gt: Some(gt_errors(&pred, &scales, &truth)),
+            pairs_variances: Some([0.01; 7]),
+            wls_variances: Some([0.01; 7]),
+            calibrated: cal.then_some(Calibrated {
+                method: CalibrationMethod::Scaling,
+                recovered: [0.02; 7],
+                variances: [0.04; 7],
+                scales: [[0.2; 3]; 8],
+            }),
+        }
+    }
+
+    #[test]
+    fn thresholds_bins_and_raw_against_calibrated() {
+        assert_eq!(thresholds_for(0.5), vec![0.5, 0.3]);
+        assert_eq!(thresholds_for(0.7), vec![0.7, 0.5, 0.3]);
+        let strict: Vec<DetectionRecord> = (0..40)
+            .map(|i| rec(0.6, true, 0.1 * ((i % 5) as f64 - 2.0), 5.0 + i as f64))
+            .collect();
+        let mut loose = strict.clone();
+        loose.push(rec(0.35, true, 0.3, 12.0));
+        let r = report(&strict, 0.5, &loose, &thresholds_for(0.5));
+        assert_eq!(r.method, Some(CalibrationMethod::Scaling));
+        assert_eq!(r.thresholds[0].all.n_boxes, 40);
+        assert_eq!(r.thresholds[1].all.n_boxes, 41);
+        assert_eq!(
+            r.thresholds[0]
+                .by_distance
+                .iter()
+                .map(|b| b.scores.n_boxes)
+                .sum::<usize>(),
+            40
+        );
+        let x = &r.thresholds[0].all.params[0];
+        let (Some(raw), Some(cal)) = (&x.raw, &x.calibrated) else {
+            panic!("missing scores");
+        };
+        // Errors of x: 0, +-0.1, +-0.2 m; raw variance 0.01, calibrated 0.04.
+        assert!((raw.mean_z2 - 2.0).abs() < 1e-9, "{raw:?}");
+        assert!((cal.mean_z2 - 0.5).abs() < 1e-9, "{cal:?}");
+        assert!(cal.sharpness > raw.sharpness);
+        // No calibrated values: no method, no calibrated scores.
+        let plain: Vec<DetectionRecord> = (0..5).map(|_| rec(0.6, false, 0.1, 20.0)).collect();
+        let r = report(&plain, 0.5, &plain, &[0.5]);
+        assert_eq!(r.method, None);
+        assert!(r.thresholds[0].all.params[0].calibrated.is_none());
+        assert!(r.thresholds[0].all.corner_axes[0].raw.is_some());
+    }
+}
