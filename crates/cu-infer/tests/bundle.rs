@@ -280,7 +280,10 @@ fn a_calibrated_bundle_writes_raw_and_calibrated_values_and_an_uncalibrated_one_
         // The raw values are the same with and without a calibration.
         assert_eq!(&c_raw, r);
         let want = section.apply(&c.box3, &c.scales.unwrap()).unwrap();
-        assert_eq!(k.variances.to_array(), want.variances);
+        // (Through JSON text: equal to the last bits or so.)
+        for (a, b) in k.variances.to_array().iter().zip(want.variances) {
+            assert!((a - b).abs() <= 1e-12 * b.abs(), "{a} vs {b}");
+        }
         let f: [f64; 7] = std::array::from_fn(|p| {
             section
                 .method
