@@ -12,7 +12,7 @@
 # the training data; every frame is in ImageSets/train.txt, the split fitted on, and val.txt is
 # empty, so `cu calibrate`'s val refusal has nothing to refuse). Detections go to
 # CALIB_DET (default OUT/../calib-det-<name>, removed afterwards unless KEEP_DET=1).
-# Set CU to the cu binary.
+# METHOD: the map `cu detect` applies (default isotonic; or scaling). Set CU to the cu binary.
 set -euo pipefail
 bundle=${1:?usage: calibrate_bundle.sh BUNDLE [OUT]}
 out=${2:-$bundle}
@@ -29,6 +29,7 @@ fi
 det=${CALIB_DET:-$(dirname "$out")/calib-det-$(basename "$out")}
 cd "$here"
 "$CU" calibrate --data "$root" --split train --model "$bundle" --out "$out" --det-cache "$det" \
+    --method "${METHOD:-isotonic}" \
     --dataset "synth-calib: cu synth --frames $frames --seed $seed --val-fraction 0 (held out: not the training seed)" \
     --quiet
 [ "${KEEP_DET:-0}" = 1 ] || rm -rf "$det"

@@ -63,10 +63,11 @@ pub struct CalibrateArgs {
     /// Without --det: where detection writes (default: cu-cache/<split>-<model hash>).
     #[arg(long, value_name = "DIR", conflicts_with = "det")]
     pub det_cache: Option<PathBuf>,
-    /// The map `cu detect` applies: `scaling` (variance times k: the calibrated
-    /// distribution stays Gaussian / Laplace) or `isotonic` (the second moment of the
-    /// isotonic CDF map).
-    #[arg(long, default_value = "scaling", value_parser = ["scaling", "isotonic"])]
+    /// The map `cu detect` applies: `isotonic` (the isotonic CDF map, Kuleshov et al. 2018;
+    /// the sidecar carries its second moment as the calibrated variance, `cu explain --model`
+    /// scores the map itself) or `scaling` (variance times k: the calibrated distribution
+    /// stays Gaussian / Laplace).
+    #[arg(long, default_value = "isotonic", value_parser = ["isotonic", "scaling"])]
     pub method: String,
     /// A detection counts when it is matched to a GT box at this 3D IoU.
     #[arg(long, default_value_t = 0.5, value_name = "IOU")]
@@ -211,8 +212,10 @@ pub struct ExplainArgs {
     /// runs `cu detect` on the split's scans into the --det-cache directory.
     #[arg(long, value_name = "DIR")]
     pub det: Option<PathBuf>,
-    /// Without --det: the model bundle to detect with (default: the embedded bundle).
-    #[arg(long, value_name = "DIR", conflicts_with = "det")]
+    /// Without --det: the model bundle to detect with (default: the embedded bundle). With
+    /// --det: the bundle that wrote those sidecars, whose isotonic calibration maps (if any)
+    /// then score the calibrated values.
+    #[arg(long, value_name = "DIR")]
     pub model: Option<PathBuf>,
     /// Without --det: where detection writes (default: cu-cache/<split>-<model hash>).
     #[arg(long, value_name = "DIR", conflicts_with = "det")]

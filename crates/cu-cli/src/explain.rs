@@ -93,6 +93,14 @@ pub fn run(args: ExplainArgs) -> Result<ExitCode> {
             validate_with(&args, Some(&det))?
         }
     };
+    let mut cfg = cfg;
+    // The bundle's calibration maps score isotonic-calibrated values (the sidecars carry
+    // only their second moments); the bundle is the one detected with, or --model with --det.
+    if args.det.is_none() || args.model.is_some() {
+        cfg.analysis.calibration = crate::detect::load_bundle(args.model.as_deref())?
+            .model
+            .calibration;
+    }
     let start = Instant::now();
     let n = cu_core::kitti::read_split(&cfg.analysis.split_file)?.len();
     let pb = bar(n, "explaining", args.quiet);

@@ -150,8 +150,9 @@ pub fn calibrate(cfg: &CalibrateConfig, on_frame: &(dyn Fn() + Sync)) -> Result<
 
 /// The text of `model.json` with `section` as its `calibration` (replacing any there). The
 /// other keys keep their order and formatting: the section is appended as the last key
-/// (2-space indentation, as `cumodels.export` writes); a `model.json` that already has a
-/// `calibration` is rewritten whole (keys sorted). `path` names the file in errors.
+/// (2-space indentation, as `cumodels.export` writes); an existing `calibration` written so
+/// (the last key) is replaced in place, any other is replaced by rewriting the whole text
+/// (keys sorted). `path` names the file in errors.
 ///
 /// # Errors
 /// [`ExplainError::Sidecar`]-free: [`ExplainError::Config`] for text that is not a JSON
@@ -160,25 +161,47 @@ pub fn model_json_with(text: &str, section: &CalibrationSection, path: &Path) ->
     let bad = |msg: String| ExplainError::Config(format!("{msg}: {}", path.display()));
     let mut value: serde_json::Value =
         serde_json::from_str(text).map_err(|e| bad(format!("model.json is not JSON ({e})")))?;
-    let Some(obj) = value.as_object_mut() else {
+    let Some(obj) = value.as_object() else {
         return Err(bad("model.json is not a JSON object".into()));
     };
+    let (is_empty, has_cal) = (obj.is_empty(), obj.contains_key("calibration"));
     let sec = serde_json::to_value(section)
         .map_err(|e| bad(format!("cannot encode the calibration ({e})")))?;
     let pretty = |v: &serde_json::Value| {
         serde_json::to_string_pretty(v).map_err(|e| bad(format!("cannot encode ({e})")))
     };
-    if obj.contains_key("calibration") {
-        obj.insert("calibration".into(), sec);
-        return Ok(pretty(&value)? + "\n");
+    let mut body = text.trim_end();
+    if has_cal {
+        // Written by this function before: the last key, 2-space indented. Cut it off when
+        // what remains is the same object without it; otherwise rewrite the whole text.
+        let mut without = value.clone();
+        if let Some(o) = without.as_object_mut() {
+            o.remove("calibration");
+        }
+        let cut = body.rfind(",\n  \"calibration\": ").map(|i| &body[..i]);
+        let rest_ok = cut.is_some_and(|head| {
+            serde_json::from_str::<serde_json::Value>(&format!("{head}\n}}"))
+                .is_ok_and(|v| v == without)
+        });
+        match (cut, rest_ok) {
+            (Some(head), true) => body = head,
+            _ => {
+                if let Some(o) = value.as_object_mut() {
+                    o.insert("calibration".into(), sec);
+                }
+                return Ok(pretty(&value)? + "\n");
+            }
+        }
+        let head = body.trim_end();
+        let sec_text = pretty(&sec)?.replace('\n', "\n  ");
+        return Ok(format!("{head},\n  \"calibration\": {sec_text}\n}}\n"));
     }
-    let body = text.trim_end();
     let Some(head) = body.strip_suffix('}') else {
         return Err(bad("model.json does not end with }".into()));
     };
     let head = head.trim_end();
     let sec_text = pretty(&sec)?.replace('\n', "\n  ");
-    let sep = if obj.is_empty() { "" } else { "," };
+    let sep = if is_empty { "" } else { "," };
     Ok(format!("{head}{sep}\n  \"calibration\": {sec_text}\n}}\n"))
 }
 
@@ -277,6 +300,16 @@ mod tests {
         let v: serde_json::Value = serde_json::from_str(&again).unwrap_or_default();
         assert_eq!(v["calibration"]["split"], "calib2");
         assert_eq!(v["z"], 1);
+        // In place: the other keys keep their text and order.
+        assert!(again.starts_with("{\n  \"z\": 1,\n  \"a\": [\n    2\n  ],\n  \"calibration\": {"));
+        assert_eq!(again.matches("\"calibration\"").count(), 1);
+        // A calibration elsewhere: the whole object rewritten.
+        let Ok(other) = model_json_with("{\"calibration\": 1, \"z\": 2}", &s2, p) else {
+            panic!("not rewritten");
+        };
+        let v: serde_json::Value = serde_json::from_str(&other).unwrap_or_default();
+        assert_eq!(v["calibration"]["split"], "calib2");
+        assert_eq!(v["z"], 2);
         assert!(model_json_with("[1]", &section(), p).is_err());
         assert!(model_json_with("{", &section(), p).is_err());
     }

@@ -1,7 +1,7 @@
 //! `summary.md`: the Markdown rendering of cu-eval's typed [`ExplainSummary`] (which
 //! cu-eval writes as `summary.json`).
 
-use cu_core::calibration::{CalibrationMethod, Scores};
+use cu_core::calibration::Scores;
 use cu_eval::explain::calibration::ParamCalibration;
 use cu_eval::explain::recalibrated::{CheckSet, RecalibratedReport, ThresholdCheck};
 use cu_eval::explain::stats::{COMPONENTS, KLD_UD_HIGH, MeanStd};
@@ -131,12 +131,12 @@ fn recalibrated(o: &mut String, r: &RecalibratedReport) {
         Some(m) => {
             let _ = writeln!(
                 o,
-                "The sidecars' bundle applies the `{}` calibration of its model.json (`cu calibrate`, fitted on a split that is not val); each detection carries the raw values and the calibrated ones. The calibrated distribution is scored as the raw family (Gaussian for the parameters, Laplace for the corners) with the calibrated variance{}.",
+                "The sidecars' bundle applies the `{}` calibration of its model.json (`cu calibrate`, fitted on a split that is not val); each detection carries the raw values and the calibrated ones. Calibrated values scored with {}.",
                 m.name(),
-                if m == CalibrationMethod::Isotonic {
-                    ": the isotonic map's second moment, not its CDF"
+                if r.scored_with.is_empty() {
+                    "the sidecars' calibrated variances"
                 } else {
-                    ""
+                    r.scored_with.as_str()
                 }
             );
         }

@@ -263,7 +263,7 @@ fn a_calibrated_bundle_writes_raw_and_calibrated_values_and_an_uncalibrated_one_
         raw.calibration.clone().unwrap(),
     );
     assert!(
-        cs.applied && cs.note.contains("calibrated: scaling fitted on split"),
+        cs.applied && cs.note.contains("calibrated: isotonic fitted on split"),
         "{cs:?}"
     );
     assert!(
@@ -289,10 +289,10 @@ fn a_calibrated_bundle_writes_raw_and_calibrated_values_and_an_uncalibrated_one_
                 .method
                 .variance_factor(section.maps.params.as_array()[p])
         });
-        for p in 0..7 {
+        for (p, fp) in f.iter().enumerate() {
             let v = k.variances.to_array()[p];
             let rec = k.recovered_variances.to_array()[p];
-            assert!((v - f[p] * rec).abs() <= 1e-12 * v.abs().max(1e-30));
+            assert!((v - fp * rec).abs() <= 1e-12 * v.abs().max(1e-30));
             assert!((k.covariance[p][p] - v).abs() <= 1e-12 * v.abs().max(1e-30));
         }
     }

@@ -90,7 +90,7 @@ fn calibrate_fits_deterministically_detect_applies_it_and_val_is_refused() {
     let o = calibrate(&root, "train", &plain, &cal, &["--det-cache", det_s]);
     assert!(o.status.success(), "{}", stderr(&o));
     let stdout = String::from_utf8_lossy(&o.stdout);
-    assert!(stdout.contains("fitted scaling on"), "{stdout}");
+    assert!(stdout.contains("fitted isotonic on"), "{stdout}");
     let cal2 = tmp.path().join("cal2");
     let o = calibrate(&root, "train", &plain, &cal2, &["--det", det_s]);
     assert!(o.status.success(), "{}", stderr(&o));
@@ -98,7 +98,7 @@ fn calibrate_fits_deterministically_detect_applies_it_and_val_is_refused() {
     assert_eq!(json, std::fs::read(cal2.join("model.json")).unwrap());
     let j: Value = serde_json::from_slice(&json).unwrap();
     assert_eq!(j["calibration"]["split"], "train");
-    assert_eq!(j["calibration"]["method"], "scaling");
+    assert_eq!(j["calibration"]["method"], "isotonic");
     assert!(j["calibration"]["n_boxes"].as_u64().unwrap() > 0);
     assert!(
         j["calibration"]["matching"]["rule"]

@@ -6,16 +6,21 @@
 //! variances, the correlation-aware recovery before the map (`recovered`) and the calibrated
 //! variances. Per corner axis (Laplace, 8 corners per box): the raw and the calibrated
 //! scales. Scores: ECE over [`cu_core::calibration::LEVELS`], coverage of the 50 / 90 / 95 %
-//! central intervals, mean `z^2`, mean NLL and sharpness. The calibrated distribution is
-//! scored as the raw family with the calibrated variance: exactly the calibrated
-//! distribution for the `scaling` method; for `isotonic`, the Gaussian / Laplace of the
-//! isotonic map's second moment (the variance a tracker would use), not the map's CDF.
+//! central intervals, mean `z^2`, mean NLL and sharpness. For the `scaling` method the
+//! calibrated distribution is the raw family with the calibrated variance, scored from the
+//! sidecar alone. For `isotonic` the calibrated distribution is the map's CDF `R(F(z))` of
+//! the correlated recovery (parameters) or of the raw scales (corners): scored with the
+//! bundle's maps when they are given ([`report`]'s `section`), otherwise as the raw family
+//! with the sidecar's calibrated variance (the map's second moment), and the report says which
+//! ([`RecalibratedReport::scored_with`]).
 //!
 //! At two matching thresholds ([`THRESHOLDS`] and the explain run's own), overall and in
 //! distance bins of [`BIN_WIDTH`] metres. See [`MATCHING_RULE`] and [`HEADING_FLIP`].
 
 use super::stats::DetectionRecord;
-use cu_core::calibration::{Applied, CalibrationMethod, Family, Sample, Scores, score};
+use cu_core::calibration::{
+    Applied, CalibrationMethod, CalibrationSection, Family, IsotonicCdf, Sample, Scores, score,
+};
 use cu_core::recovery::PARAM_NAMES;
 use serde::{Deserialize, Serialize};
 
@@ -97,6 +102,9 @@ pub struct RecalibratedReport {
     pub matching_rule: String,
     /// [`HEADING_FLIP`].
     pub heading_flip: String,
+    /// How the calibrated values were scored, in words.
+    #[serde(default)]
+    pub scored_with: String,
     /// One per threshold, highest first.
     pub thresholds: Vec<ThresholdCheck>,
 }
@@ -114,7 +122,20 @@ fn opt(family: Family, samples: &[Sample]) -> Option<Scores> {
     }
 }
 
-fn check_set(m: &[&DetectionRecord]) -> CheckSet {
+fn opt_iso(family: Family, samples: &[Sample], map: &IsotonicCdf) -> Option<Scores> {
+    let s: Vec<Sample> = samples
+        .iter()
+        .copied()
+        .filter(|s| s.pred.is_finite() && s.pred > 0.0 && s.residual.is_finite())
+        .collect();
+    if s.is_empty() {
+        None
+    } else {
+        score(family, &s, Applied::Isotonic(map)).ok()
+    }
+}
+
+fn check_set(m: &[&DetectionRecord], iso: Option<&CalibrationSection>) -> CheckSet {
     let g = Family::Gaussian;
     let params = (0..7)
         .map(|p| {
@@ -131,7 +152,14 @@ fn check_set(m: &[&DetectionRecord]) -> CheckSet {
                 pairs: opt(g, &pick(&|r| r.pairs_variances.map(|v| v[p]))),
                 raw: opt(g, &pick(&|r| r.wls_variances.map(|v| v[p]))),
                 recovered: opt(g, &pick(&|r| r.calibrated.map(|c| c.recovered[p]))),
-                calibrated: opt(g, &pick(&|r| r.calibrated.map(|c| c.variances[p]))),
+                calibrated: match iso {
+                    Some(sec) => opt_iso(
+                        g,
+                        &pick(&|r| r.calibrated.map(|c| c.recovered[p])),
+                        &sec.maps.params.as_array()[p].isotonic,
+                    ),
+                    None => opt(g, &pick(&|r| r.calibrated.map(|c| c.variances[p]))),
+                },
             }
         })
         .collect();
@@ -142,10 +170,12 @@ fn check_set(m: &[&DetectionRecord]) -> CheckSet {
                 m.iter()
                     .filter_map(|r| Some((r, r.gt.as_ref()?)))
                     .flat_map(|(r, g)| {
-                        let scales = if cal {
-                            r.calibrated.map(|c| c.scales)
-                        } else {
-                            Some(r.scales)
+                        // The isotonic map applies to the raw scales (only boxes with
+                        // calibrated values, as in the other case).
+                        let scales = match (cal, iso) {
+                            (false, _) => Some(r.scales),
+                            (true, None) => r.calibrated.map(|c| c.scales),
+                            (true, Some(_)) => r.calibrated.map(|_| r.scales),
                         };
                         scales.into_iter().flat_map(move |s| {
                             (0..8).map(move |k| Sample {
@@ -161,7 +191,12 @@ fn check_set(m: &[&DetectionRecord]) -> CheckSet {
                 pairs: None,
                 raw: opt(l, &pick(false)),
                 recovered: None,
-                calibrated: opt(l, &pick(true)),
+                calibrated: match iso {
+                    Some(sec) => {
+                        opt_iso(l, &pick(true), &sec.maps.corner_axes.as_array()[j].isotonic)
+                    }
+                    None => opt(l, &pick(true)),
+                },
             }
         })
         .collect();
@@ -173,7 +208,11 @@ fn check_set(m: &[&DetectionRecord]) -> CheckSet {
     }
 }
 
-fn threshold_check(records: &[DetectionRecord], min_iou: f64) -> ThresholdCheck {
+fn threshold_check(
+    records: &[DetectionRecord],
+    min_iou: f64,
+    iso: Option<&CalibrationSection>,
+) -> ThresholdCheck {
     let m: Vec<&DetectionRecord> = records
         .iter()
         .filter(|r| r.matched_gt.is_some() && r.gt.is_some() && r.iou >= min_iou)
@@ -195,13 +234,13 @@ fn threshold_check(records: &[DetectionRecord], min_iou: f64) -> ThresholdCheck 
             (!sub.is_empty()).then(|| BinCheck {
                 lo,
                 hi,
-                scores: check_set(&sub),
+                scores: check_set(&sub, iso),
             })
         })
         .collect();
     ThresholdCheck {
         min_iou,
-        all: check_set(&m),
+        all: check_set(&m, iso),
         by_distance,
     }
 }
@@ -209,25 +248,47 @@ fn threshold_check(records: &[DetectionRecord], min_iou: f64) -> ThresholdCheck 
 /// The report: for each threshold `t` of `thresholds` (highest first), the records of
 /// `strict` (matched at the explain run's IoU `strict_iou`) when `t >= strict_iou`, else of
 /// `loose` (the same detections matched at `t`), counted when matched with a best 3D IoU
-/// `>= t`.
+/// `>= t`. `section`: the sidecars' bundle's calibration, if known; its isotonic maps score
+/// the calibrated values when the sidecars' method is `isotonic` (see the
+/// [module docs](self)).
 pub fn report(
     strict: &[DetectionRecord],
     strict_iou: f64,
     loose: &[DetectionRecord],
     thresholds: &[f64],
+    section: Option<&CalibrationSection>,
 ) -> RecalibratedReport {
     let method = strict
         .iter()
         .chain(loose)
         .find_map(|r| r.calibrated.map(|c| c.method));
+    let iso = section.filter(|s| {
+        s.method == CalibrationMethod::Isotonic && method == Some(CalibrationMethod::Isotonic)
+    });
+    let scored_with = match (method, iso) {
+        (None, _) => "no calibrated values".to_string(),
+        (Some(CalibrationMethod::Scaling), _) => {
+            "the sidecars' calibrated variances and scales (the scaled Gaussian / Laplace)".into()
+        }
+        (Some(CalibrationMethod::Isotonic), Some(s)) => format!(
+            "the bundle's isotonic CDF maps ({}) on the correlated recovery and the raw corner \
+             scales",
+            s.describe()
+        ),
+        (Some(CalibrationMethod::Isotonic), None) => "the sidecars' calibrated variances (the \
+            isotonic maps' second moments) as Gaussian / Laplace: the maps themselves were not \
+            given (pass --model)"
+            .into(),
+    };
     let thresholds = thresholds
         .iter()
-        .map(|t| threshold_check(if *t >= strict_iou { strict } else { loose }, *t))
+        .map(|t| threshold_check(if *t >= strict_iou { strict } else { loose }, *t, iso))
         .collect();
     RecalibratedReport {
         method,
         matching_rule: MATCHING_RULE.to_string(),
         heading_flip: HEADING_FLIP.to_string(),
+        scored_with,
         thresholds,
     }
 }
@@ -289,6 +350,37 @@ mod tests {
         }
     }
 
+    fn identity_section() -> CalibrationSection {
+        use cu_core::calibration::{
+            AxisCalibrators, BoxCalibration, Calibrator, MatchingRule, ParamCalibrators,
+        };
+        let l = || Calibrator::identity(Family::Laplace);
+        CalibrationSection {
+            method: CalibrationMethod::Isotonic,
+            dataset: "d".into(),
+            split: "calib".into(),
+            n_boxes: 1,
+            matching: MatchingRule {
+                min_iou: 0.5,
+                rule: "r".into(),
+            },
+            maps: BoxCalibration {
+                fitted_on: "calib".into(),
+                n_boxes: 1,
+                recovery: "correlated".into(),
+                share: Some(cu_core::recovery::SharedShare::INDEPENDENT),
+                params: ParamCalibrators::from_array(std::array::from_fn(|_| {
+                    Calibrator::identity(Family::Gaussian)
+                })),
+                corner_axes: AxisCalibrators {
+                    x: l(),
+                    y: l(),
+                    z: l(),
+                },
+            },
+        }
+    }
+
     #[test]
     fn thresholds_bins_and_raw_against_calibrated() {
         assert_eq!(thresholds_for(0.5), vec![0.5, 0.3]);
@@ -298,7 +390,7 @@ mod tests {
             .collect();
         let mut loose = strict.clone();
         loose.push(rec(0.35, true, 0.3, 12.0));
-        let r = report(&strict, 0.5, &loose, &thresholds_for(0.5));
+        let r = report(&strict, 0.5, &loose, &thresholds_for(0.5), None);
         assert_eq!(r.method, Some(CalibrationMethod::Scaling));
         assert_eq!(r.thresholds[0].all.n_boxes, 40);
         assert_eq!(r.thresholds[1].all.n_boxes, 41);
@@ -318,9 +410,35 @@ mod tests {
         assert!((raw.mean_z2 - 2.0).abs() < 1e-9, "{raw:?}");
         assert!((cal.mean_z2 - 0.5).abs() < 1e-9, "{cal:?}");
         assert!(cal.sharpness > raw.sharpness);
+        // Isotonic sidecars with the bundle's maps: the maps score the correlated recovery
+        // (identity maps here: the calibrated scores are those of `recovered`).
+        let iso: Vec<DetectionRecord> = strict
+            .iter()
+            .cloned()
+            .map(|mut r| {
+                if let Some(c) = r.calibrated.as_mut() {
+                    c.method = CalibrationMethod::Isotonic;
+                }
+                r
+            })
+            .collect();
+        let section = identity_section();
+        let r = report(&iso, 0.5, &iso, &[0.5], Some(&section));
+        assert!(
+            r.scored_with.contains("isotonic CDF maps"),
+            "{}",
+            r.scored_with
+        );
+        let x = &r.thresholds[0].all.params[0];
+        let (Some(before), Some(cal)) = (&x.recovered, &x.calibrated) else {
+            panic!("missing scores");
+        };
+        assert!((before.mean_z2 - cal.mean_z2).abs() < 1e-9 && (before.ece - cal.ece).abs() < 1e-9);
+        let r = report(&iso, 0.5, &iso, &[0.5], None);
+        assert!(r.scored_with.contains("not given"), "{}", r.scored_with);
         // No calibrated values: no method, no calibrated scores.
         let plain: Vec<DetectionRecord> = (0..5).map(|_| rec(0.6, false, 0.1, 20.0)).collect();
-        let r = report(&plain, 0.5, &plain, &[0.5]);
+        let r = report(&plain, 0.5, &plain, &[0.5], None);
         assert_eq!(r.method, None);
         assert!(r.thresholds[0].all.params[0].calibrated.is_none());
         assert!(r.thresholds[0].all.corner_axes[0].raw.is_some());

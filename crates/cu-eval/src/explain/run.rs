@@ -37,6 +37,9 @@ pub struct ExplainConfig {
     pub bin_width: f64,
     /// At most this many sample views.
     pub max_samples: usize,
+    /// The calibration of the sidecars' bundle, when known: with the `isotonic` method its
+    /// CDF maps score the calibrated values ([`recalibrated::report`]).
+    pub calibration: Option<cu_core::calibration::CalibrationSection>,
 }
 
 impl ExplainConfig {
@@ -53,6 +56,7 @@ impl ExplainConfig {
             matching: MatchConfig::default(),
             bin_width: 5.0,
             max_samples: 8,
+            calibration: None,
         }
     }
 }
@@ -322,7 +326,13 @@ pub fn analyse<V: FrameVisitor>(cfg: &ExplainConfig, visitor: &V) -> Result<Anal
         loose.extend(l);
     }
     let loose = if loose.is_empty() { &records } else { &loose };
-    let recal = recalibrated::report(&records, cfg.matching.min_iou, loose, &thresholds);
+    let recal = recalibrated::report(
+        &records,
+        cfg.matching.min_iou,
+        loose,
+        &thresholds,
+        cfg.calibration.as_ref(),
+    );
 
     let bins = stats::distance_bins(&records, cfg.bin_width);
     let claims = stats::claims(&records);
