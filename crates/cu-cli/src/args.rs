@@ -214,7 +214,7 @@ pub struct ExplainArgs {
     pub det: Option<PathBuf>,
     /// Without --det: the model bundle to detect with (default: the embedded bundle). With
     /// --det: the bundle that wrote those sidecars, whose isotonic calibration maps (if any)
-    /// then score the calibrated values.
+    /// then score the calibrated values (default: the embedded bundle's, if it wrote them).
     #[arg(long, value_name = "DIR")]
     pub model: Option<PathBuf>,
     /// Without --det: where detection writes (default: cu-cache/<split>-<model hash>).

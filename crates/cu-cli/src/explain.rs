@@ -73,6 +73,18 @@ fn validate_with(args: &ExplainArgs, det: Option<&std::path::Path>) -> Result<Re
     })
 }
 
+/// Whether the first sidecar of the split in the detection directory names `rpn_sha256`.
+fn written_by(cfg: &cu_eval::explain::ExplainConfig, rpn_sha256: &str) -> bool {
+    let Ok(ids) = cu_core::kitti::read_split(&cfg.split_file) else {
+        return false;
+    };
+    ids.iter()
+        .map(|id| cfg.det_dir.join(format!("{id}.json")))
+        .find(|p| p.is_file())
+        .and_then(|p| cu_core::sidecar::Sidecar::read(&p).ok())
+        .is_some_and(|s| s.model.sha256.rpn.eq_ignore_ascii_case(rpn_sha256))
+}
+
 /// Runs `cu explain`.
 pub fn run(args: ExplainArgs) -> Result<ExitCode> {
     let cfg = match &args.det {
@@ -100,6 +112,12 @@ pub fn run(args: ExplainArgs) -> Result<ExitCode> {
         cfg.analysis.calibration = crate::detect::load_bundle(args.model.as_deref())?
             .model
             .calibration;
+    } else {
+        // --det alone: the embedded bundle's maps, when it wrote those sidecars.
+        let embedded = crate::detect::load_bundle(None)?;
+        if written_by(&cfg.analysis, &embedded.model.sha256.rpn) {
+            cfg.analysis.calibration = embedded.model.calibration;
+        }
     }
     let start = Instant::now();
     let n = cu_core::kitti::read_split(&cfg.analysis.split_file)?.len();
