@@ -11,6 +11,18 @@ use cu_explain::{RenderConfig, explain};
 use std::process::ExitCode;
 use std::time::Instant;
 
+/// Whether the first sidecar of the split in the detection directory names `rpn_sha256`.
+fn written_by(cfg: &cu_eval::explain::ExplainConfig, rpn_sha256: &str) -> bool {
+    let Ok(ids) = cu_core::kitti::read_split(&cfg.split_file) else {
+        return false;
+    };
+    ids.iter()
+        .map(|id| cfg.det_dir.join(format!("{id}.json")))
+        .find(|p| p.is_file())
+        .and_then(|p| cu_core::sidecar::Sidecar::read(&p).ok())
+        .is_some_and(|s| s.model.sha256.rpn.eq_ignore_ascii_case(rpn_sha256))
+}
+
 /// Runs `cu explain`: the options are validated once, before any detection runs.
 pub fn run(args: ExplainArgs) -> Result<ExitCode> {
     let split_file = crate::split::split_file(&args.data, &args.split)?;
@@ -36,7 +48,7 @@ pub fn run(args: ExplainArgs) -> Result<ExitCode> {
             })?
         }
     };
-    let cfg = RenderConfig {
+    let mut cfg = RenderConfig {
         analysis: ExplainConfig::with_options(
             args.data.clone(),
             split_file,
@@ -46,6 +58,19 @@ pub fn run(args: ExplainArgs) -> Result<ExitCode> {
         )?,
         rrd: args.rrd.clone(),
     };
+    // The bundle's calibration maps score isotonic-calibrated values (the sidecars carry
+    // only their second moments); the bundle is the one detected with, or --model with --det.
+    if args.det.is_none() || args.model.is_some() {
+        cfg.analysis.calibration = crate::detect::load_bundle(args.model.as_deref())?
+            .model
+            .calibration;
+    } else {
+        // --det alone: the embedded bundle's maps, when it wrote those sidecars.
+        let embedded = crate::detect::load_bundle(None)?;
+        if written_by(&cfg.analysis, &embedded.model.sha256.rpn) {
+            cfg.analysis.calibration = embedded.model.calibration;
+        }
+    }
     let start = Instant::now();
     let n = cu_core::kitti::read_split(&cfg.analysis.split_file)?.len();
     let pb = bar(n, "explaining", args.quiet);
