@@ -106,7 +106,7 @@ pub fn explain(cfg: &RenderConfig, progress: &(dyn Fn() + Sync)) -> Result<Expla
         recording: cfg
             .rrd
             .as_deref()
-            .map(|p| rerun::Recording::create(p, &a.classes))
+            .map(|p| rerun::Recording::create(p, &a.classes, &a.root))
             .transpose()?,
     };
     let analysis = analyse(a, &visitor)?;

@@ -1,5 +1,6 @@
 //! The rerun recording of `cu explain` (`--rrd FILE`): one step of the sequence timeline
-//! `frame` per frame of the split, openable with `rerun FILE`.
+//! `frame` per frame of the split, openable with `rerun FILE`. It carries its own blueprint
+//! ([`blueprint`]), so the viewer opens on the 3D scene rather than on one tile per entity.
 //!
 //! Everything 3D is logged under `camera_rect/`, which carries `ViewCoordinates::RDF` (the
 //! KITTI camera rect frame of the whole workspace: x right, y down, z forward), so the viewer
@@ -9,30 +10,49 @@
 //!   height (`-y`, viridis from 0.25 m below the ground to about 2.9 m above it);
 //! - `camera_rect/gt`: the ground-truth boxes (DontCare left out), light grey for the
 //!   analysed classes and dark grey for the others (grey on the viewer's dark background,
-//!   where the figures' black would not show), labelled with class and difficulty;
+//!   where the figures' black would not show); class and difficulty in each box's label
+//!   (hidden) and in the `class` / `difficulty` components;
 //! - `camera_rect/pred/boxes`: the analysed detections, green when matched to a GT box and
-//!   orange when not, labelled with score, IoU, KLD-UD and KLD-R;
+//!   orange when not, labelled on the box with `#index score` only; the full numbers (score,
+//!   IoU, KLD-UD, KLD-R, distance, total variance, points in the box, matched GT, difficulty)
+//!   are per-box components ([`box_details`]) that the selection panel shows for the selected
+//!   box;
 //! - `camera_rect/pred/corners`: their 8 corners, with radius growing with the corner's
 //!   standard deviation `sqrt(sum_j 2 b_kj^2)` (half of it, clamped to [0.04, 0.6] m) and
 //!   coloured from blue (the box's least uncertain corner) to red (its most uncertain), as in
 //!   the sample views;
+//! - `camera_rect/cam2` (when the frame has `training/image_2/<id>.png`): camera 2, placed by
+//!   the frame's P2 (`P2 = K [I | t]`: a translation of `-t` from the rect frame) with a
+//!   `Pinhole` of `K` and the image's size; `camera_rect/cam2/image` holds the PNG and the GT
+//!   and predicted boxes projected through P2 (cu-core's [`Calib::project`]) as 2D lines;
 //! - `stats/*`: per-frame scalars (detections, matched, points, mean total variance, mean
 //!   IoU, mean KLD-UD, mean KLD-R).
 //!
-//! This is the only module that uses the rerun SDK (behind the `rerun` feature of cu-explain):
-//! it takes cu's types ([`FrameInput`], [`DetectionRecord`]) and converts at the boundary.
+//! This is the only module that uses the rerun SDK (behind the `rerun` feature of
+//! cu-explain): it takes cu's types ([`FrameInput`], [`DetectionRecord`]) and converts at the
+//! boundary.
 
 use crate::error::{RenderError, Result};
+use cu_core::box3::BOX_EDGES;
 use cu_core::kitti::ObjectType;
-use cu_core::{Box3, Vec3};
+use cu_core::{Box3, Calib, Vec3};
 use cu_eval::explain::ExplainError;
 use cu_eval::explain::input::FrameInput;
 use cu_eval::explain::stats::{self, DetectionRecord};
-use rerun::{
-    Angle, Boxes3D, Color, Points3D, Radius, RecordingStream, RecordingStreamBuilder,
-    RotationAxisAngle, Scalars, TextDocument, ViewCoordinates,
+use rerun::blueprint::components::PanelState;
+use rerun::blueprint::{
+    Blueprint, BlueprintActivation, BlueprintPanel, Horizontal, SelectionPanel, Spatial2DView,
+    Spatial3DView, Tabs, TextDocumentView, TimePanel, TimeSeriesView, Vertical,
 };
+use rerun::external::arrow::array::{ArrayRef, Float64Array, StringArray, UInt64Array};
+use rerun::{
+    Angle, AnyValues, Boxes3D, Clear, Color, EncodedImage, LineStrips2D, Pinhole, Points3D, Radius,
+    RecordingStream, RecordingStreamBuilder, RotationAxisAngle, Scalars, TextDocument, Transform3D,
+    ViewCoordinates,
+};
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 /// The sequence timeline: the frame's position in the split (0-based).
 pub const TIMELINE: &str = "frame";
@@ -46,13 +66,63 @@ Everything 3D is in the KITTI **camera rect** frame (`camera_rect`, RDF: x right
 z forward), metres.\n\n\
 - `points`: the scan in front of the camera (within 45 degrees of its axis), coloured by height (viridis, low to high).\n\
 - `gt`: ground-truth boxes, light grey (analysed classes) or dark grey (others).\n\
-- `pred/boxes`: detections, green when matched to a GT box, orange when not; labels: score, \
-3D IoU with the best GT box, KLD-UD and KLD-R (nats).\n\
+- `pred/boxes`: detections, green when matched to a GT box, orange when not, labelled \
+`#index score`. **Select a box** (click it) to see its numbers in the selection panel: score, \
+3D IoU with the best GT box, KLD-UD and KLD-R (nats), distance, total variance (m^2), points \
+in the box, the matched GT box and its difficulty.\n\
 - `pred/corners`: the 8 corners of each detection; radius grows with the corner's standard \
 deviation sqrt(sum of its x, y, z Laplace variances), colour from blue (the box's least \
 uncertain corner) to red (its most uncertain).\n\
+- `cam2/image`: the camera image (when the dataset has `image_2`) with the GT (grey) and \
+predicted (green / orange) boxes projected through the frame's P2.\n\
 - `stats/*`: per-frame numbers (detections, matched, points, mean total variance in m^2, \
 mean IoU, mean KLD-UD and KLD-R).\n";
+
+/// The viewer layout sent with the recording: the 3D scene over most of the window (the
+/// camera image in a short row under it), the per-frame time series stacked in one narrow
+/// column, tabbed with the legend; the side panels collapsed.
+pub fn blueprint() -> Blueprint {
+    let scene = Spatial3DView::new("3D scene (camera rect)")
+        .with_origin("/camera_rect")
+        .with_contents(["+ /camera_rect/**", "- /camera_rect/cam2/image/**"]);
+    let camera = Spatial2DView::new("camera image_2").with_origin("/camera_rect/cam2/image");
+    let series = |name: &str, paths: &[&str]| {
+        TimeSeriesView::new(name).with_contents(paths.iter().map(|p| p.to_string()))
+    };
+    let stats = Vertical::new([
+        series(
+            "detections, matched",
+            &["/stats/detections", "/stats/matched"],
+        )
+        .into(),
+        series("mean IoU", &["/stats/mean_iou"]).into(),
+        series(
+            "mean KLD-UD, KLD-R (nats)",
+            &["/stats/mean_kld_ud", "/stats/mean_kld_r"],
+        )
+        .into(),
+        series(
+            "mean total variance (m²)",
+            &["/stats/mean_total_variance_m2"],
+        )
+        .into(),
+        series("points in view", &["/stats/points"]).into(),
+    ])
+    .with_name("per frame");
+    let side = Tabs::new([
+        stats.into(),
+        TextDocumentView::new("legend")
+            .with_origin("/legend")
+            .into(),
+    ]);
+    let main = Vertical::new([scene.into(), camera.into()]).with_row_shares([3.0, 1.0]);
+    Blueprint::new(Horizontal::new([main.into(), side.into()]).with_column_shares([4.0, 1.0]))
+        .with_auto_views(false)
+        .with_auto_layout(false)
+        .with_blueprint_panel(BlueprintPanel::new().with_state(PanelState::Collapsed))
+        .with_selection_panel(SelectionPanel::new().with_state(PanelState::Collapsed))
+        .with_time_panel(TimePanel::new().with_state(PanelState::Collapsed))
+}
 
 fn rerun_error(path: &Path, op: &'static str, e: impl std::fmt::Display) -> RenderError {
     RenderError::Rerun {
@@ -71,6 +141,11 @@ pub struct Recording {
     part: PathBuf,
     path: PathBuf,
     classes: Vec<ObjectType>,
+    /// The KITTI object root (for `image_2` and the calibration).
+    root: PathBuf,
+    /// Whether the root has `training/image_2` (then a frame without its image clears the
+    /// camera, so that the previous frame's image does not stay on screen).
+    has_images: bool,
 }
 
 impl std::fmt::Debug for Recording {
@@ -157,21 +232,114 @@ pub fn corner_std(r: &DetectionRecord, k: usize) -> f64 {
     r.corner_variances[k].max(0.0).sqrt()
 }
 
-fn fmt_opt(v: Option<f64>) -> String {
-    v.map_or_else(|| "n/a".to_string(), |x| format!("{x:.3}"))
+/// The label drawn on a detection's box: its index in the sidecar and its score (the rest
+/// is in [`box_details`]).
+pub fn box_label(r: &DetectionRecord) -> String {
+    format!("#{} {:.2}", r.index, r.score)
 }
 
-/// The label of a detection's box.
-pub fn box_label(r: &DetectionRecord) -> String {
-    format!(
-        "#{} {} score {:.2} IoU {:.2}\nKLD-UD {} KLD-R {}",
-        r.index,
-        r.class,
-        r.score,
-        r.iou,
-        fmt_opt(r.kld_ud.value()),
-        fmt_opt(r.kld_r.value())
-    )
+fn f64s(v: impl Iterator<Item = f64>) -> ArrayRef {
+    Arc::new(Float64Array::from_iter(
+        v.map(|x| x.is_finite().then_some(x)),
+    ))
+}
+
+fn strings(v: impl Iterator<Item = String>) -> ArrayRef {
+    Arc::new(StringArray::from_iter_values(v))
+}
+
+/// The per-box numbers of the detections, one value per box in each component (the
+/// selection panel shows the selected box's): `index`, `class`, `score`, `iou`, `kld_ud`,
+/// `kld_r` (nats, null when undefined), `distance_m`, `total_variance_m2`, `points_in_box`,
+/// `matched_gt` (the GT box's line in the label file, 0-based, null when unmatched) and
+/// `difficulty`.
+pub fn box_details(records: &[DetectionRecord]) -> AnyValues {
+    let opt = |v: Option<f64>| v.unwrap_or(f64::NAN);
+    AnyValues::default()
+        .with_component_from_data(
+            "index",
+            Arc::new(UInt64Array::from_iter_values(
+                records.iter().map(|r| r.index as u64),
+            )),
+        )
+        .with_component_from_data("class", strings(records.iter().map(|r| r.class.clone())))
+        .with_component_from_data("score", f64s(records.iter().map(|r| r.score)))
+        .with_component_from_data("iou", f64s(records.iter().map(|r| r.iou)))
+        .with_component_from_data(
+            "kld_ud",
+            f64s(records.iter().map(|r| opt(r.kld_ud.value()))),
+        )
+        .with_component_from_data("kld_r", f64s(records.iter().map(|r| opt(r.kld_r.value()))))
+        .with_component_from_data("distance_m", f64s(records.iter().map(|r| r.distance)))
+        .with_component_from_data(
+            "total_variance_m2",
+            f64s(records.iter().map(|r| r.total_variance)),
+        )
+        .with_component_from_data(
+            "points_in_box",
+            Arc::new(UInt64Array::from_iter_values(
+                records.iter().map(|r| r.n_points as u64),
+            )),
+        )
+        .with_component_from_data(
+            "matched_gt",
+            Arc::new(UInt64Array::from_iter(
+                records.iter().map(|r| r.matched_gt.map(|g| g as u64)),
+            )),
+        )
+        .with_component_from_data(
+            "difficulty",
+            strings(
+                records
+                    .iter()
+                    .map(|r| r.difficulty.map_or("unmatched", |d| d.name()).to_string()),
+            ),
+        )
+}
+
+/// The image of camera 2 of a frame, if the dataset has one: `ROOT/training/image_2/<id>.png`
+/// and the frame's calibration.
+fn camera_files(root: &Path, id: &str) -> Option<(PathBuf, PathBuf)> {
+    let t = root.join("training");
+    let image = t.join("image_2").join(format!("{id}.png"));
+    image
+        .is_file()
+        .then(|| (image, t.join("calib").join(format!("{id}.txt"))))
+}
+
+/// Width and height of a PNG, from its IHDR chunk; `None` if `bytes` is no PNG.
+pub fn png_size(bytes: &[u8]) -> Option<(u32, u32)> {
+    if bytes.len() < 24 || !bytes.starts_with(b"\x89PNG\r\n\x1a\n") || &bytes[12..16] != b"IHDR" {
+        return None;
+    }
+    let be = |o: usize| u32::from_be_bytes([bytes[o], bytes[o + 1], bytes[o + 2], bytes[o + 3]]);
+    Some((be(16), be(20)))
+}
+
+/// Camera 2 as rerun takes it: `P2 = K [I | t]` gives the intrinsics `K` (column-major, as
+/// `Pinhole::new`) and the translation of the camera's frame relative to the rect frame
+/// (`-t`, since a rect point `p` is `p + t` in the camera's frame).
+pub fn camera_from_p2(calib: &Calib) -> Option<([[f32; 3]; 3], [f32; 3])> {
+    let k = calib.p2.fixed_view::<3, 3>(0, 0).into_owned();
+    let t = k.try_inverse()? * calib.p2.column(3);
+    let cm: [[f32; 3]; 3] = std::array::from_fn(|c| std::array::from_fn(|r| k[(r, c)] as f32));
+    Some((cm, [-t.x as f32, -t.y as f32, -t.z as f32]))
+}
+
+/// The 12 edges of each box projected into image 2 through P2, as 2D line segments; an edge
+/// with an end closer than 0.1 m to the camera plane (or behind it) is left out.
+pub fn projected_edges(calib: &Calib, b: &Box3) -> Vec<[[f32; 2]; 2]> {
+    let px: Vec<(f64, f64, f64)> = b.corners().iter().map(|c| calib.project(c)).collect();
+    BOX_EDGES
+        .iter()
+        .filter(|(i, j)| px[*i].2 > 0.1 && px[*j].2 > 0.1)
+        .map(|(i, j)| {
+            [
+                [px[*i].0 as f32, px[*i].1 as f32],
+                [px[*j].0 as f32, px[*j].1 as f32],
+            ]
+        })
+        .collect()
 }
 
 fn mean(v: impl Iterator<Item = f64>) -> Option<f64> {
@@ -181,12 +349,13 @@ fn mean(v: impl Iterator<Item = f64>) -> Option<f64> {
 
 impl Recording {
     /// Starts a recording to `path` (its directory is created; the file appears when
-    /// [`Recording::finish`] succeeds). `classes` are the analysed classes (their GT boxes
-    /// are drawn lighter).
+    /// [`Recording::finish`] succeeds), with the layout of [`blueprint`]. `classes` are the
+    /// analysed classes (their GT boxes are drawn lighter); `root` is the KITTI object root,
+    /// whose `training/image_2` (if any) gives the camera view.
     ///
     /// # Errors
     /// The directory or the file cannot be created.
-    pub fn create(path: &Path, classes: &[ObjectType]) -> Result<Self> {
+    pub fn create(path: &Path, classes: &[ObjectType], root: &Path) -> Result<Self> {
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).map_err(|e| ExplainError::Io {
                 op: "create directory",
@@ -201,6 +370,9 @@ impl Recording {
             .save(&part)
             .map_err(|e| rerun_error(&part, "create rerun recording", e))?;
         let log_err = |e| rerun_error(&part, "write rerun recording", e);
+        blueprint()
+            .send(&rec, BlueprintActivation::default())
+            .map_err(log_err)?;
         rec.log_static("camera_rect", &ViewCoordinates::RDF())
             .map_err(log_err)?;
         rec.log_static(
@@ -213,6 +385,8 @@ impl Recording {
             part,
             path: path.to_path_buf(),
             classes: classes.to_vec(),
+            root: root.to_path_buf(),
+            has_images: root.join("training").join("image_2").is_dir(),
         })
     }
 
@@ -271,6 +445,19 @@ impl Recording {
                 .with_show_labels(false),
         )
         .map_err(err)?;
+        rec.log(
+            "camera_rect/gt",
+            &AnyValues::default()
+                .with_component_from_data(
+                    "class",
+                    strings(gt.iter().map(|g| g.kind.as_str().to_string())),
+                )
+                .with_component_from_data(
+                    "difficulty",
+                    strings(gt.iter().map(|g| stats::difficulty(g).name().to_string())),
+                ),
+        )
+        .map_err(err)?;
 
         rec.log(
             "camera_rect/pred/boxes",
@@ -282,9 +469,13 @@ impl Recording {
                         Color::from_rgb(255, 150, 30)
                     }
                 }))
-                .with_labels(records.iter().map(box_label)),
+                .with_labels(records.iter().map(box_label))
+                .with_show_labels(true),
         )
         .map_err(err)?;
+        rec.log("camera_rect/pred/boxes", &box_details(records))
+            .map_err(err)?;
+        self.camera(rec, frame, records)?;
 
         let mut pos = Vec::with_capacity(8 * records.len());
         let mut colours = Vec::with_capacity(8 * records.len());
@@ -349,6 +540,98 @@ impl Recording {
         Ok(())
     }
 
+    /// Logs camera 2 of `frame` when the dataset has its image: the pose and pinhole from P2,
+    /// the PNG, and the GT and predicted boxes projected through P2. Without an image
+    /// nothing is logged (the camera view stays empty), or, where other frames have one, the
+    /// camera is cleared.
+    ///
+    /// # Errors
+    /// The image or calib cannot be read, or the recording cannot be written.
+    fn camera(
+        &self,
+        rec: &RecordingStream,
+        frame: &FrameInput,
+        records: &[DetectionRecord],
+    ) -> Result<()> {
+        let err = |e| rerun_error(&self.part, "write rerun recording", e);
+        let Some((image, calib_file)) = camera_files(&self.root, &frame.id) else {
+            if self.has_images {
+                rec.log("camera_rect/cam2", &Clear::recursive())
+                    .map_err(err)?;
+            }
+            return Ok(());
+        };
+        let bytes = std::fs::read(&image).map_err(|e| ExplainError::Io {
+            op: "read",
+            path: image.clone(),
+            source: e,
+        })?;
+        let Some((w, h)) = png_size(&bytes) else {
+            return Err(ExplainError::Io {
+                op: "read image",
+                path: image,
+                source: std::io::Error::other("not a PNG"),
+            }
+            .into());
+        };
+        let calib = Calib::from_file(&calib_file)?;
+        let Some((k, translation)) = camera_from_p2(&calib) else {
+            return Err(ExplainError::Core(cu_core::CoreError::Invalid(format!(
+                "P2 has a singular left 3x3 block: {}",
+                calib_file.display()
+            )))
+            .into());
+        };
+        rec.log(
+            "camera_rect/cam2",
+            &Transform3D::from_translation(translation),
+        )
+        .map_err(err)?;
+        rec.log(
+            "camera_rect/cam2/image",
+            &Pinhole::new(k)
+                .with_resolution([w as f32, h as f32])
+                .with_image_plane_distance(2.0),
+        )
+        .map_err(err)?;
+        rec.log(
+            "camera_rect/cam2/image",
+            &EncodedImage::from_file_contents(bytes),
+        )
+        .map_err(err)?;
+        let gt: Vec<_> = frame
+            .gt
+            .iter()
+            .filter(|g| g.kind != ObjectType::DontCare)
+            .collect();
+        let (mut strips, mut colours) = (Vec::new(), Vec::new());
+        for g in &gt {
+            for e in projected_edges(&calib, &g.box3) {
+                strips.push(e);
+                colours.push(Color::from_rgb(200, 200, 200));
+            }
+        }
+        for r in records {
+            let c = if r.matched_gt.is_some() {
+                Color::from_rgb(60, 200, 90)
+            } else {
+                Color::from_rgb(255, 150, 30)
+            };
+            for e in projected_edges(&calib, &r.box3) {
+                strips.push(e);
+                colours.push(c);
+            }
+        }
+        rec.log(
+            "camera_rect/cam2/image/boxes",
+            &LineStrips2D::new(strips)
+                .with_colors(colours)
+                .with_radii([Radius::new_ui_points(1.0)]),
+        )
+        .map_err(err)?;
+        Ok(())
+    }
+
     /// Flushes the recording and moves it to its path; returns the path.
     ///
     /// # Errors
@@ -379,14 +662,67 @@ impl Drop for Recording {
     }
 }
 
+/// What a recording file holds, for checks (the tests, `scripts/rerun_screenshot.sh`'s
+/// users): the steps of the `frame` timeline, each entity of the recording with the
+/// components logged to it, and whether a blueprint (the viewer layout) came with it.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Contents {
+    /// Steps of the [`TIMELINE`] timeline.
+    pub steps: BTreeSet<i64>,
+    /// Entity path (`/camera_rect/gt`, ...) -> component names (`Boxes3D:centers`, `score`).
+    pub entities: BTreeMap<String, BTreeSet<String>>,
+    /// Whether a blueprint store and its activation are in the file.
+    pub blueprint: bool,
+}
+
+/// Reads a recording written by [`Recording`].
+///
+/// # Errors
+/// The file cannot be read or decoded.
+pub fn read_contents(path: &Path) -> Result<Contents> {
+    use rerun::external::re_log_encoding::DecoderApp;
+    use rerun::log::{Chunk, LogMsg};
+    let err = |e: &dyn std::fmt::Display| rerun_error(path, "read rerun recording", e);
+    let file = std::fs::File::open(path).map_err(|e| ExplainError::Io {
+        op: "open",
+        path: path.to_path_buf(),
+        source: e,
+    })?;
+    let mut c = Contents::default();
+    let mut blueprint_data = false;
+    let mut activation = false;
+    for msg in DecoderApp::decode_eager(std::io::BufReader::new(file)).map_err(|e| err(&e))? {
+        match msg.map_err(|e| err(&e))? {
+            LogMsg::ArrowMsg(store, m) if store.is_blueprint() => {
+                blueprint_data |= !m.batch.columns().is_empty();
+            }
+            LogMsg::ArrowMsg(_, m) => {
+                let chunk = Chunk::from_arrow_msg(&m).map_err(|e| err(&e))?;
+                c.entities
+                    .entry(chunk.entity_path().to_string())
+                    .or_default()
+                    .extend(
+                        chunk
+                            .component_descriptors()
+                            .map(|d| d.display_name().to_string()),
+                    );
+                if let Some(t) = chunk.timelines().get(&TIMELINE.into()) {
+                    c.steps.extend(t.times_raw().iter().copied());
+                }
+            }
+            LogMsg::BlueprintActivationCommand(_) => activation = true,
+            LogMsg::SetStoreInfo(_) => {}
+        }
+    }
+    c.blueprint = blueprint_data && activation;
+    Ok(c)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use cu_core::box3::rot_y;
     use cu_core::kitti::Object;
-    use rerun::external::re_log_encoding::DecoderApp;
-    use rerun::log::{Chunk, LogMsg};
-    use std::collections::BTreeSet;
 
     #[test]
     fn box_pose_reproduces_the_corners() {
@@ -425,9 +761,145 @@ mod tests {
         assert_eq!(ramp(&VIRIDIS, f64::NAN), Color::from_rgb(68, 1, 84));
     }
 
+    /// A KITTI calibration whose P2 has a principal point and a baseline offset, as real ones.
+    const CALIB: &str = "P0: 7.0e+02 0 6.0e+02 0 0 7.0e+02 1.8e+02 0 0 0 1 0
+P1: 7.0e+02 0 6.0e+02 0 0 7.0e+02 1.8e+02 0 0 0 1 0
+P2: 7.070493e+02 0.000000e+00 6.040814e+02 4.575831e+01 0.000000e+00 7.070493e+02 1.805066e+02 -3.454157e-01 0.000000e+00 0.000000e+00 1.000000e+00 4.981016e-03
+P3: 7.0e+02 0 6.0e+02 0 0 7.0e+02 1.8e+02 0 0 0 1 0
+R0_rect: 1 0 0 0 1 0 0 0 1
+Tr_velo_to_cam: 0 -1 0 0 0 0 -1 0 1 0 0 0
+Tr_imu_to_velo: 1 0 0 0 0 1 0 0 0 0 1 0
+";
+
+    #[test]
+    fn the_camera_from_p2_reproduces_the_projection() {
+        let calib = Calib::parse(CALIB, Path::new("calib.txt")).unwrap();
+        let (k, t) = camera_from_p2(&calib).unwrap();
+        // K (column-major) applied to p - translation must equal P2 * [p; 1].
+        for p in [Vec3::new(1.0, 1.5, 10.0), Vec3::new(-4.0, 0.2, 30.0)] {
+            let q = [
+                p.x - f64::from(t[0]),
+                p.y - f64::from(t[1]),
+                p.z - f64::from(t[2]),
+            ];
+            let img: [f64; 3] =
+                std::array::from_fn(|r| (0..3).map(|c| f64::from(k[c][r]) * q[c]).sum::<f64>());
+            let (u, v, d) = calib.project(&p);
+            assert!((img[0] / img[2] - u).abs() < 1e-3, "{img:?} vs {u}");
+            assert!((img[1] / img[2] - v).abs() < 1e-3, "{img:?} vs {v}");
+            assert!((img[2] - d).abs() < 1e-5);
+        }
+        // A box in front of the camera has all 12 edges in the image; one behind it none.
+        let front = Box3::from_kitti(1.5, 1.6, 3.9, 2.0, 1.7, 15.0, 0.7);
+        assert_eq!(projected_edges(&calib, &front).len(), 12);
+        let behind = Box3::from_kitti(1.5, 1.6, 3.9, 2.0, 1.7, -15.0, 0.7);
+        assert!(projected_edges(&calib, &behind).is_empty());
+    }
+
+    #[test]
+    fn png_size_reads_the_header_and_refuses_other_files() {
+        let dir = std::env::temp_dir().join(format!("cu-explain-png-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let png = dir.join("x.png");
+        write_png(&png, 40, 12);
+        assert_eq!(png_size(&std::fs::read(&png).unwrap()), Some((40, 12)));
+        assert_eq!(png_size(b"GIF89a and more bytes than 24 ..."), None);
+        assert_eq!(png_size(b""), None);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    fn write_png(path: &Path, w: u32, h: u32) {
+        use plotters::prelude::*;
+        let root = BitMapBackend::new(path, (w, h)).into_drawing_area();
+        root.fill(&WHITE).unwrap();
+        root.present().unwrap();
+    }
+
+    fn record(index: usize, b: Box3, matched: bool) -> DetectionRecord {
+        use cu_core::kld::KldValue;
+        DetectionRecord {
+            frame: "000000".into(),
+            index,
+            class: "Car".into(),
+            score: 0.875,
+            distance: b.center().norm(),
+            box3: b,
+            iou: if matched { 0.8 } else { 0.0 },
+            matched_gt: matched.then_some(0),
+            difficulty: None,
+            scales: [[0.2; 3]; 8],
+            corner_variances: std::array::from_fn(|k| 0.1 + 0.01 * k as f64),
+            component_variance: [0.3, 0.1, 0.4],
+            total_variance: 0.8,
+            n_points: 42,
+            kld_ud: KldValue::Value(0.12),
+            kld_ud_uniform: KldValue::Value(0.2),
+            kld_r: KldValue::Value(0.05),
+            nearest_corner: Some(1),
+            least_uncertain_corner: 1,
+            gt: None,
+            pairs_variances: None,
+            wls_variances: None,
+        }
+    }
+
+    #[test]
+    fn a_recording_holds_the_blueprint_the_details_and_the_camera() {
+        let dir = std::env::temp_dir().join(format!("cu-explain-cam-{}", std::process::id()));
+        let t = dir.join("root").join("training");
+        std::fs::create_dir_all(t.join("image_2")).unwrap();
+        std::fs::create_dir_all(t.join("calib")).unwrap();
+        std::fs::write(t.join("calib").join("000000.txt"), CALIB).unwrap();
+        write_png(&t.join("image_2").join("000000.png"), 124, 37);
+        let path = dir.join("x.rrd");
+        let rec = Recording::create(&path, &[ObjectType::Car], &dir.join("root")).unwrap();
+        let b = Box3::from_kitti(1.5, 1.6, 3.9, 2.0, 1.7, 15.0, 0.7);
+        let frame = |id: &str| FrameInput {
+            id: id.into(),
+            gt: Vec::new(),
+            dets: Vec::new(),
+            has_sidecar: true,
+            points: vec![Vec3::new(0.0, 1.0, 10.0)],
+        };
+        let recs = [record(0, b, true), record(3, b, false)];
+        rec.frame(0, &frame("000000"), &recs).unwrap();
+        // A frame without image_2: no camera, no error.
+        rec.frame(1, &frame("000001"), &recs[..1]).unwrap();
+        rec.finish().unwrap();
+        let c = read_contents(&path).unwrap();
+        assert!(c.blueprint, "{c:?}");
+        assert_eq!(c.steps, BTreeSet::from([0, 1]));
+        let boxes = &c.entities["/camera_rect/pred/boxes"];
+        for comp in [
+            "score",
+            "iou",
+            "kld_ud",
+            "kld_r",
+            "distance_m",
+            "points_in_box",
+        ] {
+            assert!(boxes.iter().any(|n| n == comp), "{comp} not in {boxes:?}");
+        }
+        assert!(boxes.iter().any(|n| n.contains("labels")), "{boxes:?}");
+        let image = &c.entities["/camera_rect/cam2/image"];
+        assert!(image.iter().any(|n| n.contains("Pinhole")), "{image:?}");
+        assert!(
+            image.iter().any(|n| n.contains("EncodedImage")),
+            "{image:?}"
+        );
+        assert!(
+            c.entities.contains_key("/camera_rect/cam2"),
+            "{:?}",
+            c.entities.keys()
+        );
+        assert!(c.entities.contains_key("/camera_rect/cam2/image/boxes"));
+        assert_eq!(box_label(&recs[1]), "#3 0.88");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
     #[test]
     fn a_recording_decodes_with_one_step_per_frame() {
-        let dir = std::env::temp_dir().join(format!("cu-eval-rrd-{}", std::process::id()));
+        let dir = std::env::temp_dir().join(format!("cu-explain-rrd-{}", std::process::id()));
         let path = dir.join("sub").join("x.rrd");
         let gt = Object::parse_line(
             "Car 0.00 0 -1.58 587.0 173.0 614.0 200.0 1.65 1.67 3.64 -0.65 1.71 46.70 -1.59",
@@ -435,7 +907,7 @@ mod tests {
             1,
         )
         .unwrap();
-        let rec = Recording::create(&path, &[ObjectType::Car]).unwrap();
+        let rec = Recording::create(&path, &[ObjectType::Car], &dir).unwrap();
         for step in 0..3 {
             let frame = FrameInput {
                 id: format!("{step:06}"),
@@ -449,20 +921,12 @@ mod tests {
         assert_eq!(rec.finish().unwrap(), path);
         let bytes = std::fs::read(&path).unwrap();
         assert!(bytes.starts_with(b"RRF2"));
-        let mut steps = BTreeSet::new();
-        let mut entities = BTreeSet::new();
-        for msg in DecoderApp::decode_eager(std::io::BufReader::new(bytes.as_slice())).unwrap() {
-            if let LogMsg::ArrowMsg(_, m) = msg.unwrap() {
-                let chunk = Chunk::from_arrow_msg(&m).unwrap();
-                entities.insert(chunk.entity_path().to_string());
-                if let Some(t) = chunk.timelines().get(&TIMELINE.into()) {
-                    steps.extend(t.times_raw().iter().copied());
-                }
-            }
-        }
-        assert_eq!(steps, BTreeSet::from([0, 1, 2]));
-        assert!(entities.contains("/camera_rect/gt"), "{entities:?}");
-        assert!(entities.contains("/stats/detections"), "{entities:?}");
+        let c = read_contents(&path).unwrap();
+        assert_eq!(c.steps, BTreeSet::from([0, 1, 2]));
+        assert!(c.entities.contains_key("/camera_rect/gt"), "{c:?}");
+        assert!(c.entities.contains_key("/stats/detections"), "{c:?}");
+        // The dataset has no image_2: no camera entity.
+        assert!(!c.entities.contains_key("/camera_rect/cam2/image"), "{c:?}");
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

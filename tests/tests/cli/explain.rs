@@ -304,23 +304,38 @@ fn explain_rrd_writes_a_rerun_recording() {
         .arg(&out)
         .arg("--rrd")
         .arg(&rrd));
+    // The tests' cu is built with the default features, which include rerun: --rrd must
+    // work (the refusal without rerun is tested in cu-explain, `check_rrd`).
     let stderr = String::from_utf8_lossy(&o.stderr);
-    if stderr.contains("built without the rerun feature") {
-        // A cu built with --no-default-features: --rrd is a clear error, not ignored.
-        assert_eq!(o.status.code(), Some(2), "{stderr}");
-        assert!(!rrd.exists());
-        return;
-    }
     assert!(o.status.success(), "{stderr}");
     let stdout = String::from_utf8_lossy(&o.stdout);
-    // One timeline step per frame of the split (5 frames, all in val).
     assert!(
         stdout.contains(&format!("rerun recording: {} (5 frames", rrd.display())),
         "{stdout}"
     );
-    let bytes = std::fs::read(&rrd).unwrap();
-    // rerun's RRD stream header: FourCC "RRF2", then the SDK version and options.
-    assert!(bytes.len() > 1000, "{} bytes", bytes.len());
-    assert!(bytes.starts_with(b"RRF2"), "{:?}", &bytes[..8]);
     assert!(!tmp.path().join("rec").join("explain.rrd.part").exists());
+    // What the viewer will load: one timeline step per frame of the split (5 frames, all in
+    // val), the layout, the scene's entities and the per-box details.
+    let c = cu_explain::rerun::read_contents(&rrd).unwrap();
+    assert_eq!(c.steps, (0..5).collect(), "{c:?}");
+    assert!(c.blueprint, "no blueprint in the recording");
+    for e in [
+        "/camera_rect",
+        "/camera_rect/points",
+        "/camera_rect/gt",
+        "/camera_rect/pred/boxes",
+        "/camera_rect/pred/corners",
+        "/legend",
+        "/stats/detections",
+    ] {
+        assert!(
+            c.entities.contains_key(e),
+            "{e} not in {:?}",
+            c.entities.keys()
+        );
+    }
+    let boxes = &c.entities["/camera_rect/pred/boxes"];
+    for comp in ["score", "iou", "kld_ud", "kld_r"] {
+        assert!(boxes.contains(comp), "{comp} not in {boxes:?}");
+    }
 }
