@@ -8,10 +8,12 @@
 #    $HOME/.cache/cu/rerun-venv (RERUN_VENV overrides), unless it is there already;
 # 2. runs `cu explain` (CU, default $CARGO_TARGET_DIR/release/cu; detecting first with the
 #    embedded model, or reading DET, a directory of `cu detect` sidecars, when set) on the
-#    first FRAMES (default 4) frames of the real val split of DATA
+#    first FRAMES (default 6) frames of the real val split of DATA
 #    (default ../shared/kitti-sample, which has image_2), writing $WORK/demo.rrd;
 # 3. opens it with `rerun FILE --screenshot-to OUT --window-size 1600x1000` under xvfb-run
-#    (default OUT: $WORK/shot.png; WORK defaults to a fresh directory under /tmp).
+#    (default OUT: $WORK/shot.png; WORK defaults to a fresh directory under /tmp);
+# 4. with SMALL=FILE.jpg, also writes a 1200x750 JPEG copy (quality 80, about 110 kB) with
+#    the venv's Pillow (docs/results/rerun_explain.jpg was made so).
 #
 # Needs: apt-get install xvfb xauth mesa-vulkan-drivers (Debian), python3 -m venv, and ONNX
 # Runtime for cu detect (.venv, see the README). Look at the PNG: the 3D scene should fill most
@@ -22,7 +24,9 @@ RERUN_VERSION=0.36.3
 VENV=${RERUN_VENV:-$HOME/.cache/cu/rerun-venv}
 CU=${CU:-${CARGO_TARGET_DIR:-$HOME/.cache/cu/target}/release/cu}
 DATA=${DATA:-../shared/kitti-sample}
-FRAMES=${FRAMES:-4}
+# The viewer opens on the last frame: with the default 6 that is 000008 of the real sample,
+# 6 cars, all detected.
+FRAMES=${FRAMES:-6}
 WORK=${WORK:-$(mktemp -d /tmp/cu-rerun-shot.XXXXXX)}
 OUT=${1:-$WORK/shot.png}
 
@@ -55,5 +59,11 @@ if [ ! -s "$OUT" ]; then
   echo "rerun_screenshot: no screenshot written; the viewer's log: $WORK/rerun.log" >&2
   tail -n 20 "$WORK/rerun.log" >&2
   exit 1
+fi
+if [ -n "${SMALL:-}" ]; then
+  "$VENV/bin/python" -c 'import sys; from PIL import Image
+Image.open(sys.argv[1]).convert("RGB").resize((1200, 750), Image.LANCZOS).save(sys.argv[2], quality=80, optimize=True)' \
+    "$OUT" "$SMALL"
+  echo "rerun_screenshot: $SMALL (1200x750)"
 fi
 echo "rerun_screenshot: $OUT (recording $WORK/demo.rrd)"

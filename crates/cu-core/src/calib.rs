@@ -289,38 +289,51 @@ impl Calib {
         Some(r)
     }
 
+    /// The 12 edges of a box ([`crate::box3::BOX_EDGES`]) clipped at the plane at depth
+    /// `near` (metres) and projected into image 2: one segment `[(u, v), (u, v)]` per edge
+    /// with a part in front of that plane (an edge crossing it ends at the crossing), in the
+    /// order of `BOX_EDGES`. An edge entirely behind `near` is left out, so a box entirely
+    /// behind it has none. Unclipped to the image.
+    pub fn visible_edges(&self, b: &Box3, near: f64) -> Vec<[(f64, f64); 2]> {
+        let c = b.corners();
+        let depth = |p: &Vec3| self.project(p).2;
+        let uv = |p: &Vec3| {
+            let (u, v, _) = self.project(p);
+            (u, v)
+        };
+        let mut edges = Vec::with_capacity(crate::box3::BOX_EDGES.len());
+        for (i, j) in crate::box3::BOX_EDGES {
+            let (a, bb) = (c[i], c[j]);
+            let (da, db) = (depth(&a), depth(&bb));
+            let cross = || a + (bb - a) * ((near - da) / (db - da));
+            let seg = match (da >= near, db >= near) {
+                (true, true) => [uv(&a), uv(&bb)],
+                (true, false) => [uv(&a), uv(&cross())],
+                (false, true) => [uv(&cross()), uv(&bb)],
+                (false, false) => continue,
+            };
+            edges.push(seg);
+        }
+        edges
+    }
+
     /// The bounding rectangle of the projection of a box's part in front of the plane at
-    /// depth `near` (metres): its 12 edges ([`crate::box3::BOX_EDGES`]) are clipped at that
-    /// depth before projecting. Equals [`Self::box_to_rect_unclipped`] when every corner is
-    /// in front of [`NEAR_DEPTH`]; `None` if the box lies entirely behind `near`. Unclipped
-    /// to the image (see [`Rect::clip`]).
+    /// depth `near` (metres): the ends of its [`Self::visible_edges`]. Equals
+    /// [`Self::box_to_rect_unclipped`] when every corner is in front of [`NEAR_DEPTH`];
+    /// `None` if the box lies entirely behind `near`. Unclipped to the image (see
+    /// [`Rect::clip`]).
     pub fn visible_rect(&self, b: &Box3, near: f64) -> Option<Rect> {
         if near <= NEAR_DEPTH
             && let Some(r) = self.box_to_rect_unclipped(b)
         {
             return Some(r);
         }
-        let c = b.corners();
-        let depth = |p: &Vec3| self.project(p).2;
+        let edges = self.visible_edges(b, near);
         let mut r = Rect::EMPTY;
-        let mut any = false;
-        let mut add = |p: &Vec3| {
-            let (u, v, _) = self.project(p);
-            r.add(u, v);
-            any = true;
-        };
-        for (i, j) in crate::box3::BOX_EDGES {
-            let (a, bb) = (c[i], c[j]);
-            let (da, db) = (depth(&a), depth(&bb));
-            if da >= near {
-                add(&a);
-            }
-            if (da >= near) != (db >= near) {
-                let t = (near - da) / (db - da);
-                add(&(a + (bb - a) * t));
-            }
+        for (u, v) in edges.iter().flatten() {
+            r.add(*u, *v);
         }
-        any.then_some(r)
+        (!edges.is_empty()).then_some(r)
     }
 
     /// True if the rect point projects inside an image of `image_size` px and lies in front
@@ -378,5 +391,43 @@ Tr_velo_to_cam: 7.533745e-03 -9.999714e-01 -6.166020e-04 -4.069766e-03 1.480249e
         let c = Calib::parse(SAMPLE, Path::new("x.txt")).unwrap();
         let b = Box3::from_kitti(1.5, 1.6, 3.9, 0.0, 1.7, -5.0, 0.0);
         assert!(c.box_to_rect(&b, KITTI_IMAGE_SIZE).is_none());
+    }
+
+    #[test]
+    fn visible_edges_clip_at_the_near_plane() {
+        let c = Calib::parse(SAMPLE, Path::new("x.txt")).unwrap();
+        let front = Box3::from_kitti(1.5, 1.6, 3.9, 2.0, 1.7, 15.0, 0.3);
+        let e = c.visible_edges(&front, NEAR_DEPTH);
+        assert_eq!(e.len(), 12);
+        let corners = front.corners();
+        for (seg, (i, j)) in e.iter().zip(crate::box3::BOX_EDGES) {
+            for (end, k) in seg.iter().zip([i, j]) {
+                let (u, v, _) = c.project(&corners[k]);
+                assert_eq!(*end, (u, v));
+            }
+        }
+        assert_eq!(
+            c.visible_rect(&front, NEAR_DEPTH),
+            c.box_to_rect_unclipped(&front)
+        );
+        // Half behind the camera: some edges end on the plane at depth 1 m, none is dropped
+        // unless both its ends are behind it, and the rectangle holds every end.
+        let side = Box3::from_kitti(1.5, 1.6, 3.9, -3.0, 1.7, 0.8, 0.0);
+        let near = 1.0;
+        let e = c.visible_edges(&side, near);
+        let ahead = |k: usize| c.project(&side.corners()[k]).2 >= near;
+        let kept = crate::box3::BOX_EDGES
+            .iter()
+            .filter(|(i, j)| ahead(*i) || ahead(*j))
+            .count();
+        assert!(kept > 0 && kept < 12, "{kept}");
+        assert_eq!(e.len(), kept);
+        let r = c.visible_rect(&side, near).unwrap();
+        for (u, v) in e.iter().flatten() {
+            assert!(r.x1 <= *u && *u <= r.x2 && r.y1 <= *v && *v <= r.y2);
+        }
+        let behind = Box3::from_kitti(1.5, 1.6, 3.9, 0.0, 1.7, -10.0, 0.0);
+        assert!(c.visible_edges(&behind, NEAR_DEPTH).is_empty());
+        assert_eq!(c.visible_rect(&behind, NEAR_DEPTH), None);
     }
 }

@@ -24,7 +24,8 @@
 //! - `camera_rect/cam2` (when the frame has `training/image_2/<id>.png`): camera 2, placed by
 //!   the frame's P2 (`P2 = K [I | t]`: a translation of `-t` from the rect frame) with a
 //!   `Pinhole` of `K` and the image's size; `camera_rect/cam2/image` holds the PNG and the GT
-//!   and predicted boxes projected through P2 (cu-core's [`Calib::project`]) as 2D lines;
+//!   and predicted boxes' edges projected through P2 (cu-core's [`Calib::visible_edges`],
+//!   cut at the near plane) and clipped to the image, as 2D lines;
 //! - `stats/*`: per-frame scalars (detections, matched, points, mean total variance, mean
 //!   IoU, mean KLD-UD, mean KLD-R).
 //!
@@ -33,8 +34,9 @@
 //! boundary.
 
 use crate::error::{RenderError, Result};
-use cu_core::box3::BOX_EDGES;
+use cu_core::calib::NEAR_DEPTH;
 use cu_core::kitti::ObjectType;
+use cu_core::layout::KittiRoot;
 use cu_core::{Box3, Calib, Vec3};
 use cu_eval::explain::ExplainError;
 use cu_eval::explain::input::FrameInput;
@@ -142,7 +144,7 @@ pub struct Recording {
     path: PathBuf,
     classes: Vec<ObjectType>,
     /// The KITTI object root (for `image_2` and the calibration).
-    root: PathBuf,
+    root: KittiRoot,
     /// Whether the root has `training/image_2` (then a frame without its image clears the
     /// camera, so that the previous frame's image does not stay on screen).
     has_images: bool,
@@ -299,12 +301,9 @@ pub fn box_details(records: &[DetectionRecord]) -> AnyValues {
 
 /// The image of camera 2 of a frame, if the dataset has one: `ROOT/training/image_2/<id>.png`
 /// and the frame's calibration.
-fn camera_files(root: &Path, id: &str) -> Option<(PathBuf, PathBuf)> {
-    let t = root.join("training");
-    let image = t.join("image_2").join(format!("{id}.png"));
-    image
-        .is_file()
-        .then(|| (image, t.join("calib").join(format!("{id}.txt"))))
+fn camera_files(root: &KittiRoot, id: &str) -> Option<(PathBuf, PathBuf)> {
+    let image = root.image(id);
+    image.is_file().then(|| (image, root.calib(id)))
 }
 
 /// Width and height of a PNG, from its IHDR chunk; `None` if `bytes` is no PNG.
@@ -326,20 +325,45 @@ pub fn camera_from_p2(calib: &Calib) -> Option<([[f32; 3]; 3], [f32; 3])> {
     Some((cm, [-t.x as f32, -t.y as f32, -t.z as f32]))
 }
 
-/// The 12 edges of each box projected into image 2 through P2, as 2D line segments; an edge
-/// with an end closer than 0.1 m to the camera plane (or behind it) is left out.
-pub fn projected_edges(calib: &Calib, b: &Box3) -> Vec<[[f32; 2]; 2]> {
-    let px: Vec<(f64, f64, f64)> = b.corners().iter().map(|c| calib.project(c)).collect();
-    BOX_EDGES
-        .iter()
-        .filter(|(i, j)| px[*i].2 > 0.1 && px[*j].2 > 0.1)
-        .map(|(i, j)| {
-            [
-                [px[*i].0 as f32, px[*i].1 as f32],
-                [px[*j].0 as f32, px[*j].1 as f32],
-            ]
-        })
+/// The edges of a box as 2D line segments in image 2 of `size` (width, height) px: cu-core's
+/// [`Calib::visible_edges`] (the 12 edges clipped at [`NEAR_DEPTH`] and projected through
+/// P2), each clipped to the image ([`clip_segment`]); an edge outside the image is left out.
+pub fn projected_edges(calib: &Calib, b: &Box3, size: (f64, f64)) -> Vec<[[f32; 2]; 2]> {
+    calib
+        .visible_edges(b, NEAR_DEPTH)
+        .into_iter()
+        .filter_map(|[p, q]| clip_segment(p, q, size))
+        .map(|[p, q]| [[p.0 as f32, p.1 as f32], [q.0 as f32, q.1 as f32]])
         .collect()
+}
+
+/// The part of the segment `p q` inside the rectangle `[0, w] x [0, h]` (Liang-Barsky);
+/// `None` when none of it is inside (or an end is not finite).
+pub fn clip_segment(p: (f64, f64), q: (f64, f64), (w, h): (f64, f64)) -> Option<[(f64, f64); 2]> {
+    if ![p.0, p.1, q.0, q.1].iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    let (dx, dy) = (q.0 - p.0, q.1 - p.1);
+    let (mut t0, mut t1) = (0.0f64, 1.0f64);
+    // Each side as `t * a <= b` along the segment `p + t (q - p)`.
+    for (a, b) in [(-dx, p.0), (dx, w - p.0), (-dy, p.1), (dy, h - p.1)] {
+        if a == 0.0 {
+            if b < 0.0 {
+                return None;
+            }
+        } else {
+            let t = b / a;
+            if a < 0.0 {
+                t0 = t0.max(t);
+            } else {
+                t1 = t1.min(t);
+            }
+        }
+    }
+    (t0 <= t1).then_some([
+        (p.0 + t0 * dx, p.1 + t0 * dy),
+        (p.0 + t1 * dx, p.1 + t1 * dy),
+    ])
 }
 
 fn mean(v: impl Iterator<Item = f64>) -> Option<f64> {
@@ -385,8 +409,8 @@ impl Recording {
             part,
             path: path.to_path_buf(),
             classes: classes.to_vec(),
-            root: root.to_path_buf(),
-            has_images: root.join("training").join("image_2").is_dir(),
+            has_images: KittiRoot::new(root).image_dir().is_dir(),
+            root: KittiRoot::new(root),
         })
     }
 
@@ -574,6 +598,7 @@ impl Recording {
             }
             .into());
         };
+        let size = (f64::from(w), f64::from(h));
         let calib = Calib::from_file(&calib_file)?;
         let Some((k, translation)) = camera_from_p2(&calib) else {
             return Err(ExplainError::Core(cu_core::CoreError::Invalid(format!(
@@ -606,7 +631,7 @@ impl Recording {
             .collect();
         let (mut strips, mut colours) = (Vec::new(), Vec::new());
         for g in &gt {
-            for e in projected_edges(&calib, &g.box3) {
+            for e in projected_edges(&calib, &g.box3, size) {
                 strips.push(e);
                 colours.push(Color::from_rgb(200, 200, 200));
             }
@@ -617,7 +642,7 @@ impl Recording {
             } else {
                 Color::from_rgb(255, 150, 30)
             };
-            for e in projected_edges(&calib, &r.box3) {
+            for e in projected_edges(&calib, &r.box3, size) {
                 strips.push(e);
                 colours.push(c);
             }
@@ -791,9 +816,48 @@ Tr_imu_to_velo: 1 0 0 0 0 1 0 0 0 0 1 0
         }
         // A box in front of the camera has all 12 edges in the image; one behind it none.
         let front = Box3::from_kitti(1.5, 1.6, 3.9, 2.0, 1.7, 15.0, 0.7);
-        assert_eq!(projected_edges(&calib, &front).len(), 12);
+        let size = (1242.0, 375.0);
+        assert_eq!(projected_edges(&calib, &front, size).len(), 12);
         let behind = Box3::from_kitti(1.5, 1.6, 3.9, 2.0, 1.7, -15.0, 0.7);
-        assert!(projected_edges(&calib, &behind).is_empty());
+        assert!(projected_edges(&calib, &behind, size).is_empty());
+        // Beside the camera, half behind it: the edges in front of the near plane, cut at
+        // the image's border.
+        let side = Box3::from_kitti(1.5, 1.6, 3.9, -3.0, 1.7, 0.8, 0.0);
+        let e = projected_edges(&calib, &side, size);
+        assert!(!e.is_empty());
+        for p in e.iter().flatten() {
+            assert!(
+                (0.0..=1242.0).contains(&p[0]) && (0.0..=375.0).contains(&p[1]),
+                "{p:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn segments_are_clipped_to_the_image() {
+        let size = (100.0, 50.0);
+        // Inside: unchanged.
+        assert_eq!(
+            clip_segment((10.0, 10.0), (20.0, 30.0), size),
+            Some([(10.0, 10.0), (20.0, 30.0)])
+        );
+        // Across the left and right borders.
+        assert_eq!(
+            clip_segment((-50.0, 25.0), (150.0, 25.0), size),
+            Some([(0.0, 25.0), (100.0, 25.0)])
+        );
+        // A diagonal leaving through the bottom: y = 50 at x = 50.
+        let [a, b] = clip_segment((0.0, 0.0), (100.0, 100.0), size).unwrap();
+        assert_eq!(a, (0.0, 0.0));
+        assert!(
+            (b.0 - 50.0).abs() < 1e-12 && (b.1 - 50.0).abs() < 1e-12,
+            "{b:?}"
+        );
+        // Outside, parallel to a border, or passing by a corner: nothing.
+        assert_eq!(clip_segment((-5.0, 10.0), (-1.0, 40.0), size), None);
+        assert_eq!(clip_segment((10.0, 60.0), (90.0, 60.0), size), None);
+        assert_eq!(clip_segment((90.0, -20.0), (130.0, 20.0), size), None);
+        assert_eq!(clip_segment((f64::NAN, 0.0), (1.0, 1.0), size), None);
     }
 
     #[test]
