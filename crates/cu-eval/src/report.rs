@@ -1,11 +1,11 @@
 //! The typed evaluation report.
 
 use crate::kitti_ap::{Class, ClassCurves, FrameData, Metric, ap_r11, ap_r40, evaluate_frames};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
 /// AP of one class and metric for easy, moderate and hard, in percent.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ApValues {
     /// 11-recall-point AP (the original KITTI metric).
     #[serde(rename = "R11")]
@@ -17,8 +17,11 @@ pub struct ApValues {
 
 /// The result of an evaluation. Serialises as
 /// `{"ap": {"<class>": {"<metric>": {"R11": [e, m, h], "R40": [e, m, h]}}}, "frames": N, ...}`
-/// with metric in `bbox`, `bev`, `3d`, `aos` and values in percent.
-#[derive(Debug, Clone, Serialize)]
+/// with metric in `bbox`, `bev`, `3d`, `aos` and values in percent. Reads back from that
+/// JSON ([`Deserialize`]) with every serialised field equal, bit for bit (the JSON holds
+/// the shortest decimal of each `f64`, serde_json's `float_roundtrip` parses it exactly);
+/// `classes` and `curves` are not in the JSON and read back empty.
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct EvalReport {
     /// AP by class name and metric name.
     pub ap: BTreeMap<String, BTreeMap<String, ApValues>>,
