@@ -4,11 +4,12 @@
 // Test helpers may panic: unwrap is allowed in tests (clippy.toml), helpers included.
 #![allow(clippy::unwrap_used)]
 
+use cu_core::Box3;
 use cu_core::box3::Vec3;
 use cu_core::calib::KITTI_IMAGE_SIZE;
 use cu_core::kitti::{self, ObjectType};
 use cu_core::points::BoxTest;
-use cu_sim::label::actor_mesh;
+use cu_sim::label::{actor_mesh, image_box};
 use cu_sim::sensor::{RayCaster, direction};
 use cu_sim::{
     Frame, LabelNoise, LabelStatus, SimError, SynthConfig, default_calib, generate_frame,
@@ -73,36 +74,116 @@ fn every_labelled_objects_returns_lie_in_its_box() {
     assert!(checked >= 5, "only {checked} labelled objects");
 }
 
+/// P2 of the calibration cu-sim writes (`data/kitti_calib_000001.txt`), read from the file
+/// by hand: the 12 numbers after `P2:`, row-major.
+fn p2_from_calib_file() -> [[f64; 4]; 3] {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/kitti_calib_000001.txt");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let line = text.lines().find(|l| l.starts_with("P2:")).unwrap();
+    let v: Vec<f64> = line[3..]
+        .split_whitespace()
+        .map(|t| t.parse().unwrap())
+        .collect();
+    assert_eq!(v.len(), 12);
+    std::array::from_fn(|r| std::array::from_fn(|c| v[4 * r + c]))
+}
+
+/// The 2D box of a KITTI label computed independently of cu-core and cu-sim, from the
+/// devkit's definition: the 8 corners of `(h, w, l, x, y, z, ry)` (x = +-l/2, y = 0 or -h,
+/// z = +-w/2 in the object frame, turned by `ry` about y and moved to the bottom centre),
+/// the 12 edges (corner pairs that differ in one coordinate) cut at depth 0.1 m (cu-sim
+/// labels the part of a box in front of the camera), each end projected with P2
+/// (`u = (P2 X)_0 / (P2 X)_2`), then min / max clipped to `[0, 1241] x [0, 374]`.
+fn expected_2d_box(p2: &[[f64; 4]; 3], b: &Box3) -> [f64; 4] {
+    let (s, c) = b.ry.sin_cos();
+    // Corner `k`: bit 0 the sign of x, bit 1 top or bottom, bit 2 the sign of z.
+    let corners: Vec<(u8, [f64; 3])> = (0..8u8)
+        .map(|k| {
+            let sign = |bit: u8| if k & bit == 0 { -1.0 } else { 1.0 };
+            let top = f64::from((k >> 1) & 1);
+            let (lx, ly, lz) = (sign(1) * b.l / 2.0, -top * b.h, sign(4) * b.w / 2.0);
+            (k, [c * lx + s * lz + b.x, ly + b.y, -s * lx + c * lz + b.z])
+        })
+        .collect();
+    let h = |p: &[f64; 3], r: usize| p2[r][0] * p[0] + p2[r][1] * p[1] + p2[r][2] * p[2] + p2[r][3];
+    let near = 0.1;
+    let mut ends = Vec::new();
+    for (i, (ki, a)) in corners.iter().enumerate() {
+        for (kj, b) in &corners[i + 1..] {
+            if (ki ^ kj).count_ones() != 1 {
+                continue;
+            }
+            let (da, db) = (h(a, 2), h(b, 2));
+            if da >= near {
+                ends.push(*a);
+            }
+            if db >= near {
+                ends.push(*b);
+            }
+            if (da >= near) != (db >= near) {
+                let t = (near - da) / (db - da);
+                ends.push(std::array::from_fn(|d| a[d] + (b[d] - a[d]) * t));
+            }
+        }
+    }
+    assert!(!ends.is_empty(), "{b:?} is behind the camera");
+    let (mut u0, mut v0, mut u1, mut v1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+    for p in &ends {
+        let (u, v) = (h(p, 0) / h(p, 2), h(p, 1) / h(p, 2));
+        (u0, v0, u1, v1) = (u0.min(u), v0.min(v), u1.max(u), v1.max(v));
+    }
+    let (w, ht) = KITTI_IMAGE_SIZE;
+    [
+        u0.clamp(0.0, w - 1.0),
+        v0.clamp(0.0, ht - 1.0),
+        u1.clamp(0.0, w - 1.0),
+        v1.clamp(0.0, ht - 1.0),
+    ]
+}
+
 #[test]
 fn two_d_boxes_are_the_clipped_projections_of_the_3d_boxes() {
-    let calib = default_calib().unwrap();
-    let mut n = 0;
+    let p2 = p2_from_calib_file();
+    let (mut n, mut cut) = (0, 0);
     for f in frames() {
         for o in parsed_labels(f) {
             if o.kind == ObjectType::DontCare {
                 continue;
             }
-            let expect = match calib.box_to_rect(&o.box3, KITTI_IMAGE_SIZE) {
-                Some(r) => r,
-                None => calib
-                    .visible_rect(&o.box3, 0.1)
-                    .unwrap()
-                    .clip(KITTI_IMAGE_SIZE),
-            };
-            for (a, b) in [
-                (o.bbox.x1, expect.x1),
-                (o.bbox.y1, expect.y1),
-                (o.bbox.x2, expect.x2),
-                (o.bbox.y2, expect.y2),
-            ] {
-                assert!((a - b).abs() <= 0.006, "{o:?} vs {expect:?}");
+            let expect = expected_2d_box(&p2, &o.box3);
+            let got = [o.bbox.x1, o.bbox.y1, o.bbox.x2, o.bbox.y2];
+            for (a, b) in got.iter().zip(expect) {
+                // The label file holds 2 decimals; the 2D box is that of the rounded 3D box.
+                assert!((a - b).abs() <= 0.006, "{o:?}: {got:?} vs {expect:?}");
             }
+            cut += usize::from(expect.contains(&0.0) || expect[2] >= 1241.0);
             assert!((o.alpha - o.box3.alpha()).abs() < 0.006);
             assert!((0.0..=1.0).contains(&o.truncated));
             n += 1;
         }
     }
-    assert!(n >= 5);
+    assert!(n >= 5, "only {n} labelled objects");
+    assert!(
+        cut >= 1,
+        "no box is cut by the image border: the clipping is untested"
+    );
+    // The generated frames have no box across the plane at depth 0.1 m; boxes beside and
+    // partly behind the camera take that path, through the labeller's own function.
+    let calib = default_calib().unwrap();
+    for (x, z, ry) in [
+        (-3.0, 0.8, 0.0),
+        (3.5, 1.2, 0.4),
+        (-2.5, 0.3, -1.2),
+        (2.0, 6.0, 1.5),
+    ] {
+        let b = Box3::from_kitti(1.5, 1.6, 3.9, x, 1.7, z, ry);
+        let (r, _) = image_box(&calib, &b, KITTI_IMAGE_SIZE).unwrap();
+        let expect = expected_2d_box(&p2, &b);
+        let got = [r.x1, r.y1, r.x2, r.y2];
+        for (a, e) in got.iter().zip(expect) {
+            assert!((a - e).abs() <= 1e-6, "{b:?}: {got:?} vs {expect:?}");
+        }
+    }
 }
 
 #[test]
