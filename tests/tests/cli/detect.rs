@@ -69,7 +69,27 @@ fn detect_writes_kitti_results_and_sidecars() {
             assert!((0.3..=1.0).contains(&d.score), "{}", d.score);
         }
     }
-    // A higher threshold keeps fewer boxes; the same frames give the same files again.
+    // The same frames give the same files again, byte for byte, on one thread instead of
+    // several and without --timing.
+    let again = tmp.path().join("det-again");
+    let o = run(cu()
+        .args(["detect", "-q", "--jobs", "1", "--out"])
+        .arg(&again)
+        .args(scans(&fixture())));
+    assert!(o.status.success(), "{}", stderr(&o));
+    let (first, second) = (files(&out), files(&again));
+    assert_eq!(first.len(), 6, "{:?}", first.keys());
+    assert_eq!(
+        first.keys().collect::<Vec<_>>(),
+        second.keys().collect::<Vec<_>>()
+    );
+    for (name, bytes) in &first {
+        assert!(
+            *bytes == second[name],
+            "{name} differs between two runs on the same frames"
+        );
+    }
+    // A higher threshold keeps fewer boxes: here none, in the result files and the sidecars.
     let out2 = tmp.path().join("det2");
     let o = run(cu()
         .args([
@@ -85,6 +105,25 @@ fn detect_writes_kitti_results_and_sidecars() {
         .args(scans(&fixture())));
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(String::from_utf8_lossy(&o.stdout).contains(" 0 boxes"));
+    for id in ["000001", "100000", "100001"] {
+        let txt = std::fs::read_to_string(out2.join(format!("{id}.txt"))).unwrap();
+        assert_eq!(txt.lines().count(), 0, "{id}: {txt}");
+        let side = Sidecar::read(&out2.join(format!("{id}.json"))).unwrap();
+        assert!(side.detections.is_empty(), "{id}");
+        assert!((side.score_threshold - 0.99).abs() < 1e-9);
+    }
+}
+
+/// Every file of an output directory by name, with its bytes.
+fn files(dir: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| {
+            let p = e.unwrap().path();
+            let name = p.file_name().unwrap().to_string_lossy().into_owned();
+            (name, std::fs::read(&p).unwrap())
+        })
+        .collect()
 }
 
 #[test]

@@ -71,6 +71,30 @@ fn eval_prints_the_table_and_writes_json_equal_to_the_devkit() {
     }
 }
 
+/// The table `cu eval` prints, as a reviewer sees it: the devkit fixture's 200 frames (3
+/// classes) give a committed insta snapshot (`tests/tests/cli/snapshots/eval_table.snap`),
+/// so a change of the rendering, or of any AP, shows in the diff. Review a change with
+/// `cargo insta review` (or rerun with `INSTA_UPDATE=always` and read the diff).
+#[test]
+fn eval_table_snapshot() {
+    let f = fixture();
+    let out = run(cu()
+        .args(["eval", "-q", "--split", "val", "--data"])
+        .arg(&f)
+        .arg("--pred")
+        .arg(f.join("pred")));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let table = String::from_utf8(out.stdout).unwrap();
+    let mut settings = insta::Settings::clone_current();
+    settings.set_snapshot_path(workspace().join("tests/tests/cli/snapshots"));
+    settings.set_prepend_module_to_snapshot(false);
+    settings.bind(|| insta::assert_snapshot!("eval_table", table));
+}
+
 #[test]
 fn real_labels_against_themselves() {
     // The 15 real frames' labels as results (score 1): every hit is a true positive; AP is
