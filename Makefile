@@ -39,6 +39,7 @@ build: setup
 lint: setup
 	cargo fmt --all --check
 	cargo clippy --workspace --all-targets --locked -- -D warnings
+	RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --locked
 	scripts/check_deps.sh
 
 test: shared-check lint test-scripts test-models test-py test-rust

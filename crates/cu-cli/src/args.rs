@@ -1,4 +1,8 @@
 //! Command-line flags, as parsed by clap (the low-level form; each command validates them).
+//!
+//! The doc comments here are also the `--help` text, which names placeholders the way
+//! command-line help does (`<SPLIT>`, `<id>.txt`); rustdoc would read those as HTML tags.
+#![allow(rustdoc::invalid_html_tags)]
 
 use clap::{Args, Parser, Subcommand};
 use std::path::PathBuf;
