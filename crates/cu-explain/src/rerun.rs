@@ -904,6 +904,7 @@ Tr_imu_to_velo: 1 0 0 0 0 1 0 0 0 0 1 0
             gt: None,
             pairs_variances: None,
             wls_variances: None,
+            calibrated: None,
         }
     }
 
