@@ -67,14 +67,8 @@ fn start_detector(
     sessions: Option<usize>,
     frames: usize,
 ) -> Result<(Detector, usize)> {
+    let mut opts = DetectorOptions::new(score_threshold, sessions)?;
     let bundle = load_bundle(model)?;
-    let mut opts = DetectorOptions {
-        score_threshold,
-        ..Default::default()
-    };
-    if let Some(j) = sessions {
-        opts.sessions = j;
-    }
     let threads = opts.sessions.min(frames.max(1));
     opts.sessions = threads;
     let describe = bundle.describe();
@@ -269,23 +263,9 @@ fn refuse_shared_outputs(scans: &[PathBuf], out: &Path) -> Result<()> {
 
 /// Runs `cu detect`.
 pub fn run(a: DetectArgs) -> Result<ExitCode> {
-    if let Some(t) = a.score_threshold
-        && !(t.is_finite() && (0.0..=1.0).contains(&t))
-    {
-        bail!("--score-threshold must be in [0, 1], got {t}");
-    }
-    if a.jobs == Some(0) {
-        bail!("--jobs must be at least 1");
-    }
-    let calib = match &a.calib {
-        None => CalibSource::Beside,
-        Some(p) if p.is_dir() => CalibSource::Dir(p.clone()),
-        Some(p) if p.is_file() => CalibSource::File(p.clone()),
-        Some(p) => bail!(
-            "--calib names neither a file nor a directory: {}",
-            p.display()
-        ),
-    };
+    // Flags first (the detector's and --calib's own validation), before any work.
+    DetectorOptions::new(a.score_threshold, a.jobs)?;
+    let calib = CalibSource::from_flag(a.calib.as_deref())?;
     refuse_shared_outputs(&a.scans, &a.out)?;
     let jobs: Vec<FrameJob> = a
         .scans

@@ -137,6 +137,38 @@ impl Default for DetectorOptions {
     }
 }
 
+impl DetectorOptions {
+    /// The defaults with a user's score threshold and parallel frames, validated (the one
+    /// place `cu detect`'s `--score-threshold` and `--jobs` are checked).
+    ///
+    /// # Errors
+    /// [`InferError::InvalidOption`] for a threshold outside [0, 1] (or not finite) or 0 jobs.
+    pub fn new(score_threshold: Option<f64>, sessions: Option<usize>) -> Result<Self> {
+        if let Some(t) = score_threshold
+            && !(t.is_finite() && (0.0..=1.0).contains(&t))
+        {
+            return Err(InferError::InvalidOption {
+                option: "--score-threshold",
+                msg: format!("must be in [0, 1], got {t}"),
+            });
+        }
+        if sessions == Some(0) {
+            return Err(InferError::InvalidOption {
+                option: "--jobs",
+                msg: "must be at least 1".into(),
+            });
+        }
+        let mut o = Self {
+            score_threshold,
+            ..Self::default()
+        };
+        if let Some(n) = sessions {
+            o.sessions = n;
+        }
+        Ok(o)
+    }
+}
+
 /// A bundle with its ONNX Runtime sessions.
 pub struct Detector {
     bundle: Bundle,
@@ -434,5 +466,50 @@ impl Detector {
             detections,
             times: t,
         })
+    }
+}
+
+#[cfg(test)]
+mod option_tests {
+    use super::*;
+
+    #[test]
+    fn options_refuse_bad_values_naming_the_flag() {
+        let ok = DetectorOptions::new(Some(0.3), Some(3)).unwrap();
+        assert_eq!((ok.score_threshold, ok.sessions), (Some(0.3), 3));
+        assert_eq!(
+            DetectorOptions::new(None, None).unwrap().sessions,
+            DetectorOptions::default().sessions
+        );
+        for (t, j, flag) in [
+            (Some(1.5), None, "--score-threshold"),
+            (Some(f64::NAN), None, "--score-threshold"),
+            (Some(-0.1), None, "--score-threshold"),
+            (None, Some(0), "--jobs"),
+        ] {
+            let e = DetectorOptions::new(t, j).unwrap_err().to_string();
+            assert!(e.starts_with(flag), "{e}");
+        }
+    }
+
+    #[test]
+    fn calib_flag_resolves_or_names_the_path() {
+        let dir = std::env::temp_dir();
+        assert_eq!(
+            crate::files::CalibSource::from_flag(None).unwrap(),
+            crate::files::CalibSource::Beside
+        );
+        assert_eq!(
+            crate::files::CalibSource::from_flag(Some(&dir)).unwrap(),
+            crate::files::CalibSource::Dir(dir.clone())
+        );
+        let missing = dir.join("cu-no-such-calib.txt");
+        let e = crate::files::CalibSource::from_flag(Some(&missing))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.starts_with("--calib") && e.contains("cu-no-such-calib.txt"),
+            "{e}"
+        );
     }
 }

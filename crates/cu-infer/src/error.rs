@@ -56,6 +56,14 @@ pub enum InferError {
     /// message already names the file.
     #[error(transparent)]
     Core(#[from] cu_core::CoreError),
+    /// An option has a value it cannot take.
+    #[error("{option}: {msg}")]
+    InvalidOption {
+        /// The option, as the command line spells it.
+        option: &'static str,
+        /// What is wrong.
+        msg: String,
+    },
 }
 
 /// `Result` with [`InferError`].

@@ -40,6 +40,23 @@ pub enum CalibSource {
 }
 
 impl CalibSource {
+    /// The source a user's `--calib` names: none, calibs beside the scans; a directory of
+    /// `<id>.txt`; or one file for all scans.
+    ///
+    /// # Errors
+    /// [`InferError::InvalidOption`] if the path is neither a file nor a directory.
+    pub fn from_flag(path: Option<&Path>) -> Result<Self> {
+        match path {
+            None => Ok(Self::Beside),
+            Some(p) if p.is_dir() => Ok(Self::Dir(p.to_path_buf())),
+            Some(p) if p.is_file() => Ok(Self::File(p.to_path_buf())),
+            Some(p) => Err(InferError::InvalidOption {
+                option: "--calib",
+                msg: format!("names neither a file nor a directory: {}", p.display()),
+            }),
+        }
+    }
+
     /// The calib file of a scan.
     pub fn calib_for(&self, velodyne: &Path) -> PathBuf {
         match self {
