@@ -6,22 +6,11 @@ use crate::detect::{SplitDetection, detect_split};
 use crate::output::{errln, outln};
 use crate::progress::bar;
 use anyhow::{Context, Result};
+use cu_eval::explain::input::written_by;
 use cu_eval::explain::{ExplainConfig, ExplainOptions};
 use cu_explain::{RenderConfig, explain};
 use std::process::ExitCode;
 use std::time::Instant;
-
-/// Whether the first sidecar of the split in the detection directory names `rpn_sha256`.
-fn written_by(cfg: &cu_eval::explain::ExplainConfig, rpn_sha256: &str) -> bool {
-    let Ok(ids) = cu_core::kitti::read_split(&cfg.split_file) else {
-        return false;
-    };
-    ids.iter()
-        .map(|id| cfg.det_dir.join(format!("{id}.json")))
-        .find(|p| p.is_file())
-        .and_then(|p| cu_core::sidecar::Sidecar::read(&p).ok())
-        .is_some_and(|s| s.model.sha256.rpn.eq_ignore_ascii_case(rpn_sha256))
-}
 
 /// Runs `cu explain`: the options are validated once, before any detection runs.
 pub fn run(args: ExplainArgs) -> Result<ExitCode> {
@@ -34,19 +23,17 @@ pub fn run(args: ExplainArgs) -> Result<ExitCode> {
     )?;
     // Before any detection runs.
     cu_explain::check_rrd(args.rrd.as_deref(), cu_explain::HAS_RERUN)?;
+    let ids = cu_core::kitti::read_split(&split_file)?;
     let det = match &args.det {
         Some(d) => d.clone(),
-        None => {
-            let ids = cu_core::kitti::read_split(&split_file)?;
-            detect_split(&SplitDetection {
-                root: &args.data,
-                split_file: &split_file,
-                ids: &ids,
-                model: args.model.as_deref(),
-                cache: args.det_cache.as_deref(),
-                quiet: args.quiet,
-            })?
-        }
+        None => detect_split(&SplitDetection {
+            root: &args.data,
+            split_file: &split_file,
+            ids: &ids,
+            model: args.model.as_deref(),
+            cache: args.det_cache.as_deref(),
+            quiet: args.quiet,
+        })?,
     };
     let mut cfg = RenderConfig {
         analysis: ExplainConfig::with_options(
@@ -67,13 +54,12 @@ pub fn run(args: ExplainArgs) -> Result<ExitCode> {
     } else {
         // --det alone: the embedded bundle's maps, when it wrote those sidecars.
         let embedded = crate::detect::load_bundle(None)?;
-        if written_by(&cfg.analysis, &embedded.model.sha256.rpn) {
+        if written_by(&cfg.analysis.det_dir, &ids, &embedded.model.sha256.rpn) {
             cfg.analysis.calibration = embedded.model.calibration;
         }
     }
     let start = Instant::now();
-    let n = cu_core::kitti::read_split(&cfg.analysis.split_file)?.len();
-    let pb = bar(n, "explaining", args.quiet);
+    let pb = bar(ids.len(), "explaining", args.quiet);
     let out = explain(&cfg, &|| pb.inc(1))
         .with_context(|| format!("cu explain over {}", cfg.analysis.split_file.display()))?;
     pb.finish_and_clear();

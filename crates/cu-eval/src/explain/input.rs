@@ -97,6 +97,16 @@ pub fn parse_sidecar(text: &str, path: &Path) -> Result<Vec<DetInput>> {
         .collect()
 }
 
+/// Whether the first sidecar `<id>.json` of `ids` in `det_dir` was written by the bundle whose
+/// `rpn.onnx` has sha256 `rpn_sha256` (false if there is none or it does not parse).
+pub fn written_by(det_dir: &Path, ids: &[String], rpn_sha256: &str) -> bool {
+    ids.iter()
+        .map(|id| det_dir.join(format!("{id}.json")))
+        .find(|p| p.is_file())
+        .and_then(|p| Sidecar::read(&p).ok())
+        .is_some_and(|s| s.model.sha256.rpn.eq_ignore_ascii_case(rpn_sha256))
+}
+
 /// Reads a sidecar; `Ok(None)` when the file does not exist.
 ///
 /// # Errors
