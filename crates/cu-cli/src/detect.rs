@@ -11,12 +11,12 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
-/// The bundle shipped inside the binary: models/lite, the trained `lite` network
-/// (corner-laplace on synthetic KITTI-layout data, models/README.md).
-const EMBEDDED_NAME: &str = "<embedded models/lite>";
-const EMBEDDED_JSON: &[u8] = include_bytes!("../../../models/lite/model.json");
-const EMBEDDED_RPN: &[u8] = include_bytes!("../../../models/lite/rpn.onnx");
-const EMBEDDED_RCNN: &[u8] = include_bytes!("../../../models/lite/rcnn.onnx");
+/// The bundle shipped inside the binary: models/lite8k, the trained `lite` network
+/// (corner-laplace on synthetic KITTI-layout data) with an 8192-point budget (models/README.md).
+const EMBEDDED_NAME: &str = "<embedded models/lite8k>";
+const EMBEDDED_JSON: &[u8] = include_bytes!("../../../models/lite8k/model.json");
+const EMBEDDED_RPN: &[u8] = include_bytes!("../../../models/lite8k/rpn.onnx");
+const EMBEDDED_RCNN: &[u8] = include_bytes!("../../../models/lite8k/rcnn.onnx");
 
 /// The bundle of `--model`, or the embedded one.
 pub fn load_bundle(dir: Option<&Path>) -> Result<Bundle> {

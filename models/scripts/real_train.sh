@@ -1,0 +1,94 @@
+#!/usr/bin/env bash
+# Issue 11's training for real scans, in two steps that both start from weights, never from
+# scratch (2 CPU cores):
+#   A. realistic simulation only: the shipped models/lite fine-tuned on `cu synth --layouts`
+#      frames (KITTI's own object lists, today's sensor model) mixed with ordinary `cu synth`
+#      frames (so the procedural synthetic val is kept);
+#   B. + real frames: A fine-tuned on a mix of both simulated sets and the 100 real train frames
+#      of ../shared/kitti-real-train, with GT-box sampling from those real frames, object and beam
+#      dropout (then the config's flip, rotation and scaling).
+# A samples 4096 points per frame (configs/lite.json), B 8192 (configs/lite8k.json, issue 13's
+# point budget; the weights' shapes do not depend on it). Each stage trains the RPN first
+# (RUNS/{a,b}-rpn), then the corner-laplace RCNN on that frozen RPN (RUNS/{a,b}: a complete
+# bundle source, rpn.pt copied in).
+#
+#   models/scripts/real_train.sh data     # the two simulated sets (SIM: the seed-2026 set of the targets; LAY)
+#   models/scripts/real_train.sh train    # A then B, in the foreground (resumable: run it again)
+#   models/scripts/real_train.sh export   # bundles RUNS/{a,b}/bundle
+#   models/scripts/real_train.sh eval     # real_eval.sh of models/lite, models/lite8k, A and B into RUNS/eval-*
+#
+# Environment: SIM (default $HOME/.cache/cu/data/synth-kitti), LAY ($HOME/.cache/cu/data/synth-layouts),
+# RUNS ($HOME/.cache/cu/runs/real11), REAL_TRAIN (../shared/kitti-real-train), LABELS
+# (../shared/kitti-train-labels), CU, VPY. The frame counts, epochs and learning rates are below;
+# every one of them is in each run's meta.json too (its `command`).
+set -euo pipefail
+here=$(cd "$(dirname "$0")/../.." && pwd)
+SIM=${SIM:-$HOME/.cache/cu/data/synth-kitti}
+LAY=${LAY:-$HOME/.cache/cu/data/synth-layouts}
+RUNS=${RUNS:-$HOME/.cache/cu/runs/real11}
+REAL_TRAIN=${REAL_TRAIN:-$here/../shared/kitti-real-train}
+LABELS=${LABELS:-$here/../shared/kitti-train-labels}
+CU=${CU:-${CARGO_TARGET_DIR:-$HOME/.cache/cu/target}/release/cu}
+VPY=${VPY:-$here/.venv/bin/python}
+LAY_FRAMES=${LAY_FRAMES:-2000}
+# B trains at this point budget (lite8k: 8192 points, the same layers, so A's weights load).
+CONFIG_B=${CONFIG_B:-lite8k}
+
+need_cu() { [ -x "$CU" ] || { echo "real_train: no cu binary at $CU (make build, or set CU)" >&2; exit 2; }; }
+
+# The first N ids of a split, as a split file of the root (ImageSets/NAME.txt).
+subsplit() { # root split n name
+    head -n "$3" "$1/ImageSets/$2.txt" >"$1/ImageSets/$4.txt"
+}
+
+train() { # out config stage init lr epochs [extra args...]
+    local out=$1 config=$2 stage=$3 init=$4 lr=$5 epochs=$6
+    shift 6
+    mkdir -p "$out"
+    (cd "$here/models" && OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 "$VPY" -m cumodels.train \
+        --config "$config" --loss corner-laplace --stage "$stage" --out "$out" --init "$init" \
+        --lr "$lr" --epochs "$epochs" --threads 1 --workers 1 --log-every 10 --ckpt-every 100 \
+        --resume --no-val --seed 11 "$@" >>"$out/train.out" 2>&1)
+}
+
+case "${1:-}" in
+data)
+    need_cu
+    [ -f "$SIM/ImageSets/val.txt" ] ||
+        "$CU" synth -q --out "$SIM" --frames 7481 --seed 2026 --val-fraction 0.50387
+    [ -f "$LAY/ImageSets/train.txt" ] ||
+        "$CU" synth -q --out "$LAY" --frames "$LAY_FRAMES" --seed 31 --val-fraction 0 --layouts "$LABELS"
+    subsplit "$SIM" train 1000 train1000
+    subsplit "$SIM" train 500 train500
+    subsplit "$LAY" train 1000 train1000
+    ;;
+train)
+    # A: 2000 layout frames + 1000 procedural frames per epoch (750 batches of 4); RPN 2 epochs,
+    # RCNN 1 (the 2-core budget of one session).
+    A=(--data "$LAY" --train-split train --mix "$SIM:train1000:1")
+    train "$RUNS/a-rpn" lite rpn "$here/models/lite/torch" 5e-4 2 "${A[@]}"
+    train "$RUNS/a" lite rcnn "$here/models/lite/torch" 5e-4 1 --rpn "$RUNS/a-rpn" "${A[@]}"
+    # B: 1000 layout + 500 procedural + the 100 real frames 5 times (2000 frames, 500 batches);
+    # RPN 1 epoch, RCNN 1.
+    B=(--data "$LAY" --train-split train1000 --mix "$SIM:train500:1" --mix "$REAL_TRAIN:train:5"
+        --gt-db "$REAL_TRAIN:train" --gt-target 8 --object-dropout 0.3 --beam-dropout 0.3:0.3)
+    train "$RUNS/b-rpn" "$CONFIG_B" rpn "$RUNS/a" 3e-4 1 "${B[@]}"
+    train "$RUNS/b" "$CONFIG_B" rcnn "$RUNS/a" 3e-4 1 --rpn "$RUNS/b-rpn" "${B[@]}"
+    ;;
+export)
+    for s in a b; do
+        (cd "$here/models" && OMP_NUM_THREADS=2 "$VPY" -m cumodels.export "$RUNS/$s" --out "$RUNS/$s/bundle")
+    done
+    ;;
+eval)
+    need_cu
+    for nb in "lite:$here/models/lite" "lite8k:$here/models/lite8k" "a:$RUNS/a/bundle" "b:$RUNS/b/bundle"; do
+        echo "== ${nb#*:}"
+        CU=$CU VPY=$VPY "$here/models/scripts/real_eval.sh" "${nb#*:}" "$SIM" "$RUNS/eval-${nb%%:*}"
+    done
+    ;;
+*)
+    sed -n '2,/^set -euo/{/^#/p}' "$0" >&2
+    exit 2
+    ;;
+esac
