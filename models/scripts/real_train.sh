@@ -14,7 +14,8 @@
 #
 #   models/scripts/real_train.sh data     # the two simulated sets (SIM: the seed-2026 set of the targets; LAY)
 #   models/scripts/real_train.sh train    # A then B, in the foreground (resumable: run it again)
-#   models/scripts/real_train.sh export   # bundles RUNS/{a,b}/bundle
+#   models/scripts/real_train.sh train-c  # C: models/lite8k's RCNN fine-tuned on procedural + real frames
+#   models/scripts/real_train.sh export   # bundles RUNS/{a,b,c}/bundle
 #   models/scripts/real_train.sh eval     # real_eval.sh of models/lite, models/lite8k, A and B into RUNS/eval-*
 #
 # Environment: SIM (default $HOME/.cache/cu/data/synth-kitti), LAY ($HOME/.cache/cu/data/synth-layouts),
@@ -75,14 +76,24 @@ train)
     train "$RUNS/b-rpn" "$CONFIG_B" rpn "$RUNS/a" 3e-4 1 "${B[@]}"
     train "$RUNS/b" "$CONFIG_B" rcnn "$RUNS/a" 3e-4 1 --rpn "$RUNS/b-rpn" "${B[@]}"
     ;;
+train-c)
+    # C: the RCNN of models/lite8k (models/lite's weights at 8192 points) fine-tuned on its own
+    # frozen RPN, gently (lr 1e-4, 1 epoch), on 1000 procedural frames + the 100 real frames 4
+    # times (350 batches), with the same augmentation as B: keeps the procedural set in view.
+    train "$RUNS/c" lite8k rcnn "$here/models/lite/torch" 1e-4 1 --rpn "$here/models/lite/torch/rpn.pt" \
+        --data "$SIM" --train-split train1000 --mix "$REAL_TRAIN:train:4" --gt-db "$REAL_TRAIN:train" \
+        --gt-target 8 --object-dropout 0.3 --beam-dropout 0.3:0.3
+    ;;
 export)
-    for s in a b; do
+    for s in a b c; do
+        [ -f "$RUNS/$s/rcnn.pt" ] || continue
         (cd "$here/models" && OMP_NUM_THREADS=2 "$VPY" -m cumodels.export "$RUNS/$s" --out "$RUNS/$s/bundle")
     done
     ;;
 eval)
     need_cu
-    for nb in "lite:$here/models/lite" "lite8k:$here/models/lite8k" "a:$RUNS/a/bundle" "b:$RUNS/b/bundle"; do
+    for nb in "lite:$here/models/lite" "lite8k:$here/models/lite8k" "a:$RUNS/a/bundle" "b:$RUNS/b/bundle" "c:$RUNS/c/bundle"; do
+        [ -f "${nb#*:}/model.json" ] || continue
         echo "== ${nb#*:}"
         CU=$CU VPY=$VPY "$here/models/scripts/real_eval.sh" "${nb#*:}" "$SIM" "$RUNS/eval-${nb%%:*}"
     done
