@@ -346,3 +346,12 @@ def test_migrate_upgrades_a_format_1_bundle_and_keeps_its_graphs():
     assert new["training"]["command"] == "python -m cumodels.train --data <elsewhere>/nowhere/x"
     with pytest.raises(ValueError):
         export.migrate({**m, "format_version": 99})
+
+
+def test_lr_zero_is_a_learning_rate_and_negative_is_refused():
+    """`--lr 0` used to fall back to the config's lr (`args.lr or cfg`): it must stay 0."""
+    a = train.parse_args(["--data", "D", "--out", "O", "--lr", "0"])
+    assert a.lr == 0.0
+    assert train.parse_args(["--data", "D", "--out", "O"]).lr is None
+    with pytest.raises(SystemExit):
+        train.parse_args(["--data", "D", "--out", "O", "--lr", "-1e-3"])

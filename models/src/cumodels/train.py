@@ -399,7 +399,8 @@ def train_stage(args, cfg, stage: str, outs: dict, device, rank: int, world: int
     if per_rank == 0:
         raise ValueError(f"{len(ids)} training frames for {world} processes")
     steps_per_epoch = max(1, math.ceil(per_rank / bs))
-    lr, wd, total = args.lr or tcfg["lr"], tcfg["weight_decay"], epochs * steps_per_epoch
+    lr = tcfg["lr"] if args.lr is None else args.lr  # --lr 0 is a learning rate, not "unset"
+    wd, total = tcfg["weight_decay"], epochs * steps_per_epoch
     heads: list[Head] = []
     if stage == "rcnn":
         src_rpn = Path(args.rpn)
@@ -647,7 +648,10 @@ def parse_args(argv=None):
     ap.add_argument("--ckpt-every", type=int, default=200, help="also checkpoint every N steps mid-epoch (0: epoch ends only)")
     ap.add_argument("--workers", type=int, default=1, help="DataLoader workers computing frames + index ops (0: in process)")
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    return ap.parse_args(argv)
+    args = ap.parse_args(argv)
+    if args.lr is not None and not args.lr >= 0:
+        ap.error(f"--lr {args.lr}: must be >= 0")
+    return args
 
 
 def main(argv=None):
