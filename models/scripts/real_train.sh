@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Issue 11's training for real scans, in two steps that both start from weights, never from
 # scratch (2 CPU cores):
-#   A. realistic simulation only: the shipped models/lite fine-tuned on `cu synth --layouts`
+#   A. realistic simulation only: models/lite (4096 points) fine-tuned on `cu synth --layouts`
 #      frames (KITTI's own object lists, today's sensor model) mixed with ordinary `cu synth`
 #      frames (so the procedural synthetic val is kept);
 #   B. + real frames: A fine-tuned on a mix of both simulated sets and the 100 real train frames
