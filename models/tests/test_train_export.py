@@ -355,3 +355,16 @@ def test_lr_zero_is_a_learning_rate_and_negative_is_refused():
     assert train.parse_args(["--data", "D", "--out", "O"]).lr is None
     with pytest.raises(SystemExit):
         train.parse_args(["--data", "D", "--out", "O", "--lr", "-1e-3"])
+
+
+def test_config_base_merges_over_its_base(tmp_path):
+    """`"base": NAME` configs: lite8k is lite with 8192 points; nested keys merge, a cycle is refused."""
+    lite, l8 = load_config("lite"), load_config("lite8k")
+    assert l8["points"]["num_points"] == 8192 and l8["name"] == "lite8k"
+    assert l8["points"]["area_z"] == lite["points"]["area_z"] and l8["rpn"] == lite["rpn"]
+    assert "base" not in l8
+    a, b = tmp_path / "a.json", tmp_path / "b.json"
+    a.write_text(json.dumps({"base": str(b)}))
+    b.write_text(json.dumps({"base": str(a)}))
+    with pytest.raises(ValueError, match="comes back to itself"):
+        load_config(str(a))

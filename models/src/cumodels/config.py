@@ -1,7 +1,9 @@
 """Network configurations live in files (models/configs/*.json), never in code.
 
 ``load_config("lite")`` reads the packaged ``configs/lite.json`` next to this repository's
-``models/`` folder, or any path to a JSON file.
+``models/`` folder, or any path to a JSON file. A file with ``"base": NAME`` is that config with
+the file's other keys merged over it, key by key (``configs/lite8k.json``: ``lite`` with another
+point budget); the result is a whole config, as run directories and bundles record it.
 """
 
 from __future__ import annotations
@@ -28,10 +30,29 @@ def load_config(name_or_path: str | Path | dict) -> dict:
     """The config as a plain dict (a deep copy when a dict is given)."""
     if isinstance(name_or_path, dict):
         return upgrade(copy.deepcopy(name_or_path))
-    with open(config_path(name_or_path)) as f:
-        cfg = json.load(f)
+    cfg = _read(config_path(name_or_path), ())
     validate(cfg)
     return upgrade(cfg)
+
+
+def _read(path: Path, seen: tuple) -> dict:
+    """One config file with its ``base`` chain resolved."""
+    if path.resolve() in seen:
+        raise ValueError(f"{path}: its 'base' chain comes back to itself")
+    with open(path) as f:
+        cfg = json.load(f)
+    base = cfg.pop("base", None)
+    if base is None:
+        return cfg
+    return _merge(_read(config_path(base), (*seen, path.resolve())), cfg)
+
+
+def _merge(base: dict, over: dict) -> dict:
+    """``over``'s keys over ``base``'s; nested objects merge, anything else is replaced."""
+    out = copy.deepcopy(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else copy.deepcopy(v)
+    return out
 
 
 def upgrade(cfg: dict) -> dict:
