@@ -14,7 +14,7 @@
 #
 # Environment: ROOT (default $HOME/.cache/cu/abl13), FRAMES (800 generated), TRAIN_FRAMES (400
 # of them trained on), EPOCHS (3), VAL (300 generated), VAL_SPLIT (val150: its first 150 frames),
-# EVAL_EPOCHS (default "1 2 3"), RPN (default models/lite/torch: the shipped model's RPN,
+# EVAL_EPOCHS (default "1 2 3"), LR (the OneCycle peak; default: the config's, 2e-3), RPN (default models/lite/torch: the shipped model's RPN,
 # shared by every run), INIT (default models/lite/torch: every stage-2 run starts from the
 # shipped RCNN's weights, trained with corner-laplace; from scratch, 400 frames x 3 epochs reach
 # only a few AP), CU (the cu binary), VPY (the venv's python).
@@ -32,6 +32,7 @@ TRAIN_FRAMES=${TRAIN_FRAMES:-400}
 VAL=${VAL:-300}
 EVAL_EPOCHS=${EVAL_EPOCHS:-"1 2 3"}
 RPN=${RPN:-$here/models/lite/torch}
+LR=${LR:-}
 CU=${CU:-${CARGO_TARGET_DIR:-$HOME/.cache/cu/target}/release/cu}
 VPY=${VPY:-$here/.venv/bin/python}
 ALL=l1,corner-l1,laplace,corner-laplace
@@ -59,7 +60,7 @@ train)
         mkdir -p "$out"
         (cd "$here/models" && OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 setsid nohup nice -n 19 \
             "$VPY" -m cumodels.train --data "$ROOT/$cond" --config lite --loss "$losses" --stage rcnn \
-            --rpn "$RPN" --init "$INIT" --out "$out" --epochs "$EPOCHS" --max-frames "$TRAIN_FRAMES" --seed "$seed" --threads 1 --workers 1 \
+            --rpn "$RPN" --init "$INIT" --out "$out" --epochs "$EPOCHS" --max-frames "$TRAIN_FRAMES" --seed "$seed" --threads 1 --workers 1 ${LR:+--lr "$LR"} \
             --log-every 10 --ckpt-every 50 --resume --save-epochs --no-val \
             >>"$out/train.out" 2>&1 &)
         echo "started $cond seed $seed ($losses): $out (log $out/train.out)"

@@ -15,8 +15,9 @@
 #   models/scripts/real_train.sh data     # the two simulated sets (SIM: the seed-2026 set of the targets; LAY)
 #   models/scripts/real_train.sh train    # A then B, in the foreground (resumable: run it again)
 #   models/scripts/real_train.sh train-c  # C: models/lite8k's RCNN fine-tuned on procedural + real frames
-#   models/scripts/real_train.sh export   # bundles RUNS/{a,b,c}/bundle
-#   models/scripts/real_train.sh eval     # real_eval.sh of models/lite, models/lite8k, A and B into RUNS/eval-*
+#   models/scripts/real_train.sh train-d  # D: B's recipe from models/lite8k, augmentation on the real frames only
+#   models/scripts/real_train.sh export   # bundles RUNS/{a,b,c,d}/bundle
+#   models/scripts/real_train.sh eval     # real_eval.sh of models/lite, models/lite8k, A, B, C and D into RUNS/eval-*
 #
 # Environment: SIM (default $HOME/.cache/cu/data/synth-kitti), LAY ($HOME/.cache/cu/data/synth-layouts),
 # RUNS ($HOME/.cache/cu/runs/real11), REAL_TRAIN (../shared/kitti-real-train), LABELS
@@ -62,6 +63,7 @@ data)
     subsplit "$SIM" train 1000 train1000
     subsplit "$SIM" train 500 train500
     subsplit "$LAY" train 1000 train1000
+    subsplit "$LAY" train 500 train500
     ;;
 train)
     # A: 2000 layout frames + 1000 procedural frames per epoch (750 batches of 4); RPN 2 epochs,
@@ -84,15 +86,26 @@ train-c)
         --data "$SIM" --train-split train1000 --mix "$REAL_TRAIN:train:4" --gt-db "$REAL_TRAIN:train" \
         --gt-target 8 --object-dropout 0.3 --beam-dropout 0.3:0.3
     ;;
+train-d)
+    # D: models/lite's weights at 8192 points in both stages (the embedded default's starting
+    # point), RPN then RCNN, 1 epoch each at lr 2e-4, on 1000 procedural + 500 layout frames + the
+    # 100 real frames 5 times (2000 frames, 500 batches). The GT sampling and the dropouts go to
+    # the real frames only (--aug-sets 2): on simulated frames they cost synthetic val AP
+    # (models/README.md, "why the fine-tunes lose synthetic val").
+    D=(--data "$SIM" --train-split train1000 --mix "$LAY:train500:1" --mix "$REAL_TRAIN:train:5" --aug-sets 2
+        --gt-db "$REAL_TRAIN:train" --gt-target 8 --object-dropout 0.3 --beam-dropout 0.3:0.3)
+    train "$RUNS/d-rpn" lite8k rpn "$here/models/lite/torch" 2e-4 1 "${D[@]}"
+    train "$RUNS/d" lite8k rcnn "$here/models/lite/torch" 2e-4 1 --rpn "$RUNS/d-rpn" "${D[@]}"
+    ;;
 export)
-    for s in a b c; do
+    for s in a b c d; do
         [ -f "$RUNS/$s/rcnn.pt" ] || continue
         (cd "$here/models" && OMP_NUM_THREADS=2 "$VPY" -m cumodels.export "$RUNS/$s" --out "$RUNS/$s/bundle")
     done
     ;;
 eval)
     need_cu
-    for nb in "lite:$here/models/lite" "lite8k:$here/models/lite8k" "a:$RUNS/a/bundle" "b:$RUNS/b/bundle" "c:$RUNS/c/bundle"; do
+    for nb in "lite:$here/models/lite" "lite8k:$here/models/lite8k" "a:$RUNS/a/bundle" "b:$RUNS/b/bundle" "c:$RUNS/c/bundle" "d:$RUNS/d/bundle"; do
         [ -f "${nb#*:}/model.json" ] || continue
         echo "== ${nb#*:}"
         CU=$CU VPY=$VPY "$here/models/scripts/real_eval.sh" "${nb#*:}" "$SIM" "$RUNS/eval-${nb%%:*}"

@@ -107,11 +107,54 @@ def test_train_cli_with_mix_init_and_real_aug(toy, tmp_path):
     out = tmp_path / "ft"
     common = ["--data", str(toy), "--config", "lite", "--epochs", "1", "--threads", "1", "--workers", "0",
               "--init", str(first), "--mix", f"{toy}:val:2", "--gt-db", f"{toy}:train", "--gt-target", "5",
-              "--object-dropout", "0.3", "--beam-dropout", "0.5:0.2", "--point-dropout", "0.1", "--no-val"]
+              "--object-dropout", "0.3", "--beam-dropout", "0.5:0.2", "--point-dropout", "0.1", "--aug-sets", "mix",
+              "--no-val"]
     train.main(common + ["--stage", "rpn", "--out", str(out)])
     train.main(common + ["--stage", "rcnn", "--rpn", str(out), "--out", str(out)])
     meta = json.loads((out / "meta.json").read_text())
     # paths are recorded portably (cumodels.provenance: relative to the repository, or "<elsewhere>/...")
     assert meta["init"].endswith("/first") and len(meta["mix"]) == 1 and meta["mix"][0].endswith(":val:2")
-    assert meta["real_aug"]["gt_target"] == 5
+    assert meta["real_aug"]["gt_target"] == 5 and meta["real_aug"]["aug_sets"] == "mix"
     assert (out / "rcnn.pt").exists()
+
+
+def test_parse_aug_sets():
+    assert realaug.parse_aug_sets("all", 1) is None
+    assert realaug.parse_aug_sets("mix", 3) == frozenset({1, 2})
+    assert realaug.parse_aug_sets("0,2", 3) == frozenset({0, 2})
+    with pytest.raises(ValueError, match="no --mix"):
+        realaug.parse_aug_sets("mix", 1)
+    with pytest.raises(ValueError, match="set 3 does not exist"):
+        realaug.parse_aug_sets("1,3", 3)
+    with pytest.raises(ValueError, match="expected all, mix"):
+        realaug.parse_aug_sets("real", 2)
+
+
+def test_aug_sets_limits_the_augmentation_to_those_sets(toy):
+    """With ``--aug-sets mix`` the frames of --data keep every point and box; the frames of the
+    --mix set get the dropouts (here: up to 90 % of all points)."""
+    cfg = load_config("lite")
+    mix = realaug.MixedDataset([(str(toy), "train", 1), (str(toy), "val", 2)], cfg)
+    aug = realaug.RealAug(point_dropout=0.9)
+    order = np.arange(len(mix))
+    only_mix = train.EpochBatches(mix, cfg, order, 1, 0, 0, 0, aug, realaug.parse_aug_sets("mix", 2))
+    every = train.EpochBatches(mix, cfg, order, 1, 0, 0, 0, aug, None)
+    n_data = len(KittiDataset(toy, "train", cfg))
+    assert 0 < n_data < len(mix)
+    dropped = {"only_mix": 0, "every": 0}
+    for j in range(len(mix)):
+        n = len(mix.load(j).points)
+        kept_mix = len(only_mix[j][0][0].points)
+        kept_all = len(every[j][0][0].points)
+        if mix.set_of(j) == 0:
+            assert kept_mix == n, f"frame {j} of --data was augmented"
+        dropped["only_mix"] += kept_mix < n
+        dropped["every"] += kept_all < n
+    # the dropout draws U(0, 0.9): it removes points from (nearly) every augmented frame
+    assert dropped["only_mix"] >= len(mix) - n_data - 1
+    assert dropped["every"] > dropped["only_mix"]
+
+
+def test_train_cli_refuses_a_bad_aug_sets(toy, tmp_path):
+    with pytest.raises(SystemExit):
+        train.parse_args(["--data", str(toy), "--out", str(tmp_path), "--aug-sets", "2", "--mix", f"{toy}:val"])

@@ -14,6 +14,10 @@ that close the gap between simulated and real frames.
   sparser or partly blind LiDAR would.
 * :func:`point_dropout` — drops a random share of all points.
 
+The augmentations go to every frame of the epoch, or (``--aug-sets``, :func:`parse_aug_sets`)
+to the frames of some sets only: pasting real cars and dropping points on simulated frames
+costs synthetic val AP, so the real sets alone are the usual choice.
+
 Everything draws from the caller's ``numpy.random.Generator``, so a batch is reproducible from
 its seed like the rest of :mod:`cumodels.train`.
 """
@@ -61,6 +65,35 @@ class MixedDataset:
     def load(self, i: int) -> Frame:
         k, j = self.index[i]
         return self.sets[k].load(j)
+
+    def set_of(self, i: int) -> int:
+        """The set (0 = the first of ``sets``) that frame ``i`` of the epoch comes from."""
+        return self.index[i][0]
+
+
+def set_of(ds, i: int) -> int:
+    """The set frame ``i`` of ``ds`` comes from: :meth:`MixedDataset.set_of`, 0 for one dataset."""
+    return ds.set_of(i) if isinstance(ds, MixedDataset) else 0
+
+
+def parse_aug_sets(text: str, n_sets: int) -> frozenset[int] | None:
+    """``--aug-sets``: ``all`` -> None (every frame), ``mix`` -> the ``--mix`` sets (1..n-1),
+    or comma-separated set numbers (0 = ``--data``, 1.. = the ``--mix`` sets in order)."""
+    t = text.strip()
+    if t == "all":
+        return None
+    if t == "mix":
+        if n_sets < 2:
+            raise ValueError("--aug-sets mix: no --mix set is given")
+        return frozenset(range(1, n_sets))
+    try:
+        out = frozenset(int(v) for v in t.split(","))
+    except ValueError as e:
+        raise ValueError(f"--aug-sets {text!r}: expected all, mix or set numbers such as 0,2") from e
+    bad = sorted(k for k in out if not 0 <= k < n_sets)
+    if bad:
+        raise ValueError(f"--aug-sets {text!r}: set {bad[0]} does not exist (0..{n_sets - 1}: --data, then each --mix)")
+    return out
 
 
 @dataclass
@@ -222,5 +255,5 @@ def describe(aug: RealAug) -> dict:
 
 __all__ = [
     "GtDatabase", "GtEntry", "MixedDataset", "RealAug", "beam_dropout", "describe", "gt_sample",
-    "object_dropout", "parse_set", "point_dropout", "sensor_origin",
+    "object_dropout", "parse_aug_sets", "parse_set", "point_dropout", "sensor_origin", "set_of",
 ]

@@ -303,10 +303,16 @@ class EpochBatches(torch.utils.data.Dataset):
     batch; the RCNN stage goes on drawing ROIs from it), so a run resumed at any batch repeats
     the same stream whatever the number of workers."""
 
-    def __init__(self, ds, cfg, order, bs, seed, epoch, rank, real: "realaug.RealAug | None" = None):
+    def __init__(self, ds, cfg, order, bs, seed, epoch, rank, real: "realaug.RealAug | None" = None,
+                 aug_sets: "frozenset[int] | None" = None):
         self.ds, self.cfg, self.order, self.bs = ds, cfg, order, bs
         self.key = (seed, epoch, rank)
         self.real = real if real is not None and real.active() else None
+        # the sets whose frames get ``real`` (None: every frame)
+        self.aug_sets = aug_sets
+
+    def _real_aug(self, i: int) -> bool:
+        return self.real is not None and (self.aug_sets is None or realaug.set_of(self.ds, i) in self.aug_sets)
 
     def __len__(self):
         return math.ceil(len(self.order) / self.bs)
@@ -316,7 +322,7 @@ class EpochBatches(torch.utils.data.Dataset):
         ids = self.order[j * self.bs : (j + 1) * self.bs]
         raw = [self.ds.load(int(i)) for i in ids]
         if self.real is not None:
-            raw = [self.real(f, rng) for f in raw]
+            raw = [self.real(f, rng) if self._real_aug(int(i)) else f for i, f in zip(ids, raw)]
         frames = [augment(f, self.cfg["train"]["aug"], rng) for f in raw]
         samples = [rpn_sample(self.cfg, f, rng) for f in frames]
         return frames, samples, rng
@@ -391,6 +397,7 @@ def train_stage(args, cfg, stage: str, outs: dict, device, rank: int, world: int
     bs = args.batch_size or tcfg["batch_size"]
     ds = training_set(args, cfg)
     real = real_aug(args, cfg)
+    aug_sets = realaug.parse_aug_sets(args.aug_sets, 1 + len(args.mix))
     ids = list(range(len(ds)))
     if args.max_frames:
         ids = ids[: args.max_frames]
@@ -475,7 +482,7 @@ def train_stage(args, cfg, stage: str, outs: dict, device, rank: int, world: int
             h.model.train()
         if stage == "rcnn":
             rpn.eval()
-        src = EpochBatches(ds, cfg, order, bs, args.seed, epoch, rank, real)
+        src = EpochBatches(ds, cfg, order, bs, args.seed, epoch, rank, real, aug_sets)
         loader = torch.utils.data.DataLoader(
             src, batch_size=None, sampler=range(first, len(src)), collate_fn=_identity,
             num_workers=args.workers, worker_init_fn=_worker_init if args.workers else None,
@@ -640,6 +647,9 @@ def parse_args(argv=None):
     ap.add_argument("--beam-dropout", type=_prob_share, default=(0.0, 0.0), metavar="PROB:SHARE",
                     help="with probability PROB drop up to SHARE of the 64 laser rings")
     ap.add_argument("--point-dropout", type=float, default=0.0, help="drop up to this share of all points")
+    ap.add_argument("--aug-sets", default="all", metavar="all|mix|K,...",
+                    help="which sets get the GT sampling and dropouts: all (default), mix (the --mix sets "
+                    "only), or set numbers (0 = --data, 1.. = each --mix in order)")
     ap.add_argument("--val-split", default="val")
     ap.add_argument("--no-val", action="store_true")
     ap.add_argument("--no-eval", action="store_true", help="write the val results without evaluating them (cu_kitti)")
@@ -651,6 +661,10 @@ def parse_args(argv=None):
     args = ap.parse_args(argv)
     if args.lr is not None and not args.lr >= 0:
         ap.error(f"--lr {args.lr}: must be >= 0")
+    try:
+        realaug.parse_aug_sets(args.aug_sets, 1 + len(args.mix))
+    except ValueError as e:
+        ap.error(str(e))
     return args
 
 
@@ -676,7 +690,8 @@ def main(argv=None):
                                   "real_aug": {"gt_db": args.gt_db, "gt_target": args.gt_target,
                                                "object_dropout": args.object_dropout,
                                                "beam_dropout": list(args.beam_dropout),
-                                               "point_dropout": args.point_dropout}})
+                                               "point_dropout": args.point_dropout,
+                                               "aug_sets": args.aug_sets}})
             if loss is not None and args.stage != "rpn":
                 meta["loss"] = loss
             mp = d / "meta.json"
