@@ -8,7 +8,7 @@
 #   models/scripts/noise_ablation.sh data     # the three datasets (exact train, noisy train, val)
 #   models/scripts/noise_ablation.sh train    # the 4 stage-2 processes, in the background, resumable
 #   models/scripts/noise_ablation.sh status   # where each process is (last log line)
-#   models/scripts/noise_ablation.sh curve    # export + `cu eval` each saved epoch (EVAL_EPOCHS)
+#   models/scripts/noise_ablation.sh curve    # export + `cu eval` each saved epoch (EVAL_EPOCHS), JOBS at a time
 #   models/scripts/noise_ablation.sh baseline # the initial weights (models/lite) on the same val frames
 #   models/scripts/noise_ablation.sh table    # the ablation table and the per-epoch curves
 #
@@ -77,27 +77,33 @@ status)
     done
     ;;
 curve)
+    # Each (run, epoch) not evaluated yet, the last epoch first, JOBS (default 2) at a time.
     need_cu
-    for p in "${PROCS[@]}"; do
-        IFS=: read -r cond seed losses <<<"$p"
-        out="$ROOT/runs/$cond-s$seed"
-        for loss in ${losses//,/ }; do
-            run="$out/$loss"
-            for e in $EVAL_EPOCHS; do
+    eval_one() { # run dir, epoch
+        local run=$1 e=$2 d="$1/e$2"
+        mkdir -p "$d"
+        for f in config.json meta.json rpn.pt; do ln -sf "../$f" "$d/$f"; done
+        ln -sf "../epochs/rcnn-e$e.pt" "$d/rcnn.pt"
+        (cd "$here/models" && OMP_NUM_THREADS=1 nice -n 10 "$VPY" -m cumodels.export "$d" --out "$d/bundle") >/dev/null
+        nice -n 10 "$CU" eval --data "$ROOT/val" --split "$VAL_SPLIT" --model "$d/bundle" --det-cache "$d/val-cu" \
+            --classes Car --json "$d/eval.json.part" --quiet >"$d/eval.txt" 2>"$d/eval.err"
+        mv "$d/eval.json.part" "$d/eval.json"
+        echo "${run#"$ROOT/runs/"} epoch $e: $d/eval.txt" >&2
+    }
+    export -f eval_one
+    export here VPY CU ROOT VAL_SPLIT
+    for e in $(printf '%s\n' $EVAL_EPOCHS | sort -rn); do
+        for p in "${PROCS[@]}"; do
+            IFS=: read -r cond seed losses <<<"$p"
+            for loss in ${losses//,/ }; do
+                run="$ROOT/runs/$cond-s$seed/$loss"
                 w="$run/epochs/rcnn-e$e.pt"
                 [ -f "$w" ] || continue
-                d="$run/e$e"
-                [ -f "$d/eval.json" ] && [ "$d/eval.json" -nt "$w" ] && continue
-                mkdir -p "$d"
-                for f in config.json meta.json rpn.pt; do ln -sf "../$f" "$d/$f"; done
-                ln -sf "../epochs/rcnn-e$e.pt" "$d/rcnn.pt"
-                (cd "$here/models" && OMP_NUM_THREADS=1 nice -n 10 "$VPY" -m cumodels.export "$d" --out "$d/bundle") >/dev/null
-                nice -n 10 "$CU" eval --data "$ROOT/val" --split "$VAL_SPLIT" --model "$d/bundle" --det-cache "$d/val-cu" \
-                    --classes Car --json "$d/eval.json" --quiet >"$d/eval.txt" 2>"$d/eval.err"
-                echo "$cond-s$seed $loss epoch $e: $d/eval.txt" >&2
+                [ -f "$run/e$e/eval.json" ] && [ "$run/e$e/eval.json" -nt "$w" ] && continue
+                echo "$run $e"
             done
         done
-    done
+    done | xargs -r -P "${JOBS:-2}" -n 2 bash -c 'eval_one "$0" "$1"'
     ;;
 baseline)
     # The initial weights (the shipped models/lite) on the same val frames: epoch 0 of every run.
