@@ -16,6 +16,7 @@
 #   models/scripts/real_train.sh train    # A then B, in the foreground (resumable: run it again)
 #   models/scripts/real_train.sh train-c  # C: models/lite8k's RCNN fine-tuned on procedural + real frames
 #   models/scripts/real_train.sh train-d  # D: B's recipe from models/lite8k, augmentation on the real frames only
+#   models/scripts/real_train.sh swap-d   # RUNS/dx/bundle: D's RPN + models/lite8k's RCNN
 #   models/scripts/real_train.sh export   # bundles RUNS/{a,b,c,d}/bundle
 #   models/scripts/real_train.sh eval     # real_eval.sh of models/lite, models/lite8k, A, B, C and D into RUNS/eval-*
 #
@@ -35,6 +36,10 @@ VPY=${VPY:-$here/.venv/bin/python}
 LAY_FRAMES=${LAY_FRAMES:-2000}
 # B trains at this point budget (lite8k: 8192 points, the same layers, so A's weights load).
 CONFIG_B=${CONFIG_B:-lite8k}
+
+# B, C and D's real-scan augmentation: GT-box sampling from the real frames' cars up to 8 per
+# frame, object dropout 0.3, beam dropout 0.3:0.3 (then the config's flip, rotation, scaling).
+REALAUG=(--gt-db "$REAL_TRAIN:train" --gt-target 8 --object-dropout 0.3 --beam-dropout 0.3:0.3)
 
 need_cu() { [ -x "$CU" ] || { echo "real_train: no cu binary at $CU (make build, or set CU)" >&2; exit 2; }; }
 
@@ -74,7 +79,7 @@ train)
     # B: 1000 layout + 500 procedural + the 100 real frames 5 times (2000 frames, 500 batches);
     # RPN 1 epoch, RCNN 1.
     B=(--data "$LAY" --train-split train1000 --mix "$SIM:train500:1" --mix "$REAL_TRAIN:train:5"
-        --gt-db "$REAL_TRAIN:train" --gt-target 8 --object-dropout 0.3 --beam-dropout 0.3:0.3)
+        "${REALAUG[@]}")
     train "$RUNS/b-rpn" "$CONFIG_B" rpn "$RUNS/a" 3e-4 1 "${B[@]}"
     train "$RUNS/b" "$CONFIG_B" rcnn "$RUNS/a" 3e-4 1 --rpn "$RUNS/b-rpn" "${B[@]}"
     ;;
@@ -83,8 +88,7 @@ train-c)
     # frozen RPN, gently (lr 1e-4, 1 epoch), on 1000 procedural frames + the 100 real frames 4
     # times (350 batches), with the same augmentation as B: keeps the procedural set in view.
     train "$RUNS/c" lite8k rcnn "$here/models/lite/torch" 1e-4 1 --rpn "$here/models/lite/torch/rpn.pt" \
-        --data "$SIM" --train-split train1000 --mix "$REAL_TRAIN:train:4" --gt-db "$REAL_TRAIN:train" \
-        --gt-target 8 --object-dropout 0.3 --beam-dropout 0.3:0.3
+        --data "$SIM" --train-split train1000 --mix "$REAL_TRAIN:train:4" "${REALAUG[@]}"
     ;;
 train-d)
     # D: models/lite's weights at 8192 points in both stages (the embedded default's starting
@@ -93,9 +97,16 @@ train-d)
     # the real frames only (--aug-sets 2): on simulated frames they cost synthetic val AP
     # (models/README.md, "why the fine-tunes lose synthetic val").
     D=(--data "$SIM" --train-split train1000 --mix "$LAY:train500:1" --mix "$REAL_TRAIN:train:5" --aug-sets 2
-        --gt-db "$REAL_TRAIN:train" --gt-target 8 --object-dropout 0.3 --beam-dropout 0.3:0.3)
+        "${REALAUG[@]}")
     train "$RUNS/d-rpn" lite8k rpn "$here/models/lite/torch" 2e-4 1 "${D[@]}"
     train "$RUNS/d" lite8k rcnn "$here/models/lite/torch" 2e-4 1 --rpn "$RUNS/d-rpn" "${D[@]}"
+    ;;
+swap-d)
+    # The part swap of D: D's RPN with models/lite8k's RCNN (models/lite/torch at 8192 points),
+    # as RUNS/dx/bundle; which stage's fine-tune costs the synthetic val AP.
+    mkdir -p "$RUNS/dx"
+    cp "$RUNS/d-rpn/rpn.pt" "$here/models/lite/torch/rcnn.pt" "$RUNS/d/config.json" "$RUNS/d/meta.json" "$RUNS/dx/"
+    (cd "$here/models" && OMP_NUM_THREADS=2 "$VPY" -m cumodels.export "$RUNS/dx" --out "$RUNS/dx/bundle")
     ;;
 export)
     for s in a b c d; do

@@ -312,7 +312,7 @@ class EpochBatches(torch.utils.data.Dataset):
         self.aug_sets = aug_sets
 
     def _real_aug(self, i: int) -> bool:
-        return self.real is not None and (self.aug_sets is None or realaug.set_of(self.ds, i) in self.aug_sets)
+        return self.aug_sets is None or realaug.set_of(self.ds, i) in self.aug_sets
 
     def __len__(self):
         return math.ceil(len(self.order) / self.bs)
@@ -397,7 +397,6 @@ def train_stage(args, cfg, stage: str, outs: dict, device, rank: int, world: int
     bs = args.batch_size or tcfg["batch_size"]
     ds = training_set(args, cfg)
     real = real_aug(args, cfg)
-    aug_sets = realaug.parse_aug_sets(args.aug_sets, 1 + len(args.mix))
     ids = list(range(len(ds)))
     if args.max_frames:
         ids = ids[: args.max_frames]
@@ -482,7 +481,7 @@ def train_stage(args, cfg, stage: str, outs: dict, device, rank: int, world: int
             h.model.train()
         if stage == "rcnn":
             rpn.eval()
-        src = EpochBatches(ds, cfg, order, bs, args.seed, epoch, rank, real, aug_sets)
+        src = EpochBatches(ds, cfg, order, bs, args.seed, epoch, rank, real, args.aug_set_ids)
         loader = torch.utils.data.DataLoader(
             src, batch_size=None, sampler=range(first, len(src)), collate_fn=_identity,
             num_workers=args.workers, worker_init_fn=_worker_init if args.workers else None,
@@ -661,8 +660,8 @@ def parse_args(argv=None):
     args = ap.parse_args(argv)
     if args.lr is not None and not args.lr >= 0:
         ap.error(f"--lr {args.lr}: must be >= 0")
-    try:
-        realaug.parse_aug_sets(args.aug_sets, 1 + len(args.mix))
+    try:  # the sets of --aug-sets, parsed once (None: every frame)
+        args.aug_set_ids = realaug.parse_aug_sets(args.aug_sets, 1 + len(args.mix))
     except ValueError as e:
         ap.error(str(e))
     return args
