@@ -1,0 +1,68 @@
+#!/usr/bin/env bash
+# A longer stage-2 schedule at the embedded default's point budget (issue 13), with and without
+# the real train frames (issue 11). Both runs fine-tune models/lite's RCNN at 8192 points
+# (configs/lite8k.json: the embedded default models/lite8k is exactly these weights) on
+# models/lite's frozen RPN (shared by both runs), corner-laplace, OneCycle to lr 5e-4, 4 epochs,
+# keeping the weights after every epoch (RUN/epochs/rcnn-eN.pt):
+#   E: every procedural train frame of the targets' seed-2026 set (3712 frames, 928 batches of 4
+#      per epoch): today's simulator, which models/lite was not trained on (it was trained before
+#      the simulator's realism changes of issue 11);
+#   F: the same frames + the 100 real train frames of ../shared/kitti-real-train 5 times per epoch,
+#      the real-scan GT sampling and dropouts on the real frames only (--aug-sets 1).
+# The two processes take one core each; run both in the background:
+#
+#   models/scripts/long_train.sh e &   models/scripts/long_train.sh f &
+#   models/scripts/long_train.sh export E_OR_F EPOCH   # RUN/bundle-eEPOCH from RUN/epochs/rcnn-eEPOCH.pt
+#
+# Resumable: the same command continues from RUN/ckpt_rcnn.pt. Environment: SIM (default
+# $HOME/.cache/cu/data/synth-kitti), RUNS ($HOME/.cache/cu/runs/long13), REAL_TRAIN
+# (../shared/kitti-real-train), EPOCHS (4), LR (5e-4), VPY.
+set -euo pipefail
+here=$(cd "$(dirname "$0")/../.." && pwd)
+SIM=${SIM:-$HOME/.cache/cu/data/synth-kitti}
+RUNS=${RUNS:-$HOME/.cache/cu/runs/long13}
+REAL_TRAIN=${REAL_TRAIN:-$here/../shared/kitti-real-train}
+EPOCHS=${EPOCHS:-4}
+LR=${LR:-5e-4}
+VPY=${VPY:-$here/.venv/bin/python}
+INIT=$here/models/lite/torch
+
+train() { # out [extra args...]
+    local out=$1
+    shift
+    mkdir -p "$out"
+    (cd "$here/models" && OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 "$VPY" -m cumodels.train \
+        --config lite8k --loss corner-laplace --stage rcnn --rpn "$INIT/rpn.pt" --init "$INIT" \
+        --out "$out" --data "$SIM" --train-split train --lr "$LR" --epochs "$EPOCHS" --save-epochs \
+        --threads 1 --workers 1 --log-every 10 --ckpt-every 100 --resume --no-val --seed 13 \
+        "$@" >>"$out/train.out" 2>&1)
+}
+
+case "${1:-}" in
+e)
+    train "$RUNS/e"
+    ;;
+f)
+    [ -f "$REAL_TRAIN/ImageSets/train.txt" ] || {
+        echo "long_train: no real train frames at $REAL_TRAIN (set REAL_TRAIN)" >&2
+        exit 2
+    }
+    train "$RUNS/f" --mix "$REAL_TRAIN:train:5" --aug-sets 1 \
+        --gt-db "$REAL_TRAIN:train" --gt-target 8 --object-dropout 0.3 --beam-dropout 0.3:0.3
+    ;;
+export)
+    run=$RUNS/${2:?run: e or f}
+    ep=${3:?epoch}
+    b=$run/bundle-e$ep
+    src=$run/src-e$ep
+    mkdir -p "$src"
+    cp "$run/epochs/rcnn-e$ep.pt" "$src/rcnn.pt"
+    cp "$run/rpn.pt" "$run/config.json" "$run/meta.json" "$src/"
+    (cd "$here/models" && OMP_NUM_THREADS=2 "$VPY" -m cumodels.export "$src" --out "$b")
+    echo "$b"
+    ;;
+*)
+    sed -n '2,/^set -euo/{/^#/p}' "$0" >&2
+    exit 2
+    ;;
+esac
