@@ -8,11 +8,15 @@
 #      per epoch): today's simulator, which models/lite was not trained on (it was trained before
 #      the simulator's realism changes of issue 11);
 #   F: the same frames + the 100 real train frames of ../shared/kitti-real-train 5 times per epoch,
-#      the real-scan GT sampling and dropouts on the real frames only (--aug-sets 1).
+#      the real-scan GT sampling and dropouts on the real frames only (--aug-sets 1);
+#   F2: F without the GT sampling and the dropouts (only the config's flip, rotation and scaling,
+#      as every run has): F's epoch 1 made twice E's background false positives on the real val
+#      frames, like every real-frame fine-tune before it; F2 tells the augmentation from the
+#      real frames themselves. (F was stopped after its epoch 1 for F2's core.)
 # The two processes take one core each; run both in the background:
 #
-#   models/scripts/long_train.sh e &   models/scripts/long_train.sh f &
-#   models/scripts/long_train.sh export E_OR_F EPOCH   # RUN/bundle-eEPOCH from RUN/epochs/rcnn-eEPOCH.pt
+#   models/scripts/long_train.sh e &   models/scripts/long_train.sh f2 &   (or f)
+#   models/scripts/long_train.sh export RUN EPOCH   # RUN (e, f or f2)/bundle-eEPOCH from RUN/epochs/rcnn-eEPOCH.pt
 #
 # Resumable: the same command continues from RUN/ckpt_rcnn.pt. Environment: SIM (default
 # $HOME/.cache/cu/data/synth-kitti), RUNS ($HOME/.cache/cu/runs/long13), REAL_TRAIN
@@ -50,8 +54,15 @@ f)
     train "$RUNS/f" --mix "$REAL_TRAIN:train:5" --aug-sets 1 \
         --gt-db "$REAL_TRAIN:train" --gt-target 8 --object-dropout 0.3 --beam-dropout 0.3:0.3
     ;;
+f2)
+    [ -f "$REAL_TRAIN/ImageSets/train.txt" ] || {
+        echo "long_train: no real train frames at $REAL_TRAIN (set REAL_TRAIN)" >&2
+        exit 2
+    }
+    train "$RUNS/f2" --mix "$REAL_TRAIN:train:5"
+    ;;
 export)
-    run=$RUNS/${2:?run: e or f}
+    run=$RUNS/${2:?run: e, f or f2}
     ep=${3:?epoch}
     b=$run/bundle-e$ep
     src=$run/src-e$ep
