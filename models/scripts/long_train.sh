@@ -13,9 +13,12 @@
 #      as every run has): F's epoch 1 made twice E's background false positives on the real val
 #      frames, like every real-frame fine-tune before it; F2 tells the augmentation from the
 #      real frames themselves. (F was stopped after its epoch 1 for F2's core.)
+#   E+: E continued: a second OneCycle from E's final weights, lr 2e-4 (LR_PLUS), 2 epochs
+#      (EPOCHS_PLUS), the same frames and RPN; whether the longer schedule keeps gaining.
 # The two processes take one core each; run both in the background:
 #
 #   models/scripts/long_train.sh e &   models/scripts/long_train.sh f2 &   (or f)
+#   models/scripts/long_train.sh eplus               # after e
 #   models/scripts/long_train.sh export RUN EPOCH   # RUN (e, f or f2)/bundle-eEPOCH from RUN/epochs/rcnn-eEPOCH.pt
 #
 # Resumable: the same command continues from RUN/ckpt_rcnn.pt. Environment: SIM (default
@@ -30,13 +33,14 @@ EPOCHS=${EPOCHS:-4}
 LR=${LR:-5e-4}
 VPY=${VPY:-$here/.venv/bin/python}
 INIT=$here/models/lite/torch
+RPN=$INIT/rpn.pt
 
 train() { # out [extra args...]
     local out=$1
     shift
     mkdir -p "$out"
     (cd "$here/models" && OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 "$VPY" -m cumodels.train \
-        --config lite8k --loss corner-laplace --stage rcnn --rpn "$INIT/rpn.pt" --init "$INIT" \
+        --config lite8k --loss corner-laplace --stage rcnn --rpn "$RPN" --init "$INIT" \
         --out "$out" --data "$SIM" --train-split train --lr "$LR" --epochs "$EPOCHS" --save-epochs \
         --threads 1 --workers 1 --log-every 10 --ckpt-every 100 --resume --no-val --seed 13 \
         "$@" >>"$out/train.out" 2>&1)
@@ -61,8 +65,15 @@ f2)
     }
     train "$RUNS/f2" --mix "$REAL_TRAIN:train:5"
     ;;
+eplus)
+    [ -f "$RUNS/e/rcnn.pt" ] || {
+        echo "long_train: E has not finished (no $RUNS/e/rcnn.pt)" >&2
+        exit 2
+    }
+    INIT=$RUNS/e LR=${LR_PLUS:-2e-4} EPOCHS=${EPOCHS_PLUS:-2} train "$RUNS/eplus"
+    ;;
 export)
-    run=$RUNS/${2:?run: e, f or f2}
+    run=$RUNS/${2:?run: e, eplus, f or f2}
     ep=${3:?epoch}
     b=$run/bundle-e$ep
     src=$run/src-e$ep
