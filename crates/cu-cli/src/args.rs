@@ -182,9 +182,9 @@ pub struct DetectArgs {
     #[arg(required = true, value_name = "SCAN")]
     pub scans: Vec<PathBuf>,
     /// Model bundle directory (model.json, rpn.onnx, rcnn.onnx). Default: the bundle embedded
-    /// in this binary, models/lite8k: the `lite` network trained with the corner-Laplace loss on
-    /// synthetic KITTI-layout scans, sampling 8192 points of the camera's view (models/README.md
-    /// has its AP and how it was trained).
+    /// in this binary, models/lite8k-long: the `lite` network trained with the corner-Laplace
+    /// loss on synthetic KITTI-layout scans, sampling 8192 points of the camera's view
+    /// (models/README.md has its AP and how it was trained).
     #[arg(long, value_name = "DIR")]
     pub model: Option<PathBuf>,
     /// Calibration: one file for every scan, or a directory of <id>.txt. Default: the calib

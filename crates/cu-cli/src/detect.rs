@@ -11,12 +11,13 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
-/// The bundle shipped inside the binary: models/lite8k, the trained `lite` network
-/// (corner-laplace on synthetic KITTI-layout data) with an 8192-point budget (models/README.md).
-const EMBEDDED_NAME: &str = "<embedded models/lite8k>";
-const EMBEDDED_JSON: &[u8] = include_bytes!("../../../models/lite8k/model.json");
-const EMBEDDED_RPN: &[u8] = include_bytes!("../../../models/lite8k/rpn.onnx");
-const EMBEDDED_RCNN: &[u8] = include_bytes!("../../../models/lite8k/rcnn.onnx");
+/// The bundle shipped inside the binary: models/lite8k-long, the trained `lite` network
+/// (corner-laplace on synthetic KITTI-layout data, its stage 2 fine-tuned 4 more epochs on
+/// today's simulator) with an 8192-point budget (models/README.md).
+const EMBEDDED_NAME: &str = "<embedded models/lite8k-long>";
+const EMBEDDED_JSON: &[u8] = include_bytes!("../../../models/lite8k-long/model.json");
+const EMBEDDED_RPN: &[u8] = include_bytes!("../../../models/lite8k-long/rpn.onnx");
+const EMBEDDED_RCNN: &[u8] = include_bytes!("../../../models/lite8k-long/rcnn.onnx");
 
 /// The bundle of `--model`, or the embedded one.
 pub fn load_bundle(dir: Option<&Path>) -> Result<Bundle> {
