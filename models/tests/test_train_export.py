@@ -129,7 +129,7 @@ def test_export_parity(tmp_path):
     assert m["sha256"]["rpn.onnx"] == export.sha256(tmp_path / "b" / "rpn.onnx")
 
 
-@pytest.mark.parametrize("name", ["random-lite", "lite", "lite8k", "lite8k-real", "lite8k-long"])
+@pytest.mark.parametrize("name", ["random-lite", "lite", "lite8k", "lite8k-real", "lite8k-long", "lite8k-longreal"])
 def test_committed_bundle_is_current(name):
     b = Path(__file__).resolve().parents[1] / name
     if not (b / "model.json").exists():
@@ -285,7 +285,7 @@ def test_torchrun_ddp_two_cpu_processes(tmp_path):
         assert sorted(p.name for p in (out / loss / "val").glob("*.txt"))
 
 
-@pytest.mark.parametrize("name", ["random-lite", "lite", "lite8k", "lite8k-real", "lite-realft", "lite8k-long"])
+@pytest.mark.parametrize("name", ["random-lite", "lite", "lite8k", "lite8k-real", "lite-realft", "lite8k-long", "lite8k-longreal"])
 def test_committed_bundle_has_no_absolute_path(name):
     """model.json says where its data and command were without naming the machine."""
     from cumodels.provenance import absolute_paths
