@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # A longer stage-2 schedule at the embedded default's point budget (issue 13), with and without
 # the real train frames (issue 11). Both runs fine-tune models/lite's RCNN at 8192 points
-# (configs/lite8k.json: the embedded default models/lite8k is exactly these weights) on
+# (configs/lite8k.json: models/lite8k, the embedded default before E, is exactly these weights) on
 # models/lite's frozen RPN (shared by both runs), corner-laplace, OneCycle to lr 5e-4, 4 epochs,
-# keeping the weights after every epoch (RUN/epochs/rcnn-eN.pt):
+# keeping the weights after every epoch (RUN/epochs/rcnn-eN.pt). E is the embedded default
+# models/lite8k-long, F2 models/lite8k-longreal (models/README.md, "The embedded default"):
 #   E: every procedural train frame of the targets' seed-2026 set (3712 frames, 928 batches of 4
 #      per epoch): today's simulator, which models/lite was not trained on (it was trained before
 #      the simulator's realism changes of issue 11);
@@ -14,12 +15,13 @@
 #      frames, like every real-frame fine-tune before it; F2 tells the augmentation from the
 #      real frames themselves. (F was stopped after its epoch 1 for F2's core.)
 #   E+: E continued: a second OneCycle from E's final weights, lr 2e-4 (LR_PLUS), 2 epochs
-#      (EPOCHS_PLUS), the same frames and RPN; whether the longer schedule keeps gaining.
+#      (EPOCHS_PLUS), the same frames and RPN; whether the longer schedule keeps gaining (stopped
+#      after its epoch 1 for the CPU of a session's final checks; resume it with the same command).
 # The two processes take one core each; run both in the background:
 #
 #   models/scripts/long_train.sh e &   models/scripts/long_train.sh f2 &   (or f)
 #   models/scripts/long_train.sh eplus               # after e
-#   models/scripts/long_train.sh export RUN EPOCH   # RUN (e, f or f2)/bundle-eEPOCH from RUN/epochs/rcnn-eEPOCH.pt
+#   models/scripts/long_train.sh export RUN EPOCH   # RUN (e, eplus, f or f2)/bundle-eEPOCH from RUN/epochs/rcnn-eEPOCH.pt
 #
 # Resumable: the same command continues from RUN/ckpt_rcnn.pt. Environment: SIM (default
 # $HOME/.cache/cu/data/synth-kitti), RUNS ($HOME/.cache/cu/runs/long13), REAL_TRAIN
