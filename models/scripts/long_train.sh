@@ -57,8 +57,8 @@ f)
         echo "long_train: no real train frames at $REAL_TRAIN (set REAL_TRAIN)" >&2
         exit 2
     }
-    train "$RUNS/f" --mix "$REAL_TRAIN:train:5" --aug-sets 1 \
-        --gt-db "$REAL_TRAIN:train" --gt-target 8 --object-dropout 0.3 --beam-dropout 0.3:0.3
+    . "$here/models/scripts/realaug.sh"
+    train "$RUNS/f" --mix "$REAL_TRAIN:train:5" --aug-sets 1 "${REALAUG[@]}"
     ;;
 f2)
     [ -f "$REAL_TRAIN/ImageSets/train.txt" ] || {

@@ -37,9 +37,8 @@ LAY_FRAMES=${LAY_FRAMES:-2000}
 # B trains at this point budget (lite8k: 8192 points, the same layers, so A's weights load).
 CONFIG_B=${CONFIG_B:-lite8k}
 
-# B, C and D's real-scan augmentation: GT-box sampling from the real frames' cars up to 8 per
-# frame, object dropout 0.3, beam dropout 0.3:0.3 (then the config's flip, rotation, scaling).
-REALAUG=(--gt-db "$REAL_TRAIN:train" --gt-target 8 --object-dropout 0.3 --beam-dropout 0.3:0.3)
+# B, C and D's real-scan augmentation (REALAUG).
+. "$here/models/scripts/realaug.sh"
 
 need_cu() { [ -x "$CU" ] || { echo "real_train: no cu binary at $CU (make build, or set CU)" >&2; exit 2; }; }
 
