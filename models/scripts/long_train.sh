@@ -15,8 +15,7 @@
 #      frames, like every real-frame fine-tune before it; F2 tells the augmentation from the
 #      real frames themselves. (F was stopped after its epoch 1 for F2's core.)
 #   E+: E continued: a second OneCycle from E's final weights, lr 2e-4 (LR_PLUS), 2 epochs
-#      (EPOCHS_PLUS), the same frames and RPN; whether the longer schedule keeps gaining (stopped
-#      after its epoch 1 for the CPU of a session's final checks; resume it with the same command).
+#      (EPOCHS_PLUS), the same frames and RPN; whether the longer schedule keeps gaining.
 # The two processes take one core each; run both in the background:
 #
 #   models/scripts/long_train.sh e &   models/scripts/long_train.sh f2 &   (or f)
