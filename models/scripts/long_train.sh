@@ -47,23 +47,24 @@ train() { # out [extra args...]
         "$@" >>"$out/train.out" 2>&1)
 }
 
+need_real() {
+    [ -f "$REAL_TRAIN/ImageSets/train.txt" ] || {
+        echo "long_train: no real train frames at $REAL_TRAIN (set REAL_TRAIN)" >&2
+        exit 2
+    }
+}
+
 case "${1:-}" in
 e)
     train "$RUNS/e"
     ;;
 f)
-    [ -f "$REAL_TRAIN/ImageSets/train.txt" ] || {
-        echo "long_train: no real train frames at $REAL_TRAIN (set REAL_TRAIN)" >&2
-        exit 2
-    }
+    need_real
     . "$here/models/scripts/realaug.sh"
     train "$RUNS/f" --mix "$REAL_TRAIN:train:5" --aug-sets 1 "${REALAUG[@]}"
     ;;
 f2)
-    [ -f "$REAL_TRAIN/ImageSets/train.txt" ] || {
-        echo "long_train: no real train frames at $REAL_TRAIN (set REAL_TRAIN)" >&2
-        exit 2
-    }
+    need_real
     train "$RUNS/f2" --mix "$REAL_TRAIN:train:5"
     ;;
 eplus)
