@@ -16,10 +16,25 @@
 #      real frames themselves. (F was stopped after its epoch 1 for F2's core.)
 #   E+: E continued: a second OneCycle from E's final weights, lr 2e-4 (LR_PLUS), 2 epochs
 #      (EPOCHS_PLUS), the same frames and RPN; whether the longer schedule keeps gaining.
+#   G: E+ with the ROI-size input of the box regression (configs/lite8k-roisize.json, loaded
+#      from E's weights with zero weights for the new inputs): the same frames, order, seed,
+#      lr and epochs as E+, so that E+ is its control;
+#   G2: G's schedule from F2's final weights with F2's frames (+ the real train frames x5).
+#   H: E+'s schedule (from E, lr 2e-4, 2 epochs, lite8k) with the real train frames of 18 of
+#      their 20 drives mixed in 7 times per epoch (models/splits/kitti-real-train-fit.txt, 72
+#      frames); the other 2 drives (models/splits/kitti-real-train-heldout.txt: 28 frames, 98
+#      cars) are a real held-out set on which H, E+ (its control) and E are compared.
+#   R: stage 1 fine-tuned at 8192 points on today's simulator: models/lite's RPN (trained at
+#      4096 points on the simulator before issue 11's realism) 4 epochs on the 3712 train frames,
+#      lr 5e-4; `export r N` pairs its epoch-N RPN with E's RCNN (models/lite8k-long).
+#   RR: E+'s schedule (from E's RCNN, lr 2e-4, 2 epochs, simulation only) on R's final RPN, so
+#      that E+ is its control: the RCNN adapted to R's proposals.
 # The two processes take one core each; run both in the background:
 #
 #   models/scripts/long_train.sh e &   models/scripts/long_train.sh f2 &   (or f)
 #   models/scripts/long_train.sh eplus               # after e
+#   models/scripts/long_train.sh g &   models/scripts/long_train.sh g2 &   # after e and f2
+#   models/scripts/long_train.sh h &   models/scripts/long_train.sh r &   # then rr, after r
 #   models/scripts/long_train.sh export RUN EPOCH   # RUN (e, eplus, f or f2)/bundle-eEPOCH from RUN/epochs/rcnn-eEPOCH.pt
 #
 # Resumable: the same command continues from RUN/ckpt_rcnn.pt. Environment: SIM (default
@@ -35,13 +50,14 @@ LR=${LR:-5e-4}
 VPY=${VPY:-$here/.venv/bin/python}
 INIT=$here/models/lite/torch
 RPN=$INIT/rpn.pt
+CONFIG=lite8k
 
 train() { # out [extra args...]
     local out=$1
     shift
     mkdir -p "$out"
     (cd "$here/models" && OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 "$VPY" -m cumodels.train \
-        --config lite8k --loss corner-laplace --stage rcnn --rpn "$RPN" --init "$INIT" \
+        --config "$CONFIG" --loss corner-laplace --stage rcnn --rpn "$RPN" --init "$INIT" \
         --out "$out" --data "$SIM" --train-split train --lr "$LR" --epochs "$EPOCHS" --save-epochs \
         --threads 1 --workers 1 --log-every 10 --ckpt-every 100 --resume --no-val --seed 13 \
         "$@" >>"$out/train.out" 2>&1)
@@ -74,14 +90,50 @@ eplus)
     }
     INIT=$RUNS/e LR=${LR_PLUS:-2e-4} EPOCHS=${EPOCHS_PLUS:-2} train "$RUNS/eplus"
     ;;
+g)
+    INIT=$here/models/lite8k-long/torch CONFIG=lite8k-roisize LR=${LR_PLUS:-2e-4} EPOCHS=${EPOCHS_PLUS:-2} \
+        train "$RUNS/g"
+    ;;
+g2)
+    need_real
+    INIT=$here/models/lite8k-longreal/torch CONFIG=lite8k-roisize LR=${LR_PLUS:-2e-4} EPOCHS=${EPOCHS_PLUS:-2} \
+        train "$RUNS/g2" --mix "$REAL_TRAIN:train:5"
+    ;;
+h)
+    need_real
+    INIT=$here/models/lite8k-long/torch LR=${LR_PLUS:-2e-4} EPOCHS=${EPOCHS_PLUS:-2} \
+        train "$RUNS/h" --mix "$REAL_TRAIN:$here/models/splits/kitti-real-train-fit.txt:7"
+    ;;
+rr)
+    [ -f "$RUNS/r/rpn.pt" ] || {
+        echo "long_train: R has not finished (no $RUNS/r/rpn.pt)" >&2
+        exit 2
+    }
+    INIT=$here/models/lite8k-long/torch RPN=$RUNS/r/rpn.pt LR=${LR_PLUS:-2e-4} EPOCHS=${EPOCHS_PLUS:-2} \
+        train "$RUNS/rr"
+    ;;
+r)
+    out=$RUNS/r
+    mkdir -p "$out"
+    (cd "$here/models" && OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 "$VPY" -m cumodels.train \
+        --config lite8k --loss corner-laplace --stage rpn --init "$INIT" \
+        --out "$out" --data "$SIM" --train-split train --lr "$LR" --epochs "$EPOCHS" --save-epochs \
+        --threads 1 --workers 1 --log-every 10 --ckpt-every 100 --resume --no-val --seed 13 \
+        >>"$out/train.out" 2>&1)
+    ;;
 export)
-    run=$RUNS/${2:?run: e, eplus, f or f2}
+    run=$RUNS/${2:?run: e, eplus, f, f2, g, g2, h, r or rr}
     ep=${3:?epoch}
     b=$run/bundle-e$ep
     src=$run/src-e$ep
     mkdir -p "$src"
-    cp "$run/epochs/rcnn-e$ep.pt" "$src/rcnn.pt"
-    cp "$run/rpn.pt" "$run/config.json" "$run/meta.json" "$src/"
+    if [ -f "$run/epochs/rpn-e$ep.pt" ]; then # R: its RPN, E's RCNN
+        cp "$run/epochs/rpn-e$ep.pt" "$src/rpn.pt"
+        cp "$here/models/lite8k-long/torch/rcnn.pt" "$run/config.json" "$run/meta.json" "$src/"
+    else
+        cp "$run/epochs/rcnn-e$ep.pt" "$src/rcnn.pt"
+        cp "$run/rpn.pt" "$run/config.json" "$run/meta.json" "$src/"
+    fi
     (cd "$here/models" && OMP_NUM_THREADS=2 "$VPY" -m cumodels.export "$src" --out "$b")
     echo "$b"
     ;;

@@ -9,6 +9,12 @@
 # a bundle dir (model.json). SYNTH_ROOT: a `cu synth` root with ImageSets/val.txt, or "-" to
 # skip it. Writes OUT/{real,synth}/ (detections), OUT/{real,synth}.json (cu eval --json) and
 # prints one line per set. Set CU to the cu binary and VPY to the venv's python.
+#
+# REAL_TRAIN=DIR (e.g. ../shared/kitti-real-train) also measures DIR's train split (OUT/realtrain*):
+# 100 real frames, 388 cars, where a bundle trained on simulation only has never seen them; the 15
+# val frames cap Car R40 at 22.5 / 50 / 55 ((n - 1) / 40 with n = 10 / 21 / 23 GT: fewer GT than the
+# devkit's 40 recall points), 100 frames do not (perfect boxes score 100 there).
+# Not a held-out figure for a bundle trained on those frames (F, F2, G2, lite8k-real ...).
 set -euo pipefail
 src=${1:?usage: real_eval.sh RUN_OR_BUNDLE SYNTH_ROOT [OUT]}
 synth=${2:?usage: real_eval.sh RUN_OR_BUNDLE SYNTH_ROOT [OUT]}
@@ -29,10 +35,10 @@ else
     fi
 fi
 diag() { if "$CU" eval --help | grep -q -- --diagnose; then echo --diagnose "$1"; fi; }
-run() { # name root
+run() { # name root [split]
     rm -rf "${out:?}/$1"
     # shellcheck disable=SC2046
-    "$CU" eval --data "$2" --split val --model "$bundle" --det-cache "$out/$1" --classes Car \
+    "$CU" eval --data "$2" --split "${3:-val}" --model "$bundle" --det-cache "$out/$1" --classes Car \
         --json "$out/$1.json" $(diag "$out/$1-diagnose.json") --quiet > "$out/$1.txt"
     "$VPY" - "$out/$1.json" "$1" <<'PY'
 import json, sys
@@ -43,3 +49,4 @@ PY
 }
 run real "$real"
 [ "$synth" = "-" ] || run synth "$synth"
+[ -z "${REAL_TRAIN:-}" ] || run realtrain "$REAL_TRAIN" train

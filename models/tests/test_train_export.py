@@ -113,15 +113,20 @@ def test_train_cli_resume_and_val(tmp_path):
     assert report["frames"] == len(res) and set(report["ap"]) == {"Car"}
 
 
-def test_export_parity(tmp_path):
+@pytest.mark.parametrize("roi_size", [False, True], ids=["plain", "reg_roi_size"])
+def test_export_parity(tmp_path, roi_size):
     torch.manual_seed(0)
     cfg = tiny_cfg()
+    cfg["rcnn"]["reg_roi_size"] = roi_size
     rpn, rcnn = train.build_models(cfg)
     # make BatchNorm statistics non-trivial so parity is tested on a non-identity graph
     for m in list(rpn.modules()) + list(rcnn.modules()):
         if isinstance(m, torch.nn.BatchNorm1d):
             m.running_mean.uniform_(-0.1, 0.1)
             m.running_var.uniform_(0.5, 2)
+    if roi_size:  # non-zero weights on the ROI-size inputs, so that their path is in the graph's parity
+        with torch.no_grad():
+            rcnn.reg_head[0].net[0].weight[:, -3:].normal_(std=0.5)
     m = export.export_bundle(cfg, rpn, rcnn, tmp_path / "b", {"loss": "corner-laplace"})
     for g, d in m["parity_max_abs_diff"].items():
         assert max(d.values()) < 1e-4, (g, d)
@@ -129,7 +134,7 @@ def test_export_parity(tmp_path):
     assert m["sha256"]["rpn.onnx"] == export.sha256(tmp_path / "b" / "rpn.onnx")
 
 
-@pytest.mark.parametrize("name", ["random-lite", "lite", "lite8k", "lite8k-real", "lite8k-long", "lite8k-longreal"])
+@pytest.mark.parametrize("name", ["random-lite", "lite", "lite8k", "lite8k-real", "lite8k-long", "lite8k-longreal", "lite8k-longreal2"])
 def test_committed_bundle_is_current(name):
     b = Path(__file__).resolve().parents[1] / name
     if not (b / "model.json").exists():
@@ -285,7 +290,7 @@ def test_torchrun_ddp_two_cpu_processes(tmp_path):
         assert sorted(p.name for p in (out / loss / "val").glob("*.txt"))
 
 
-@pytest.mark.parametrize("name", ["random-lite", "lite", "lite8k", "lite8k-real", "lite-realft", "lite8k-long", "lite8k-longreal"])
+@pytest.mark.parametrize("name", ["random-lite", "lite", "lite8k", "lite8k-real", "lite-realft", "lite8k-long", "lite8k-longreal", "lite8k-longreal2"])
 def test_committed_bundle_has_no_absolute_path(name):
     """model.json says where its data and command were without naming the machine."""
     from cumodels.provenance import absolute_paths

@@ -11,13 +11,14 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
-/// The bundle shipped inside the binary: models/lite8k-long, the trained `lite` network
-/// (corner-laplace on synthetic KITTI-layout data, its stage 2 fine-tuned 4 more epochs on
-/// today's simulator) with an 8192-point budget (models/README.md).
-const EMBEDDED_NAME: &str = "<embedded models/lite8k-long>";
-const EMBEDDED_JSON: &[u8] = include_bytes!("../../../models/lite8k-long/model.json");
-const EMBEDDED_RPN: &[u8] = include_bytes!("../../../models/lite8k-long/rpn.onnx");
-const EMBEDDED_RCNN: &[u8] = include_bytes!("../../../models/lite8k-long/rcnn.onnx");
+/// The bundle shipped inside the binary: models/lite8k-longreal2, the trained `lite` network
+/// (corner-laplace on synthetic KITTI-layout data, its stage 2 fine-tuned 6 more epochs on
+/// today's simulator mixed with the 100 real KITTI train frames) with an 8192-point budget
+/// (models/README.md).
+const EMBEDDED_NAME: &str = "<embedded models/lite8k-longreal2>";
+const EMBEDDED_JSON: &[u8] = include_bytes!("../../../models/lite8k-longreal2/model.json");
+const EMBEDDED_RPN: &[u8] = include_bytes!("../../../models/lite8k-longreal2/rpn.onnx");
+const EMBEDDED_RCNN: &[u8] = include_bytes!("../../../models/lite8k-longreal2/rcnn.onnx");
 
 /// The bundle of `--model`, or the embedded one.
 pub fn load_bundle(dir: Option<&Path>) -> Result<Bundle> {

@@ -85,7 +85,7 @@ pub struct GraphHashes {
 /// The model bundle that produced a sidecar.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct SidecarModel {
-    /// Where the bundle came from (a directory, or `<embedded models/lite8k-long>`).
+    /// Where the bundle came from (a directory, or `<embedded models/lite8k-longreal2>`).
     pub source: PathBuf,
     /// Its configuration name (`lite`, `full`).
     pub config: String,
@@ -492,8 +492,8 @@ mod tests {
             calib: "training/calib/000001.txt".into(),
             image_size: [1242.0, 375.0],
             model: SidecarModel {
-                source: "<embedded models/lite8k-long>".into(),
-                config: "lite8k".into(),
+                source: "<embedded models/lite8k-longreal2>".into(),
+                config: "lite8k-roisize".into(),
                 loss: Some("corner-laplace".into()),
                 sha256: GraphHashes {
                     rpn: "ab".into(),

@@ -75,6 +75,8 @@ def validate(cfg: dict) -> None:
         n = sa["npoint"]
     if n < 3:
         raise ValueError("the last rpn SA level needs >= 3 points (three-NN)")
+    if not isinstance(rcnn.get("reg_roi_size", False), bool):
+        raise ValueError("rcnn.reg_roi_size must be true or false")
     if rcnn["sa"][-1]["npoint"] != -1:
         raise ValueError("the last rcnn SA layer must be global (npoint -1)")
 

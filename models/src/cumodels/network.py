@@ -151,6 +151,20 @@ def rot_points(d: torch.Tensor, ry: torch.Tensor, inverse: bool) -> torch.Tensor
     return torch.cat([c * dx + s * dz, dy, -s * dx + c * dz], -1)
 
 
+def load_rcnn_init(rcnn: "RCNN", state: dict) -> None:
+    """Loads ``state`` into ``rcnn``; a state of an RCNN without ``rcnn.reg_roi_size`` loads
+    into one with it, the regression head's first layer getting zero weights for the 3 ROI-size
+    inputs, so that the network computes exactly what the state's network computed."""
+    key = "reg_head.0.net.0.weight"
+    if rcnn.reg_roi_size and key in state:
+        w = state[key]
+        want = rcnn.state_dict()[key].shape
+        if w.shape[0] == want[0] and w.shape[1] + 3 == want[1]:
+            state = dict(state)
+            state[key] = torch.cat([w, w.new_zeros(w.shape[0], 3)], 1)
+    rcnn.load_state_dict(state)
+
+
 def decode_residual(rois: torch.Tensor, res: torch.Tensor) -> torch.Tensor:
     """Boxes from ROIs ``[R, 7]`` and residuals ``[R, 7]``.
 
@@ -204,7 +218,13 @@ class RCNN(nn.Module):
             self.sa.append(m)
             cin = m.cout
         self.cls_head = head(cin, r["cls_fc"], 1, r["dropout"])
-        self.reg_head = head(cin, r["reg_fc"], 7, r["dropout"])
+        # rcnn.reg_roi_size: the box regression also sees the ROI's log size relative to the
+        # class mean. Its targets are sizes relative to the ROI's (``encode_residual``), which
+        # the canonical-frame features carry only through where the points fall; without it the
+        # head regresses to the mean residual and the predicted sizes stay at the ROI's.
+        self.reg_roi_size = bool(r.get("reg_roi_size", False))
+        self.log_mean_hwl = [math.log(v) for v in cfg["mean_size_hwl"][0]]
+        self.reg_head = head(cin + (3 if self.reg_roi_size else 0), r["reg_fc"], 7, r["dropout"])
         # The scale head also sees the ROI's heading and range: the scales are of camera-frame
         # corner components, which the canonical-frame features alone cannot orient.
         self.scale_head = head(cin + 3, r["scale_fc"], 24, r["dropout"])
@@ -237,6 +257,11 @@ class RCNN(nn.Module):
         rng = torch.sqrt(rois[:, 0] * rois[:, 0] + rois[:, 2] * rois[:, 2]) / self.range_norm
         info = torch.stack([torch.cos(ry), torch.sin(ry), rng], -1)
         cls = self.cls_head(x).squeeze(-1)
-        res = self.reg_head(x)
+        if self.reg_roi_size:
+            # ROI sizes are >= 0.1 m (the RPN's decoding clamps them; no Clip op in the graph)
+            size = torch.log(rois[:, 3:6]) - rois.new_tensor(self.log_mean_hwl)
+            res = self.reg_head(torch.cat([x, size], -1))
+        else:
+            res = self.reg_head(x)
         log_scales = self.scale_head(torch.cat([x, info], -1))
         return cls, res, log_scales, decode_residual(rois, res)

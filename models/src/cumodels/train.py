@@ -41,7 +41,7 @@ from .losses import (
     sigmoid_focal,
     stage2_reg_loss,
 )
-from .network import RCNN, RPN
+from .network import RCNN, RPN, load_rcnn_init
 from .provenance import portable_meta
 
 
@@ -421,7 +421,7 @@ def train_stage(args, cfg, stage: str, outs: dict, device, rank: int, world: int
             torch.manual_seed(args.seed)  # the same initial weights for every loss
             rcnn = RCNN(cfg, rpn.cout)
             if args.init:
-                rcnn.load_state_dict(torch.load(Path(args.init) / "rcnn.pt", map_location="cpu", weights_only=True))
+                load_rcnn_init(rcnn, torch.load(Path(args.init) / "rcnn.pt", map_location="cpu", weights_only=True))
             heads.append(Head(rcnn.to(device), loss, out, logs[loss], world, lr, wd, total))
     else:
         (loss, out), = outs.items()

@@ -41,7 +41,7 @@ fn detect_writes_kitti_results_and_sidecars() {
         "{stdout}"
     );
     assert!(
-        stderr(&o).contains("<embedded models/lite8k-long>"),
+        stderr(&o).contains("<embedded models/lite8k-longreal2>"),
         "{}",
         stderr(&o)
     );
