@@ -29,13 +29,15 @@
 #      lr 5e-4; `export r N` pairs its epoch-N RPN with E's RCNN (models/lite8k-long).
 #   RR: E+'s schedule (from E's RCNN, lr 2e-4, 2 epochs, simulation only) on R's final RPN, so
 #      that E+ is its control: the RCNN adapted to R's proposals.
+#   RR2: G2 exactly (from F2, lite8k-roisize, the real frames x5) on R's final RPN, so that G2 is
+#      its control: R's proposals with an RCNN that sees real frames.
 # The two processes take one core each; run both in the background:
 #
 #   models/scripts/long_train.sh e &   models/scripts/long_train.sh f2 &   (or f)
 #   models/scripts/long_train.sh eplus               # after e
 #   models/scripts/long_train.sh g &   models/scripts/long_train.sh g2 &   # after e and f2
-#   models/scripts/long_train.sh h &   models/scripts/long_train.sh r &   # then rr, after r
-#   models/scripts/long_train.sh export RUN EPOCH   # RUN (e, eplus, f or f2)/bundle-eEPOCH from RUN/epochs/rcnn-eEPOCH.pt
+#   models/scripts/long_train.sh h &   models/scripts/long_train.sh r &   # then rr and rr2, after r
+#   models/scripts/long_train.sh export RUN EPOCH   # RUN/bundle-eEPOCH from RUN/epochs/rcnn-eEPOCH.pt (r: rpn-eEPOCH.pt + E's RCNN)
 #
 # Resumable: the same command continues from RUN/ckpt_rcnn.pt. Environment: SIM (default
 # $HOME/.cache/cu/data/synth-kitti), RUNS ($HOME/.cache/cu/runs/long13), REAL_TRAIN
@@ -112,6 +114,15 @@ rr)
     INIT=$here/models/lite8k-long/torch RPN=$RUNS/r/rpn.pt LR=${LR_PLUS:-2e-4} EPOCHS=${EPOCHS_PLUS:-2} \
         train "$RUNS/rr"
     ;;
+rr2)
+    need_real
+    [ -f "$RUNS/r/rpn.pt" ] || {
+        echo "long_train: R has not finished (no $RUNS/r/rpn.pt)" >&2
+        exit 2
+    }
+    INIT=$here/models/lite8k-longreal/torch RPN=$RUNS/r/rpn.pt CONFIG=lite8k-roisize LR=${LR_PLUS:-2e-4} \
+        EPOCHS=${EPOCHS_PLUS:-2} train "$RUNS/rr2" --mix "$REAL_TRAIN:train:5"
+    ;;
 r)
     out=$RUNS/r
     mkdir -p "$out"
@@ -122,7 +133,7 @@ r)
         >>"$out/train.out" 2>&1)
     ;;
 export)
-    run=$RUNS/${2:?run: e, eplus, f, f2, g, g2, h, r or rr}
+    run=$RUNS/${2:?run: e, eplus, f, f2, g, g2, h, r, rr or rr2}
     ep=${3:?epoch}
     b=$run/bundle-e$ep
     src=$run/src-e$ep
