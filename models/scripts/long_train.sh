@@ -54,15 +54,27 @@ INIT=$here/models/lite/torch
 RPN=$INIT/rpn.pt
 CONFIG=lite8k
 
-train() { # out [extra args...]
-    local out=$1
+train() { # out [extra args...]; STAGE=rpn trains stage 1 from INIT's RPN instead
+    local out=$1 stage=(--stage rcnn --rpn "$RPN")
     shift
+    [ "${STAGE:-rcnn}" = rcnn ] || stage=(--stage rpn)
     mkdir -p "$out"
     (cd "$here/models" && OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 "$VPY" -m cumodels.train \
-        --config "$CONFIG" --loss corner-laplace --stage rcnn --rpn "$RPN" --init "$INIT" \
+        --config "$CONFIG" --loss corner-laplace "${stage[@]}" --init "$INIT" \
         --out "$out" --data "$SIM" --train-split train --lr "$LR" --epochs "$EPOCHS" --save-epochs \
         --threads 1 --workers 1 --log-every 10 --ckpt-every 100 --resume --no-val --seed 13 \
         "$@" >>"$out/train.out" 2>&1)
+}
+
+plus() { # out [extra args...]: E+'s schedule, a second OneCycle (LR_PLUS, EPOCHS_PLUS)
+    LR=${LR_PLUS:-2e-4} EPOCHS=${EPOCHS_PLUS:-2} train "$@"
+}
+
+need_r() {
+    [ -f "$RUNS/r/rpn.pt" ] || {
+        echo "long_train: R has not finished (no $RUNS/r/rpn.pt)" >&2
+        exit 2
+    }
 }
 
 need_real() {
@@ -90,47 +102,31 @@ eplus)
         echo "long_train: E has not finished (no $RUNS/e/rcnn.pt)" >&2
         exit 2
     }
-    INIT=$RUNS/e LR=${LR_PLUS:-2e-4} EPOCHS=${EPOCHS_PLUS:-2} train "$RUNS/eplus"
+    INIT=$RUNS/e plus "$RUNS/eplus"
     ;;
 g)
-    INIT=$here/models/lite8k-long/torch CONFIG=lite8k-roisize LR=${LR_PLUS:-2e-4} EPOCHS=${EPOCHS_PLUS:-2} \
-        train "$RUNS/g"
+    INIT=$here/models/lite8k-long/torch CONFIG=lite8k-roisize plus "$RUNS/g"
     ;;
 g2)
     need_real
-    INIT=$here/models/lite8k-longreal/torch CONFIG=lite8k-roisize LR=${LR_PLUS:-2e-4} EPOCHS=${EPOCHS_PLUS:-2} \
-        train "$RUNS/g2" --mix "$REAL_TRAIN:train:5"
+    INIT=$here/models/lite8k-longreal/torch CONFIG=lite8k-roisize plus "$RUNS/g2" --mix "$REAL_TRAIN:train:5"
     ;;
 h)
     need_real
-    INIT=$here/models/lite8k-long/torch LR=${LR_PLUS:-2e-4} EPOCHS=${EPOCHS_PLUS:-2} \
-        train "$RUNS/h" --mix "$REAL_TRAIN:$here/models/splits/kitti-real-train-fit.txt:7"
+    INIT=$here/models/lite8k-long/torch plus "$RUNS/h" --mix "$REAL_TRAIN:$here/models/splits/kitti-real-train-fit.txt:7"
     ;;
 rr)
-    [ -f "$RUNS/r/rpn.pt" ] || {
-        echo "long_train: R has not finished (no $RUNS/r/rpn.pt)" >&2
-        exit 2
-    }
-    INIT=$here/models/lite8k-long/torch RPN=$RUNS/r/rpn.pt LR=${LR_PLUS:-2e-4} EPOCHS=${EPOCHS_PLUS:-2} \
-        train "$RUNS/rr"
+    need_r
+    INIT=$here/models/lite8k-long/torch RPN=$RUNS/r/rpn.pt plus "$RUNS/rr"
     ;;
 rr2)
     need_real
-    [ -f "$RUNS/r/rpn.pt" ] || {
-        echo "long_train: R has not finished (no $RUNS/r/rpn.pt)" >&2
-        exit 2
-    }
-    INIT=$here/models/lite8k-longreal/torch RPN=$RUNS/r/rpn.pt CONFIG=lite8k-roisize LR=${LR_PLUS:-2e-4} \
-        EPOCHS=${EPOCHS_PLUS:-2} train "$RUNS/rr2" --mix "$REAL_TRAIN:train:5"
+    need_r
+    INIT=$here/models/lite8k-longreal/torch RPN=$RUNS/r/rpn.pt CONFIG=lite8k-roisize plus "$RUNS/rr2" \
+        --mix "$REAL_TRAIN:train:5"
     ;;
 r)
-    out=$RUNS/r
-    mkdir -p "$out"
-    (cd "$here/models" && OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 "$VPY" -m cumodels.train \
-        --config lite8k --loss corner-laplace --stage rpn --init "$INIT" \
-        --out "$out" --data "$SIM" --train-split train --lr "$LR" --epochs "$EPOCHS" --save-epochs \
-        --threads 1 --workers 1 --log-every 10 --ckpt-every 100 --resume --no-val --seed 13 \
-        >>"$out/train.out" 2>&1)
+    STAGE=rpn train "$RUNS/r"
     ;;
 export)
     run=$RUNS/${2:?run: e, eplus, f, f2, g, g2, h, r, rr or rr2}
