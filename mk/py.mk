@@ -1,11 +1,16 @@
 # crates/cu-py: the Python package `cu_kitti` (cu-eval through PyO3, built by maturin).
 # Included from the main Makefile, after mk/models.mk (it uses its .venv).
 #
-#   make wheel     build the abi3 wheel into $(CARGO_TARGET_DIR)/wheels and install it in .venv
+#   make wheel     build the abi3 wheel into .venv/cu-wheels and install it in .venv
 #   make test-py   run crates/cu-py/tests (cu_kitti against `cu eval --json` on the fixtures)
 #   make bench-py  cu_kitti vs kitti-object-eval-python on a 3769-frame split (not in `make test`)
 MATURIN := $(VENV)/bin/maturin
-WHEEL_DIR := $(CARGO_TARGET_DIR)/wheels
+# The wheel goes into this checkout's venv, not the shared target dir: two checkouts building at
+# once must not remove or install each other's wheel. maturin itself stages the library in
+# $(CARGO_TARGET_DIR)/maturin, shared too, so its builds take a lock on the target dir (flock,
+# util-linux; without flock they run unlocked, as one checkout at a time needs no lock).
+WHEEL_DIR := $(VENV)/cu-wheels
+MATURIN_LOCK := $(if $(shell command -v flock 2>/dev/null),flock $(CARGO_TARGET_DIR)/.maturin.lock,)
 
 .PHONY: wheel test-py bench-py
 
@@ -15,7 +20,8 @@ $(MATURIN): | venv
 
 wheel: $(MATURIN)
 	rm -f $(WHEEL_DIR)/cu_kitti-*.whl
-	$(MATURIN) build --release --locked --quiet -m crates/cu-py/Cargo.toml --out $(WHEEL_DIR)
+	mkdir -p $(CARGO_TARGET_DIR)
+	$(MATURIN_LOCK) $(MATURIN) build --release --locked --quiet -m crates/cu-py/Cargo.toml --out $(WHEEL_DIR)
 	$(VPY) -m pip install --quiet --no-deps --no-index --force-reinstall $(WHEEL_DIR)/cu_kitti-*.whl
 
 # models/ validation evaluates with cu_kitti (cumodels.train), so its tests need the wheel.
