@@ -31,13 +31,23 @@
 #      that E+ is its control: the RCNN adapted to R's proposals.
 #   RR2: G2 exactly (from F2, lite8k-roisize, the real frames x5) on R's final RPN, so that G2 is
 #      its control: R's proposals with an RCNN that sees real frames.
+#   O: can this RCNN fit real cars at all (seventh session)? E's RCNN (models/lite8k-long) on the
+#      72 real fit frames only (kitti-real-train-fit.txt, 10 times per epoch, 180 batches), 3
+#      epochs, lr 5e-4, models/lite's RPN: its fit frames against the 28 held-out ones.
+#   OR: the same question for stage 1: models/lite's RPN on those 72 real frames only (x10, 3
+#      epochs, lr 5e-4); `export or N` pairs its epoch-N RPN with E's RCNN, so that E is its
+#      control on the fit and the held-out frames.
+#   OM: O at half the real share: E's RCNN on the first 720 procedural train frames + the 72 fit
+#      frames x10 (1440 frames, 360 batches per epoch), 2 epochs, lr 5e-4, models/lite's RPN:
+#      what half the batches real costs on synthetic val and gains on the held-out drives.
 # The two processes take one core each; run both in the background:
 #
 #   models/scripts/long_train.sh e &   models/scripts/long_train.sh f2 &   (or f)
 #   models/scripts/long_train.sh eplus               # after e
 #   models/scripts/long_train.sh g &   models/scripts/long_train.sh g2 &   # after e and f2
 #   models/scripts/long_train.sh h &   models/scripts/long_train.sh r &   # then rr and rr2, after r
-#   models/scripts/long_train.sh export RUN EPOCH   # RUN/bundle-eEPOCH from RUN/epochs/rcnn-eEPOCH.pt (r: rpn-eEPOCH.pt + E's RCNN)
+#   models/scripts/long_train.sh o &   models/scripts/long_train.sh or &  # then om
+#   models/scripts/long_train.sh export RUN EPOCH   # RUN/bundle-eEPOCH from RUN/epochs/rcnn-eEPOCH.pt (r, or: rpn-eEPOCH.pt + E's RCNN)
 #
 # Resumable: the same command continues from RUN/ckpt_rcnn.pt. Environment: SIM (default
 # $HOME/.cache/cu/data/synth-kitti), RUNS ($HOME/.cache/cu/runs/long13), REAL_TRAIN
@@ -128,13 +138,30 @@ rr2)
 r)
     STAGE=rpn train "$RUNS/r"
     ;;
+o)
+    need_real
+    INIT=$here/models/lite8k-long/torch SIM=$REAL_TRAIN EPOCHS=3 train "$RUNS/o" \
+        --train-split "$here/models/splits/kitti-real-train-fit.txt" --data-repeat 10
+    ;;
+om)
+    need_real
+    mkdir -p "$RUNS/om"
+    head -n 720 "$SIM/ImageSets/train.txt" >"$RUNS/om/sim-train720.txt" # (--max-frames would cut the mix)
+    INIT=$here/models/lite8k-long/torch EPOCHS=2 train "$RUNS/om" --train-split "$RUNS/om/sim-train720.txt" \
+        --mix "$REAL_TRAIN:$here/models/splits/kitti-real-train-fit.txt:10"
+    ;;
+or)
+    need_real
+    SIM=$REAL_TRAIN EPOCHS=3 STAGE=rpn train "$RUNS/or" \
+        --train-split "$here/models/splits/kitti-real-train-fit.txt" --data-repeat 10
+    ;;
 export)
-    run=$RUNS/${2:?run: e, eplus, f, f2, g, g2, h, r, rr or rr2}
+    run=$RUNS/${2:?run: e, eplus, f, f2, g, g2, h, r, rr, rr2, o, om or or}
     ep=${3:?epoch}
     b=$run/bundle-e$ep
     src=$run/src-e$ep
     mkdir -p "$src"
-    if [ -f "$run/epochs/rpn-e$ep.pt" ]; then # R: its RPN, E's RCNN
+    if [ -f "$run/epochs/rpn-e$ep.pt" ]; then # R, OR: its RPN, E's RCNN
         cp "$run/epochs/rpn-e$ep.pt" "$src/rpn.pt"
         cp "$here/models/lite8k-long/torch/rcnn.pt" "$run/config.json" "$run/meta.json" "$src/"
     else
