@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
 # What the detector's two test-time settings do to Car AP and recall, with the weights fixed:
 # the score threshold (the bundle's rcnn.score_thresh, 0.3 in every shipped bundle, then 0.1
-# and 0) and the number of
-# RPN proposals kept after NMS (the bundle's nms.rpn, post 64 of pre 1024, then 128 of 2048 and
-# 256 of 4096, each at the bundle's threshold; the variant bundles are the same ONNX files with
-# model.json's three copies of the proposal NMS changed). Issue 11, seventh session: whether the
+# and 0) and the number of RPN proposals kept after NMS (the bundle's nms.rpn, post 64 of pre
+# 1024 in every shipped bundle, then 128 of 2048 and 256 of 4096, each at the bundle's
+# threshold; the variant bundles are the same ONNX files with model.json's three copies of the
+# proposal NMS changed). Issue 11, seventh session: whether the
 # real frames' misses are detections that the threshold or the proposal count cuts.
 #
 #   models/scripts/testtime_sweep.sh BUNDLE ROOT SPLIT OUT
@@ -56,7 +56,7 @@ import json, sys
 ap = json.load(open(sys.argv[1] + ".json"))["ap"]["Car"]
 d = json.load(open(sys.argv[1] + ".diag.json"))[0]
 r = d["recall"]
-fp = len(d["false_positives"]) if isinstance(d["false_positives"], list) else d["false_positives"]
+fp = len(d["false_positives"])  # one entry per false positive
 print(f"{sys.argv[2]:>10}: Car R40 moderate 3D {ap['3d']['R40'][1]:.2f} BEV {ap['bev']['R40'][1]:.2f}   "
       f"recall of {r['gt']} GT BEV.5 {100 * r['bev_05']:.1f} % 3D.7 {100 * r['iou3d_07']:.1f} %   "
       f"{d['detections']} detections, {fp / d['frames']:.2f} false positives / frame")
