@@ -80,6 +80,10 @@ plus() { # out [extra args...]: E+'s schedule, a second OneCycle (LR_PLUS, EPOCH
     LR=${LR_PLUS:-2e-4} EPOCHS=${EPOCHS_PLUS:-2} train "$@"
 }
 
+real_only() { # out [extra args...]: O's and OR's schedule, the 72 real fit frames x10, 3 epochs
+    SIM=$REAL_TRAIN EPOCHS=3 train "$@" --train-split "$here/models/splits/kitti-real-train-fit.txt" --data-repeat 10
+}
+
 need_r() {
     [ -f "$RUNS/r/rpn.pt" ] || {
         echo "long_train: R has not finished (no $RUNS/r/rpn.pt)" >&2
@@ -140,8 +144,7 @@ r)
     ;;
 o)
     need_real
-    INIT=$here/models/lite8k-long/torch SIM=$REAL_TRAIN EPOCHS=3 train "$RUNS/o" \
-        --train-split "$here/models/splits/kitti-real-train-fit.txt" --data-repeat 10
+    INIT=$here/models/lite8k-long/torch real_only "$RUNS/o"
     ;;
 om)
     need_real
@@ -152,8 +155,7 @@ om)
     ;;
 or)
     need_real
-    SIM=$REAL_TRAIN EPOCHS=3 STAGE=rpn train "$RUNS/or" \
-        --train-split "$here/models/splits/kitti-real-train-fit.txt" --data-repeat 10
+    STAGE=rpn real_only "$RUNS/or"
     ;;
 export)
     run=$RUNS/${2:?run: e, eplus, f, f2, g, g2, h, r, rr, rr2, o, om or or}
