@@ -62,6 +62,7 @@ LR=${LR:-5e-4}
 VPY=${VPY:-$here/.venv/bin/python}
 INIT=$here/models/lite/torch
 RPN=$INIT/rpn.pt
+FIT=$here/models/splits/kitti-real-train-fit.txt # the 72 real frames of 18 drives (H, O, OR, OM)
 CONFIG=lite8k
 
 train() { # out [extra args...]; STAGE=rpn trains stage 1 from INIT's RPN instead
@@ -81,7 +82,7 @@ plus() { # out [extra args...]: E+'s schedule, a second OneCycle (LR_PLUS, EPOCH
 }
 
 real_only() { # out [extra args...]: O's and OR's schedule, the 72 real fit frames x10, 3 epochs
-    SIM=$REAL_TRAIN EPOCHS=3 train "$@" --train-split "$here/models/splits/kitti-real-train-fit.txt" --data-repeat 10
+    SIM=$REAL_TRAIN EPOCHS=3 train "$@" --train-split "$FIT" --data-repeat 10
 }
 
 need_r() {
@@ -127,7 +128,7 @@ g2)
     ;;
 h)
     need_real
-    INIT=$here/models/lite8k-long/torch plus "$RUNS/h" --mix "$REAL_TRAIN:$here/models/splits/kitti-real-train-fit.txt:7"
+    INIT=$here/models/lite8k-long/torch plus "$RUNS/h" --mix "$REAL_TRAIN:$FIT:7"
     ;;
 rr)
     need_r
@@ -151,7 +152,7 @@ om)
     mkdir -p "$RUNS/om"
     head -n 720 "$SIM/ImageSets/train.txt" >"$RUNS/om/sim-train720.txt" # (--max-frames would cut the mix)
     INIT=$here/models/lite8k-long/torch EPOCHS=2 train "$RUNS/om" --train-split "$RUNS/om/sim-train720.txt" \
-        --mix "$REAL_TRAIN:$here/models/splits/kitti-real-train-fit.txt:10"
+        --mix "$REAL_TRAIN:$FIT:10"
     ;;
 or)
     need_real
