@@ -16,6 +16,10 @@ export CU_KITTI_SAMPLE
 SHARED_TESTS := shared_sample_
 # What `cargo test` covers in `make test-rust` (e.g. CARGO_TEST="-p cu-core" to try one crate).
 CARGO_TEST ?= --workspace
+# The tests build in the release profile: they reuse every dependency `make demo`'s release
+# build compiled (or leave them for it), instead of compiling the same crates again
+# unoptimised. TEST_PROFILE= (empty) runs them unoptimised, with debug assertions.
+TEST_PROFILE ?= --release
 
 .PHONY: all setup build test test-rust test-scripts shared-check lint demo bench-eval bench-iou clean-demo
 
@@ -38,8 +42,8 @@ build: setup
 
 lint: setup
 	cargo fmt --all --check
-	cargo clippy --workspace --all-targets --locked -- -D warnings
-	RUSTDOCFLAGS="-D warnings" cargo doc --workspace --no-deps --locked
+	cargo clippy $(TEST_PROFILE) --workspace --all-targets --locked -- -D warnings
+	RUSTDOCFLAGS="-D warnings" cargo doc $(TEST_PROFILE) --workspace --no-deps --locked
 	scripts/check_deps.sh
 
 test: shared-check lint test-scripts test-models test-py test-rust
@@ -53,13 +57,13 @@ test-scripts:
 	scripts/test_scripts.sh
 
 test-rust: setup shared-check
-	cargo build --locked -p cu-cli
-	cargo test $(CARGO_TEST) --locked
+	cargo build $(TEST_PROFILE) --locked -p cu-cli
+	cargo test $(TEST_PROFILE) $(CARGO_TEST) --locked
 	@if [ -d "$(CU_KITTI_SAMPLE)/training/velodyne" ]; then \
 	    echo "== the tests that need $(CU_KITTI_SAMPLE)"; \
-	    cargo test $(CARGO_TEST) --locked -- --ignored $(SHARED_TESTS); \
+	    cargo test $(TEST_PROFILE) $(CARGO_TEST) --locked -- --ignored $(SHARED_TESTS); \
 	else \
-	    n=$$(cargo test $(CARGO_TEST) --locked -q -- --list --ignored 2>/dev/null | grep -c '$(SHARED_TESTS).*: test$$'); \
+	    n=$$(cargo test $(TEST_PROFILE) $(CARGO_TEST) --locked -q -- --list --ignored 2>/dev/null | grep -c '$(SHARED_TESTS).*: test$$'); \
 	    echo "make test: SKIPPED $$n tests that need $(CU_KITTI_SAMPLE) (not there; CU_REQUIRE_SHARED=1 makes that an error)"; \
 	fi
 

@@ -4,9 +4,10 @@
 #
 #   make venv          create .venv and install models/ (editable) with its test deps
 #   make venv-runtime  create .venv and install only ONNX Runtime (what `make demo` needs)
-#   make test-models   run the Python test suite (a few minutes on 2 cores)
+#   make test-models   run the Python test suite (models/README.md gives its time)
 #   make testvectors   regenerate models/testdata/index_ops.json (committed)
-#   make random-lite   re-export the untrained bundle models/random-lite/ (committed)
+#   make random-lite   re-export the untrained test bundle of cu-infer
+#                      (crates/cu-infer/tests/data/random-lite/, committed)
 PYTHON ?= python3
 VENV := .venv
 VPY := $(VENV)/bin/python
@@ -43,4 +44,4 @@ testvectors: venv
 	$(VPY) -m cumodels.testvectors --out models/testdata/index_ops.json
 
 random-lite: venv
-	OMP_NUM_THREADS=2 $(VPY) -m cumodels.export --random --config lite --seed 0 --out models/random-lite
+	OMP_NUM_THREADS=2 $(VPY) -m cumodels.export --random --config lite --seed 0 --out crates/cu-infer/tests/data/random-lite

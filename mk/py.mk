@@ -28,8 +28,8 @@ wheel: $(MATURIN)
 test-models: wheel
 
 test-py: wheel
-	cargo build --locked -p cu-cli
-	CU=$(CARGO_TARGET_DIR)/debug/cu $(VPY) -m pytest crates/cu-py/tests -q
+	cargo build $(TEST_PROFILE) --locked -p cu-cli
+	CU=$(CARGO_TARGET_DIR)/$(if $(TEST_PROFILE),release,debug)/cu $(VPY) -m pytest crates/cu-py/tests -q
 
 bench-py: wheel
 	$(VPY) scripts/bench_cu_kitti.py

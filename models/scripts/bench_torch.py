@@ -26,7 +26,7 @@ def main():
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--reps", type=int, default=1)
     ap.add_argument("--model", type=Path, default=REPO / "models" / "lite8k-longreal2",
-                    help="bundle dir: weights from DIR/torch/{rpn,rcnn}.pt; models/random-lite: seed-0 random")
+                    help="bundle dir: weights from DIR/torch/{rpn,rcnn}.pt; crates/cu-infer/tests/data/random-lite: seed-0 random")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     model = json.loads((a.model / "model.json").read_text())

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The last step of an export: fits the bundle's post-hoc calibration with `cu calibrate` on a
 # held-out calibration set the model never trained on, so that a retrained default ships
-# calibrated (models/README.md, "Calibration").
+# calibrated (models/README.md, "Export, calibrate, evaluate").
 #
 #   models/scripts/calibrate_bundle.sh BUNDLE [OUT]
 #

@@ -1,13 +1,18 @@
 #!/usr/bin/env bash
-# A longer stage-2 schedule at the embedded default's point budget (issue 13), with and without
-# the real train frames (issue 11). Both runs fine-tune models/lite's RCNN at 8192 points
+# A longer stage-2 schedule at the embedded default's point budget, with and without
+# the real train frames. Both runs fine-tune models/lite's RCNN at 8192 points
 # (configs/lite8k.json: models/lite8k, the embedded default before E, is exactly these weights) on
 # models/lite's frozen RPN (shared by both runs), corner-laplace, OneCycle to lr 5e-4, 4 epochs,
-# keeping the weights after every epoch (RUN/epochs/rcnn-eN.pt). E is the embedded default
-# models/lite8k-long, F2 models/lite8k-longreal (models/README.md, "The embedded default"):
+# keeping the weights after every epoch (RUN/epochs/rcnn-eN.pt). E is models/lite8k-long (the
+# embedded default before G2), F2 was models/lite8k-longreal (models/README.md, "Committed
+# bundles"). models/lite, models/lite8k and models/lite8k-longreal are no longer committed:
+# E, F and F2 start from models/lite's weights, G2 and RR2 from F2's (the former
+# models/lite8k-longreal), both restored once from the git history (removed_bundle.sh);
+# models/lite's RPN is models/lite8k-long/torch/rpn.pt, byte for byte (every run here but R and
+# OR froze it, and those two start from it).
 #   E: every procedural train frame of the targets' seed-2026 set (3712 frames, 928 batches of 4
 #      per epoch): today's simulator, which models/lite was not trained on (it was trained before
-#      the simulator's realism changes of issue 11);
+#      the simulator's received-power sensor model);
 #   F: the same frames + the 100 real train frames of ../shared/kitti-real-train 5 times per epoch,
 #      the real-scan GT sampling and dropouts on the real frames only (--aug-sets 1);
 #   F2: F without the GT sampling and the dropouts (only the config's flip, rotation and scaling,
@@ -25,13 +30,13 @@
 #      frames); the other 2 drives (models/splits/kitti-real-train-heldout.txt: 28 frames, 98
 #      cars) are a real held-out set on which H, E+ (its control) and E are compared.
 #   R: stage 1 fine-tuned at 8192 points on today's simulator: models/lite's RPN (trained at
-#      4096 points on the simulator before issue 11's realism) 4 epochs on the 3712 train frames,
+#      4096 points on the simulator before its sensor model) 4 epochs on the 3712 train frames,
 #      lr 5e-4; `export r N` pairs its epoch-N RPN with E's RCNN (models/lite8k-long).
 #   RR: E+'s schedule (from E's RCNN, lr 2e-4, 2 epochs, simulation only) on R's final RPN, so
 #      that E+ is its control: the RCNN adapted to R's proposals.
 #   RR2: G2 exactly (from F2, lite8k-roisize, the real frames x5) on R's final RPN, so that G2 is
 #      its control: R's proposals with an RCNN that sees real frames.
-#   O: can this RCNN fit real cars at all (seventh session)? E's RCNN (models/lite8k-long) on the
+#   O: can this RCNN fit real cars at all? E's RCNN (models/lite8k-long) on the
 #      72 real fit frames only (kitti-real-train-fit.txt, 10 times per epoch, 180 batches), 3
 #      epochs, lr 5e-4, models/lite's RPN: its fit frames against the 28 held-out ones.
 #   OR: the same question for stage 1: models/lite's RPN on those 72 real frames only (x10, 3
@@ -60,8 +65,8 @@ REAL_TRAIN=${REAL_TRAIN:-$here/../shared/kitti-real-train}
 EPOCHS=${EPOCHS:-4}
 LR=${LR:-5e-4}
 VPY=${VPY:-$here/.venv/bin/python}
-INIT=$here/models/lite/torch
-RPN=$INIT/rpn.pt
+INIT= # set per run below
+RPN=$here/models/lite8k-long/torch/rpn.pt # models/lite's RPN, the same bytes
 FIT=$here/models/splits/kitti-real-train-fit.txt # the 72 real frames of 18 drives (H, O, OR, OM)
 CONFIG=lite8k
 
@@ -92,6 +97,12 @@ need_r() {
     }
 }
 
+removed() { # NAME: the torch/ weights of models/NAME, no longer committed (from the git history)
+    local d
+    d=$("$here/models/scripts/removed_bundle.sh" "$1") || return
+    echo "$d/torch"
+}
+
 need_real() {
     [ -f "$REAL_TRAIN/ImageSets/train.txt" ] || {
         echo "long_train: no real train frames at $REAL_TRAIN (set REAL_TRAIN)" >&2
@@ -101,15 +112,18 @@ need_real() {
 
 case "${1:-}" in
 e)
+    INIT=$(removed lite)
     train "$RUNS/e"
     ;;
 f)
     need_real
     . "$here/models/scripts/realaug.sh"
+    INIT=$(removed lite)
     train "$RUNS/f" --mix "$REAL_TRAIN:train:5" --aug-sets 1 "${REALAUG[@]}"
     ;;
 f2)
     need_real
+    INIT=$(removed lite)
     train "$RUNS/f2" --mix "$REAL_TRAIN:train:5"
     ;;
 eplus)
@@ -124,7 +138,8 @@ g)
     ;;
 g2)
     need_real
-    INIT=$here/models/lite8k-longreal/torch CONFIG=lite8k-roisize plus "$RUNS/g2" --mix "$REAL_TRAIN:train:5"
+    f2=$(removed lite8k-longreal)
+    INIT=$f2 CONFIG=lite8k-roisize plus "$RUNS/g2" --mix "$REAL_TRAIN:train:5"
     ;;
 h)
     need_real
@@ -137,11 +152,12 @@ rr)
 rr2)
     need_real
     need_r
-    INIT=$here/models/lite8k-longreal/torch RPN=$RUNS/r/rpn.pt CONFIG=lite8k-roisize plus "$RUNS/rr2" \
+    f2=$(removed lite8k-longreal)
+    INIT=$f2 RPN=$RUNS/r/rpn.pt CONFIG=lite8k-roisize plus "$RUNS/rr2" \
         --mix "$REAL_TRAIN:train:5"
     ;;
 r)
-    STAGE=rpn train "$RUNS/r"
+    INIT=$here/models/lite8k-long/torch STAGE=rpn train "$RUNS/r" # stage 1 reads only rpn.pt: models/lite's
     ;;
 o)
     need_real
@@ -156,7 +172,7 @@ om)
     ;;
 or)
     need_real
-    STAGE=rpn real_only "$RUNS/or"
+    INIT=$here/models/lite8k-long/torch STAGE=rpn real_only "$RUNS/or" # models/lite's RPN, as R
     ;;
 export)
     run=$RUNS/${2:?run: e, eplus, f, f2, g, g2, h, r, rr, rr2, o, om or or}

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The label-noise ablation of issue 13: the four stage-2 losses under exact and under noisy
+# The label-noise ablation: the four stage-2 losses under exact and under noisy
 # (`cu synth --label-noise kitti`) train labels, on one shared RPN, 2 seeds for corner-l1 and
 # corner-laplace; val labels exact. Scaled to this 2-core machine (FRAMES train frames, EPOCHS
 # stage-2 epochs, VAL val frames: say so next to any table made with it).
@@ -17,7 +17,9 @@
 # EVAL_EPOCHS (default "1 2 3"), LR (the OneCycle peak; default: the config's, 2e-3), RPN (default models/lite/torch: the shipped model's RPN,
 # shared by every run), INIT (default models/lite/torch: every stage-2 run starts from the
 # shipped RCNN's weights, trained with corner-laplace; from scratch, 400 frames x 3 epochs reach
-# only a few AP), CU (the cu binary), VPY (the venv's python).
+# only a few AP), CU (the cu binary), VPY (the venv's python). models/lite, the shipped model
+# then, is no longer committed: its files are restored once from the git history
+# (removed_bundle.sh) when RPN, INIT or the baseline needs them.
 # Same RPN, batches, ROIs and initial weights: the losses of one process share them by
 # construction (cumodels.train --loss a,b,...), and both conditions use the same frames, seed
 # and order, so they differ only in the labels.
@@ -26,12 +28,12 @@ here=$(cd "$(dirname "$0")/../.." && pwd)
 ROOT=${ROOT:-$HOME/.cache/cu/abl13}
 FRAMES=${FRAMES:-800}
 EPOCHS=${EPOCHS:-3}
-INIT=${INIT:-$here/models/lite/torch}
+INIT=${INIT:-}
 VAL_SPLIT=${VAL_SPLIT:-val150}
 TRAIN_FRAMES=${TRAIN_FRAMES:-400}
 VAL=${VAL:-300}
 EVAL_EPOCHS=${EVAL_EPOCHS:-"1 2 3"}
-RPN=${RPN:-$here/models/lite/torch}
+RPN=${RPN:-}
 LR=${LR:-}
 CU=${CU:-${CARGO_TARGET_DIR:-$HOME/.cache/cu/target}/release/cu}
 VPY=${VPY:-$here/.venv/bin/python}
@@ -53,6 +55,11 @@ data)
     head -n 150 "$ROOT/val/ImageSets/val.txt" >"$ROOT/val/ImageSets/val150.txt"
     ;;
 train)
+    if [ -z "$INIT" ] || [ -z "$RPN" ]; then
+        lite=$("$here/models/scripts/removed_bundle.sh" lite)
+        INIT=${INIT:-$lite/torch}
+        RPN=${RPN:-$lite/torch}
+    fi
     mkdir -p "$ROOT/runs"
     for p in "${PROCS[@]}"; do
         IFS=: read -r cond seed losses <<<"$p"
@@ -108,7 +115,8 @@ curve)
 baseline)
     # The initial weights (the shipped models/lite) on the same val frames: epoch 0 of every run.
     need_cu
-    "$CU" eval --data "$ROOT/val" --split "$VAL_SPLIT" --det-cache "$ROOT/init-val-cu" --model "$here/models/lite" \
+    lite=$("$here/models/scripts/removed_bundle.sh" lite)
+    "$CU" eval --data "$ROOT/val" --split "$VAL_SPLIT" --det-cache "$ROOT/init-val-cu" --model "$lite" \
         --classes Car --json "$ROOT/init-eval.json" --quiet
     ;;
 table)

@@ -1,16 +1,18 @@
 """Parity fixture for cu-infer: what the PyTorch pipeline of ``cumodels`` gives on a few frames
-with the weights of ``models/random-lite`` (``torch.manual_seed(0)``, as ``cumodels.export
---random --config lite --seed 0``; the script checks that ORT on the bundle's graphs agrees).
+with the weights of the untrained test bundle ``crates/cu-infer/tests/data/random-lite``
+(``torch.manual_seed(0)``, as ``cumodels.export --random --config lite --seed 0``; the script
+checks that ORT on the bundle's graphs agrees).
 
     .venv/bin/python models/scripts/parity_fixture.py --out crates/cu-infer/tests/data/parity
     .venv/bin/python models/scripts/parity_fixture.py --out /tmp/parity-real \
         --kitti ../shared/kitti-sample --split val          # the 15 real frames, full scans
-    .venv/bin/python models/scripts/parity_fixture.py --bundle models/lite \
-        --out crates/cu-infer/tests/data/parity-lite \
-        --kitti crates/cu-infer/tests/data/parity --split parity   # the shipped bundle
+    .venv/bin/python models/scripts/parity_fixture.py --bundle models/lite8k-longreal2 \
+        --out crates/cu-infer/tests/data/parity-lite8k-longreal2 \
+        --kitti crates/cu-infer/tests/data/parity --split parity   # a committed bundle (each has one)
 
-A bundle with PyTorch weights beside it (``<bundle>/torch/{rpn,rcnn}.pt``, as the shipped
-``models/lite``) is run with those weights; one without, with the seeded initialisation.
+A bundle with PyTorch weights beside it (``<bundle>/torch/{rpn,rcnn}.pt``, as every bundle
+committed under ``models/``) is run with those weights; one without, with the seeded
+initialisation.
 
 Proposals use ``proposals_stable`` (``train.proposals`` with equal scores ordered by point
 index; ``train_detect_same`` records whether ``train.detect`` with ``torch.topk`` happened to
@@ -167,7 +169,7 @@ def main():
     ap.add_argument("--out", required=True, type=Path)
     ap.add_argument("--kitti", type=Path, help="a KITTI-layout root: record its split's full frames instead")
     ap.add_argument("--split", default="val")
-    ap.add_argument("--bundle", type=Path, default=REPO / "models" / "random-lite")
+    ap.add_argument("--bundle", type=Path, default=REPO / "crates" / "cu-infer" / "tests" / "data" / "random-lite")
     a = ap.parse_args()
     a.bundle = a.bundle.resolve()
     torch.set_num_threads(2)

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Exports a run (or takes a bundle) and measures it where issue 11 asks: Car AP on the 15 real
+# Exports a run (or takes a bundle) and measures it: Car AP on the 15 real
 # KITTI val frames (../shared/kitti-sample) and on the synthetic val split, with `cu eval`
 # (detection through `cu detect`), plus the per-GT diagnosis when `cu eval` has `--diagnose`.
 #

@@ -4,7 +4,7 @@
 # and 0) and the number of RPN proposals kept after NMS (the bundle's nms.rpn, post 64 of pre
 # 1024 in every shipped bundle, then 128 of 2048 and 256 of 4096, each at the bundle's
 # threshold; the variant bundles are the same ONNX files with model.json's three copies of the
-# proposal NMS changed). Issue 11, seventh session: whether the
+# proposal NMS changed). The question: whether the
 # real frames' misses are detections that the threshold or the proposal count cuts.
 #
 #   models/scripts/testtime_sweep.sh BUNDLE ROOT SPLIT OUT

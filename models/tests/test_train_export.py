@@ -134,11 +134,22 @@ def test_export_parity(tmp_path, roi_size):
     assert m["sha256"]["rpn.onnx"] == export.sha256(tmp_path / "b" / "rpn.onnx")
 
 
-@pytest.mark.parametrize("name", ["random-lite", "lite", "lite8k", "lite8k-real", "lite8k-long", "lite8k-longreal", "lite8k-longreal2"])
+MODELS = Path(__file__).resolve().parents[1]
+# Every bundle committed under models/ (a directory with a model.json): no hand-kept list.
+COMMITTED = sorted(p.name for p in MODELS.iterdir() if (p / "model.json").is_file())
+# The untrained test bundle of cu-infer (`make random-lite`), checked like the committed ones.
+RANDOM_LITE = MODELS.parent / "crates" / "cu-infer" / "tests" / "data" / "random-lite"
+BUNDLES = {**{n: MODELS / n for n in COMMITTED}, "random-lite": RANDOM_LITE}
+
+
+def test_bundles_are_committed():
+    assert COMMITTED, f"no bundle (a directory with model.json) under {MODELS}"
+    assert (RANDOM_LITE / "model.json").is_file()
+
+
+@pytest.mark.parametrize("name", sorted(BUNDLES))
 def test_committed_bundle_is_current(name):
-    b = Path(__file__).resolve().parents[1] / name
-    if not (b / "model.json").exists():
-        pytest.skip(f"models/{name} not exported")
+    b = BUNDLES[name]
     m = json.loads((b / "model.json").read_text())
     for f in ("rpn.onnx", "rcnn.onnx"):
         assert m["sha256"][f] == export.sha256(b / f)
@@ -290,12 +301,12 @@ def test_torchrun_ddp_two_cpu_processes(tmp_path):
         assert sorted(p.name for p in (out / loss / "val").glob("*.txt"))
 
 
-@pytest.mark.parametrize("name", ["random-lite", "lite", "lite8k", "lite8k-real", "lite-realft", "lite8k-long", "lite8k-longreal", "lite8k-longreal2"])
+@pytest.mark.parametrize("name", sorted(BUNDLES))
 def test_committed_bundle_has_no_absolute_path(name):
     """model.json says where its data and command were without naming the machine."""
     from cumodels.provenance import absolute_paths
 
-    m = json.loads((Path(__file__).resolve().parents[1] / name / "model.json").read_text())
+    m = json.loads((BUNDLES[name] / "model.json").read_text())
     assert absolute_paths(m) == []
     assert m["rcnn"]["log_scales"] == export.LOG_SCALES[m["loss"]]
     assert m["nms"]["final_max_boxes"] == m["config"]["rcnn"]["final_max_boxes"]
@@ -305,7 +316,7 @@ def test_portable_paths_and_commands(tmp_path):
     from cumodels.provenance import absolute_paths, portable_command, portable_meta, portable_path
 
     repo, home = Path("/src/cu"), Path("/home/u")
-    assert portable_path("/src/cu/models/lite", repo, home) == "models/lite"
+    assert portable_path("/src/cu/models/lite8k-long", repo, home) == "models/lite8k-long"
     assert portable_path("/home/u/.cache/cu/data", repo, home) == "~/.cache/cu/data"
     assert portable_path("/mnt/big/kitti/object", repo, home) == "<elsewhere>/kitti/object"
     assert portable_path("rel/dir", repo, home) == "rel/dir"
@@ -337,7 +348,7 @@ def test_format_version_is_the_one_rust_reads():
 
 
 def test_migrate_upgrades_a_format_1_bundle_and_keeps_its_graphs():
-    b = Path(__file__).resolve().parents[1] / "lite"
+    b = MODELS / "lite8k-longreal2"  # the embedded default
     m = json.loads((b / "model.json").read_text())
     old = json.loads(json.dumps(m))
     old["format_version"] = 1

@@ -113,6 +113,13 @@ pub struct SynthArgs {
     /// Write into a non-empty directory (files of the same names are replaced).
     #[arg(long)]
     pub overwrite: bool,
+    /// Write only these frames of the --frames dataset, byte-identical to the full run's:
+    /// `val:N` (the first N frames of the val split), `train:N`, `train:N,val:M`, or the
+    /// path of an id list file (one 6-digit id a line). ImageSets/{train,val,trainval}.txt
+    /// list only the frames written; `val:N` also writes ImageSets/val<N>.txt, `train:N`
+    /// train<N>.txt.
+    #[arg(long, value_name = "SPEC")]
+    pub only: Option<String>,
     /// Print no progress bar.
     #[arg(long, short)]
     pub quiet: bool,
@@ -170,6 +177,33 @@ pub struct EvalArgs {
     /// Comma-separated classes to evaluate.
     #[arg(long, default_value = "Car,Pedestrian,Cyclist", value_delimiter = ',')]
     pub classes: Vec<String>,
+    /// Bootstrap intervals: resample the split's frames (with --groups, its groups) N times
+    /// with replacement and print every AP with its 95 % percentile interval
+    /// (`43.13 [35.6, 49.9]`); --json gets "interval" (`[lo, hi]` for each value of "ap")
+    /// and "bootstrap" beside the usual keys. Deterministic for a given --seed.
+    #[arg(long, value_name = "N")]
+    pub bootstrap: Option<usize>,
+    /// With --bootstrap: resample whole groups of frames, such as drives. FILE has lines
+    /// `<frame id> <group>` (blank and `#` lines skipped) and must list every frame of the
+    /// split.
+    #[arg(long, value_name = "FILE", requires = "bootstrap")]
+    pub groups: Option<PathBuf>,
+    /// Seed of the --bootstrap resamples.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Compare the result files of DIR (B) with --pred (A) on the same split: per class,
+    /// metric and difficulty the AP difference B - A, with --bootstrap its paired interval
+    /// (the same resamples for both) and the share of resamples where B is better, and the GT
+    /// boxes found by one and not the other. A valid GT box of the difficulty is "found"
+    /// when the devkit's first, threshold-free matching pass pairs it with a valid detection
+    /// of the class (overlap above 0.7 for Car, 0.5 otherwise, in that metric), whatever its
+    /// score. Prints the moderate R40 lines; --json gets everything, with the boxes' lists.
+    #[arg(long, value_name = "DIR")]
+    pub compare: Option<PathBuf>,
+    /// As --compare, with B detected now by the bundle DIR (into its default detection
+    /// cache, as --model without --det-cache).
+    #[arg(long, value_name = "DIR", conflicts_with = "compare")]
+    pub compare_model: Option<PathBuf>,
     /// Print no progress bar.
     #[arg(long, short)]
     pub quiet: bool,

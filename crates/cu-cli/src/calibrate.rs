@@ -70,6 +70,10 @@ pub fn run(a: CalibrateArgs) -> Result<ExitCode> {
             .iter()
             .map(|c| ObjectType::parse(c))
             .collect(),
+        bundle: cu_eval::explain::origin::RequiredBundle::of(
+            &crate::detect::bundle_ref(&bundle),
+            cu_core::sidecar::DigestLevel::Raw,
+        ),
     };
     let pb = bar(ids.len(), "calibrate", a.quiet);
     let report = calibrate(&cfg, &|| pb.inc(1))

@@ -33,6 +33,15 @@ pub fn load_bundle(dir: Option<&Path>) -> Result<Bundle> {
     })
 }
 
+/// The bundle as the analysis of `cu explain` and `cu calibrate` knows it.
+pub fn bundle_ref(b: &Bundle) -> cu_eval::explain::origin::BundleRef {
+    cu_eval::explain::origin::BundleRef {
+        source: b.source.display().to_string(),
+        digest: b.digest.clone(),
+        calibration: b.model.calibration.clone(),
+    }
+}
+
 fn ms(d: Duration, n: usize) -> f64 {
     d.as_secs_f64() * 1e3 / n.max(1) as f64
 }

@@ -4,11 +4,11 @@ use crate::args::EvalArgs;
 use crate::detect::{SplitDetection, detect_split};
 use crate::output::{errln, out};
 use crate::progress::bar;
-use crate::render::eval_table;
+use crate::render::diagnosis_table;
 use anyhow::{Context, Result, bail};
+use cu_eval::bootstrap::{BootstrapConfig, PredSet, Units, bootstrap, compare};
 use cu_eval::diagnose::{Diagnosis, diagnose};
 use cu_eval::{Class, evaluate, load_split};
-use std::fmt::Write as _;
 use std::process::ExitCode;
 use std::time::Instant;
 
@@ -22,10 +22,10 @@ struct EvalConfig {
 fn validate(args: EvalArgs) -> Result<EvalConfig> {
     let classes = Class::parse_list(&args.classes)?;
     let split_file = crate::split::split_file(&args.data, &args.split)?;
-    if let Some(pred) = &args.pred
-        && !pred.is_dir()
-    {
-        bail!("prediction directory not found: {}", pred.display());
+    for pred in args.pred.iter().chain(&args.compare) {
+        if !pred.is_dir() {
+            bail!("prediction directory not found: {}", pred.display());
+        }
     }
     Ok(EvalConfig {
         args,
@@ -66,10 +66,46 @@ pub fn run(args: EvalArgs) -> Result<ExitCode> {
             w.line
         );
     }
-    let report = evaluate(&split.frames, &cfg.classes);
-    out!("{}", eval_table(&report));
+    let units = match &cfg.args.groups {
+        Some(g) => Units::read_groups(g, ids)?,
+        None => Units::frames(ids.len()),
+    };
+    let boot = cfg.args.bootstrap.map(|resamples| BootstrapConfig {
+        resamples,
+        seed: cfg.args.seed,
+    });
+    let b_dir = match (&cfg.args.compare, &cfg.args.compare_model) {
+        (None, None) => None,
+        (Some(dir), _) => Some(dir.clone()),
+        (None, Some(model)) => Some(detect_split(&SplitDetection {
+            root: &cfg.args.data,
+            split_file: &cfg.split_file,
+            ids,
+            model: Some(model),
+            cache: None,
+            quiet: cfg.args.quiet,
+        })?),
+    };
+    let json = if let Some(b_dir) = &b_dir {
+        let b = load_split(&cfg.args.data, &cfg.split_file, b_dir, &|| {})?;
+        let (a_name, b_name) = (pred.display().to_string(), b_dir.display().to_string());
+        let (a, b) = (
+            PredSet::new(&a_name, frames),
+            PredSet::new(&b_name, &b.frames),
+        );
+        let c = compare(ids, a, b, &cfg.classes, &units, boot.as_ref())?;
+        out!("{c}");
+        serde_json::to_vec_pretty(&c)?
+    } else if let Some(boot) = &boot {
+        let r = bootstrap(frames, &cfg.classes, &units, boot)?;
+        out!("{r}");
+        serde_json::to_vec_pretty(&r)?
+    } else {
+        let report = evaluate(frames, &cfg.classes);
+        out!("{report}");
+        serde_json::to_vec_pretty(&report)?
+    };
     if let Some(path) = &cfg.args.json {
-        let json = serde_json::to_vec_pretty(&report)?;
         cu_core::kitti::write_atomic(path, &json)
             .with_context(|| format!("writing the JSON report {}", path.display()))?;
     }
@@ -88,105 +124,8 @@ pub fn run(args: EvalArgs) -> Result<ExitCode> {
     }
     errln!(
         "evaluated {} frames in {:.3} s",
-        report.frames,
+        frames.len(),
         start.elapsed().as_secs_f64()
     );
     Ok(ExitCode::SUCCESS)
-}
-
-/// The short text form of a diagnosis (the JSON file has every row).
-fn diagnosis_table(d: &Diagnosis) -> String {
-    let mut s = String::new();
-    let pct = |v: f64| format!("{:5.1}", 100.0 * v);
-    let _ = writeln!(
-        s,
-        "\n{} diagnosis: {} frames, {} GT, {} detections, {} false positives",
-        d.class,
-        d.frames,
-        d.recall.gt,
-        d.detections,
-        d.false_positives.len()
-    );
-    let _ = writeln!(
-        s,
-        "{:<12} {:>4}  {:>7} {:>7} {:>7} {:>7} {:>7}",
-        "recall (%)", "GT", "BEV.5", "BEV.7", "3D.5", "3D.7", "matched"
-    );
-    for r in std::iter::once(&d.recall)
-        .chain(&d.recall_by_difficulty)
-        .chain(&d.recall_by_distance)
-    {
-        if r.gt == 0 {
-            continue;
-        }
-        let _ = writeln!(
-            s,
-            "{:<12} {:>4}  {:>7} {:>7} {:>7} {:>7} {:>7}",
-            r.group,
-            r.gt,
-            pct(r.bev_05),
-            pct(r.bev_07),
-            pct(r.iou3d_05),
-            pct(r.iou3d_07),
-            pct(r.matched)
-        );
-    }
-    let _ = write!(s, "false positives per frame by score:");
-    for b in &d.fp_per_frame_by_score {
-        let to = if b.to.is_finite() {
-            format!("{:.1}", b.to)
-        } else {
-            "1".into()
-        };
-        let _ = write!(s, "  [{:.1},{to}) {:.2}", b.from, b.all);
-    }
-    let causes: Vec<String> = d
-        .fp_by_cause
-        .iter()
-        .map(|(c, n)| format!("{c} {n}"))
-        .collect();
-    let _ = writeln!(s, "\nfalse positives by cause: {}", causes.join(", "));
-    let e = &d.errors;
-    let _ = writeln!(
-        s,
-        "matched boxes ({}), mean / std / median |err|: dh {:+.2}/{:.2}/{:.2}  dw {:+.2}/{:.2}/{:.2}  dl {:+.2}/{:.2}/{:.2} m",
-        e.matched,
-        e.dh.mean,
-        e.dh.std,
-        e.dh.median_abs,
-        e.dw.mean,
-        e.dw.std,
-        e.dw.median_abs,
-        e.dl.mean,
-        e.dl.std,
-        e.dl.median_abs
-    );
-    let _ = writeln!(
-        s,
-        "  height (centre z) {:+.2}/{:.2}/{:.2} m  centre {:.2}/{:.2}/{:.2} m  radial {:+.2}/{:.2}/{:.2} m  yaw mod pi {:.3}/{:.3}/{:.3} rad  flipped {:.0} %",
-        e.dz.mean,
-        e.dz.std,
-        e.dz.median_abs,
-        e.center.mean,
-        e.center.std,
-        e.center.median_abs,
-        e.radial.mean,
-        e.radial.std,
-        e.radial.median_abs,
-        e.yaw_axis.mean,
-        e.yaw_axis.std,
-        e.yaw_axis.median_abs,
-        100.0 * e.flipped
-    );
-    let z = &d.sizes;
-    let f = |v: [f64; 3]| format!("{:.2} / {:.2} / {:.2}", v[0], v[1], v[2]);
-    let _ = writeln!(
-        s,
-        "size h / w / l, std: predicted {}  GT (matched) {}  GT (all) {}  corr {}",
-        f(z.predicted.std),
-        f(z.ground_truth.std),
-        f(z.all_ground_truth.std),
-        f(z.correlation)
-    );
-    s
 }

@@ -6,7 +6,6 @@ use crate::detect::{SplitDetection, detect_split};
 use crate::output::{errln, outln};
 use crate::progress::bar;
 use anyhow::{Context, Result};
-use cu_eval::explain::input::written_by;
 use cu_eval::explain::{ExplainConfig, ExplainOptions};
 use cu_explain::{RenderConfig, explain};
 use std::process::ExitCode;
@@ -46,17 +45,15 @@ pub fn run(args: ExplainArgs) -> Result<ExitCode> {
         rrd: args.rrd.clone(),
     };
     // The bundle's calibration maps score isotonic-calibrated values (the sidecars carry
-    // only their second moments); the bundle is the one detected with, or --model with --det.
-    if args.det.is_none() || args.model.is_some() {
-        cfg.analysis.calibration = crate::detect::load_bundle(args.model.as_deref())?
-            .model
-            .calibration;
-    } else {
-        // --det alone: the embedded bundle's maps, when it wrote those sidecars.
-        let embedded = crate::detect::load_bundle(None)?;
-        if written_by(&cfg.analysis.det_dir, &ids, &embedded.model.sha256.rpn) {
-            cfg.analysis.calibration = embedded.model.calibration;
-        }
+    // only their second moments): the bundle detected with, or --model with --det; with
+    // --det alone, the embedded bundle's, if it wrote them. Every sidecar is checked.
+    let named = args.det.is_none() || args.model.is_some();
+    let bundle = crate::detect::load_bundle(args.model.as_deref())?;
+    if let Some(note) =
+        cfg.analysis
+            .use_bundle_maps(&ids, crate::detect::bundle_ref(&bundle), named)?
+    {
+        errln!("cu explain: {note}");
     }
     let start = Instant::now();
     let pb = bar(ids.len(), "explaining", args.quiet);

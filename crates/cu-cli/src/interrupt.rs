@@ -1,5 +1,6 @@
-//! SIGINT and SIGTERM. For the commands with long loops (`cu detect`, `cu synth`, `cu check`, and the
-//! detection that `cu eval` / `cu explain` run first), the first signal only sets a stop flag:
+//! SIGINT and SIGTERM. For the commands with long loops (`cu detect`, `cu synth`, and the
+//! detection that `cu eval`, `cu explain` and `cu calibrate` run first; `main` decides which
+//! install the handlers), the first signal only sets a stop flag:
 //! the loops start no new frame, the frames under way are written whole (every file is
 //! written atomically), no temporary file is left, and `cu` exits with [`EXIT`]. A second
 //! signal exits at once, with the same code.

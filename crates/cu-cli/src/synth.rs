@@ -5,7 +5,7 @@ use crate::output::outln;
 use crate::progress::bar;
 use anyhow::Result;
 use cu_sim::layout::load_layouts;
-use cu_sim::{SynthConfig, default_calib, synthesize_until};
+use cu_sim::{FrameSelection, SynthConfig, default_calib, synthesize_until};
 use std::process::ExitCode;
 use std::time::Instant;
 
@@ -17,12 +17,14 @@ pub fn run(a: SynthArgs) -> Result<ExitCode> {
     cfg.val_fraction = a.val_fraction;
     cfg.overwrite = a.overwrite;
     cfg.labels.noise = a.label_noise;
+    cfg.only = a.only.as_deref().map(FrameSelection::parse).transpose()?;
     if let Some(dir) = &a.layouts {
         cfg.layouts = load_layouts(dir, &default_calib()?)?;
     }
     cfg.validate()?;
+    let total = cfg.selected_frames()?.len();
     let start = Instant::now();
-    let pb = bar(cfg.frames, "synth", a.quiet);
+    let pb = bar(total, "synth", a.quiet);
     let report = synthesize_until(&cfg, crate::interrupt::flag(), &|done, _| {
         pb.set_position(done as u64)
     })?;
@@ -49,6 +51,14 @@ pub fn run(a: SynthArgs) -> Result<ExitCode> {
         "{:.0} points per scan on average",
         report.points as f64 / report.frames.max(1) as f64
     );
+    if let Some(spec) = &a.only {
+        outln!(
+            "--only {spec}: {} of the {} frames of the dataset; lists ImageSets/{{{}}}.txt",
+            report.frames,
+            cfg.frames,
+            report.lists.join(",")
+        );
+    }
     for (k, n) in &report.objects {
         outln!("  {k:<15} {n:>7}");
     }

@@ -1402,14 +1402,21 @@ mod tests {
         })
     }
 
-    fn check_monte_carlo(r: &[[f64; 6]; 7], tol: f64) {
+    /// `wls_tol` bounds |fit/wls - 1|, `pairs_tol` |est/pairsC - 1| (and the paper rule's
+    /// factor 1/2 within `pairs_tol`).
+    fn check_monte_carlo(r: &[[f64; 6]; 7], wls_tol: f64, pairs_tol: f64) {
+        let tol = pairs_tol;
         for (i, row) in r.iter().enumerate() {
             let name = PARAM_NAMES[i];
             // The WLS covariance predicts the refit's variance.
-            assert!((row[0] - 1.0).abs() < tol, "{name}: fit/wls = {}", row[0]);
+            assert!(
+                (row[0] - 1.0).abs() <= wls_tol,
+                "{name}: fit/wls = {}",
+                row[0]
+            );
             // The correctly propagated pairs variance predicts the pairs estimator's variance.
             assert!(
-                (row[3] - 1.0).abs() < tol,
+                (row[3] - 1.0).abs() <= pairs_tol,
                 "{name}: est/pairsC = {}",
                 row[3]
             );
@@ -1428,18 +1435,20 @@ mod tests {
         }
     }
 
+    /// 4000 draws (seeded, so the figures are exact): the crate README's table, `wls` within
+    /// 4 % of the refit's variance and `pairs` within 5 % of its estimator's.
     #[test]
     fn monte_carlo_matches_predictions() {
         let r = monte_carlo(4000, 2024);
-        check_monte_carlo(&r, 0.10);
+        check_monte_carlo(&r, 0.04, 0.05);
     }
 
-    /// The same with 100 000 draws (run with `--ignored --nocapture` for the table).
+    /// 100 000 draws: both within 3 % (the sampling error of a variance ratio falls as
+    /// 1/sqrt(draws)).
     #[test]
-    #[ignore = "slow; the 4000-draw version runs by default"]
     fn monte_carlo_matches_predictions_many_draws() {
         let r = monte_carlo(100_000, 99);
-        check_monte_carlo(&r, 0.03);
+        check_monte_carlo(&r, 0.03, 0.03);
     }
 
     /// Standard normal draw (Box-Muller), for the shared errors.

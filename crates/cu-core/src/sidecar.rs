@@ -93,6 +93,50 @@ pub struct SidecarModel {
     pub loss: Option<String>,
     /// The graphs' digests.
     pub sha256: GraphHashes,
+    /// The bundle's identity (absent in sidecars written before it was recorded: read as
+    /// `None`, and then no calibration map is applied to them).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub digest: Option<BundleDigest>,
+    /// The code identity of the cu that wrote the sidecar (its pre- and post-processing:
+    /// `cu_infer::code_identity`), absent in older sidecars.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub code: Option<String>,
+}
+
+/// A bundle's identity: digests over every file that changes its outputs.
+///
+/// Two bundles can share a graph (a stage-2 retrain keeps `rpn.onnx`), so neither graph hash
+/// names a bundle; these digests do.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct BundleDigest {
+    /// sha256 (hex) over `model.json` and both graphs: changes with anything that changes a
+    /// sidecar, the calibration maps included. Calibration maps may be applied to a sidecar
+    /// only by the bundle of this digest.
+    pub bundle: String,
+    /// sha256 (hex) over both graphs and `model.json` without its `calibration` section:
+    /// what the raw (uncalibrated) outputs depend on. A bundle and its recalibrated copy
+    /// share it, so `cu calibrate` checks sidecars against it.
+    pub raw: String,
+}
+
+impl SidecarModel {
+    /// Whether this sidecar was written by the bundle `want` (`level` says which digest must
+    /// agree). `None`: the sidecar predates digests, so it cannot be told.
+    pub fn written_by(&self, want: &BundleDigest, level: DigestLevel) -> Option<bool> {
+        self.digest.as_ref().map(|d| match level {
+            DigestLevel::Bundle => d.bundle.eq_ignore_ascii_case(&want.bundle),
+            DigestLevel::Raw => d.raw.eq_ignore_ascii_case(&want.raw),
+        })
+    }
+}
+
+/// Which of a [`BundleDigest`]'s digests two bundles must share.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum DigestLevel {
+    /// The whole bundle (graphs, `model.json`, calibration maps): applying maps.
+    Bundle,
+    /// The raw outputs (graphs and `model.json` without calibration): fitting maps.
+    Raw,
 }
 
 /// Plain-text statements of the conventions the numbers follow, repeated in every file so a
@@ -499,6 +543,8 @@ mod tests {
                     rpn: "ab".into(),
                     rcnn: "cd".into(),
                 },
+                digest: None,
+                code: None,
             },
             score_threshold: 0.3,
             log_scales: layout,
@@ -602,6 +648,36 @@ mod tests {
         assert_eq!(s.log_scales, LogScaleLayout::Corners24);
         assert_eq!(s.detections[0].scales.unwrap()[7], [0.2; 3]);
         assert_eq!(s.detections[0].wls_covariance, None);
+    }
+
+    #[test]
+    fn the_bundle_digest_round_trips_and_older_files_have_none() {
+        let mut s = header(LogScaleLayout::Corners24, vec![with_scales()]);
+        let d = BundleDigest {
+            bundle: "ab".repeat(32),
+            raw: "cd".repeat(32),
+        };
+        s.model.digest = Some(d.clone());
+        s.model.code = Some("0123456789abcdef".into());
+        let p = Path::new("a.json");
+        let back = Sidecar::parse(&s.to_json(p).unwrap(), p).unwrap();
+        assert_eq!(back.model, s.model);
+        assert_eq!(back.model.written_by(&d, DigestLevel::Bundle), Some(true));
+        let other = BundleDigest {
+            bundle: "ef".repeat(32),
+            raw: d.raw.clone(),
+        };
+        assert_eq!(
+            back.model.written_by(&other, DigestLevel::Bundle),
+            Some(false)
+        );
+        assert_eq!(back.model.written_by(&other, DigestLevel::Raw), Some(true));
+        // A file written before digests: read, but no writer can be told.
+        let old = header(LogScaleLayout::Corners24, vec![with_scales()]);
+        let text = old.to_json(p).unwrap();
+        assert!(!text.contains("digest"));
+        let back = Sidecar::parse(&text, p).unwrap();
+        assert_eq!(back.model.written_by(&d, DigestLevel::Bundle), None);
     }
 
     #[test]

@@ -47,6 +47,10 @@ pub struct CalibrateConfig {
     pub min_iou: f64,
     /// The classes fitted on (the bundle's classes).
     pub classes: Vec<ObjectType>,
+    /// The bundle being calibrated: every sidecar must carry its raw digest
+    /// ([`cu_core::sidecar::DigestLevel::Raw`], so an already calibrated bundle refits on its
+    /// own detections), or maps fitted on another bundle's outputs would be written into it.
+    pub bundle: crate::explain::origin::RequiredBundle,
 }
 
 /// What [`calibrate`] fitted.
@@ -119,6 +123,7 @@ pub fn calibrate(cfg: &CalibrateConfig, on_frame: &(dyn Fn() + Sync)) -> Result<
     ecfg.classes = cfg.classes.clone();
     ecfg.matching.min_iou = cfg.min_iou;
     ecfg.max_samples = 0;
+    ecfg.bundle = Some(cfg.bundle.clone());
     let analysis = analyse(&ecfg, &Progress(on_frame))?;
     let fit_cfg = FitConfig {
         min_iou: cfg.min_iou,

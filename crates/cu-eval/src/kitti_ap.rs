@@ -178,7 +178,7 @@ pub struct FrameData {
 
 /// Overlaps of one frame precomputed for every (detection, GT) pair and metric, so that the
 /// many passes over classes, difficulties and thresholds never recompute a polygon.
-struct FrameOverlaps {
+pub(crate) struct FrameOverlaps {
     n_gt: usize,
     /// `[metric][det * n_gt + gt]`, normalised by the union.
     iou: [Vec<f64>; 3],
@@ -207,7 +207,7 @@ fn rect_far(a: &Rect, b: &Rect) -> bool {
 }
 
 impl FrameOverlaps {
-    fn new(f: &FrameData) -> Self {
+    pub(crate) fn new(f: &FrameData) -> Self {
         let (nd, ng) = (f.det.len(), f.gt.len());
         let mut iou = [vec![0.0; nd * ng], vec![0.0; nd * ng], vec![0.0; nd * ng]];
         let mut over_det = [vec![0.0; nd * ng], vec![0.0; nd * ng], vec![0.0; nd * ng]];
@@ -241,14 +241,14 @@ impl FrameOverlaps {
 
 /// Per-frame result of cleaning for one class and difficulty: the GT and detection indices
 /// that take part, with their ignore flags (`true` = ignored), and the DontCare indices.
-struct Cleaned {
-    gt: Vec<(usize, bool)>,
-    det: Vec<(usize, bool)>,
-    dc: Vec<usize>,
-    n_gt: usize,
+pub(crate) struct Cleaned {
+    pub(crate) gt: Vec<(usize, bool)>,
+    pub(crate) det: Vec<(usize, bool)>,
+    pub(crate) dc: Vec<usize>,
+    pub(crate) n_gt: usize,
 }
 
-fn clean(f: &FrameData, class: Class, diff: &Difficulty) -> Cleaned {
+pub(crate) fn clean(f: &FrameData, class: Class, diff: &Difficulty) -> Cleaned {
     let mut gt = Vec::new();
     let mut dc = Vec::new();
     let mut n_gt = 0;
@@ -287,20 +287,23 @@ fn clean(f: &FrameData, class: Class, diff: &Difficulty) -> Cleaned {
 }
 
 #[derive(Debug, Clone, Copy, Default)]
-struct Stat {
-    tp: usize,
-    fp: usize,
+pub(crate) struct Stat {
+    pub(crate) tp: usize,
+    pub(crate) fp: usize,
     fn_: usize,
-    similarity: f64,
+    pub(crate) similarity: f64,
     /// False when the frame had neither a TP nor a FP (its similarity is not counted).
     has_similarity: bool,
 }
 
 /// The devkit's `computeStatistics` for one frame. With `thresh = None` it is the first
-/// pass (pushes the scores of true positives into `scores`); with `Some(t)` it counts TP,
-/// FP and FN among detections scoring at least `t`.
+/// pass (pushes the score and GT index of each true positive into `scores`); with `Some(t)`
+/// it counts TP, FP and FN among the detections that do not score below `t`.
+///
+/// With `Some(t)` the result depends on `t` only through the set of detections `j` of `c`
+/// with `!(score_j < t)`: every other input is the frame's own.
 #[allow(clippy::too_many_arguments)]
-fn statistics(
+pub(crate) fn statistics(
     f: &FrameData,
     ov: &FrameOverlaps,
     c: &Cleaned,
@@ -308,7 +311,7 @@ fn statistics(
     min_overlap: f64,
     thresh: Option<f64>,
     aos: bool,
-    scores: &mut Vec<f64>,
+    scores: &mut Vec<(f64, usize)>,
     assigned: &mut Vec<bool>,
 ) -> Stat {
     let mut st = Stat::default();
@@ -355,7 +358,7 @@ fn statistics(
                 let dj = c.det[k].0;
                 st.tp += 1;
                 if thresh.is_none() {
-                    scores.push(score(dj));
+                    scores.push((score(dj), gi));
                 }
                 if aos {
                     sim_sum += (1.0 + (f.gt[gi].alpha - f.det[dj].alpha).cos()) / 2.0;
@@ -394,7 +397,7 @@ fn statistics(
 
 /// The devkit's `getThresholds`: scores (sorted in descending order) kept each time the
 /// recall estimate reaches the next 1/40 step.
-fn thresholds(mut scores: Vec<f64>, n_gt: usize) -> Vec<f64> {
+pub(crate) fn thresholds(mut scores: Vec<f64>, n_gt: usize) -> Vec<f64> {
     scores.sort_by(|a, b| b.total_cmp(a));
     let n = n_gt as f64;
     let mut out = Vec::new();
@@ -454,7 +457,7 @@ fn eval_curve(
             &mut assigned,
         );
     }
-    let ts = thresholds(scores, n_gt);
+    let ts = thresholds(scores.into_iter().map(|(s, _)| s).collect(), n_gt);
     let mut tp = vec![0usize; ts.len()];
     let mut fp = vec![0usize; ts.len()];
     let mut sim = vec![0.0f64; ts.len()];
@@ -497,9 +500,21 @@ fn eval_curve(
             }
         }
     }
+    finish_curve(&tp, &fp, &sim, aos, n_gt)
+}
+
+/// The curve from the per-threshold counts (the first 41 thresholds are read): precision
+/// and AOS at each point, then their running maximum from the right.
+pub(crate) fn finish_curve(
+    tp: &[usize],
+    fp: &[usize],
+    sim: &[f64],
+    aos: bool,
+    n_gt: usize,
+) -> Curve {
     let mut precision = vec![0.0; N_SAMPLE_PTS];
     let mut aos_curve = vec![0.0; N_SAMPLE_PTS];
-    for t in 0..ts.len().min(N_SAMPLE_PTS) {
+    for t in 0..tp.len().min(N_SAMPLE_PTS) {
         let den = (tp[t] + fp[t]) as f64;
         if den > 0.0 {
             precision[t] = tp[t] as f64 / den;
@@ -539,7 +554,7 @@ pub struct ClassCurves {
 /// The devkit marks a missing orientation with alpha = -10 (compared exactly, as it does;
 /// KITTI files carry it as the literal `-10`).
 #[allow(clippy::float_cmp)]
-fn is_invalid_alpha(alpha: f64) -> bool {
+pub(crate) fn is_invalid_alpha(alpha: f64) -> bool {
     alpha == -10.0
 }
 

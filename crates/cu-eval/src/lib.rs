@@ -8,8 +8,11 @@
 //! - [`calibrate`]: fitting a bundle's post-hoc calibration on a split that is not val
 //!   (`cu calibrate`).
 //! - [`report`]: the typed report ([`EvalReport`]) that the CLI renders as a table or JSON.
+//! - [`bootstrap`]: bootstrap intervals of every AP (resampling frames or groups of frames)
+//!   and the paired comparison of two prediction sets ([`bootstrap::compare`]).
 #![cfg_attr(test, allow(clippy::float_cmp))]
 
+pub mod bootstrap;
 pub mod calibrate;
 pub mod check;
 pub mod dataset;

@@ -1,8 +1,10 @@
 //! The typed evaluation report.
 
+use crate::bootstrap::IntervalMap;
 use crate::kitti_ap::{Class, ClassCurves, FrameData, Metric, ap_r11, ap_r40, evaluate_frames};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
+use std::fmt;
 
 /// AP of one class and metric for easy, moderate and hard, in percent.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -89,4 +91,73 @@ pub fn evaluate(frames: &[FrameData], classes: &[Class]) -> EvalReport {
         classes,
         curves,
     }
+}
+
+impl fmt::Display for EvalReport {
+    /// The familiar KITTI table (the rows `write_table` writes).
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write_table(f, self, None)
+    }
+}
+
+/// The familiar KITTI table: per class, one block for R40 and one for R11, rows bbox, bev,
+/// 3d, aos, columns easy / moderate / hard, in percent; with `intervals`, each value is
+/// followed by its interval (`43.13 [35.6, 49.9]`).
+pub(crate) fn write_table(
+    s: &mut fmt::Formatter<'_>,
+    r: &EvalReport,
+    intervals: Option<&IntervalMap>,
+) -> fmt::Result {
+    writeln!(s, "{} frames", r.frames)?;
+    for class in &r.classes {
+        let name = class.name();
+        let Some(per) = r.ap.get(name) else { continue };
+        let gt = r.gt.get(name).copied().unwrap_or_default();
+        let det = r.detections.get(name).copied().unwrap_or_default();
+        writeln!(
+            s,
+            "\n{name}: {det} detections; ground truth easy {} / moderate {} / hard {}",
+            gt[0], gt[1], gt[2]
+        )?;
+        let min_ov = class.min_overlap();
+        let ivs = intervals.and_then(|m| m.get(name));
+        for (label, r40) in [("R40", true), ("R11", false)] {
+            match ivs {
+                None => writeln!(
+                    s,
+                    "  {name} AP {label} @{min_ov:.2}   {:>8} {:>9} {:>8}",
+                    "easy", "moderate", "hard"
+                )?,
+                Some(_) => writeln!(
+                    s,
+                    "  {name} AP {label} @{min_ov:.2} [95 %]   {:>20} {:>20} {:>20}",
+                    "easy", "moderate", "hard"
+                )?,
+            }
+            for metric in ["bbox", "bev", "3d", "aos"] {
+                let Some(v) = per.get(metric) else { continue };
+                let vals = if r40 { v.r40 } else { v.r11 };
+                match ivs.and_then(|m| m.get(metric)) {
+                    None => writeln!(
+                        s,
+                        "    {metric:<18} {:>8.4} {:>9.4} {:>8.4}",
+                        vals[0], vals[1], vals[2]
+                    )?,
+                    Some(iv) => {
+                        let iv = if r40 { iv.r40 } else { iv.r11 };
+                        let cell =
+                            |d: usize| format!("{:.2} [{:.1}, {:.1}]", vals[d], iv[d][0], iv[d][1]);
+                        writeln!(
+                            s,
+                            "    {metric:<18} {:>20} {:>20} {:>20}",
+                            cell(0),
+                            cell(1),
+                            cell(2)
+                        )?;
+                    }
+                }
+            }
+        }
+    }
+    Ok(())
 }

@@ -14,6 +14,12 @@ use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+/// The devkit prints its precision fractions with 6 decimals (`%f`), so each printed point is
+/// within 5e-7 of the exact fraction: 5e-5 percentage points, and so is any mean of them (an
+/// AP). That is the tolerance asserted, on every AP and every curve point (the documented
+/// worst differences, 2e-5 and 5e-5 points, are within it). The 1e-9 is float noise.
+const DEVKIT_ROUNDING: f64 = 5e-5 + 1e-9;
+
 fn data() -> PathBuf {
     Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap()).join("tests/data")
 }
@@ -43,7 +49,7 @@ fn compare(root: &Path, reference: &Value) -> (f64, f64) {
                     let w = want[d].as_f64().unwrap();
                     let diff = (got[d] - w).abs();
                     assert!(
-                        diff < 0.01,
+                        diff <= DEVKIT_ROUNDING,
                         "{name} {metric} {method} difficulty {d}: cu {} vs devkit {w}",
                         got[d]
                     );
@@ -59,9 +65,12 @@ fn compare(root: &Path, reference: &Value) -> (f64, f64) {
                     .unwrap();
                 let got = &cc.curves[m as usize][d].precision;
                 for (i, w) in want.iter().enumerate() {
-                    // The devkit prints fractions with 6 decimals: 1e-4 percentage points.
                     let diff = (got[i] * 100.0 - w.as_f64().unwrap()).abs();
-                    assert!(diff < 2e-4, "{name} {} d{d} point {i}", m.name());
+                    assert!(
+                        diff <= DEVKIT_ROUNDING,
+                        "{name} {} d{d} point {i}: {diff:.2e}",
+                        m.name()
+                    );
                     worst_curve = worst_curve.max(diff);
                 }
             }

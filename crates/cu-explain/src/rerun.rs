@@ -924,6 +924,7 @@ Tr_imu_to_velo: 1 0 0 0 0 1 0 0 0 0 1 0
             gt: Vec::new(),
             dets: Vec::new(),
             has_sidecar: true,
+            model: None,
             points: vec![Vec3::new(0.0, 1.0, 10.0)],
         };
         let recs = [record(0, b, true), record(3, b, false)];
@@ -979,6 +980,7 @@ Tr_imu_to_velo: 1 0 0 0 0 1 0 0 0 0 1 0
                 gt: vec![gt.clone()],
                 dets: Vec::new(),
                 has_sidecar: true,
+                model: None,
                 points: vec![Vec3::new(0.0, 1.0, 10.0), Vec3::new(1.0, 0.0, -3.0)],
             };
             rec.frame(step, &frame, &[]).unwrap();

@@ -1,7 +1,7 @@
 //! End-to-end speed of `cu-infer` on full KITTI scans against the PyTorch eager pipeline of
 //! the same weights (default models/lite8k-longreal2, the embedded default; its PyTorch weights
-//! are in models/lite8k-longreal2/torch/; give models/lite as BUNDLE for the 4096-point bundle),
-//! measured in one run:
+//! are in models/lite8k-longreal2/torch/; give models/lite-realft as BUNDLE for a 4096-point
+//! bundle), measured in one run:
 //!
 //!     cargo run --release -p cu-infer --example bench [-- KITTI_ROOT [SPLIT [REPS [BUNDLE]]]]
 //!

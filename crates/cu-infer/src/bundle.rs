@@ -4,6 +4,7 @@
 
 use crate::contract::{self, BinLayout, ModelJson};
 use crate::error::{InferError, Result};
+use cu_core::sidecar::BundleDigest;
 use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
 
@@ -20,8 +21,11 @@ pub struct Bundle {
     pub rpn_onnx: Vec<u8>,
     /// Bytes of `rcnn.onnx`.
     pub rcnn_onnx: Vec<u8>,
-    /// sha256 (lower-case hex) of the `model.json` bytes (keys detection caches).
+    /// sha256 (lower-case hex) of the `model.json` bytes.
     pub json_sha256: String,
+    /// The bundle's identity ([`bundle_digest`]): carried in every sidecar, keys detection
+    /// caches, and checked wherever calibration maps are applied.
+    pub digest: BundleDigest,
     /// Where it came from (a directory, or a description of an embedded bundle).
     pub source: PathBuf,
 }
@@ -38,6 +42,33 @@ fn read(path: &Path) -> Result<Vec<u8>> {
 pub fn sha256_hex(bytes: &[u8]) -> String {
     let d = Sha256::digest(bytes);
     d.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// The identity of a bundle given as its three files' bytes: [`BundleDigest::bundle`] over
+/// the sha256 of `model.json` and of both graphs, [`BundleDigest::raw`] over the graphs and
+/// `model.json` with its `calibration` key removed (re-serialised; `None` when `model_json`
+/// is not a JSON object, and then it equals the bundle digest's inputs).
+pub fn bundle_digest(model_json: &[u8], rpn: &[u8], rcnn: &[u8]) -> BundleDigest {
+    let (g_rpn, g_rcnn) = (sha256_hex(rpn), sha256_hex(rcnn));
+    let uncalibrated = match serde_json::from_slice::<serde_json::Value>(model_json) {
+        Ok(serde_json::Value::Object(mut m)) => {
+            m.remove("calibration");
+            sha256_hex(serde_json::Value::Object(m).to_string().as_bytes())
+        }
+        _ => sha256_hex(model_json),
+    };
+    let of = |kind: &str, json: &str| {
+        sha256_hex(
+            format!(
+                "cu {kind} digest 1\nmodel.json {json}\nrpn.onnx {g_rpn}\nrcnn.onnx {g_rcnn}\n"
+            )
+            .as_bytes(),
+        )
+    };
+    BundleDigest {
+        bundle: of("bundle", &sha256_hex(model_json)),
+        raw: of("raw", &uncalibrated),
+    }
 }
 
 impl Bundle {
@@ -123,6 +154,7 @@ impl Bundle {
                 ));
             }
         }
+        let digest = bundle_digest(model_json, &rpn, &rcnn);
         Ok(Self {
             model,
             c_feat: checked.c_feat,
@@ -130,6 +162,7 @@ impl Bundle {
             rpn_onnx: rpn,
             rcnn_onnx: rcnn,
             json_sha256: sha256_hex(model_json),
+            digest,
             source,
         })
     }

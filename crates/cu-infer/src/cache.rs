@@ -2,9 +2,10 @@
 //! manifest, `cu-cache.json`, that says what each frame's outputs were computed from. A frame
 //! is detected again only when something it depends on changed:
 //!
-//! - the model: the sha256 of `model.json` (its calibration included), `rpn.onnx` and
-//!   `rcnn.onnx`, the score threshold and this crate's version (its pre- and
-//!   post-processing);
+//! - the model: the bundle's digest ([`crate::bundle::bundle_digest`]: `model.json`, its
+//!   calibration included, `rpn.onnx` and `rcnn.onnx`) and the score threshold;
+//! - the code: this build's [`crate::CODE_IDENTITY`], a digest of the sources of its pre-
+//!   and post-processing and of `Cargo.lock`, so a code change detects every frame again;
 //! - the frame's inputs: the size and modification time of its scan, its calib and its
 //!   image when there is one;
 //! - its outputs: both files are there, with the size and modification time the manifest
@@ -26,42 +27,52 @@ use std::sync::atomic::AtomicBool;
 /// The manifest's file name inside a cache directory.
 pub const MANIFEST: &str = "cu-cache.json";
 /// The manifest's format version.
-pub const MANIFEST_VERSION: u32 = 1;
+pub const MANIFEST_VERSION: u32 = 2;
 
 /// What every frame's outputs depend on beyond its own files.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CacheKey {
-    /// The version of cu-infer that detected (its pre- and post-processing).
-    pub cu_infer: String,
-    /// sha256 of the bundle's `model.json` bytes.
-    pub model_json: String,
-    /// sha256 of `rpn.onnx`.
-    pub rpn: String,
-    /// sha256 of `rcnn.onnx`.
-    pub rcnn: String,
+    /// The code identity of the cu that detected ([`crate::CODE_IDENTITY`]).
+    pub code: String,
+    /// The bundle's digest ([`cu_core::sidecar::BundleDigest::bundle`]).
+    pub bundle: String,
     /// The score threshold detections were kept at.
     pub score_threshold: f64,
 }
 
 impl CacheKey {
-    /// The key of a detector's runs.
+    /// The key of a detector's runs with this build's code.
     pub fn of(det: &Detector) -> Self {
-        let b = det.bundle();
+        Self::new(det.bundle(), det.score_threshold(), crate::CODE_IDENTITY)
+    }
+
+    /// The key of `bundle` at `score_threshold` with the code identity `code`.
+    pub fn new(bundle: &crate::Bundle, score_threshold: f64, code: &str) -> Self {
         Self {
-            cu_infer: env!("CARGO_PKG_VERSION").to_string(),
-            model_json: b.json_sha256.clone(),
-            rpn: b.model.sha256.rpn.to_ascii_lowercase(),
-            rcnn: b.model.sha256.rcnn.to_ascii_lowercase(),
-            score_threshold: det.score_threshold(),
+            code: code.to_string(),
+            bundle: bundle.digest.bundle.clone(),
+            score_threshold,
         }
+    }
+
+    /// What differs between the key `self` (the manifest's) and `now`, in words.
+    pub fn changes(&self, now: &Self) -> Vec<&'static str> {
+        let mut v = Vec::new();
+        if self.bundle != now.bundle {
+            v.push("the model or its calibration");
+        }
+        if self.score_threshold.to_bits() != now.score_threshold.to_bits() {
+            v.push("the score threshold");
+        }
+        if self.code != now.code {
+            v.push("cu's code (its pre- or post-processing)");
+        }
+        v
     }
 
     /// A short hex digest of the key (names default cache directories).
     pub fn digest(&self) -> String {
-        let text = format!(
-            "{}|{}|{}|{}|{}",
-            self.cu_infer, self.model_json, self.rpn, self.rcnn, self.score_threshold
-        );
+        let text = format!("{}|{}|{}", self.code, self.bundle, self.score_threshold);
         crate::bundle::sha256_hex(text.as_bytes())
             .chars()
             .take(12)
@@ -160,14 +171,48 @@ fn read_manifest(dir: &Path, key: &CacheKey) -> (Option<Manifest>, Option<String
                 m.version
             )),
         ),
-        Ok(_) => (
+        Ok(m) => (
             None,
-            Some("the model, its calibration, the score threshold or cu changed".to_string()),
+            Some(format!("{} changed", m.key.changes(key).join(", "))),
         ),
         Err(e) => (
             None,
             Some(format!("unreadable manifest {} ({e})", path.display())),
         ),
+    }
+}
+
+/// Which frames of a cache directory are valid for a key, and which must be detected.
+struct Plan {
+    /// Valid frames, kept.
+    frames: BTreeMap<String, FrameEntry>,
+    /// The jobs to detect, in job order.
+    todo: Vec<FrameJob>,
+    /// The manifest's frames when it belongs to the key (others' jobs stay valid).
+    old_frames: BTreeMap<String, FrameEntry>,
+    /// Why a manifest there was not used.
+    stale_reason: Option<String>,
+}
+
+fn plan(jobs: &[FrameJob], dir: &Path, key: &CacheKey) -> Plan {
+    let (old, stale_reason) = read_manifest(dir, key);
+    let old_frames = old.map(|m| m.frames).unwrap_or_default();
+    let mut frames: BTreeMap<String, FrameEntry> = BTreeMap::new();
+    let mut todo = Vec::new();
+    for job in jobs {
+        let id = frame_id(&job.velodyne);
+        match (old_frames.get(&id), FrameEntry::now(job, dir)) {
+            (Some(was), Some(now)) if *was == now => {
+                frames.insert(id, now);
+            }
+            _ => todo.push(job.clone()),
+        }
+    }
+    Plan {
+        frames,
+        todo,
+        old_frames,
+        stale_reason,
     }
 }
 
@@ -187,19 +232,12 @@ pub fn detect_cached(
     on_done: &(dyn Fn(&FrameReport) + Sync),
 ) -> Result<CachedRun> {
     let key = CacheKey::of(det);
-    let (old, stale_reason) = read_manifest(dir, &key);
-    let old_frames = old.map(|m| m.frames).unwrap_or_default();
-    let mut frames: BTreeMap<String, FrameEntry> = BTreeMap::new();
-    let mut todo = Vec::new();
-    for job in jobs {
-        let id = frame_id(&job.velodyne);
-        match (old_frames.get(&id), FrameEntry::now(job, dir)) {
-            (Some(was), Some(now)) if *was == now => {
-                frames.insert(id, now);
-            }
-            _ => todo.push(job.clone()),
-        }
-    }
+    let Plan {
+        mut frames,
+        todo,
+        old_frames,
+        stale_reason,
+    } = plan(jobs, dir, &key);
     let reused = frames.len();
     let reports = files::run_frames_until(det, &todo, dir, threads, stop, on_done)?;
     for r in &reports {
@@ -255,4 +293,79 @@ pub fn default_dir(root: &Path, split_name: &str, det: &Detector) -> Option<Path
             .join("detections")
             .join(format!("{split_name}-{digest}")),
     )
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+
+    /// A cache directory with a frame's inputs and outputs and a manifest that holds them
+    /// under `key`.
+    fn cached_dir(tmp: &Path, key: &CacheKey) -> Vec<FrameJob> {
+        let jobs: Vec<FrameJob> = ["000001", "000002"]
+            .iter()
+            .map(|id| {
+                let velodyne = tmp.join(format!("{id}.bin"));
+                let calib = tmp.join(format!("{id}.calib.txt"));
+                std::fs::write(&velodyne, [0u8; 16]).unwrap();
+                std::fs::write(&calib, "P2: 1").unwrap();
+                std::fs::write(tmp.join(format!("out/{id}.txt")), "").unwrap();
+                std::fs::write(tmp.join(format!("out/{id}.json")), "{}").unwrap();
+                FrameJob { velodyne, calib }
+            })
+            .collect();
+        let out = tmp.join("out");
+        let frames = jobs
+            .iter()
+            .map(|j| (frame_id(&j.velodyne), FrameEntry::now(j, &out).unwrap()))
+            .collect();
+        let m = Manifest {
+            version: MANIFEST_VERSION,
+            key: key.clone(),
+            frames,
+        };
+        std::fs::write(out.join(MANIFEST), serde_json::to_vec(&m).unwrap()).unwrap();
+        jobs
+    }
+
+    fn key(code: &str) -> CacheKey {
+        CacheKey {
+            code: code.into(),
+            bundle: "b".repeat(64),
+            score_threshold: 0.3,
+        }
+    }
+
+    #[test]
+    fn a_changed_post_processing_invalidates_every_cached_frame() {
+        let tmp = tempfile::tempdir().unwrap();
+        std::fs::create_dir_all(tmp.path().join("out")).unwrap();
+        let jobs = cached_dir(tmp.path(), &key("code-before"));
+        let out = tmp.path().join("out");
+        // The same code: both frames are reused.
+        let same = plan(&jobs, &out, &key("code-before"));
+        assert_eq!((same.frames.len(), same.todo.len()), (2, 0));
+        assert_eq!(same.stale_reason, None);
+        // Another code identity (an edited post-processing): both are detected again.
+        let changed = plan(&jobs, &out, &key("code-after"));
+        assert_eq!((changed.frames.len(), changed.todo.len()), (0, 2));
+        assert!(changed.old_frames.is_empty());
+        let why = changed.stale_reason.unwrap();
+        assert!(why.contains("cu's code"), "{why}");
+        assert!(!why.contains("model"), "{why}");
+        // Another bundle digest: the reason names the model.
+        let mut other = key("code-before");
+        other.bundle = "c".repeat(64);
+        let why = plan(&jobs, &out, &other).stale_reason.unwrap();
+        assert_eq!(why, "the model or its calibration changed");
+    }
+
+    #[test]
+    fn the_build_identity_is_part_of_the_key() {
+        assert_ne!(crate::CODE_IDENTITY, env!("CARGO_PKG_VERSION"));
+        let a = key(crate::CODE_IDENTITY);
+        let b = key("0123456789abcdef");
+        assert_ne!(a.digest(), b.digest());
+    }
 }

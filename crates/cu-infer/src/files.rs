@@ -176,6 +176,8 @@ pub fn sidecar(
                 rpn: b.model.sha256.rpn.clone(),
                 rcnn: b.model.sha256.rcnn.clone(),
             },
+            digest: Some(b.digest.clone()),
+            code: Some(crate::CODE_IDENTITY.to_string()),
         },
         score_threshold: det.score_threshold(),
         log_scales: layout,

@@ -8,8 +8,9 @@
 //! - [`pre`] / [`post`]: pre- and post-processing as pure functions (no runtime);
 //! - [`detector`]: the per-frame pipeline, timed by stage;
 //! - [`files`]: frames on disk, KITTI result files and JSON sidecars, many frames in parallel;
-//! - [`cache`]: a directory of detections that re-detects only the frames whose model or
-//!   inputs changed.
+//! - [`cache`]: a directory of detections that re-detects only the frames whose model,
+//!   inputs or code changed;
+//! - [`code_identity`]: the digest of this build's sources ([`CODE_IDENTITY`]).
 //!
 //! Sampling and grouping depend only on coordinates, so Rust computes every index and the
 //! graphs hold only standard ONNX operators.
@@ -17,6 +18,7 @@
 
 pub mod bundle;
 pub mod cache;
+pub mod code_identity;
 pub mod contract;
 pub mod detector;
 pub mod error;
@@ -25,6 +27,12 @@ pub mod index_ops;
 pub mod post;
 pub mod pre;
 pub mod runtime;
+
+/// This build's code identity: the first 16 hex digits of [`code_identity::digest`] over
+/// [`code_identity::inputs`], computed by `build.rs` (`version-<crate version>` where the
+/// sources were not there to hash, as in a packaged crate). Detection caches and sidecars
+/// carry it.
+pub const CODE_IDENTITY: &str = env!("CU_CODE_IDENTITY");
 
 pub use bundle::Bundle;
 pub use detector::{Detector, DetectorOptions, FrameOutput, Scan, StageTimes};

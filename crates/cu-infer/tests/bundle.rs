@@ -37,8 +37,13 @@ struct Parts {
     rcnn: Vec<u8>,
 }
 
+/// The embedded default of `cu detect` (crates/cu-cli/src/detect.rs), committed under models/.
+const DEFAULT: &str = "models/lite8k-longreal2";
+
+/// The untrained test bundle (`make random-lite`), not one of the committed models.
 fn random_lite() -> Parts {
-    let dir = repo().join("models/random-lite");
+    let dir =
+        Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap()).join("tests/data/random-lite");
     Parts {
         json: serde_json::from_slice(&std::fs::read(dir.join("model.json")).unwrap()).unwrap(),
         rpn: std::fs::read(dir.join("rpn.onnx")).unwrap(),
@@ -87,14 +92,31 @@ fn detector(b: Bundle) -> Result<Detector, InferError> {
 
 #[test]
 fn the_shipped_bundles_load_and_say_what_their_log_scales_are() {
-    let lite = Bundle::load(&repo().join("models/lite")).unwrap();
+    let lite = Bundle::load(&repo().join(DEFAULT)).unwrap();
     assert_eq!(lite.log_scales(), LogScaleLayout::Corners24);
     // The shipped default is calibrated (models/scripts/calibrate_bundle.sh), never on val.
-    let cal = lite.calibration().expect("models/lite is calibrated");
+    let cal = lite
+        .calibration()
+        .expect("the default bundle is calibrated");
     assert_ne!(cal.split, "val");
     assert_eq!(lite.uncertainty_note(), None);
     assert_eq!(lite.bins.channels, 76);
     assert_eq!(lite.model.config.rcnn.final_max_boxes, 100);
+    // Committed: the default and at most two references, each a trained one (the
+    // untrained test bundle is in tests/data/), none calibrated on val.
+    let all = committed_bundles();
+    assert!(all.contains(&repo().join(DEFAULT)), "{all:?}");
+    assert!(
+        all.len() <= 3,
+        "more than the default and two references: {all:?}"
+    );
+    for p in all {
+        let b = Bundle::load(&p).unwrap();
+        assert_ne!(b.log_scales(), LogScaleLayout::Untrained, "{p:?}");
+        if let Some(c) = b.calibration() {
+            assert_ne!(c.split, "val", "{p:?}");
+        }
+    }
     let random = load(random_lite()).unwrap();
     assert_eq!(random.log_scales(), LogScaleLayout::Untrained);
     assert!(random.uncertainty_note().unwrap().contains("not trained"));
@@ -219,9 +241,9 @@ fn a_graph_whose_output_shape_disagrees_on_a_frame_is_refused_on_the_first_run()
     );
 }
 
-/// The shipped models/lite as parts, its model.json edited by `edit`.
+/// The shipped default bundle as parts, its model.json edited by `edit`.
 fn lite_with(edit: impl FnOnce(&mut Value)) -> Result<Bundle, InferError> {
-    let dir = repo().join("models/lite");
+    let dir = repo().join(DEFAULT);
     let mut json: Value =
         serde_json::from_slice(&std::fs::read(dir.join("model.json")).unwrap()).unwrap();
     edit(&mut json);
@@ -307,7 +329,7 @@ fn a_calibrated_bundle_writes_raw_and_calibrated_values_and_an_uncalibrated_one_
             .unwrap()
             .contains("no calibration section")
     );
-    assert!(plain.describe().ends_with("models/lite") || !plain.describe().contains("calibrated"));
+    assert!(plain.describe().ends_with(DEFAULT) || !plain.describe().contains("calibrated"));
 }
 
 #[test]
@@ -355,5 +377,53 @@ fn a_tampered_calibration_is_refused_naming_the_field() {
             e.contains(field) && e.ends_with("tampered/model.json"),
             "{field}: {e}"
         );
+    }
+}
+
+/// Every bundle committed under models/ (a directory with a model.json).
+fn committed_bundles() -> Vec<PathBuf> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(repo().join("models"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.join("model.json").is_file())
+        .collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn bundles_that_share_both_graphs_are_told_apart_by_their_digest() {
+    // The same graphs with and without a calibration section: the graph hashes agree, the
+    // bundle digest does not; the raw digest (what uncalibrated outputs depend on) does.
+    let lite = repo().join(DEFAULT);
+    let json = std::fs::read(lite.join("model.json")).unwrap();
+    let rpn = std::fs::read(lite.join("rpn.onnx")).unwrap();
+    let rcnn = std::fs::read(lite.join("rcnn.onnx")).unwrap();
+    let mut uncal: Value = serde_json::from_slice(&json).unwrap();
+    assert!(
+        uncal
+            .as_object_mut()
+            .unwrap()
+            .remove("calibration")
+            .is_some()
+    );
+    let a = Bundle::from_parts("a".into(), &json, rpn.clone(), rcnn.clone()).unwrap();
+    let b =
+        Bundle::from_parts("b".into(), &serde_json::to_vec(&uncal).unwrap(), rpn, rcnn).unwrap();
+    assert_eq!(a.model.sha256, b.model.sha256);
+    assert_ne!(a.digest.bundle, b.digest.bundle);
+    assert_eq!(a.digest.raw, b.digest.raw);
+    // Where it is read from does not change it.
+    assert_eq!(Bundle::load(&lite).unwrap().digest, a.digest);
+    // Every committed bundle has its own digest, including those that share an rpn.onnx.
+    let all: Vec<(PathBuf, Bundle)> = committed_bundles()
+        .into_iter()
+        .map(|p| (p.clone(), Bundle::load(&p).unwrap()))
+        .collect();
+    assert!(all.len() >= 2, "{} committed bundles", all.len());
+    for (i, (pa, a)) in all.iter().enumerate() {
+        for (pb, b) in &all[i + 1..] {
+            assert_ne!(a.digest.bundle, b.digest.bundle, "{pa:?} and {pb:?}");
+        }
     }
 }

@@ -1,15 +1,16 @@
 //! Parity of the Rust pipeline (ONNX Runtime) with the PyTorch pipeline of `cumodels` on the
-//! committed fixtures: three small frames (`tests/data/parity/`), run with the untrained
-//! `models/random-lite` (`tests/data/parity/expected.json`) and with the shipped, trained
-//! `models/lite` and its PyTorch weights (`tests/data/parity-lite/expected.json`), written by
+//! committed fixtures: three small frames (`tests/data/parity/`), run with the untrained test
+//! bundle `tests/data/random-lite` (`tests/data/parity/expected.json`) and with every trained
+//! bundle committed under models/ with its PyTorch weights (`models/<name>/torch/`, found by
+//! listing models/; fixture `tests/data/parity-<name>/expected.json`), written by
 //!
 //!     .venv/bin/python models/scripts/parity_fixture.py --out crates/cu-infer/tests/data/parity
-//!     .venv/bin/python models/scripts/parity_fixture.py --bundle models/lite \
-//!         --out crates/cu-infer/tests/data/parity-lite \
+//!     .venv/bin/python models/scripts/parity_fixture.py --bundle models/<name> \
+//!         --out crates/cu-infer/tests/data/parity-<name> \
 //!         --kitti crates/cu-infer/tests/data/parity --split parity
 //!
 //! Same sampling and index inputs (sha256 of every array); box parameters, scores, log
-//! scales and RPN logits within [`RANDOM_LITE_TOL`] / [`LITE_TOL`], a little above the
+//! scales and RPN logits within [`RANDOM_LITE_TOL`] / [`TRAINED_TOL`], a little above the
 //! largest differences measured (printed with `--nocapture`). `CU_PARITY_DIR=DIR` (an
 //! `expected.json` written with `--kitti ROOT`) and `CU_PARITY_ROOT=ROOT` check other frames,
 //! e.g. the 15 real ones of `../shared/kitti-sample`. Needs libonnxruntime (`make venv`).
@@ -71,21 +72,24 @@ fn repo() -> PathBuf {
     Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap()).join("../..")
 }
 
-/// random-lite: measured 2.4e-7 (boxes), 6.0e-8 (scores), 1.7e-10 (log scales).
+/// random-lite: measured 2.4e-7 (boxes), 6.0e-8 (scores), 1.7e-10 (log scales), 0 (RPN
+/// logits); asserted at about twice that (README.md's Verification table says both).
 const RANDOM_LITE_TOL: Diffs = Diffs {
-    boxes: 1e-5,
-    scores: 1e-6,
-    log_scales: 1e-6,
-    rpn_cls: 1e-5,
+    boxes: 5e-7,
+    scores: 1.2e-7,
+    log_scales: 4e-10,
+    rpn_cls: 1e-7,
 };
 
-/// The shipped models/lite: measured 3.8e-6 (boxes), 1.1e-6 (scores), 9.5e-7 (log scales),
-/// 2.4e-6 (RPN logits).
-const LITE_TOL: Diffs = Diffs {
-    boxes: 1e-5,
-    scores: 1e-5,
-    log_scales: 1e-5,
-    rpn_cls: 1e-5,
+/// The committed trained bundles, measured on the three frames (`--nocapture` prints them):
+/// boxes 1.7e-5 (models/lite8k-long; 7.6e-6 models/lite8k-longreal2, 3.8e-6 models/lite-realft:
+/// a few float32 ulps of the metres), scores 1.6e-6, log scales 1.4e-6, RPN logits 3.6e-6 at
+/// most; asserted at about twice that.
+const TRAINED_TOL: Diffs = Diffs {
+    boxes: 3.5e-5,
+    scores: 3e-6,
+    log_scales: 3e-6,
+    rpn_cls: 7e-6,
 };
 
 fn data(rel: &str) -> PathBuf {
@@ -258,7 +262,7 @@ fn check(fixture: &Path, root: &Path, tol: &Diffs) -> Diffs {
     got
 }
 
-/// The untrained `models/random-lite` on the three fixture frames (README: boxes within
+/// The untrained `tests/data/random-lite` on the three fixture frames (README: boxes within
 /// 2.4e-7, scores 6e-8, log scales 1.7e-10). `CU_PARITY_DIR` / `CU_PARITY_ROOT` point it at
 /// another fixture.
 #[test]
@@ -272,9 +276,32 @@ fn rust_pipeline_matches_pytorch() {
     check(&fixture, &root, &RANDOM_LITE_TOL);
 }
 
-/// The shipped, trained `models/lite` (its PyTorch weights `models/lite/torch/`) on the same
-/// three frames.
+/// Every bundle committed under models/ with PyTorch weights (`<bundle>/torch/`) on the same
+/// three frames: each must have its fixture `tests/data/parity-<name>` (no hand-kept list:
+/// a new bundle without one fails here).
 #[test]
-fn the_shipped_bundle_matches_pytorch() {
-    check(&data("parity-lite"), &data("parity"), &LITE_TOL);
+fn every_committed_bundle_matches_pytorch() {
+    let mut bundles: Vec<PathBuf> = std::fs::read_dir(repo().join("models"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.join("model.json").is_file() && p.join("torch").is_dir())
+        .collect();
+    bundles.sort();
+    assert!(
+        !bundles.is_empty(),
+        "no committed bundle with torch/ weights"
+    );
+    for b in bundles {
+        let name = b.file_name().unwrap().to_string_lossy().to_string();
+        let fixture = data(&format!("parity-{name}"));
+        assert!(
+            fixture.join("expected.json").is_file(),
+            "models/{name} has no parity fixture; make it with `.venv/bin/python \
+             models/scripts/parity_fixture.py --bundle models/{name} --out \
+             crates/cu-infer/tests/data/parity-{name} --kitti crates/cu-infer/tests/data/parity \
+             --split parity`"
+        );
+        let got = check(&fixture, &data("parity"), &TRAINED_TOL);
+        println!("models/{name}: {got:?}");
+    }
 }

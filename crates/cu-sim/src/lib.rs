@@ -18,6 +18,9 @@
 //! ROOT/ImageSets/{train,val,trainval}.txt
 //! ```
 //!
+//! [`SynthConfig::only`] ([`FrameSelection`], `cu synth --only`) writes a subset of the
+//! frames, byte-identical to the same frames of the full run.
+//!
 //! Every random number derives from `(seed, frame index)` (ChaCha8 for the scene, a
 //! counter-based generator per ray for the sensor), and trigonometry goes through the
 //! pure-Rust `libm` ([`math`]), so the files are byte-identical for any thread count.
@@ -32,12 +35,14 @@ pub mod math;
 pub mod mesh;
 pub mod realism;
 pub mod scene;
+pub mod select;
 pub mod sensor;
 
 pub use actors::ActorKind;
 pub use error::SimError;
 pub use label::{ActorTruth, LabelConfig, LabelNoise, LabelStatus};
 pub use scene::{Actor, Scene};
+pub use select::FrameSelection;
 pub use sensor::{Scan, SensorConfig};
 
 use cu_core::KittiRoot;
@@ -67,7 +72,8 @@ pub fn default_calib() -> Result<Calib, SimError> {
 pub struct SynthConfig {
     /// Dataset root to write (`ROOT` in the crate docs).
     pub out: PathBuf,
-    /// Number of frames, >= 1.
+    /// Number of frames of the dataset, >= 1 (with [`SynthConfig::only`], of the full run
+    /// the subset is taken from).
     pub frames: usize,
     /// Master seed.
     pub seed: u64,
@@ -75,6 +81,10 @@ pub struct SynthConfig {
     pub val_fraction: f64,
     /// Write into a non-empty `out` (files of the same names are replaced atomically).
     pub overwrite: bool,
+    /// Write only these frames of the dataset (`None`: all `frames`). Each is
+    /// byte-identical to the same frame of the full run; the split lists list only the
+    /// frames written ([`synthesize_until`]).
+    pub only: Option<FrameSelection>,
     /// The LiDAR.
     pub sensor: SensorConfig,
     /// Labelling rules and annotation noise.
@@ -98,6 +108,7 @@ impl SynthConfig {
             seed: 0,
             val_fraction: 0.5,
             overwrite: false,
+            only: None,
             sensor: SensorConfig::hdl64(),
             labels: LabelConfig::default(),
             calib: None,
@@ -106,7 +117,7 @@ impl SynthConfig {
         }
     }
 
-    /// Checks the documented ranges.
+    /// Checks the documented ranges (and that [`SynthConfig::only`] fits the dataset).
     pub fn validate(&self) -> Result<(), SimError> {
         self.sensor.validate()?;
         let n = &self.labels.noise;
@@ -126,7 +137,19 @@ impl SynthConfig {
                 self.scene_extent
             )));
         }
+        if let Some(sel) = &self.only {
+            sel.resolve(self.frames, |i| self.is_val(i))?;
+        }
         Ok(())
+    }
+
+    /// The indices of the frames a run writes, ascending: `0..frames`, or those of
+    /// [`SynthConfig::only`] ([`FrameSelection::resolve`]).
+    pub fn selected_frames(&self) -> Result<Vec<usize>, SimError> {
+        match &self.only {
+            None => Ok((0..self.frames).collect()),
+            Some(sel) => sel.resolve(self.frames, |i| self.is_val(i)),
+        }
     }
 
     /// True if frame `index` belongs to the val split: `round(frames * val_fraction)`
@@ -297,10 +320,11 @@ struct FrameFiles {
 /// threads of their own keeps the rayon workers casting rays.
 const WRITERS: usize = 4;
 
-/// Generates the frames on the rayon pool and writes them on [`WRITERS`] threads; returns
-/// `(points, label types)` per frame written.
+/// Generates the frames `indices` on the rayon pool and writes them on [`WRITERS`] threads;
+/// returns `(points, label types)` per frame written.
 fn write_frames(
     cfg: &SynthConfig,
+    indices: &[usize],
     calib: &Calib,
     calib_text: &str,
     root: &KittiRoot,
@@ -312,7 +336,8 @@ fn write_frames(
     // producers' sends fail instead of blocking.
     let rx = std::sync::Arc::new(std::sync::Mutex::new(rx));
     let done = AtomicUsize::new(0);
-    let written = std::sync::Mutex::new(Vec::with_capacity(cfg.frames));
+    let total = indices.len();
+    let written = std::sync::Mutex::new(Vec::with_capacity(total));
     let first_error = std::sync::Mutex::new(None::<SimError>);
     let record = |e: SimError| {
         if let Ok(mut slot) = first_error.lock() {
@@ -345,7 +370,7 @@ fn write_frames(
                                 w.push((job.points, job.kinds));
                             }
                             let n = done.fetch_add(1, Ordering::Relaxed) + 1;
-                            progress(n, cfg.frames);
+                            progress(n, total);
                         }
                         Err(e) => record(e.into()),
                     }
@@ -353,9 +378,9 @@ fn write_frames(
             });
         }
         drop(rx);
-        let produced = (0..cfg.frames).into_par_iter().try_for_each_with(
-            tx,
-            |tx, i| -> Result<(), SimError> {
+        let produced = indices
+            .par_iter()
+            .try_for_each_with(tx, |tx, &i| -> Result<(), SimError> {
                 // Asked to stop: start no more frames (the queued ones are still written).
                 if stop.load(Ordering::SeqCst) {
                     return Ok(());
@@ -371,8 +396,7 @@ fn write_frames(
                 // A closed channel means every writer has gone: stop producing.
                 tx.send(job)
                     .map_err(|_| SimError::Config("file writers stopped".into()))
-            },
-        );
+            });
         if let Err(e) = produced {
             record(e);
         }
@@ -390,10 +414,14 @@ pub struct SynthReport {
     pub out: PathBuf,
     /// Frames written.
     pub frames: usize,
-    /// Frames in `train.txt`.
+    /// Frames in `train.txt` (the train frames written).
     pub train: usize,
-    /// Frames in `val.txt`.
+    /// Frames in `val.txt` (the val frames written).
     pub val: usize,
+    /// The split lists written, by name (`train`, `val`, `trainval`, then any of
+    /// [`FrameSelection::extra_lists`], e.g. `val500`).
+    #[serde(default)]
+    pub lists: Vec<String>,
     /// LiDAR points written in all.
     pub points: usize,
     /// Label lines per KITTI type (DontCare included), over all frames.
@@ -408,8 +436,16 @@ fn ensure_dir(p: &Path) -> Result<(), SimError> {
 }
 
 /// Writes the dataset of `cfg` (frames in parallel on the current rayon pool) and calls
-/// `progress(done, total)` after each frame. Refuses a non-empty `cfg.out` unless
-/// `cfg.overwrite`; every file is written atomically.
+/// `progress(done, total)` after each frame (`total`: the frames to write). Refuses a
+/// non-empty `cfg.out` unless `cfg.overwrite`; every file is written atomically.
+///
+/// With [`SynthConfig::only`] only the selected frames are written, and the split lists
+/// list only them: `train.txt` / `val.txt` the written frames of each split, `trainval.txt`
+/// both, plus `train<N>.txt` / `val<M>.txt` for a `train:N` / `val:M` selection. Lists
+/// always describe this run's frames: a run into an existing root (`overwrite`) rewrites
+/// `train.txt`, `val.txt` and `trainval.txt` to this run's frames (frame files of earlier
+/// runs stay on disk, unlisted; other lists such as an earlier `val500.txt` are left as
+/// they are). To list frames of several selections together, select them in one run.
 pub fn synthesize(
     cfg: &SynthConfig,
     progress: &(dyn Fn(usize, usize) + Sync),
@@ -453,11 +489,12 @@ pub fn synthesize_until(
     ] {
         ensure_dir(&d)?;
     }
-    let per_frame = write_frames(cfg, &calib, &calib_text, &root, stop, progress)?;
+    let indices = cfg.selected_frames()?;
+    let per_frame = write_frames(cfg, &indices, &calib, &calib_text, &root, stop, progress)?;
     if stop.load(Ordering::SeqCst) {
         return Err(SimError::Interrupted {
             written: per_frame.len(),
-            frames: cfg.frames,
+            frames: indices.len(),
             path: cfg.out.clone(),
         });
     }
@@ -465,7 +502,7 @@ pub fn synthesize_until(
     let mut val = String::new();
     let mut all = String::new();
     let (mut n_train, mut n_val) = (0, 0);
-    for i in 0..cfg.frames {
+    for &i in &indices {
         let line = format!("{}\n", frame_id(i));
         if cfg.is_val(i) {
             val.push_str(&line);
@@ -476,9 +513,24 @@ pub fn synthesize_until(
         }
         all.push_str(&line);
     }
-    for (name, text) in [("train", &train), ("val", &val), ("trainval", &all)] {
+    let mut lists: Vec<(String, &String)> = vec![
+        ("train".into(), &train),
+        ("val".into(), &val),
+        ("trainval".into(), &all),
+    ];
+    let extra = cfg
+        .only
+        .as_ref()
+        .map(FrameSelection::extra_lists)
+        .unwrap_or_default();
+    for (name, is_val) in extra {
+        // A `train:N` / `val:M` run writes exactly the first N / M frames of the split.
+        lists.push((name, if is_val { &val } else { &train }));
+    }
+    for (name, text) in &lists {
         kitti::write_atomic(&root.split_list(name), text.as_bytes())?;
     }
+    let written = per_frame.len();
     let mut objects = BTreeMap::new();
     let mut points = 0;
     for (n, kinds) in per_frame {
@@ -489,9 +541,10 @@ pub fn synthesize_until(
     }
     Ok(SynthReport {
         out: cfg.out.clone(),
-        frames: cfg.frames,
+        frames: written,
         train: n_train,
         val: n_val,
+        lists: lists.into_iter().map(|(name, _)| name).collect(),
         points,
         objects,
     })

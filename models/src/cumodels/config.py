@@ -86,3 +86,93 @@ def reg_channels(cfg: dict) -> int:
     r = cfg["rpn"]
     per_loc = int(round(r["loc_scope"] / r["loc_bin_size"])) * 2
     return per_loc * 4 + 1 + r["num_head_bin"] * 2 + 3
+
+
+# ----------------------------------------------------------------------------- named constants
+
+# `cu synth --val-fraction` of the synthetic KITTI stand-in: the split takes frame i into val when
+# floor((i + 1) f) > floor(i f), so over 7481 frames this f gives exactly the 3DOP sizes,
+# 3712 train / 3769 val (models/README.md, "Train").
+SYNTH_VAL_FRACTION_3DOP = 0.50387
+
+
+# ----------------------------------------------------------------------------- --init's config
+
+# The config keys that may differ between a run and the weights it starts from (``--init``):
+# what the point budget, the training, the sampling and the post-processing read, never the
+# weights' shapes or what a weight means. ``rcnn.reg_roi_size`` may go from false to true only
+# (``network.load_rcnn_init`` gives the new inputs zero weights).
+INIT_FREE_KEYS = frozenset({
+    "name", "description", "train", "points.num_points",
+    "rpn.dropout", "rpn.focal_alpha", "rpn.focal_gamma", "rpn.fg_extra_width", "rpn.nms_train", "rpn.nms_test",
+    "rcnn.dropout", "rcnn.roi_per_image", "rcnn.fg_ratio", "rcnn.reg_fg_thresh", "rcnn.cls_fg_thresh",
+    "rcnn.cls_bg_thresh", "rcnn.gt_jitter", "rcnn.score_thresh", "rcnn.nms_thresh", "rcnn.final_max_boxes",
+    "rcnn.log_scale_clamp",
+})
+
+
+class InitConfigError(ValueError):
+    """``--init DIR``'s weights were trained with a config whose network differs from the run's."""
+
+
+def config_diff(a: dict, b: dict, prefix: str = "") -> list[tuple[str, object, object]]:
+    """``(dotted key, value in a, value in b)`` of every leaf where ``a`` and ``b`` differ
+    (a key missing on one side reads as ``None``)."""
+    out: list[tuple[str, object, object]] = []
+    for k in sorted(set(a) | set(b)):
+        va, vb, key = a.get(k), b.get(k), f"{prefix}{k}"
+        if isinstance(va, dict) and isinstance(vb, dict):
+            out += config_diff(va, vb, key + ".")
+        elif va != vb:
+            out.append((key, va, vb))
+    return out
+
+
+def init_config(src: str | Path) -> tuple[dict, Path] | None:
+    """The config that the weights at ``src`` were trained with, and the file it was read from:
+    a run directory's ``config.json``, or the ``model.json`` of the bundle whose ``torch/`` holds
+    them (``src`` may be that ``torch/`` directory, a weights file in it, or the bundle). None
+    when no such file is found."""
+    p = Path(src)
+    d = p.parent if p.suffix == ".pt" else p
+    for cand in (d / "config.json", d / "model.json", d.parent / "model.json"):
+        if cand.is_file():
+            data = json.loads(cand.read_text())
+            cfg = data.get("config") if cand.name == "model.json" else data
+            if isinstance(cfg, dict) and "rpn" in cfg and "rcnn" in cfg:
+                return upgrade(copy.deepcopy(cfg)), cand
+    return None
+
+
+def _free(key: str) -> bool:
+    return any(key == k or key.startswith(k + ".") for k in INIT_FREE_KEYS)
+
+
+def check_init_config(run_cfg: dict, src: str | Path) -> Path | None:
+    """Refuses weights from ``src`` trained with a config whose network differs from
+    ``run_cfg``'s (:class:`InitConfigError` naming both configs and the keys; both stages' keys
+    are compared, as the RCNN reads the RPN's features). Returns the file the init's config was
+    read from (None: none found, nothing to compare)."""
+    found = init_config(src)
+    if found is None:
+        return None
+    init_cfg, where = found
+    a, b = copy.deepcopy(run_cfg), copy.deepcopy(init_cfg)
+    for c in (a, b):  # configs of before the key read it as false
+        c["rcnn"].setdefault("reg_roi_size", False)
+    bad = []
+    for key, mine, theirs in config_diff(a, b):
+        if _free(key):
+            continue
+        if key == "rcnn.reg_roi_size" and mine and not theirs:
+            continue  # the upgrade load_rcnn_init does
+        bad.append((key, mine, theirs))
+    if bad:
+        diffs = "; ".join(f"{k}: {json.dumps(m)} here, {json.dumps(t)} in the init" for k, m, t in bad[:6])
+        more = f" (and {len(bad) - 6} more)" if len(bad) > 6 else ""
+        raise InitConfigError(
+            f"--init {src}: its weights were trained with config {init_cfg.get('name')!r} ({where}), but this run's "
+            f"config is {run_cfg.get('name')!r}, whose network differs: {diffs}{more}. Train with --config "
+            f"{init_cfg.get('name')} (or a config whose network is the same), or start without --init."
+        )
+    return where

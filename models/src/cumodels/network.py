@@ -221,7 +221,8 @@ class RCNN(nn.Module):
         # rcnn.reg_roi_size: the box regression also sees the ROI's log size relative to the
         # class mean. Its targets are sizes relative to the ROI's (``encode_residual``), which
         # the canonical-frame features carry only through where the points fall. Tested against
-        # a control run (models/README.md, run G): it did not widen the predicted size spread.
+        # a control run (models/scripts/long_train.sh, g against eplus): it did not widen the
+        # predicted size spread.
         self.reg_roi_size = bool(r.get("reg_roi_size", False))
         self.log_mean_hwl = [math.log(v) for v in cfg["mean_size_hwl"][0]]
         self.reg_head = head(cin + (3 if self.reg_roi_size else 0), r["reg_fc"], 7, r["dropout"])

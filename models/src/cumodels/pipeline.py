@@ -4,8 +4,9 @@ RPN indices are computed on the frame's sampled points (camera rect, float32). R
 computed per ROI on the pooled points' *camera-frame* coordinates (FPS and ball query depend only
 on distances, which the canonical transform preserves).
 
-FPS, ball query and three-NN use :mod:`fast_ops` (voxel grids; results identical to the
-reference :mod:`index_ops`, checked by ``tests/test_fast_ops.py``).
+FPS, ball query, three-NN and ROI pooling use :mod:`fast_ops` (its C kernels where a compiler
+is there, else voxel grids in numpy; results identical to the reference :mod:`index_ops`, checked
+by ``tests/test_fast_ops.py`` and ``tests/test_bench_fastpath.py``).
 """
 
 from __future__ import annotations
@@ -65,7 +66,7 @@ def rcnn_indices(cfg: dict, pooled_xyz: np.ndarray) -> list:
 def rcnn_inputs(cfg: dict, points: np.ndarray, rois: np.ndarray):
     """Pooling + SA indices for ROIs of one frame: (pooled_idx [R,P], empty [R], sa_idx)."""
     r = cfg["rcnn"]
-    pooled, empty = index_ops.roi_pool_many(points, rois, r["pool_extra_width"], r["num_points"])
+    pooled, empty = fast_ops.roi_pool_many(points, rois, r["pool_extra_width"], r["num_points"])
     sa = rcnn_indices(cfg, np.asarray(points, dtype=np.float32)[pooled])
     return pooled, empty, sa
 

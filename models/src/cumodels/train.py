@@ -5,10 +5,20 @@ RCNN on a *frozen* RPN (``--rpn RUN_DIR`` or ``RUN/rpn.pt``), so the four stage-
 one RPN as in the paper's ablation. ``--stage both`` runs one after the other.
 
 Run directory: ``config.json``, ``meta.json`` (data, loss, seeds, command), ``log.jsonl`` (one
-JSON line per logged step / epoch), ``ckpt_<stage>.pt`` (latest, with optimiser and RNG state;
-``--resume`` continues from it; written at each epoch end and every ``--ckpt-every`` steps, so a
-run resumes mid-epoch at the next batch), ``rpn.pt`` / ``rcnn.pt`` (final weights), ``val/<id>.txt``
-(KITTI results, 16 fields) and ``val/eval.json`` (``cu eval --json``'s report, by ``cu_kitti``).
+JSON line per logged step / epoch), ``ckpt_<stage>.pt`` (latest), ``rpn.pt`` / ``rcnn.pt`` (final
+weights), ``val/<id>.txt`` (KITTI results, 16 fields) and ``val/eval.json`` (``cu eval --json``'s
+report, by ``cu_kitti``).
+
+Checkpoints and ``--resume``: ``ckpt_<stage>.pt`` holds the weights, the optimiser, the schedule,
+the epoch, the next batch and the step, the epoch's frame order, the running loss sums, and (when
+written mid-epoch) every RNG state of the process (python, numpy, torch CPU and CUDA). It is written
+atomically (a temporary file, fsync, rename) at each epoch end, every ``--ckpt-every`` steps, at
+least every ``--ckpt-minutes`` minutes, at ``--stop-after`` and on SIGTERM / SIGINT (one process:
+the step under way is finished first). The same command with ``--resume`` continues at the next
+batch, exactly: each batch draws from its own ``default_rng([seed, epoch, rank, batch])`` and the
+DataLoader from its own ``torch.Generator``, so a run stopped and resumed ends with the weights of
+one that was not (``tests/test_resume.py``; with several processes only rank 0's RNG states are
+kept, the other ranks' dropout is reseeded on resume). Without a checkpoint ``--resume`` starts.
 
 Several processes: ``torchrun --nproc_per_node K -m cumodels.train ...`` (WORLD_SIZE set):
 DistributedDataParallel (gloo on CPU, nccl on CUDA); frames are sharded by rank, rank 0 writes.
@@ -17,10 +27,13 @@ DistributedDataParallel (gloo on CPU, nccl on CUDA); frames are sharded by rank,
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import os
+import random
 import shutil
+import signal
 import sys
 import time
 import warnings
@@ -30,8 +43,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from . import geometry, index_ops, pipeline, realaug
-from .config import load_config
+from . import fast_ops, fast_train, geometry, index_ops, pipeline, realaug
+from .config import InitConfigError, check_init_config, load_config
 from .data import Frame, KittiDataset, augment, write_kitti_results
 from .losses import (
     STAGE2_LOSSES,
@@ -71,13 +84,13 @@ def rpn_sample(cfg: dict, frame: Frame, rng: np.random.Generator | None) -> dict
     gt_of = np.zeros((n, 7), np.float64)
     extra = cfg["rpn"]["fg_extra_width"]
     for b in frame.boxes:
-        inside = geometry.points_in_box(pts, b)
+        inside = fast_ops.points_in_boxes(pts, b)[0]
         label[inside] = 1
         gt_of[inside] = b
-        near = geometry.points_in_box(pts, geometry.enlarge(b, extra)) & ~inside
+        near = fast_ops.points_in_boxes(pts, b, extra)[0] & ~inside
         label[near & (label == 0)] = -1
     for b in frame.ignore:
-        label[geometry.points_in_box(pts, b) & (label == 0)] = -1
+        label[fast_ops.points_in_boxes(pts, b)[0] & (label == 0)] = -1
     return {
         "points": pts,
         "intensity": frame.intensity[sel],
@@ -279,9 +292,68 @@ class Logger:
 
 
 def save_atomic(obj, path: Path):
-    tmp = path.with_suffix(".tmp")
-    torch.save(obj, tmp)
+    """``torch.save`` to a temporary file beside ``path``, flushed to disk, then renamed over
+    ``path``: a reader (or a resume after a crash) sees the old file or the new one, never a part."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "wb") as f:
+        torch.save(obj, f)
+        f.flush()
+        os.fsync(f.fileno())
     tmp.replace(path)
+
+
+def rng_state() -> dict:
+    """Every RNG state of this process that training draws from (or might): python, numpy's
+    global one, torch's CPU and (when there is one) CUDA generators."""
+    st = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()}
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        st["cuda"] = torch.cuda.get_rng_state_all()
+    return st
+
+
+def set_rng_state(st: dict) -> None:
+    """Restores what :func:`rng_state` returned."""
+    random.setstate(st["python"])
+    np.random.set_state(st["numpy"])
+    torch.set_rng_state(st["torch"])
+    if "cuda" in st and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(st["cuda"])
+
+
+class Stopped(Exception):
+    """A stage stopped before its end, its checkpoint written (``--stop-after``, or ``signum``)."""
+
+    def __init__(self, stage: str, step: int, signum: int | None):
+        super().__init__(f"{stage}: stopped at step {step}" + (f" (signal {signum})" if signum else ""))
+        self.stage, self.step, self.signum = stage, step, signum
+
+
+class _StopSignals:
+    """While active (one process, main thread): the first SIGTERM / SIGINT only sets ``signum``,
+    so that the step under way finishes and a checkpoint is written; a second one acts as usual."""
+
+    def __init__(self, enable: bool):
+        self.signum: int | None = None
+        self.enable = enable
+        self.old: dict = {}
+
+    def _handle(self, signum, _frame):
+        self.signum = signum
+        for s, h in self.old.items():  # a second signal is not deferred
+            signal.signal(s, h)
+
+    def __enter__(self):
+        import threading
+
+        if self.enable and threading.current_thread() is threading.main_thread():
+            for s in (signal.SIGTERM, signal.SIGINT):
+                self.old[s] = signal.signal(s, self._handle)
+        return self
+
+    def __exit__(self, *exc):
+        for s, h in self.old.items():
+            signal.signal(s, h)
+        self.old = {}
 
 
 def dist_info():
@@ -334,6 +406,9 @@ def _identity(x):
 
 def _worker_init(_):
     torch.set_num_threads(1)
+    # Ctrl-C reaches the whole process group: the main process stops cleanly (_StopSignals)
+    # and shuts the workers down itself
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def load_rpn_weights(rpn, src: Path):
@@ -387,9 +462,31 @@ def _prob_share(text: str) -> tuple[float, float]:
     return p, s
 
 
+def check_init(args, cfg, src: Path) -> None:
+    """``--init``'s weights must come from a run of the same network (``config.check_init_config``,
+    the init's config read from its run dir or bundle); ``--allow-init-config-diff`` skips it."""
+    if not args.allow_init_config_diff:
+        check_init_config(cfg, src)
+
+
+def _load_init(load, model, state_or_path, src: Path, cfg: dict, part: str) -> None:
+    """``load(model, state_or_path)``, a shape mismatch reported with both configs' names."""
+    try:
+        load(model, state_or_path)
+    except RuntimeError as e:
+        if "size mismatch" not in str(e) and "Missing key" not in str(e) and "Unexpected key" not in str(e):
+            raise
+        first = str(e).strip().splitlines()
+        raise InitConfigError(
+            f"--init {src}: its {part} weights do not fit this run's config {cfg.get('name')!r} "
+            f"(no config of theirs found beside them to name): {' '.join(first[:3])}") from e
+
+
 def train_stage(args, cfg, stage: str, outs: dict, device, rank: int, world: int, logs: dict):
     """Train ``stage``; ``outs`` / ``logs``: run directory and logger per stage-2 loss (one
-    entry for the RPN stage). Returns the RPN and the RCNN of each loss."""
+    entry for the RPN stage). Returns the RPN and the RCNN of each loss. Raises :class:`Stopped`
+    when ``--stop-after`` or a signal stopped it (its checkpoint written)."""
+    torch.manual_seed(args.seed)  # the RPN's initial weights (stage rpn without --init)
     rpn = RPN(cfg)
     rpn.to(device)
     tcfg = cfg["train"][stage]
@@ -421,23 +518,36 @@ def train_stage(args, cfg, stage: str, outs: dict, device, rank: int, world: int
             torch.manual_seed(args.seed)  # the same initial weights for every loss
             rcnn = RCNN(cfg, rpn.cout)
             if args.init:
-                load_rcnn_init(rcnn, torch.load(Path(args.init) / "rcnn.pt", map_location="cpu", weights_only=True))
+                check_init(args, cfg, Path(args.init))
+                _load_init(load_rcnn_init, rcnn,
+                           torch.load(Path(args.init) / "rcnn.pt", map_location="cpu", weights_only=True),
+                           Path(args.init), cfg, "rcnn")
             heads.append(Head(rcnn.to(device), loss, out, logs[loss], world, lr, wd, total))
     else:
         (loss, out), = outs.items()
         if args.init:
-            load_rpn_weights(rpn, Path(args.init))
+            check_init(args, cfg, Path(args.init))
+            _load_init(load_rpn_weights, rpn, Path(args.init), Path(args.init), cfg, "rpn")
         heads.append(Head(rpn, loss, out, logs[loss], world, lr, wd, total))
     start_epoch, start_batch, step = 0, 0, 0
     count0, elapsed0 = 0, 0.0
     ckpt_name = f"ckpt_{stage}.pt"
+    # what a checkpoint's epoch order and batches depend on: a resume must have the same
+    run_key = {"seed": args.seed, "batch_size": bs, "world": world, "frames": len(ids)}
+    resume_rng: dict | None = None  # the RNG states of a checkpoint written mid-epoch
+    resume_order: list | None = None
     if args.resume and all((h.out / ckpt_name).exists() for h in heads):
         states = [torch.load(h.out / ckpt_name, map_location="cpu", weights_only=False) for h in heads]
         where = {(st["epoch"], st.get("batch", 0), st["step"]) for st in states}
         if len(where) != 1:
             raise RuntimeError(f"checkpoints of {[str(h.out) for h in heads]} are at different steps {sorted(where)}")
         st = states[0]
+        if st.get("run", run_key) != run_key:
+            raise RuntimeError(f"--resume: {heads[0].out / ckpt_name} was written by a run with {st['run']}, "
+                               f"this one has {run_key}: the same seed, batch size, processes and frames resume")
         start_epoch, step, start_batch = st["epoch"], st["step"], st.get("batch", 0)
+        if start_batch:
+            resume_rng, resume_order = st.get("rng"), st.get("order")
         for h, st_h in zip(heads, states):
             h.model.load_state_dict(st_h["model"])
             h.opt.load_state_dict(st_h["opt"])
@@ -462,83 +572,127 @@ def train_stage(args, cfg, stage: str, outs: dict, device, rank: int, world: int
     elif args.resume and any((h.out / ckpt_name).exists() for h in heads):
         raise RuntimeError(f"--resume: only some of {[str(h.out) for h in heads]} have {ckpt_name}")
 
-    def checkpoint(epoch_next, batch_next, count, elapsed):
+    def checkpoint(epoch_next, batch_next, count, elapsed, order):
+        # mid-epoch: the RNG states too (the next epoch reseeds, so an epoch end needs none)
+        rng = rng_state() if batch_next else None
         for h in heads:
             save_atomic(
                 {"model": h.model.state_dict(), "opt": h.opt.state_dict(), "sched": h.sched.state_dict(),
                  "epoch": epoch_next, "batch": batch_next, "step": step,
-                 "sums": h.sums, "count": count, "elapsed": elapsed},
+                 "sums": h.sums, "count": count, "elapsed": elapsed,
+                 "order": [int(i) for i in order], "rng": rng, "run": run_key},
                 h.out / ckpt_name,
             )
 
-    count = count0
-    for epoch in range(start_epoch, epochs):
-        rng = np.random.default_rng([args.seed, epoch, rank])
-        order = rng.permutation(ids)[: per_rank * world][rank::world]
-        first = start_batch if epoch == start_epoch else 0
-        torch.manual_seed(args.seed * 1000 + epoch * 10 + rank + 7919 * first)
+    def log_all(**rec):
         for h in heads:
-            h.model.train()
-        if stage == "rcnn":
-            rpn.eval()
-        src = EpochBatches(ds, cfg, order, bs, args.seed, epoch, rank, real, args.aug_set_ids)
-        loader = torch.utils.data.DataLoader(
-            src, batch_size=None, sampler=range(first, len(src)), collate_fn=_identity,
-            num_workers=args.workers, worker_init_fn=_worker_init if args.workers else None,
-            prefetch_factor=2 if args.workers else None,
-        )
-        if epoch == start_epoch:
-            t0 = time.time() - elapsed0
-        else:
-            count, t0 = 0, time.time()
-            for h in heads:
-                h.sums = {}
-        t_log = time.time()
-        for j, (frames, samples, brng) in enumerate(loader, start=first):
-            if stage == "rpn":
-                h = heads[0]
-                pts, o = rpn_forward(h.net, samples, device)
-                losses = [rpn_loss(cfg, pts, o, samples, device)]
+            h.log(stage=stage, **rec)
+
+    count = count0
+    t_ckpt = time.time()  # the last checkpoint (--ckpt-minutes)
+    stop_at = args.stop_after if args.stop_after and args.stop_after < total else None
+    with _StopSignals(world == 1) as signals:
+        for epoch in range(start_epoch, epochs):
+            rng = np.random.default_rng([args.seed, epoch, rank])
+            order = rng.permutation(ids)[: per_rank * world][rank::world]
+            first = start_batch if epoch == start_epoch else 0
+            if first and resume_order is not None and [int(i) for i in order] != resume_order:
+                raise RuntimeError(f"--resume: epoch {epoch}'s frame order is not the checkpoint's: the training set changed")
+            epoch_seed = args.seed * 1000 + epoch * 10 + rank
+            if first and resume_rng is None:  # a checkpoint of before the RNG states were kept
+                torch.manual_seed(epoch_seed + 7919 * first)
             else:
-                batch = rcnn_batch(cfg, rpn, frames, brng, device, train=True, samples=samples)
-                if len(batch["rois"]) == 0:
-                    continue
-                losses = []
+                torch.manual_seed(epoch_seed)
+            if first and resume_rng is not None and rank == 0:
+                set_rng_state(resume_rng)  # exactly where the stopped run was (dropout masks)
+            for h in heads:
+                h.model.train()
+            if stage == "rcnn":
+                rpn.eval()
+            if stage == "rcnn" and args.rcnn_cache:  # stage-1 outputs from the cache (rcnn_cache.py)
+                from . import rcnn_cache
+
+                src = rcnn_cache.for_training(args, cfg, rpn, ds, real, epoch, order, bs, rank)
+            else:
+                src = EpochBatches(ds, cfg, order, bs, args.seed, epoch, rank, real, args.aug_set_ids)
+            fast = args.fast and world == 1  # fast_train.py's steps (DDP keeps the modules' forward)
+            loader = torch.utils.data.DataLoader(
+                src, batch_size=None, sampler=range(first, len(src)), collate_fn=_identity,
+                num_workers=args.workers, worker_init_fn=_worker_init if args.workers else None,
+                prefetch_factor=2 if args.workers else None,
+                # the workers' seeds from a generator of the epoch's own, not from the global one
+                generator=torch.Generator().manual_seed(epoch_seed),
+            )
+            if epoch == start_epoch:
+                t0 = time.time() - elapsed0
+            else:
+                count, t0 = 0, time.time()
                 for h in heads:
-                    o = h.net(batch["points"], batch["features"], batch["scores"], batch["rois"], batch["pooled"], batch["sa"])
-                    losses.append(rcnn_loss(cfg, h.loss, o, batch))
-            for h, (loss, _) in zip(heads, losses):
-                h.opt.zero_grad()
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(h.model.parameters(), 10.0)
-                h.opt.step()
-                h.sched.step()
-            step += 1
-            count += 1
-            for h, (loss, parts) in zip(heads, losses):
-                for k, v in {"loss": float(loss), **parts}.items():
-                    h.sums[k] = h.sums.get(k, 0.0) + v
-            if rank == 0 and step % args.log_every == 0:
-                now = time.time()
+                    h.sums = {}
+            t_log = time.time()
+            stop = False
+            for j, (frames, samples, brng) in enumerate(loader, start=first):
+                if stage == "rpn":
+                    h = heads[0]
+                    if fast:
+                        losses = [fast_train.rpn_step_loss(cfg, h.model, samples, device)]
+                    else:
+                        pts, o = rpn_forward(h.net, samples, device)
+                        losses = [rpn_loss(cfg, pts, o, samples, device)]
+                else:
+                    batch = (rcnn_cache.to_device(samples, device) if args.rcnn_cache
+                             else rcnn_batch(cfg, rpn, frames, brng, device, train=True, samples=samples))
+                    if len(batch["rois"]) == 0:
+                        continue
+                    losses = []
+                    for h in heads:
+                        fwd = functools.partial(fast_train.rcnn_forward, h.model) if fast else h.net
+                        o = fwd(batch["points"], batch["features"], batch["scores"], batch["rois"], batch["pooled"], batch["sa"])
+                        losses.append(rcnn_loss(cfg, h.loss, o, batch))
+                for h, (loss, _) in zip(heads, losses):
+                    h.opt.zero_grad()
+                    loss.backward()
+                    torch.nn.utils.clip_grad_norm_(h.model.parameters(), 10.0)
+                    h.opt.step()
+                    h.sched.step()
+                step += 1
+                count += 1
                 for h, (loss, parts) in zip(heads, losses):
-                    h.log(stage=stage, epoch=epoch, batch=j + 1, of=len(src), step=step, lr=h.sched.get_last_lr()[0],
-                          s_per_batch=round((now - t_log) / args.log_every, 3), **{"loss": float(loss), **parts})
-                t_log = now
-            if rank == 0 and args.ckpt_every and step % args.ckpt_every == 0 and j + 1 < len(src):
-                checkpoint(epoch, j + 1, count, time.time() - t0)
+                    for k, v in {"loss": float(loss), **parts}.items():
+                        h.sums[k] = h.sums.get(k, 0.0) + v
+                if rank == 0 and step % args.log_every == 0:
+                    now = time.time()
+                    for h, (loss, parts) in zip(heads, losses):
+                        h.log(stage=stage, epoch=epoch, batch=j + 1, of=len(src), step=step, lr=h.sched.get_last_lr()[0],
+                              s_per_batch=round((now - t_log) / args.log_every, 3), **{"loss": float(loss), **parts})
+                    t_log = now
+                stop = (stop_at is not None and step >= stop_at) or signals.signum is not None
+                due = (args.ckpt_every and step % args.ckpt_every == 0) or (
+                    args.ckpt_minutes > 0 and time.time() - t_ckpt >= args.ckpt_minutes * 60)
+                if rank == 0 and (due or stop) and j + 1 < len(src):
+                    checkpoint(epoch, j + 1, count, time.time() - t0, order)
+                    t_ckpt = time.time()
+                    log_all(event="checkpoint", epoch=epoch, batch=j + 1, step=step)
+                if stop:
+                    break
+            if stop and j + 1 < len(src):  # stopped mid-epoch, its checkpoint written above
+                log_all(event="stopped", epoch=epoch, batch=j + 1, step=step, signal=signals.signum)
+                raise Stopped(stage, step, signals.signum)
+            if rank == 0:
                 for h in heads:
-                    h.log(event="checkpoint", stage=stage, epoch=epoch, batch=j + 1, step=step)
-        if rank == 0:
-            for h in heads:
-                h.log(event="epoch", stage=stage, epoch=epoch, step=step, seconds=round(time.time() - t0, 2),
-                      **{k: v / max(count, 1) for k, v in h.sums.items()})
-            for h in heads:
-                h.sums = {}
-            checkpoint(epoch + 1, 0, 0, 0.0)
-            if args.save_epochs:  # the weights after each epoch, for the per-epoch val curve
+                    h.log(event="epoch", stage=stage, epoch=epoch, step=step, seconds=round(time.time() - t0, 2),
+                          **{k: v / max(count, 1) for k, v in h.sums.items()})
                 for h in heads:
-                    (h.out / "epochs").mkdir(exist_ok=True)
-                    save_atomic(h.model.state_dict(), h.out / "epochs" / f"{stage}-e{epoch + 1}.pt")
+                    h.sums = {}
+                checkpoint(epoch + 1, 0, 0, 0.0, order)
+                t_ckpt = time.time()
+                if args.save_epochs:  # the weights after each epoch, for the per-epoch val curve
+                    for h in heads:
+                        (h.out / "epochs").mkdir(exist_ok=True)
+                        save_atomic(h.model.state_dict(), h.out / "epochs" / f"{stage}-e{epoch + 1}.pt")
+            if stop and epoch + 1 < epochs:
+                log_all(event="stopped", epoch=epoch + 1, batch=0, step=step, signal=signals.signum)
+                raise Stopped(stage, step, signals.signum)
     if rank == 0:
         for h in heads:
             save_atomic(h.model.state_dict(), h.out / f"{stage}.pt")
@@ -655,11 +809,27 @@ def parse_args(argv=None):
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--log-every", type=int, default=10)
     ap.add_argument("--ckpt-every", type=int, default=200, help="also checkpoint every N steps mid-epoch (0: epoch ends only)")
+    ap.add_argument("--ckpt-minutes", type=float, default=10.0,
+                    help="and at least every M minutes of training (0: by steps and epoch ends only)")
+    ap.add_argument("--stop-after", type=int, metavar="STEPS",
+                    help="stop the stage once it has taken STEPS steps (counted from its start, resumed "
+                    "steps included), its checkpoint written; --resume continues it")
+    ap.add_argument("--allow-init-config-diff", action="store_true",
+                    help="load --init's weights even when the config they were trained with (their run's "
+                    "config.json or bundle's model.json) has another network than --config")
     ap.add_argument("--workers", type=int, default=1, help="DataLoader workers computing frames + index ops (0: in process)")
+    ap.add_argument("--fast", action="store_true",
+                    help="fast_train.py's training steps (the same computation up to float rounding; one process)")
+    ap.add_argument("--rcnn-cache", metavar="DIR",
+                    help="stage 2 from stage-1 outputs cached in DIR per RPN, frame and view (rcnn_cache.py)")
+    ap.add_argument("--rcnn-cache-views", type=int, default=2, metavar="V",
+                    help="augmented views cached per frame; epoch e uses view e %% V (default 2)")
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     args = ap.parse_args(argv)
     if args.lr is not None and not args.lr >= 0:
         ap.error(f"--lr {args.lr}: must be >= 0")
+    if args.stop_after is not None and args.stop_after < 1:
+        ap.error(f"--stop-after {args.stop_after}: must be >= 1")
     try:  # the sets of --aug-sets, parsed once (None: every frame)
         args.aug_set_ids = realaug.parse_aug_sets(args.aug_sets, 1 + len(args.mix))
     except ValueError as e:
@@ -702,12 +872,18 @@ def main(argv=None):
     if args.rpn is None:
         args.rpn = str(out)
     stages = {"rpn": ["rpn"], "rcnn": ["rcnn"], "both": ["rpn", "rcnn"], "val": []}[args.stage]
-    for st in stages:
-        if st == "rpn":
-            rpn_log = logs[losses[0]] if len(losses) == 1 else Logger(out / "log.jsonl" if rank == 0 else None)
-            train_stage(args, cfg, st, {"rpn": out}, device, rank, world, {"rpn": rpn_log})
-        else:
-            train_stage(args, cfg, st, outs, device, rank, world, logs)
+    try:
+        for st in stages:
+            if st == "rpn":
+                rpn_log = logs[losses[0]] if len(losses) == 1 else Logger(out / "log.jsonl" if rank == 0 else None)
+                train_stage(args, cfg, st, {"rpn": out}, device, rank, world, {"rpn": rpn_log})
+            else:
+                train_stage(args, cfg, st, outs, device, rank, world, logs)
+    except Stopped as e:
+        print(f"cumodels.train: {e}; the same command with --resume continues", file=sys.stderr, flush=True)
+        if e.signum is not None:
+            raise SystemExit(128 + e.signum) from None
+        return
     if rank == 0 and not args.no_val and args.stage in ("rcnn", "both", "val"):
         validate(args, cfg, outs, device, logs)
 

@@ -1,6 +1,6 @@
-//! `cu calibrate` as a user runs it: on a few `cu synth` frames with the shipped lite network
-//! (its calibration removed first), then `cu detect` with the calibrated and the uncalibrated
-//! bundle; val (by name or by a shared frame) is refused.
+//! `cu calibrate` as a user runs it: on a few `cu synth` frames with the shipped default
+//! bundle (models/lite8k-longreal2, its calibration removed first), then `cu detect` with the
+//! calibrated and the uncalibrated bundle; val (by name or by a shared frame) is refused.
 
 use cu_core::sidecar::Sidecar;
 use cu_tests::{TempDir, copy_tree, cu, run, workspace};
@@ -12,9 +12,9 @@ fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
-/// models/lite without its `calibration` section.
-fn plain_lite(dir: &Path) {
-    copy_tree(&workspace().join("models/lite"), dir);
+/// The default bundle, models/lite8k-longreal2, without its `calibration` section.
+fn plain_default(dir: &Path) {
+    copy_tree(&workspace().join("models/lite8k-longreal2"), dir);
     let p = dir.join("model.json");
     let mut j: Value = serde_json::from_slice(&std::fs::read(&p).unwrap()).unwrap();
     j.as_object_mut().unwrap().remove("calibration");
@@ -61,7 +61,7 @@ fn calibrate_fits_deterministically_detect_applies_it_and_val_is_refused() {
         .arg(&root));
     assert!(o.status.success(), "{}", stderr(&o));
     let plain = tmp.path().join("plain");
-    plain_lite(&plain);
+    plain_default(&plain);
 
     // Val is refused by name, and a split sharing a frame with val.txt too.
     let cal = tmp.path().join("cal");

@@ -189,7 +189,10 @@ fn detect_reports_each_bad_frame_and_processes_the_others() {
 fn detect_refuses_a_corrupt_or_mismatched_bundle_and_a_missing_library() {
     let tmp = TempDir::new("detect-bundle");
     let model = tmp.path().join("model");
-    copy_tree(&workspace().join("models/random-lite"), &model);
+    copy_tree(
+        &workspace().join("crates/cu-infer/tests/data/random-lite"),
+        &model,
+    );
     let scan = scans(&fixture()).remove(0);
     let detect = |model: &Path| {
         run(cu()
@@ -230,7 +233,10 @@ fn detect_refuses_a_corrupt_or_mismatched_bundle_and_a_missing_library() {
         stderr(&o)
     );
     // another format version
-    copy_tree(&workspace().join("models/random-lite"), &model);
+    copy_tree(
+        &workspace().join("crates/cu-infer/tests/data/random-lite"),
+        &model,
+    );
     let json = std::fs::read_to_string(model.join("model.json")).unwrap();
     std::fs::write(
         model.join("model.json"),
@@ -363,7 +369,7 @@ fn eval_without_pred_detects_the_split_first_into_a_real_cache() {
 
     // Another model.json (the same graphs, other bytes): every frame, and the reason.
     let model = tmp.path().join("model");
-    copy_tree(&workspace().join("models/lite"), &model);
+    copy_tree(&workspace().join("models/lite8k-longreal2"), &model);
     let _ = std::fs::remove_dir_all(model.join("torch"));
     let json = std::fs::read_to_string(model.join("model.json")).unwrap();
     std::fs::write(model.join("model.json"), json.replace('\n', "\r\n")).unwrap();
@@ -385,9 +391,9 @@ fn eval_without_pred_detects_the_split_first_into_a_real_cache() {
         "{}",
         stderr(&o)
     );
+    // The manifest is the other model's: every frame is detected again.
     assert!(
-        stderr(&o).contains("2 of 3 frames up to date, 1 detected")
-            || stderr(&o).contains("0 of 3 frames up to date, 3 detected"),
+        stderr(&o).contains("0 of 3 frames up to date, 3 detected"),
         "{}",
         stderr(&o)
     );

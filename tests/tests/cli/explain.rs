@@ -75,6 +75,8 @@ fn fake_sidecars(root: &Path, det: &Path) {
                     rpn: String::new(),
                     rcnn: String::new(),
                 },
+                digest: None,
+                code: None,
             },
             score_threshold: 0.3,
             log_scales: LogScaleLayout::Corners24,
@@ -339,4 +341,106 @@ fn explain_rrd_writes_a_rerun_recording() {
     for comp in ["score", "iou", "kld_ud", "kld_r"] {
         assert!(boxes.contains(comp), "{comp} not in {boxes:?}");
     }
+}
+
+/// The source directory (under the workspace) of the bundle a sidecar names as
+/// `<embedded models/NAME>`.
+fn embedded_dir(sidecar: &Path) -> std::path::PathBuf {
+    let v: Value = serde_json::from_str(&std::fs::read_to_string(sidecar).unwrap()).unwrap();
+    let src = v["model"]["source"].as_str().unwrap().to_string();
+    let name = src
+        .strip_prefix("<embedded ")
+        .and_then(|s| s.strip_suffix('>'))
+        .unwrap_or_else(|| panic!("not the embedded bundle: {src}"));
+    cu_tests::workspace().join(name)
+}
+
+fn digests(sidecar: &Path) -> (Value, Value) {
+    let v: Value = serde_json::from_str(&std::fs::read_to_string(sidecar).unwrap()).unwrap();
+    (v["model"]["sha256"].clone(), v["model"]["digest"].clone())
+}
+
+#[test]
+fn explain_tells_apart_bundles_that_share_their_graphs() {
+    let tmp = TempDir::new("explain-identity");
+    let root = tmp.path().join("data");
+    synth(&root);
+    let detect = |model: Option<&Path>, cache: &Path| {
+        let mut c = cu();
+        c.args(["eval", "-q", "--classes", "Car", "--data"])
+            .arg(&root)
+            .arg("--det-cache")
+            .arg(cache);
+        if let Some(m) = model {
+            c.arg("--model").arg(m);
+        }
+        let o = run(&mut c);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    let det_e = tmp.path().join("det-embedded");
+    detect(None, &det_e);
+    let embedded = embedded_dir(&det_e.join("000000.json"));
+    // A second bundle with the embedded one's graphs, byte for byte, and no calibration:
+    // the RPN's sha256 (and the RCNN's) cannot tell the two apart.
+    let other = tmp.path().join("uncalibrated");
+    std::fs::create_dir_all(&other).unwrap();
+    for f in ["rpn.onnx", "rcnn.onnx"] {
+        std::fs::copy(embedded.join(f), other.join(f)).unwrap();
+    }
+    let mut json: Value =
+        serde_json::from_str(&std::fs::read_to_string(embedded.join("model.json")).unwrap())
+            .unwrap();
+    assert!(
+        json.as_object_mut()
+            .unwrap()
+            .remove("calibration")
+            .is_some(),
+        "the embedded bundle is calibrated"
+    );
+    std::fs::write(other.join("model.json"), json.to_string()).unwrap();
+    let det_o = tmp.path().join("det-other");
+    detect(Some(&other), &det_o);
+    let (graphs_e, digest_e) = digests(&det_e.join("000000.json"));
+    let (graphs_o, digest_o) = digests(&det_o.join("000000.json"));
+    assert_eq!(graphs_e, graphs_o);
+    assert_ne!(digest_e["bundle"], digest_o["bundle"]);
+    assert_eq!(digest_e["raw"], digest_o["raw"], "the same raw outputs");
+
+    let explain = |det: &Path, model: Option<&Path>, out: &str| {
+        let mut c = cu();
+        c.args(["explain", "-q", "--data"])
+            .arg(&root)
+            .arg("--det")
+            .arg(det)
+            .arg("--out")
+            .arg(tmp.path().join(out));
+        if let Some(m) = model {
+            c.arg("--model").arg(m);
+        }
+        run(&mut c)
+    };
+    // --det alone: the embedded bundle's maps only for its own sidecars.
+    let o = explain(&det_o, None, "o1");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("calibration maps are not applied"), "{err}");
+    let o = explain(&det_e, None, "o2");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(!err.contains("not applied"), "{err}");
+    // A named bundle that did not write them: an error naming both.
+    let o = explain(&det_o, Some(&embedded), "o3");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("uncalibrated") && err.contains("not by") && err.contains("000000.json"),
+        "{err}"
+    );
+    assert!(explain(&det_o, Some(&other), "o4").status.success());
+    // One sidecar of the other bundle among the embedded one's: named, not scored.
+    std::fs::copy(det_o.join("000003.json"), det_e.join("000003.json")).unwrap();
+    let o = explain(&det_e, None, "o5");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("000003.json"), "{err}");
 }

@@ -19,6 +19,15 @@ pub enum ExplainError {
         /// What is wrong.
         msg: String,
     },
+    /// A sidecar was not written by the bundle the analysis requires
+    /// ([`super::origin::RequiredBundle`]).
+    #[error("{msg}: {}", path.display())]
+    OtherBundle {
+        /// The sidecar.
+        path: PathBuf,
+        /// Who wrote it and who should have.
+        msg: String,
+    },
     /// A file or directory could not be read or written.
     #[error("{op} failed: {source}: {}", path.display())]
     Io {

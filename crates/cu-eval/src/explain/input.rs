@@ -5,7 +5,7 @@
 
 use super::error::{ExplainError, Result};
 use cu_core::kitti::{self, Object, ObjectType};
-use cu_core::sidecar::{LogScaleLayout, Sidecar};
+use cu_core::sidecar::{LogScaleLayout, Sidecar, SidecarModel};
 use cu_core::{Box3, Calib, CoreError, CornerScales, Vec3};
 use std::path::{Path, PathBuf};
 
@@ -42,8 +42,19 @@ pub struct FrameInput {
     pub dets: Vec<DetInput>,
     /// Whether the sidecar existed.
     pub has_sidecar: bool,
+    /// The bundle that wrote the sidecar (`None`: no sidecar).
+    pub model: Option<SidecarModel>,
     /// The scan's points in the camera rect frame, metres.
     pub points: Vec<Vec3>,
+}
+
+/// A parsed sidecar: who wrote it and its detections.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ParsedSidecar {
+    /// The bundle that wrote it (its digests say which: [`SidecarModel::written_by`]).
+    pub model: SidecarModel,
+    /// Its detections, in file order.
+    pub dets: Vec<DetInput>,
 }
 
 /// Parses a sidecar's text ([`Sidecar::parse`], the one definition). `path` names it in
@@ -54,7 +65,7 @@ pub struct FrameInput {
 /// version, a missing field, a non-finite number, an invalid box, a scale that is not
 /// `> 0`), and for a sidecar without corner scales (a model whose scale head was not trained
 /// for corners: `cu explain` analyses corner uncertainty).
-pub fn parse_sidecar(text: &str, path: &Path) -> Result<Vec<DetInput>> {
+pub fn parse_sidecar(text: &str, path: &Path) -> Result<ParsedSidecar> {
     let err = |msg: String| ExplainError::Sidecar {
         path: path.to_path_buf(),
         msg,
@@ -71,7 +82,8 @@ pub fn parse_sidecar(text: &str, path: &Path) -> Result<Vec<DetInput>> {
             side.log_scales.name()
         )));
     }
-    side.detections
+    let dets = side
+        .detections
         .into_iter()
         .enumerate()
         .map(|(index, d)| {
@@ -94,24 +106,18 @@ pub fn parse_sidecar(text: &str, path: &Path) -> Result<Vec<DetInput>> {
                 }),
             })
         })
-        .collect()
-}
-
-/// Whether the first sidecar `<id>.json` of `ids` in `det_dir` was written by the bundle whose
-/// `rpn.onnx` has sha256 `rpn_sha256` (false if there is none or it does not parse).
-pub fn written_by(det_dir: &Path, ids: &[String], rpn_sha256: &str) -> bool {
-    ids.iter()
-        .map(|id| det_dir.join(format!("{id}.json")))
-        .find(|p| p.is_file())
-        .and_then(|p| Sidecar::read(&p).ok())
-        .is_some_and(|s| s.model.sha256.rpn.eq_ignore_ascii_case(rpn_sha256))
+        .collect::<Result<Vec<_>>>()?;
+    Ok(ParsedSidecar {
+        model: side.model,
+        dets,
+    })
 }
 
 /// Reads a sidecar; `Ok(None)` when the file does not exist.
 ///
 /// # Errors
 /// An unreadable or malformed sidecar ([`parse_sidecar`]).
-pub fn read_sidecar(path: &Path) -> Result<Option<Vec<DetInput>>> {
+pub fn read_sidecar(path: &Path) -> Result<Option<ParsedSidecar>> {
     match std::fs::read_to_string(path) {
         Ok(text) => parse_sidecar(&text, path).map(Some),
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
@@ -165,7 +171,10 @@ pub fn load_frame(
     let gt = kitti::read_objects(&p.label)?;
     let side = read_sidecar(&p.sidecar)?;
     let has_sidecar = side.is_some();
-    let dets = side.unwrap_or_default();
+    let (model, dets) = match side {
+        Some(s) => (Some(s.model), s.dets),
+        None => (None, Vec::new()),
+    };
     let points = if dets.is_empty() && !always_points {
         Vec::new()
     } else {
@@ -186,6 +195,7 @@ pub fn load_frame(
         gt,
         dets,
         has_sidecar,
+        model,
         points,
     })
 }
@@ -216,6 +226,8 @@ mod tests {
                     rpn: "a".into(),
                     rcnn: "b".into(),
                 },
+                digest: None,
+                code: None,
             },
             score_threshold: 0.3,
             log_scales: LogScaleLayout::Corners24,
@@ -236,7 +248,9 @@ mod tests {
     fn parses_the_cu_detect_sidecar() {
         let s = one();
         let p = Path::new("a.json");
-        let d = parse_sidecar(&s.to_json(p).unwrap(), p).unwrap();
+        let parsed = parse_sidecar(&s.to_json(p).unwrap(), p).unwrap();
+        assert_eq!(parsed.model, s.model);
+        let d = parsed.dets;
         assert_eq!(d.len(), 1);
         assert_eq!(d[0].kind, ObjectType::Car);
         assert_eq!(d[0].scales[7], [0.2; 3]);

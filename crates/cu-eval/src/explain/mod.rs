@@ -13,6 +13,7 @@
 //!   distributions and of the recovered parameter variances;
 //! - [`recalibrated`]: raw against calibrated, as the sidecars of a calibrated bundle have
 //!   them (at 3D IoU >= 0.5 and >= 0.3, per distance bin);
+//! - [`origin`]: which bundle wrote the sidecars, and whether its calibration maps apply;
 //! - [`recalibration`]: fitting the recalibration maps on one split's records;
 //! - [`summary`]: the typed summary (`summary.json`);
 //! - [`run`]: the whole analysis over a split ([`analyse`]), with a per-frame hook.
@@ -24,6 +25,7 @@ pub mod error;
 pub mod input;
 pub mod matching;
 pub mod options;
+pub mod origin;
 pub mod recalibrated;
 pub mod recalibration;
 pub mod run;

@@ -38,8 +38,12 @@ pub struct ExplainConfig {
     /// At most this many sample views.
     pub max_samples: usize,
     /// The calibration of the sidecars' bundle, when known: with the `isotonic` method its
-    /// CDF maps score the calibrated values ([`recalibrated::report`]).
+    /// CDF maps score the calibrated values ([`recalibrated::report`]). Set it with
+    /// [`ExplainConfig::use_bundle_maps`]: maps need [`ExplainConfig::bundle`].
     pub calibration: Option<cu_core::calibration::CalibrationSection>,
+    /// The bundle every sidecar must come from, checked on each one read (required when
+    /// [`ExplainConfig::calibration`] is set).
+    pub bundle: Option<super::origin::RequiredBundle>,
 }
 
 impl ExplainConfig {
@@ -57,6 +61,7 @@ impl ExplainConfig {
             bin_width: 5.0,
             max_samples: 8,
             calibration: None,
+            bundle: None,
         }
     }
 }
@@ -270,6 +275,14 @@ pub fn analyse<V: FrameVisitor>(cfg: &ExplainConfig, visitor: &V) -> Result<Anal
         ))
         .into());
     }
+    if cfg.calibration.is_some() && cfg.bundle.is_none() {
+        return Err(ExplainError::Config(
+            "calibration maps without the bundle they belong to: the sidecars cannot be \
+             checked against it (set them with ExplainConfig::use_bundle_maps)"
+                .to_string(),
+        )
+        .into());
+    }
     let ids = read_split(&cfg.split_file).map_err(ExplainError::from)?;
     if ids.is_empty() {
         return Err(ExplainError::EmptySplit {
@@ -301,6 +314,9 @@ pub fn analyse<V: FrameVisitor>(cfg: &ExplainConfig, visitor: &V) -> Result<Anal
         .enumerate()
         .map(|(step, id)| {
             let frame = load_frame(&cfg.root, &cfg.det_dir, id, with_points)?;
+            if let (Some(req), Some(model)) = (&cfg.bundle, &frame.model) {
+                req.check(model, &cfg.det_dir.join(format!("{id}.json")))?;
+            }
             let recs =
                 frame_records(&frame, &cfg.classes, &cfg.matching).map_err(ExplainError::from)?;
             let loose = if loosest < cfg.matching.min_iou {

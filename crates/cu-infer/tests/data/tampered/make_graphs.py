@@ -1,6 +1,7 @@
-"""Tiny RPN graphs whose outputs disagree with models/random-lite/model.json, for
-crates/cu-infer/tests/bundle.rs. Each has random-lite rpn.onnx's inputs (names, types,
-shapes; unused) and outputs of zeros made by ConstantOfShape:
+"""Tiny RPN graphs whose outputs disagree with the untrained test bundle
+crates/cu-infer/tests/data/random-lite/model.json, for crates/cu-infer/tests/bundle.rs. Each
+has random-lite rpn.onnx's inputs (names, types, shapes; unused) and outputs of zeros made by
+ConstantOfShape:
 
 - ``rpn_reg75.onnx``: ``rpn_reg`` *declared* and computed ``[4096, 75]`` (the contract says
   76): refused when the session is built;
@@ -18,13 +19,12 @@ import onnx
 from onnx import TensorProto, helper, numpy_helper
 
 HERE = Path(__file__).resolve().parent
-REPO = HERE.parents[4]
 
 
 def graph(declared: dict, actual: dict, name: str, data_dependent: bool) -> onnx.ModelProto:
     """``data_dependent``: each output's shape is ``shape + 0 * max(sa0_centers)``, so that
     ONNX Runtime cannot infer it when it loads the graph."""
-    src = onnx.load(str(REPO / "models" / "random-lite" / "rpn.onnx"))
+    src = onnx.load(str(HERE.parent / "random-lite" / "rpn.onnx"))
     inputs = [i for i in src.graph.input if i.name not in {init.name for init in src.graph.initializer}]
     nodes, outs = [], []
     if data_dependent:
