@@ -1,7 +1,7 @@
 """The fast training path equals the reference path.
 
 * native index ops (fast_ops' C kernels): bitwise equal to ``index_ops`` / the numpy path;
-* ``fast_train.rpn_sample``: the same arrays as ``train.rpn_sample``;
+* ``train.rpn_sample`` with the native inside tests: the same arrays as with numpy's;
 * ``fast_train``'s RPN step and RCNN forward vs the modules' forward + ``train``'s losses: run in
   float64 both, outputs, losses and parameter gradients agree to 1e-6 relative (each tensor's
   largest difference over its largest value). Not exact because sums run in another order
@@ -101,7 +101,7 @@ def test_rpn_sample_equal(toy):
     cfg, ds = toy
     for i in range(2):
         f = augment(ds.load(i), cfg["train"]["aug"], np.random.default_rng(i))
-        a = fast_train.rpn_sample(cfg, f, np.random.default_rng(7))
+        a = T.rpn_sample(cfg, f, np.random.default_rng(7))
         b = numpy_path(T.rpn_sample, cfg, f, np.random.default_rng(7))
         for k in ("points", "intensity", "label", "gt"):
             assert np.array_equal(a[k], b[k]), k

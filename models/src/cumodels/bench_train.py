@@ -138,7 +138,7 @@ class Path_:
             with tm.part("load+aug"):
                 f = augment(self.ds.load(int(i)), self.cfg["train"]["aug"], rng)
             with tm.part("budget+labels"):
-                s = (fast_train.rpn_sample if self.fast else T.rpn_sample)(self.cfg, f, rng)
+                s = T.rpn_sample(self.cfg, f, rng)
             frames.append(f)
             samples.append(s)
         return frames, samples

@@ -337,33 +337,3 @@ def rcnn_forward(rcnn: RCNN, points, point_features, point_scores, rois, pooled_
     return cls, res, log_scales, decode_residual(rois, res)
 
 
-def rpn_sample(cfg: dict, frame, rng: "np.random.Generator | None") -> dict:
-    """``train.rpn_sample`` with the labels' inside tests batched (:func:`fast_ops.points_in_boxes`):
-    the same arrays."""
-    from . import fast_ops
-
-    n = cfg["points"]["num_points"]
-    if len(frame.points) == 0:
-        raise ValueError(f"frame {frame.id}: no point in the field of view")
-    sel = pipeline.sample_points(len(frame.points), n, rng)
-    pts = frame.points[sel]
-    label = np.zeros(n, np.float32)
-    gt_of = np.zeros((n, 7), np.float64)
-    extra = cfg["rpn"]["fg_extra_width"]
-    ins = fast_ops.points_in_boxes(pts, frame.boxes)
-    near_all = fast_ops.points_in_boxes(pts, frame.boxes, extra)
-    for b, inside, near in zip(frame.boxes, ins, near_all):
-        label[inside] = 1
-        gt_of[inside] = b
-        near = near & ~inside
-        label[near & (label == 0)] = -1
-    for inside in fast_ops.points_in_boxes(pts, frame.ignore):
-        label[inside & (label == 0)] = -1
-    return {
-        "points": pts,
-        "intensity": frame.intensity[sel],
-        "label": label,
-        "gt": gt_of,
-        "idx": pipeline.rpn_indices(cfg, pts),
-    }
-

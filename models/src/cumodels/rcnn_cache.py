@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from . import fast_ops, fast_train, geometry, pipeline, realaug
+from . import fast_ops, geometry, pipeline, realaug
 from .data import augment
 
 #: metres added around each GT box (beyond ``pool_extra_width``) when choosing the stored points
@@ -82,7 +82,9 @@ def draw_view(cfg: dict, ds, i: int, view: int, seed: int, real: "realaug.RealAu
     if real is not None and real.active() and (aug_sets is None or realaug.set_of(ds, int(i)) in aug_sets):
         f = real(f, rng)
     f = augment(f, cfg["train"]["aug"], rng)
-    return f, fast_train.rpn_sample(cfg, f, rng)
+    from .train import rpn_sample  # train imports this module
+
+    return f, rpn_sample(cfg, f, rng)
 
 
 @torch.no_grad()

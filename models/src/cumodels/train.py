@@ -83,14 +83,15 @@ def rpn_sample(cfg: dict, frame: Frame, rng: np.random.Generator | None) -> dict
     label = np.zeros(n, np.float32)
     gt_of = np.zeros((n, 7), np.float64)
     extra = cfg["rpn"]["fg_extra_width"]
-    for b in frame.boxes:
-        inside = fast_ops.points_in_boxes(pts, b)[0]
+    # The inside tests of all boxes at once (the masks do not depend on the labels).
+    ins = fast_ops.points_in_boxes(pts, frame.boxes)
+    near_all = fast_ops.points_in_boxes(pts, frame.boxes, extra)
+    for b, inside, near in zip(frame.boxes, ins, near_all):
         label[inside] = 1
         gt_of[inside] = b
-        near = fast_ops.points_in_boxes(pts, b, extra)[0] & ~inside
-        label[near & (label == 0)] = -1
-    for b in frame.ignore:
-        label[fast_ops.points_in_boxes(pts, b)[0] & (label == 0)] = -1
+        label[near & ~inside & (label == 0)] = -1
+    for inside in fast_ops.points_in_boxes(pts, frame.ignore):
+        label[inside & (label == 0)] = -1
     return {
         "points": pts,
         "intensity": frame.intensity[sel],
