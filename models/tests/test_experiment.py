@@ -13,19 +13,10 @@ import torch
 from cumodels import experiment as E
 from cumodels import export, toydata, train
 from cumodels.config import InitConfigError, load_config
+from tiny import tiny_cfg
 
 REPO = Path(__file__).resolve().parents[2]
 REAL_TRAIN = REPO.parent / "shared" / "kitti-real-train"
-
-
-def tiny_cfg() -> dict:
-    cfg = load_config("lite")
-    cfg["points"]["num_points"] = 512
-    for sa, n in zip(cfg["rpn"]["sa"], (128, 32, 16, 8)):
-        sa["npoint"] = n
-    cfg["rcnn"]["roi_per_image"] = 8
-    cfg["rcnn"]["num_points"] = 32
-    return cfg
 
 
 def write(d: Path, name: str, obj: dict) -> None:
