@@ -221,3 +221,66 @@ def test_toml_experiment_files_read_like_json(tmp_path):
     exp = E.load_experiment("t", tmp_path)
     assert exp.eval == E.EvalSet(root="../shared/kitti-real-train", split="train") and exp.stages == ()
     assert [s.name for s in E.Runner(exp, tmp_path / "runs").plan()] == ["detect", "eval"]
+
+
+def test_compare_lists_in_sample_and_fast_are_read_and_checked(tmp_path):
+    base = {"description": "x", "init": "models/lite8k-long",
+            "cv": {"folds": 4, "root": "../shared/kitti-real-train"}}
+    # one name or a list
+    write(tmp_path, "one", {**base, "cv": {**base["cv"], "compare": "sim-only"}})
+    write(tmp_path, "two", {**base, "cv": {**base["cv"], "compare": ["sim-only", "default-insample"]}})
+    raw_one, raw_two = E.read_raw(tmp_path / "one.json"), E.read_raw(tmp_path / "two.json")
+    assert E.from_dict(E.CV, raw_one["cv"], "one.cv").compare == ("sim-only",)
+    assert E.from_dict(E.CV, raw_two["cv"], "two.cv").compare == ("sim-only", "default-insample")
+    assert E.from_dict(E.TrainOpts, {"fast": True}, "t").fast is True
+    # in_sample only for a baseline without stages; no self-comparison
+    root = tmp_path / "real"
+    root.mkdir()
+    (root / "drives.tsv").write_text("000000\tdrive0\n")
+    cv = E.CV(folds=4, root=str(root), in_sample=True)
+    exp = E.Experiment(description="x", init="models/lite8k-long", name="b",
+                       data=(E.DataSet(root=str(root)),), stages=(E.Stage(stage="rcnn", epochs=1, lr=1e-4),), cv=cv)
+    with pytest.raises(E.ExperimentError, match="in_sample"):
+        E.validate(exp)
+    E.validate(E.Experiment(description="x", init="models/lite8k-long", name="b", cv=cv))
+    with pytest.raises(E.ExperimentError, match="compared with itself"):
+        E.validate(E.Experiment(description="x", init="models/lite8k-long", name="me",
+                                cv=E.CV(folds=4, root=str(root), compare=("me",))))
+
+
+def test_fast_reaches_the_training_command_and_the_table_shows_paired_differences(tmp_path):
+    exp = E.Experiment(description="x", init="models/lite8k-long", config="lite8k", name="f",
+                       data=(E.DataSet(root="models", split="train"),),
+                       stages=(E.Stage(stage="rpn", epochs=1, lr=1e-4),),
+                       train=E.TrainOpts(fast=True))
+    r = E.Runner(exp, tmp_path, tmp_path / "r.jsonl", Path("/bin/true"))
+    assert "--fast" in r.train_argv(None, 0, {})
+    slow = E.Runner(E.Experiment(**{**exp.__dict__, "train": E.TrainOpts()}), tmp_path, tmp_path / "r.jsonl",
+                    Path("/bin/true"))
+    assert "--fast" not in slow.train_argv(None, 0, {})
+    d = {"diff": 2.5, "interval": [-1.25, 6.0], "b_better": 0.8}
+    line = {"experiment": "b", "measure": "m", "frames": 100,
+            "ap": {"Car": {"3d": {"R40": [1, 40.0, 3]}, "bev": {"R40": [1, 50.0, 3]}}},
+            "report": {"interval": {"Car": {"3d": {"R40": [[0, 1], [30.0, 50.0], [0, 1]]}}}},
+            "compare": [{"against": "a", "difference": {"Car": {"3d": {"R40": [d, d, d]}}}},
+                        {"against": "c", "skipped": "c has not finished"}]}
+    old = {**line, "compare": {"against": "a", "difference": {"Car": {"3d": {"R40": [d, d, d]}}}}}
+    t = E.results_table([line, old]).splitlines()
+    assert t[0].count("|") == 7 and "paired 3D difference" in t[0]
+    assert "| 40.00 [30.0, 50.0] | 50.00 | +2.50 [-1.2, +6.0] vs `a` | 100 |" in t[2]
+    assert "+2.50 [-1.2, +6.0] vs `a`" in t[3]  # the one-comparison form of older lines
+
+
+def test_realcal_table_reads_the_recalibrated_report():
+    from cumodels import realcal
+
+    s = {"ece": 0.0123, "mean_z2": 1.04, "coverage_50_90_95": [0.5, 0.9, 0.95]}
+    summary = {"recalibrated": {"thresholds": [{"min_iou": 0.5, "all": {
+        "n_boxes": 10, "n_calibrated": 10,
+        "params": [{"name": "y", "raw": s, "recovered": {**s, "ece": 0.3}, "calibrated": s}],
+        "corner_axes": [{"name": "corner y", "raw": {**s, "ece": 0.2}, "calibrated": None}]}}]}}
+    t = realcal.table(summary)
+    assert "10 boxes" in t
+    assert "| y | 0.300 / 1.04 / 0.90 | 0.012 / 1.04 / 0.90 |" in t  # raw: the recovery before the map
+    assert "| corner y | 0.200 / 1.04 / 0.90 | - |" in t
+    assert "no recalibrated report" in realcal.table({})

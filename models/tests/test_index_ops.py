@@ -61,3 +61,25 @@ def test_roi_pool_rules():
     assert idx.tolist() == [0, 1]  # (k * 3) // 2 = 0, 1
     idx, empty = index_ops.roi_pool(x, box + [10, 0, 0, 0, 0, 0, 0], 0.0, 3)
     assert empty and idx.tolist() == [0, 0, 0]
+
+
+def test_range_aware_training_budget_keeps_every_far_point():
+    from cumodels import pipeline
+
+    rng = np.random.default_rng(3)
+    depth = np.concatenate([rng.uniform(0, 39.9, 500), rng.uniform(40, 70, 30)])
+    rng.shuffle(depth)
+    far = set(np.flatnonzero(depth >= 40).tolist())
+    for sampler in (np.random.default_rng(1), None):  # training (random) and inference (deterministic)
+        sel = pipeline.sample_points(len(depth), 64, sampler, depth, 40.0)
+        assert len(sel) == 64 and np.all(np.diff(sel) >= 0)
+        assert far <= set(sel.tolist())
+        assert len(set(sel.tolist())) == 64  # enough near points: none repeated
+    # the far points alone over budget: a subset of them, no near point
+    sel = pipeline.sample_points(len(depth), 20, np.random.default_rng(2), depth, 40.0)
+    assert set(sel.tolist()) <= far and len(set(sel.tolist())) == 20
+    # too few points: all kept, some repeated
+    sel = pipeline.sample_points(10, 16, np.random.default_rng(2), depth[:10], 40.0)
+    assert set(sel.tolist()) == set(range(10)) and len(sel) == 16
+    with pytest.raises(ValueError, match="depth"):
+        pipeline.sample_points(10, 16, None, None, 40.0)

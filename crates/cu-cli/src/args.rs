@@ -4,7 +4,8 @@
 //! command-line help does (`<SPLIT>`, `<id>.txt`); rustdoc would read those as HTML tags.
 #![allow(rustdoc::invalid_html_tags)]
 
-use clap::{Args, Parser, Subcommand};
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use cu_core::calibration::CalibrationMethod;
 use std::path::PathBuf;
 
 /// cu: LiDAR 3D object detection with per-corner uncertainty, and an exact, fast KITTI
@@ -67,12 +68,17 @@ pub struct CalibrateArgs {
     /// Without --det: where detection writes (default: cu-cache/<split>-<model hash>).
     #[arg(long, value_name = "DIR", conflicts_with = "det")]
     pub det_cache: Option<PathBuf>,
+    /// Cross-fitting: --det's sidecars may also come from these bundles (comma-separated),
+    /// e.g. the fold bundles of a cross-validation whose out-of-fold detections fit the maps
+    /// of --model, retrained on every frame. Each must have --model's config and classes.
+    #[arg(long, value_name = "DIR,...", value_delimiter = ',', requires = "det")]
+    pub det_bundles: Vec<PathBuf>,
     /// The map `cu detect` applies: `isotonic` (the isotonic CDF map, Kuleshov et al. 2018;
     /// the sidecar carries its second moment as the calibrated variance, `cu explain --model`
     /// scores the map itself) or `scaling` (variance times k: the calibrated distribution
     /// stays Gaussian / Laplace).
-    #[arg(long, default_value = "isotonic", value_parser = ["isotonic", "scaling"])]
-    pub method: String,
+    #[arg(long, value_enum, default_value = "isotonic")]
+    pub method: Method,
     /// A detection counts when it is matched to a GT box at this 3D IoU.
     #[arg(long, default_value_t = 0.5, value_name = "IOU")]
     pub min_iou: f64,
@@ -82,6 +88,27 @@ pub struct CalibrateArgs {
     /// Print no progress bar.
     #[arg(long, short)]
     pub quiet: bool,
+}
+
+/// `cu calibrate --method`. (Its values have no doc comments: clap would print them as a
+/// list of their own in `--help`, where `--method`'s text describes them.)
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Method {
+    // The isotonic CDF map.
+    #[allow(missing_docs)]
+    Isotonic,
+    // Variance scaling.
+    #[allow(missing_docs)]
+    Scaling,
+}
+
+impl From<Method> for CalibrationMethod {
+    fn from(m: Method) -> Self {
+        match m {
+            Method::Isotonic => Self::Isotonic,
+            Method::Scaling => Self::Scaling,
+        }
+    }
 }
 
 /// Flags of `cu synth`.
@@ -177,20 +204,9 @@ pub struct EvalArgs {
     /// Comma-separated classes to evaluate.
     #[arg(long, default_value = "Car,Pedestrian,Cyclist", value_delimiter = ',')]
     pub classes: Vec<String>,
-    /// Bootstrap intervals: resample the split's frames (with --groups, its groups) N times
-    /// with replacement and print every AP with its 95 % percentile interval
-    /// (`43.13 [35.6, 49.9]`); --json gets "interval" (`[lo, hi]` for each value of "ap")
-    /// and "bootstrap" beside the usual keys. Deterministic for a given --seed.
-    #[arg(long, value_name = "N")]
-    pub bootstrap: Option<usize>,
-    /// With --bootstrap: resample whole groups of frames, such as drives. FILE has lines
-    /// `<frame id> <group>` (blank and `#` lines skipped) and must list every frame of the
-    /// split.
-    #[arg(long, value_name = "FILE", requires = "bootstrap")]
-    pub groups: Option<PathBuf>,
-    /// Seed of the --bootstrap resamples.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
+    /// Bootstrap resampling (--bootstrap, --groups, --seed).
+    #[command(flatten)]
+    pub boot: BootstrapArgs,
     /// Compare the result files of DIR (B) with --pred (A) on the same split: per class,
     /// metric and difficulty the AP difference B - A, with --bootstrap its paired interval
     /// (the same resamples for both) and the share of resamples where B is better, and the GT
@@ -293,7 +309,31 @@ pub struct ExplainArgs {
     /// cu built with the `rerun` feature (the default).
     #[arg(long, value_name = "FILE")]
     pub rrd: Option<PathBuf>,
+    /// Bootstrap resampling (--bootstrap, --groups, --seed).
+    #[command(flatten)]
+    pub boot: BootstrapArgs,
     /// Print no progress bar.
     #[arg(long, short)]
     pub quiet: bool,
+}
+
+/// The bootstrap flags of `cu eval` and `cu explain`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct BootstrapArgs {
+    /// Bootstrap intervals: resample the split's frames (with --groups, its groups) N times
+    /// with replacement. `cu eval` prints every AP with its 95 % percentile interval
+    /// (`43.13 [35.6, 49.9]`; --json gets "interval" and "bootstrap" beside the usual keys);
+    /// `cu explain` says of each of the paper's claims "holds", "does not hold" or "undecided
+    /// at this sample size" (summary.json gets "claims_interval"). Deterministic for a given
+    /// --seed.
+    #[arg(long, value_name = "N")]
+    pub bootstrap: Option<usize>,
+    /// With --bootstrap: resample whole groups of frames, such as drives. FILE has lines
+    /// `<frame id> <group>` (blank and `#` lines skipped) and must list every frame of the
+    /// split.
+    #[arg(long, value_name = "FILE", requires = "bootstrap")]
+    pub groups: Option<PathBuf>,
+    /// Seed of the --bootstrap resamples.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
 }

@@ -2,14 +2,16 @@
 //! `cu_eval::calibrate`, write and reload the calibrated bundle, print the report.
 
 use crate::args::CalibrateArgs;
-use crate::detect::{SplitDetection, detect_split};
+use crate::detect::{bundle_ref, detect_split};
 use crate::output::{errln, outln};
 use crate::progress::bar;
 use anyhow::{Context, Result, bail};
 use cu_core::calibration::{CalibrationMethod, Scores};
 use cu_core::kitti::ObjectType;
 use cu_eval::calibrate::{CalibrateConfig, calibrate, refuse_val, write_bundle};
+use cu_eval::explain::origin::RequiredBundle;
 use cu_infer::Bundle;
+use cu_infer::run::{SplitDetection, cross_fit_note, fold_bundles};
 use std::process::ExitCode;
 
 fn cell(s: Option<&Scores>) -> String {
@@ -26,17 +28,14 @@ fn cell(s: Option<&Scores>) -> String {
 
 /// Runs `cu calibrate`.
 pub fn run(a: CalibrateArgs) -> Result<ExitCode> {
-    let split_file = crate::split::split_file(&a.data, &a.split)?;
+    let split_file = cu_core::KittiRoot::open(&a.data)?.split_file(&a.split)?;
     let split = split_file
         .file_stem()
         .map_or_else(|| a.split.clone(), |s| s.to_string_lossy().into_owned());
     if !(a.min_iou > 0.0 && a.min_iou <= 1.0) {
         bail!("--min-iou {} is not in (0, 1]", a.min_iou);
     }
-    let method = match a.method.as_str() {
-        "isotonic" => CalibrationMethod::Isotonic,
-        _ => CalibrationMethod::Scaling,
-    };
+    let method = CalibrationMethod::from(a.method);
     let bundle = Bundle::load(&a.model)?;
     let ids = cu_core::kitti::read_split(&split_file)?;
     // Before any detection runs.
@@ -44,24 +43,30 @@ pub fn run(a: CalibrateArgs) -> Result<ExitCode> {
     let det = match &a.det {
         Some(d) if d.is_dir() => d.clone(),
         Some(d) => bail!("detection directory not found: {}", d.display()),
-        None => detect_split(&SplitDetection {
-            root: &a.data,
-            split_file: &split_file,
-            ids: &ids,
-            model: Some(&a.model),
-            cache: a.det_cache.as_deref(),
-            quiet: a.quiet,
-        })?,
+        None => detect_split(
+            &SplitDetection {
+                root: &a.data,
+                split_file: &split_file,
+                ids: &ids,
+                model: Some(&a.model),
+                cache: a.det_cache.as_deref(),
+            },
+            a.quiet,
+        )?,
     };
+    let folds = fold_bundles(&bundle, &a.model, &a.det_bundles)?;
+    let mut dataset = a
+        .dataset
+        .clone()
+        .unwrap_or_else(|| a.data.display().to_string());
+    dataset.extend(cross_fit_note(&bundle, &folds));
+    let folds: Vec<_> = folds.iter().map(bundle_ref).collect();
     let cfg = CalibrateConfig {
         root: a.data.clone(),
         split: split.clone(),
         split_file: split_file.clone(),
         det_dir: det.clone(),
-        dataset: a
-            .dataset
-            .clone()
-            .unwrap_or_else(|| a.data.display().to_string()),
+        dataset,
         method,
         min_iou: a.min_iou,
         classes: bundle
@@ -70,10 +75,8 @@ pub fn run(a: CalibrateArgs) -> Result<ExitCode> {
             .iter()
             .map(|c| ObjectType::parse(c))
             .collect(),
-        bundle: cu_eval::explain::origin::RequiredBundle::of(
-            &crate::detect::bundle_ref(&bundle),
-            cu_core::sidecar::DigestLevel::Raw,
-        ),
+        bundle: RequiredBundle::of(&bundle_ref(&bundle), cu_core::sidecar::DigestLevel::Raw)
+            .or_any_of(&folds),
     };
     let pb = bar(ids.len(), "calibrate", a.quiet);
     let report = calibrate(&cfg, &|| pb.inc(1))
@@ -102,13 +105,8 @@ pub fn run(a: CalibrateArgs) -> Result<ExitCode> {
         );
     }
     outln!("in-sample (a check of the fit; measure on val with `cu explain`):");
-    for (p, c) in report
-        .in_sample
-        .all
-        .params
-        .iter()
-        .zip(s.maps.params.as_array())
-    {
+    let all = &report.in_sample.all;
+    for (p, c) in all.params.iter().zip(s.maps.params.as_array()) {
         let cal = match method {
             CalibrationMethod::Scaling => p.scaled.as_ref(),
             CalibrationMethod::Isotonic => p.isotonic.as_ref(),
@@ -121,13 +119,7 @@ pub fn run(a: CalibrateArgs) -> Result<ExitCode> {
             cell(cal)
         );
     }
-    for (ax, c) in report
-        .in_sample
-        .all
-        .corner_axes
-        .iter()
-        .zip(s.maps.corner_axes.as_array())
-    {
+    for (ax, c) in all.corner_axes.iter().zip(s.maps.corner_axes.as_array()) {
         let cal = match method {
             CalibrationMethod::Scaling => ax.scaled.as_ref(),
             CalibrationMethod::Isotonic => ax.isotonic.as_ref(),

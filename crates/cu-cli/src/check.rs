@@ -11,7 +11,7 @@ use std::process::ExitCode;
 /// Runs `cu check`: all frames are read (in parallel); every bad file is reported, and the
 /// exit code is 2 if any was bad.
 pub fn run(args: CheckArgs) -> Result<ExitCode> {
-    let split_file = crate::split::split_file(&args.data, &args.split)?;
+    let split_file = cu_core::KittiRoot::open(&args.data)?.split_file(&args.split)?;
     let ids = read_split(&split_file)?;
     if ids.is_empty() {
         anyhow::bail!("the split lists no frame: {}", split_file.display());

@@ -12,8 +12,6 @@ mod explain;
 mod interrupt;
 mod output;
 mod progress;
-mod render;
-mod split;
 mod synth;
 
 use clap::Parser;

@@ -492,21 +492,32 @@ pub struct ShareBasis {
 
 impl ShareBasis {
     /// The recovered covariance for `share`:
-    /// `diag(rho_g(p) S_p) + beta W`, `beta = 1 - sum_g rho_g`.
+    /// `diag(rho_g(p) S_p) + beta W`, `beta = 1 - sum_g rho_g`. A parameter that this leaves
+    /// without variance (its group's share explains none of it, `S_p = 0`, and no independent
+    /// share is left, `beta = 0`) gets its `wls` variance `W_pp` instead: a zero variance
+    /// would claim an exact parameter (its row and column are then zero, so the matrix stays
+    /// positive semi-definite).
     pub fn covariance(&self, share: &SharedShare) -> ParamCovariance {
         let g = share.to_array();
         let mut c = self.wls * share.independent();
         for p in 0..7 {
             c[(p, p)] += g[PARAM_GROUPS[p]] * self.full_share[p];
+            if c[(p, p)] <= 0.0 {
+                c[(p, p)] = self.wls[(p, p)];
+            }
         }
         c
     }
 
-    /// The diagonal of [`ShareBasis::covariance`]: `rho_g(p) S_p + beta W_pp`.
+    /// The diagonal of [`ShareBasis::covariance`]: `rho_g(p) S_p + beta W_pp` (or `W_pp`
+    /// where that is 0).
     pub fn variances(&self, share: &SharedShare) -> [f64; 7] {
         let g = share.to_array();
         let beta = share.independent();
-        std::array::from_fn(|p| g[PARAM_GROUPS[p]] * self.full_share[p] + beta * self.wls[(p, p)])
+        std::array::from_fn(|p| {
+            let v = g[PARAM_GROUPS[p]] * self.full_share[p] + beta * self.wls[(p, p)];
+            if v > 0.0 { v } else { self.wls[(p, p)] }
+        })
     }
 }
 
@@ -1630,9 +1641,11 @@ mod tests {
             );
             assert_relative_eq!(ct.shared[j], ct.covariance[(j, j)]);
         }
-        // beta = 0: nothing but the (diagonal) shared part.
+        // beta = 0: nothing but the (diagonal) shared part; a parameter it gives no
+        // variance (h: the size group's share is 0) keeps its wls variance.
         assert_relative_eq!(ct.covariance[(0, 2)], 0.0);
-        assert_eq!(ct.covariance[(3, 3)], 0.0);
+        assert_eq!(ct.covariance[(3, 3)], w[(3, 3)]);
+        assert_eq!(ct.covariance[(3, 4)], 0.0);
         // Linear in the shares.
         let Ok(basis) = share_basis(&b, &scales) else {
             panic!("basis failed");
@@ -1757,6 +1770,28 @@ mod tests {
                 panic!("fit failed");
             };
             assert_eq!(f, again);
+        }
+    }
+
+    #[test]
+    fn a_parameter_without_shared_or_independent_variance_keeps_its_wls_variance() {
+        let b = Box3::from_kitti(1.5, 1.6, 3.9, 2.0, 1.6, 20.0, 0.3);
+        let scales: CornerScales = std::array::from_fn(|k| [0.1 + 0.01 * k as f64, 0.05, 0.2]);
+        let mut basis = share_basis(&b, &scales).unwrap();
+        basis.full_share[5] = 0.0; // l: the size group explains none of it
+        let share = SharedShare {
+            translation: 0.4,
+            size: 0.4,
+            yaw: 0.2,
+        }; // beta = 0
+        let c = basis.covariance(&share);
+        let v = basis.variances(&share);
+        assert!(basis.wls[(5, 5)] > 0.0);
+        assert_eq!(c[(5, 5)], basis.wls[(5, 5)]);
+        assert_eq!(v[5], basis.wls[(5, 5)]);
+        for p in 0..7 {
+            assert!(c[(p, p)] > 0.0 && v[p] > 0.0, "{p}");
+            assert_eq!(c[(p, p)], v[p]);
         }
     }
 }

@@ -54,6 +54,24 @@ pub struct LabelWarning {
     pub count: usize,
 }
 
+/// The warning as `cu eval` prints it: the first line's problem, how many more lines of the
+/// file have one, and the file and line.
+impl std::fmt::Display for LabelWarning {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let more = match self.count {
+            1 => String::new(),
+            n => format!(" (and {} more lines of this file)", n - 1),
+        };
+        write!(
+            f,
+            "{}{more}; evaluated as it is, as the devkit does: {}:{}",
+            self.msg,
+            self.path.display(),
+            self.line
+        )
+    }
+}
+
 /// The frames of a split, as [`load_split`] loaded them.
 #[derive(Debug, Clone)]
 pub struct LoadedSplit {

@@ -27,6 +27,7 @@ use cu_core::box3::{Box3, wrap_angle};
 use cu_core::iou::{Normalise, iou_3d, iou_bev, overlap_2d};
 use cu_core::kitti::{Object, ObjectType};
 use serde::Serialize;
+use std::fmt;
 
 /// BEV IoU at or above which a detection matches a GT object.
 pub const MATCH_BEV_IOU: f64 = 0.5;
@@ -235,6 +236,96 @@ pub struct Diagnosis {
     pub errors: ErrorSummary,
     /// Size spread of predictions against the ground truth.
     pub sizes: SizeComparison,
+}
+
+/// The short text form that `cu eval --diagnose` prints (the JSON has every row): a blank
+/// line, then the totals, recall by group (groups without GT left out), false positives per
+/// frame by score and by cause, the matched boxes' errors and the size spread.
+impl fmt::Display for Diagnosis {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let pct = |v: f64| format!("{:5.1}", 100.0 * v);
+        writeln!(
+            f,
+            "\n{} diagnosis: {} frames, {} GT, {} detections, {} false positives",
+            self.class,
+            self.frames,
+            self.recall.gt,
+            self.detections,
+            self.false_positives.len()
+        )?;
+        writeln!(
+            f,
+            "{:<12} {:>4}  {:>7} {:>7} {:>7} {:>7} {:>7}",
+            "recall (%)", "GT", "BEV.5", "BEV.7", "3D.5", "3D.7", "matched"
+        )?;
+        for r in std::iter::once(&self.recall)
+            .chain(&self.recall_by_difficulty)
+            .chain(&self.recall_by_distance)
+            .filter(|r| r.gt > 0)
+        {
+            writeln!(
+                f,
+                "{:<12} {:>4}  {:>7} {:>7} {:>7} {:>7} {:>7}",
+                r.group,
+                r.gt,
+                pct(r.bev_05),
+                pct(r.bev_07),
+                pct(r.iou3d_05),
+                pct(r.iou3d_07),
+                pct(r.matched)
+            )?;
+        }
+        write!(f, "false positives per frame by score:")?;
+        for b in &self.fp_per_frame_by_score {
+            let to = if b.to.is_finite() {
+                format!("{:.1}", b.to)
+            } else {
+                "1".into()
+            };
+            write!(f, "  [{:.1},{to}) {:.2}", b.from, b.all)?;
+        }
+        let causes: Vec<String> = self
+            .fp_by_cause
+            .iter()
+            .map(|(c, n)| format!("{c} {n}"))
+            .collect();
+        writeln!(f, "\nfalse positives by cause: {}", causes.join(", "))?;
+        let e = &self.errors;
+        let st = |s: &ErrorStat, sign: bool, p: usize| {
+            if sign {
+                format!("{:+.p$}/{:.p$}/{:.p$}", s.mean, s.std, s.median_abs)
+            } else {
+                format!("{:.p$}/{:.p$}/{:.p$}", s.mean, s.std, s.median_abs)
+            }
+        };
+        writeln!(
+            f,
+            "matched boxes ({}), mean / std / median |err|: dh {}  dw {}  dl {} m",
+            e.matched,
+            st(&e.dh, true, 2),
+            st(&e.dw, true, 2),
+            st(&e.dl, true, 2)
+        )?;
+        writeln!(
+            f,
+            "  height (centre z) {} m  centre {} m  radial {} m  yaw mod pi {} rad  flipped {:.0} %",
+            st(&e.dz, true, 2),
+            st(&e.center, false, 2),
+            st(&e.radial, true, 2),
+            st(&e.yaw_axis, false, 3),
+            100.0 * e.flipped
+        )?;
+        let z = &self.sizes;
+        let hwl = |v: [f64; 3]| format!("{:.2} / {:.2} / {:.2}", v[0], v[1], v[2]);
+        writeln!(
+            f,
+            "size h / w / l, std: predicted {}  GT (matched) {}  GT (all) {}  corr {}",
+            hwl(z.predicted.std),
+            hwl(z.ground_truth.std),
+            hwl(z.all_ground_truth.std),
+            hwl(z.correlation)
+        )
+    }
 }
 
 fn difficulty_of(o: &Object) -> usize {
@@ -656,6 +747,37 @@ mod tests {
         assert_eq!(d.sizes.predicted.n, 1);
         assert!((d.sizes.predicted.mean[2] - 3.7).abs() < 1e-12);
         assert_eq!(d.sizes.all_ground_truth.n, 2);
+        // The printed table: groups without GT are left out.
+        let table = d.to_string();
+        let lines: Vec<&str> = table.lines().collect();
+        assert_eq!(
+            lines[..3],
+            [
+                "",
+                "Car diagnosis: 1 frames, 2 GT, 6 detections, 5 false positives",
+                "recall (%)     GT    BEV.5   BEV.7    3D.5    3D.7 matched"
+            ]
+        );
+        assert_eq!(
+            lines[3].split_whitespace().take(3).collect::<Vec<_>>(),
+            ["all", "2", "50.0"]
+        );
+        let groups: Vec<&str> = lines[4..]
+            .iter()
+            .take_while(|l| !l.starts_with("false positives"))
+            .map(|l| l.split_whitespace().next().unwrap_or(""))
+            .collect();
+        assert_eq!(
+            groups,
+            ["easy", "moderate", "hard", "none", "10-20", "40-50"]
+        );
+        assert_eq!(
+            lines[11],
+            "false positives by cause: background 1, duplicate 1, mislocated 1, neighbour 1, \
+             other-object 1"
+        );
+        assert!(lines[12].starts_with("matched boxes (1), "), "{table}");
+        assert!(table.ends_with('\n') && lines.len() == 15, "{table}");
     }
 
     #[test]

@@ -22,6 +22,10 @@
 //!    the true positives over `tp + fp`) is replaced by its running maximum from the right.
 //!    R40 is the mean of points 1..=40 of the 41-point curve, R11 the mean of points
 //!    0, 4, ..., 40.
+//!
+//! [`evaluate_frames`] evaluates the benchmark's classes ([`Class`]) at the official minimum
+//! overlaps; [`evaluate_specs`] applies the same rules to any class and overlaps
+//! ([`ClassSpec`]), e.g. Van or the looser overlaps kitti-object-eval-python also prints.
 
 use cu_core::Box3;
 use cu_core::calib::Rect;
@@ -95,19 +99,49 @@ impl Class {
         }
     }
 
-    fn neighbour(self) -> Option<ObjectType> {
-        match self {
-            Class::Car => Some(ObjectType::Van),
-            Class::Pedestrian => Some(ObjectType::PersonSitting),
-            Class::Cyclist => None,
-        }
-    }
-
     /// The official minimum overlap (the same for 2D, BEV and 3D).
     pub fn min_overlap(self) -> f64 {
         match self {
             Class::Car => 0.7,
             Class::Pedestrian | Class::Cyclist => 0.5,
+        }
+    }
+
+    /// The class as a [`ClassSpec`] at its official minimum overlap.
+    pub fn spec(self) -> ClassSpec {
+        ClassSpec::devkit(self.object_type(), [self.min_overlap(); 3])
+    }
+}
+
+/// One evaluated class in general form: the objects it takes, the neighbour class whose GT
+/// is ignored rather than missed, and the minimum overlap of each metric (indexed by
+/// [`Metric`]: bbox, bev, 3d). [`Class::spec`] gives the benchmark's three at their official
+/// overlaps; other classes (Van, Person_sitting, Truck, ...) or other overlaps (such as the
+/// looser 0.5 / 0.25 set that kitti-object-eval-python prints too) go through
+/// [`evaluate_specs`] with the same matching.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ClassSpec {
+    /// The objects of this class (GT and detections), compared as [`ObjectType::parse`] does.
+    pub kind: ObjectType,
+    /// GT of this type is ignored (neither hit nor miss) when evaluating `kind`.
+    pub neighbour: Option<ObjectType>,
+    /// Minimum overlap (strictly exceeded to match) for bbox, bev and 3d.
+    pub min_overlap: [f64; 3],
+}
+
+impl ClassSpec {
+    /// `kind` with the devkit's neighbour rule (Van for Car, Person_sitting for Pedestrian,
+    /// none for any other class) at the given minimum overlaps (bbox, bev, 3d).
+    pub fn devkit(kind: ObjectType, min_overlap: [f64; 3]) -> Self {
+        let neighbour = match kind {
+            ObjectType::Car => Some(ObjectType::Van),
+            ObjectType::Pedestrian => Some(ObjectType::PersonSitting),
+            _ => None,
+        };
+        Self {
+            kind,
+            neighbour,
+            min_overlap,
         }
     }
 }
@@ -249,18 +283,22 @@ pub(crate) struct Cleaned {
 }
 
 pub(crate) fn clean(f: &FrameData, class: Class, diff: &Difficulty) -> Cleaned {
+    clean_spec(f, &class.spec(), diff)
+}
+
+pub(crate) fn clean_spec(f: &FrameData, spec: &ClassSpec, diff: &Difficulty) -> Cleaned {
     let mut gt = Vec::new();
     let mut dc = Vec::new();
     let mut n_gt = 0;
-    let target = class.object_type();
-    let neighbour = class.neighbour();
+    let target = &spec.kind;
+    let neighbour = spec.neighbour.as_ref();
     for (i, g) in f.gt.iter().enumerate() {
         if g.kind == ObjectType::DontCare {
             dc.push(i);
         }
-        let valid = if g.kind == target {
+        let valid = if g.kind == *target {
             1
-        } else if Some(&g.kind) == neighbour.as_ref() {
+        } else if Some(&g.kind) == neighbour {
             0
         } else {
             -1
@@ -279,7 +317,7 @@ pub(crate) fn clean(f: &FrameData, class: Class, diff: &Difficulty) -> Cleaned {
     for (j, d) in f.det.iter().enumerate() {
         if d.bbox.height() < diff.min_height {
             det.push((j, true));
-        } else if d.kind == target {
+        } else if d.kind == *target {
             det.push((j, false));
         }
     }
@@ -424,7 +462,7 @@ pub struct Curve {
     /// Precision at the 41 sample points after the running maximum, in [0, 1].
     pub precision: Vec<f64>,
     /// Average orientation similarity at the 41 points, in [0, 1] (2D metric only, and only
-    /// when every detection has a valid alpha).
+    /// when AOS is computed: by [`evaluate_frames`] when every detection has a valid alpha).
     pub aos: Option<Vec<f64>>,
     /// Number of non-ignored GT boxes.
     pub n_gt: usize,
@@ -433,14 +471,14 @@ pub struct Curve {
 fn eval_curve(
     frames: &[FrameData],
     overlaps: &[FrameOverlaps],
-    class: Class,
+    spec: &ClassSpec,
     metric: Metric,
     diff: &Difficulty,
     aos: bool,
 ) -> Curve {
     let mi = metric as usize;
-    let min_ov = class.min_overlap();
-    let cleaned: Vec<Cleaned> = frames.iter().map(|f| clean(f, class, diff)).collect();
+    let min_ov = spec.min_overlap[mi];
+    let cleaned: Vec<Cleaned> = frames.iter().map(|f| clean_spec(f, spec, diff)).collect();
     let n_gt: usize = cleaned.iter().map(|c| c.n_gt).sum();
     let mut scores = Vec::new();
     let mut assigned = Vec::new();
@@ -551,47 +589,72 @@ pub struct ClassCurves {
     pub curves: [[Curve; 3]; 3],
 }
 
-/// The devkit marks a missing orientation with alpha = -10 (compared exactly, as it does;
-/// KITTI files carry it as the literal `-10`).
+/// Whether `alpha` is the devkit's mark of a missing orientation, -10 (compared exactly, as
+/// the devkit and kitti-object-eval-python do; KITTI files carry it as the literal `-10`).
 #[allow(clippy::float_cmp)]
-pub(crate) fn is_invalid_alpha(alpha: f64) -> bool {
+pub fn is_invalid_alpha(alpha: f64) -> bool {
     alpha == -10.0
+}
+
+/// The devkit's rule for whether AOS is computed: only when no detection of any frame has
+/// the "invalid" alpha of -10.
+pub fn devkit_computes_aos(frames: &[FrameData]) -> bool {
+    frames
+        .iter()
+        .all(|f| f.det.iter().all(|d| !is_invalid_alpha(d.alpha)))
 }
 
 /// Computes every curve for `classes` over `frames`, in parallel.
 ///
 /// AOS is computed (from the 2D pass) only when no detection has the devkit's "invalid"
-/// alpha of -10, as the devkit does.
+/// alpha of -10, as the devkit does ([`devkit_computes_aos`]).
 pub fn evaluate_frames(frames: &[FrameData], classes: &[Class]) -> Vec<ClassCurves> {
+    let specs: Vec<ClassSpec> = classes.iter().map(|c| c.spec()).collect();
+    evaluate_specs(frames, &specs, devkit_computes_aos(frames))
+        .into_iter()
+        .zip(classes)
+        .map(|(curves, &class)| ClassCurves { class, curves })
+        .collect()
+}
+
+/// Computes the curves of every spec over `frames`, in parallel: `[spec][metric][difficulty]`
+/// with the metrics in [`Metric::ALL`]'s order. The overlaps of each frame are computed once
+/// for all specs. With `aos`, the bbox curves carry the AOS curve (whatever the alphas: an
+/// alpha of -10 is then used as a number, as kitti-object-eval-python does once it has
+/// decided to compute AOS).
+///
+/// [`evaluate_frames`] is this at the official overlaps of [`Class`]es, so the same spec
+/// gives the same curves, bit for bit.
+pub fn evaluate_specs(
+    frames: &[FrameData],
+    specs: &[ClassSpec],
+    aos: bool,
+) -> Vec<[[Curve; 3]; 3]> {
     let overlaps: Vec<FrameOverlaps> = frames.par_iter().map(FrameOverlaps::new).collect();
-    let aos_valid = frames
-        .iter()
-        .all(|f| f.det.iter().all(|d| !is_invalid_alpha(d.alpha)));
-    let jobs: Vec<(Class, Metric, usize)> = classes
-        .iter()
-        .flat_map(|&c| {
+    let jobs: Vec<(usize, Metric, usize)> = (0..specs.len())
+        .flat_map(|s| {
             Metric::ALL
                 .into_iter()
-                .flat_map(move |m| (0..3).map(move |d| (c, m, d)))
+                .flat_map(move |m| (0..3).map(move |d| (s, m, d)))
         })
         .collect();
     let curves: Vec<Curve> = jobs
         .par_iter()
-        .map(|&(c, m, d)| {
+        .map(|&(s, m, d)| {
             eval_curve(
                 frames,
                 &overlaps,
-                c,
+                &specs[s],
                 m,
                 &DIFFICULTIES[d],
-                aos_valid && m == Metric::Bbox,
+                aos && m == Metric::Bbox,
             )
         })
         .collect();
     let mut it = curves.into_iter();
-    classes
+    specs
         .iter()
-        .map(|&class| {
+        .map(|_| {
             let mut grab = || -> [Curve; 3] {
                 [(); 3].map(|_| {
                     it.next().unwrap_or(Curve {
@@ -601,8 +664,7 @@ pub fn evaluate_frames(frames: &[FrameData], classes: &[Class]) -> Vec<ClassCurv
                     })
                 })
             };
-            let curves = [grab(), grab(), grab()];
-            ClassCurves { class, curves }
+            [grab(), grab(), grab()]
         })
         .collect()
 }
@@ -701,5 +763,123 @@ mod tests {
         // One threshold (the car at 0.7): tp 1, fp 1 (the truck) -> precision 0.5.
         let p = &r[0].curves[0][0].precision;
         assert!((p[0] - 0.5).abs() < 1e-12, "{p:?}");
+    }
+
+    const CAR_GT: &str =
+        "Car 0.00 0 -1.58 587.01 173.33 614.12 200.12 1.65 1.67 3.64 -0.65 1.71 46.70 -1.59";
+
+    /// `n` copies of a frame with `gt` and `det` (so the curve has all 41 points).
+    fn frames_of(gt: &[String], det: &[String], n: usize) -> Vec<FrameData> {
+        let frame = FrameData {
+            gt: gt.iter().map(|l| obj(l)).collect(),
+            det: det.iter().map(|l| obj(l)).collect(),
+        };
+        vec![frame; n]
+    }
+
+    #[test]
+    fn a_looser_overlap_turns_a_false_positive_into_a_hit() {
+        // The detection is the GT moved 0.8 m in z (about along its length, ry -1.59): the
+        // same 2D box, 3D IoU 0.63 (2.84 / 4.44 = 0.64 were it exactly along the length),
+        // between the looser 0.5 and the official 0.7.
+        let det = format!("{} 0.9", CAR_GT.replace("46.70 -1.59", "47.50 -1.59"));
+        let (g, d) = (obj(CAR_GT), obj(&det));
+        let iou = overlap_3d(&d.box3, &g.box3, Normalise::Union);
+        assert!(iou > 0.55 && iou < 0.65, "{iou}");
+        let frames = frames_of(&[CAR_GT.to_string()], &[det], 41);
+        let strict = Class::Car.spec();
+        let loose = ClassSpec {
+            min_overlap: [0.7, 0.5, 0.5],
+            ..strict.clone()
+        };
+        let r = evaluate_specs(&frames, &[strict, loose], false);
+        let ap = |s: usize, m: Metric| ap_r40(&r[s][m as usize][1].precision);
+        // Official: a hit in 2D only; looser: a hit in every metric.
+        assert!((ap(0, Metric::Bbox) - 100.0).abs() < 1e-9);
+        assert_eq!(ap(0, Metric::Bev), 0.0);
+        assert_eq!(ap(0, Metric::ThreeD), 0.0);
+        for m in Metric::ALL {
+            assert!((ap(1, m) - 100.0).abs() < 1e-9, "{m:?}");
+        }
+        assert!(r[0][0][1].aos.is_none());
+    }
+
+    #[test]
+    fn other_classes_follow_the_devkit_neighbour_rule() {
+        let van = "Van 0.00 0 0 100 100 200 200 2.0 1.9 5.0 0 1.7 20 0";
+        let sit = "Person_sitting 0.00 0 0 300 100 340 200 1.2 0.6 0.8 5 1.7 20 0";
+        let ped = "Pedestrian 0.00 0 0 500 100 540 200 1.7 0.6 0.8 10 1.7 20 0";
+        let car = "Car 0.00 0 0 700 100 800 200 1.5 1.6 3.9 15 1.7 20 0";
+        let gt: Vec<String> = [van, sit, ped, car].map(String::from).to_vec();
+        // A Van detection on each GT box; the one on the van is the only hit for Van.
+        let det: Vec<String> = [van, sit, ped, car]
+            .iter()
+            .map(|l| format!("Van{} 0.9", &l[l.find(' ').unwrap_or(0)..]))
+            .collect();
+        let frames = frames_of(&gt, &det, 41);
+        let spec = |k: ObjectType, ov: f64| ClassSpec::devkit(k, [ov; 3]);
+        assert_eq!(spec(ObjectType::Van, 0.7).neighbour, None);
+        assert_eq!(spec(ObjectType::Truck, 0.7).neighbour, None);
+        assert_eq!(
+            spec(ObjectType::Car, 0.7),
+            Class::Car.spec(),
+            "Car's spec is the Class's"
+        );
+        let r = evaluate_specs(&frames, &[spec(ObjectType::Van, 0.7)], false);
+        // Van: one GT per frame (the car, pedestrian and person are not considered), three
+        // false positives per frame: precision 1/4 everywhere.
+        let c = &r[0][Metric::Bbox as usize][0];
+        assert_eq!(c.n_gt, 41);
+        assert!(
+            c.precision.iter().all(|&p| (p - 0.25).abs() < 1e-12),
+            "{c:?}"
+        );
+        // Person_sitting has no neighbour: the pedestrian GT is not considered either way.
+        let sit_det: Vec<String> = [sit, ped]
+            .iter()
+            .map(|l| format!("Person_sitting{} 0.9", &l[l.find(' ').unwrap_or(0)..]))
+            .collect();
+        let frames = frames_of(&gt, &sit_det, 41);
+        let r = evaluate_specs(&frames, &[spec(ObjectType::PersonSitting, 0.5)], false);
+        let c = &r[0][Metric::Bbox as usize][0];
+        assert_eq!(c.n_gt, 41);
+        assert!(
+            c.precision.iter().all(|&p| (p - 0.5).abs() < 1e-12),
+            "{c:?}"
+        );
+        // Pedestrian ignores the Person_sitting GT: its Pedestrian-named detection on it is
+        // neither a hit nor a false positive.
+        let ped_det: Vec<String> = [sit, ped]
+            .iter()
+            .map(|l| format!("Pedestrian{} 0.9", &l[l.find(' ').unwrap_or(0)..]))
+            .collect();
+        let frames = frames_of(&gt, &ped_det, 41);
+        let r = evaluate_specs(&frames, &[Class::Pedestrian.spec()], false);
+        let c = &r[0][Metric::Bbox as usize][0];
+        assert!(
+            c.precision.iter().all(|&p| (p - 1.0).abs() < 1e-12),
+            "{c:?}"
+        );
+    }
+
+    #[test]
+    fn aos_on_request_uses_an_alpha_of_minus_ten_as_a_number() {
+        let g = CAR_GT.to_string();
+        let det = format!("{} 0.9", CAR_GT.replacen("-1.58", "-10", 1));
+        let frames = frames_of(&[g], &[det], 41);
+        assert!(!devkit_computes_aos(&frames));
+        assert!(
+            evaluate_frames(&frames, &[Class::Car])[0].curves[0][1]
+                .aos
+                .is_none()
+        );
+        let r = evaluate_specs(&frames, &[Class::Car.spec()], true);
+        let aos = r[0][0][1].aos.as_ref().map(|a| ap_r40(a));
+        let want = (1.0 + (-1.58f64 + 10.0).cos()) / 2.0 * 100.0;
+        assert!(
+            aos.is_some_and(|a| (a - want).abs() < 1e-9),
+            "{aos:?} vs {want}"
+        );
+        assert!(r[0][1][1].aos.is_none(), "AOS comes from the 2D pass only");
     }
 }

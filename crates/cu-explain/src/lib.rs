@@ -4,7 +4,8 @@
 //! - [`plots`]: the PNG figures (plotters, with an embedded font);
 //! - [`markdown`]: the Markdown summary, `summary.md`;
 //! - `rerun` (with the `rerun` feature): the `.rrd` recording, one step per frame;
-//! - [`explain`]: the whole `cu explain` run: cu-eval's analysis, then every output.
+//! - [`explain`]: the whole `cu explain` run: cu-eval's analysis, then every output;
+//! - [`text`]: what `cu explain` prints of a finished run ([`text::Outcome`]).
 //!
 //! cu-eval computes and writes the data (`summary.json`, `detections.json`); this crate only
 //! draws, so that evaluation builds without plotters or rerun.
@@ -15,6 +16,7 @@ pub mod markdown;
 pub mod plots;
 #[cfg(feature = "rerun")]
 pub mod rerun;
+pub mod text;
 
 pub use error::{RenderError, Result};
 

@@ -227,6 +227,25 @@ pub fn to_markdown(s: &ExplainSummary) -> String {
         k.chance,
         f(k.median_kld_r, 4)
     );
+    if let Some(ci) = &s.claims_interval {
+        let _ = writeln!(
+            o,
+            "With {} bootstrap resamples of {} {}s (95 % percentile intervals):\n",
+            ci.bootstrap.resamples, ci.bootstrap.units, ci.bootstrap.unit
+        );
+        let _ = writeln!(o, "| claim | verdict | statistics [95 % interval] |");
+        let _ = writeln!(o, "|---|---|---|");
+        for (k, (name, c)) in ci.named().into_iter().enumerate() {
+            let _ = writeln!(
+                o,
+                "| {}. {name} | {} | {} |",
+                k + 1,
+                c.verdict.as_str(),
+                c.stats_text()
+            );
+        }
+        let _ = writeln!(o);
+    }
     let _ = writeln!(o, "## Average corner loss per component\n");
     let _ = writeln!(
         o,

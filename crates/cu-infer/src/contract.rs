@@ -252,6 +252,11 @@ pub struct PointsConfig {
     pub area_z: [f64; 2],
     /// Image (width, height) px when the frame has no image_2 file.
     pub image_size: [f64; 2],
+    /// Range-aware budget: every point at rect z >= this (metres) is kept and only the nearer
+    /// ones are thinned ([`crate::index_ops::subsample_points_range`]); `None`: uniform
+    /// ([`crate::index_ops::subsample_points`]).
+    #[serde(default)]
+    pub keep_beyond: Option<f64>,
 }
 
 /// One RPN set-abstraction level.

@@ -178,6 +178,30 @@ pub fn subsample_points(n_in: usize, n: usize) -> Vec<i64> {
         .collect()
 }
 
+/// The range-aware point budget of inference (`points.keep_beyond`): every point of
+/// `depth >= keep_beyond` is kept and the nearer ones are thinned by [`subsample_points`] to
+/// fill the rest of the `n`; indices ascending. When the far points alone fill `n`, or there is
+/// no near point, [`subsample_points`] runs over the far ones. Empty for no point.
+pub fn subsample_points_range(depth: &[f64], n: usize, keep_beyond: f64) -> Vec<i64> {
+    let (far, near): (Vec<usize>, Vec<usize>) =
+        (0..depth.len()).partition(|&i| depth[i] >= keep_beyond);
+    let pick = |from: &[usize], m: usize| -> Vec<i64> {
+        subsample_points(from.len(), m)
+            .into_iter()
+            .map(|j| from[j as usize] as i64)
+            .collect()
+    };
+    let mut sel = if far.len() >= n || near.is_empty() {
+        pick(&far, n)
+    } else {
+        let mut s = pick(&near, n - far.len());
+        s.extend(far.iter().map(|&i| i as i64));
+        s
+    };
+    sel.sort_unstable();
+    sel
+}
+
 /// A uniform grid over the x-z plane (camera rect: the ground plane) of a point set, for
 /// the fast forms of [`ball_query`] and [`three_nn`]. Cells hold point indices ascending.
 struct Grid2 {

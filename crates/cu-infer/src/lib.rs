@@ -10,6 +10,8 @@
 //! - [`files`]: frames on disk, KITTI result files and JSON sidecars, many frames in parallel;
 //! - [`cache`]: a directory of detections that re-detects only the frames whose model,
 //!   inputs or code changed;
+//! - [`run`]: detection runs as the `cu` commands start them (the embedded default bundle,
+//!   the scans of `cu detect`, a split into its detection cache), observed, never printed;
 //! - [`code_identity`]: the digest of this build's sources ([`CODE_IDENTITY`]).
 //!
 //! Sampling and grouping depend only on coordinates, so Rust computes every index and the
@@ -26,6 +28,7 @@ pub mod files;
 pub mod index_ops;
 pub mod post;
 pub mod pre;
+pub mod run;
 pub mod runtime;
 
 /// This build's code identity: the first 16 hex digits of [`code_identity::digest`] over

@@ -81,7 +81,13 @@ pub fn rpn_input(cfg: &NetConfig, fov: &[P3], intensity: &[f32]) -> Option<RpnIn
     if fov.is_empty() {
         return None;
     }
-    let sel = index_ops::subsample_points(fov.len(), cfg.points.num_points);
+    let sel = match cfg.points.keep_beyond {
+        None => index_ops::subsample_points(fov.len(), cfg.points.num_points),
+        Some(d) => {
+            let depth: Vec<f64> = fov.iter().map(|p| f64::from(p[2])).collect();
+            index_ops::subsample_points_range(&depth, cfg.points.num_points, d)
+        }
+    };
     let points: Vec<P3> = sel.iter().map(|&i| fov[i as usize]).collect();
     let intensity: Vec<f32> = sel
         .iter()

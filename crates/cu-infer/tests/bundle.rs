@@ -37,7 +37,7 @@ struct Parts {
     rcnn: Vec<u8>,
 }
 
-/// The embedded default of `cu detect` (crates/cu-cli/src/detect.rs), committed under models/.
+/// The embedded default of `cu detect` (crates/cu-infer/src/run.rs), committed under models/.
 const DEFAULT: &str = "models/lite8k-longreal2";
 
 /// The untrained test bundle (`make random-lite`), not one of the committed models.

@@ -8,7 +8,9 @@
     missing_docs
 )]
 
-use cu_infer::index_ops::{P3, ball_query, fps, roi_pool, subsample_points, three_nn};
+use cu_infer::index_ops::{
+    P3, ball_query, fps, roi_pool, subsample_points, subsample_points_range, three_nn,
+};
 use serde_json::Value;
 use std::path::Path;
 
@@ -92,6 +94,20 @@ fn index_ops_match_the_shared_vectors() {
                 let got = subsample_points(
                     case["n_in"].as_u64().unwrap() as usize,
                     case["n"].as_u64().unwrap() as usize,
+                );
+                assert_eq!(got, ints(&case["expected"]), "{name}");
+            }
+            "subsample_points_range" => {
+                let depth: Vec<f64> = case["depth"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|x| x.as_f64().unwrap())
+                    .collect();
+                let got = subsample_points_range(
+                    &depth,
+                    case["n"].as_u64().unwrap() as usize,
+                    case["keep_beyond"].as_f64().unwrap(),
                 );
                 assert_eq!(got, ints(&case["expected"]), "{name}");
             }

@@ -1,20 +1,27 @@
 //! `cu_kitti._native`: the Python binding of cu-eval's exact KITTI evaluator.
 //!
-//! Two functions, each returning the report of `cu eval --json` as a JSON string (the
-//! Python package `cu_kitti` turns it into a dict and adds OpenPCDet's interface):
+//! Three functions, each returning JSON as a string (the Python package `cu_kitti` turns it
+//! into a dict and adds OpenPCDet's interface):
 //!
-//! - `evaluate_dirs(label_dir, pred_dir, ids, split_file, classes)`: label and result files.
+//! - `evaluate_dirs(label_dir, pred_dir, ids, split_file, classes)`: label and result files,
+//!   the report of `cu eval --json`.
 //! - `evaluate_annos(gt_annos, dt_annos, classes)`: OpenPCDet's per-frame annotation dicts
-//!   (numpy arrays), converted by [`cu_eval::frames::Columns`].
+//!   (numpy arrays), converted by [`cu_eval::frames::Columns`]; the same report.
+//! - `evaluate_openpcdet(gt_annos, dt_annos, classes)`: the same dicts evaluated as
+//!   OpenPCDet's `get_official_eval_result` asks (any of its six classes, several rows of
+//!   minimum overlaps, its rule for computing AOS), with the 41-point precision curves.
 //!
 //! Every malformed input raises `ValueError` (a missing or unreadable file `OSError`) with
 //! the frame and field named; nothing here panics on user input. The evaluation itself runs
 //! without the GIL, on rayon's threads.
 
 use cu_core::CoreError;
+use cu_core::kitti::ObjectType;
 use cu_eval::frames::{Columns, label_ids, load_label_dir};
-use cu_eval::kitti_ap::FrameData;
-use cu_eval::{Class, EvalError, evaluate};
+use cu_eval::kitti_ap::{
+    ClassSpec, Curve, FrameData, Metric, ap_r11, ap_r40, evaluate_specs, is_invalid_alpha,
+};
+use cu_eval::{ApValues, Class, EvalError, evaluate};
 use numpy::{PyArrayDyn, PyArrayMethods};
 use pyo3::exceptions::{PyFileNotFoundError, PyOSError, PyValueError};
 use pyo3::prelude::*;
@@ -309,6 +316,16 @@ fn evaluate_annos(
     classes: Vec<String>,
 ) -> PyResult<String> {
     let classes = parse_classes(classes)?;
+    let frames = annos_frames(gt_annos, dt_annos)?;
+    report_json(py, frames, &classes)
+}
+
+/// The frames of OpenPCDet's annotation dicts (the same number of GT and detection frames,
+/// at least one).
+fn annos_frames(
+    gt_annos: &Bound<'_, PyAny>,
+    dt_annos: &Bound<'_, PyAny>,
+) -> PyResult<Vec<FrameData>> {
     let gt = frames_of(&sequence(gt_annos, "gt_annos")?, "gt_annos", false)?;
     let dt = frames_of(&sequence(dt_annos, "dt_annos")?, "dt_annos", true)?;
     if gt.len() != dt.len() {
@@ -321,12 +338,124 @@ fn evaluate_annos(
     if gt.is_empty() {
         return Err(value_error("gt_annos: no frame"));
     }
-    let frames = gt
+    Ok(gt
         .into_iter()
         .zip(dt)
         .map(|(gt, det)| FrameData { gt, det })
-        .collect();
-    report_json(py, frames, &classes)
+        .collect())
+}
+
+/// The classes OpenPCDet's `get_official_eval_result` knows (its `class_to_name`, ids 0-5).
+const OPENPCDET_CLASSES: [ObjectType; 6] = [
+    ObjectType::Car,
+    ObjectType::Pedestrian,
+    ObjectType::Cyclist,
+    ObjectType::Van,
+    ObjectType::PersonSitting,
+    ObjectType::Truck,
+];
+
+/// OpenPCDet's rule for whether AOS is computed: from the first frame that has detections,
+/// its first detection's alpha alone (-10 means none), not the devkit's "every detection".
+fn openpcdet_computes_aos(frames: &[FrameData]) -> bool {
+    frames
+        .iter()
+        .find_map(|f| f.det.first())
+        .is_some_and(|d| !is_invalid_alpha(d.alpha))
+}
+
+fn ap_of(c: &[Curve; 3], curve: impl Fn(&Curve) -> Option<&[f64]>) -> Option<ApValues> {
+    let [e, m, h] = [curve(&c[0])?, curve(&c[1])?, curve(&c[2])?];
+    Some(ApValues {
+        r11: [ap_r11(e), ap_r11(m), ap_r11(h)],
+        r40: [ap_r40(e), ap_r40(m), ap_r40(h)],
+    })
+}
+
+/// Evaluates OpenPCDet's annotation dicts as its `get_official_eval_result` does: each of
+/// `classes` is `(name, rows)`, a class of OpenPCDet's six (Car, Pedestrian, Cyclist, Van,
+/// Person_sitting, Truck; the devkit's neighbour rule) and its rows of minimum overlaps
+/// `[bbox, bev, 3d]`; AOS is computed by OpenPCDet's rule. Returns JSON
+/// `{"aos": bool, "classes": [{"name", "gt": [e, m, h], "rows": [{"min_overlap": [3],
+/// "ap": {metric: {"R11": [3], "R40": [3]}}, "precision": {metric: [[41] x 3]}}]}]}`, with
+/// metric in `bbox`, `bev`, `3d` and, when AOS is computed, `aos` (AP in percent, precision
+/// in [0, 1]).
+#[pyfunction]
+#[pyo3(signature = (gt_annos, dt_annos, classes))]
+fn evaluate_openpcdet(
+    py: Python<'_>,
+    gt_annos: &Bound<'_, PyAny>,
+    dt_annos: &Bound<'_, PyAny>,
+    classes: Vec<(String, Vec<[f64; 3]>)>,
+) -> PyResult<String> {
+    if classes.is_empty() {
+        return Err(value_error("classes: names no class"));
+    }
+    let mut specs = Vec::new();
+    for (name, rows) in &classes {
+        let kind = ObjectType::parse(name.trim());
+        if !OPENPCDET_CLASSES.contains(&kind) {
+            return Err(value_error(format!(
+                "classes: unknown class {name:?} (OpenPCDet's are Car, Pedestrian, Cyclist, \
+                 Van, Person_sitting, Truck)"
+            )));
+        }
+        if rows.is_empty() {
+            return Err(value_error(format!(
+                "classes: {name:?} has no minimum overlap"
+            )));
+        }
+        for row in rows {
+            if let Some(v) = row.iter().find(|v| !(0.0..=1.0).contains(*v)) {
+                return Err(value_error(format!(
+                    "classes: {name:?} has a minimum overlap of {v}, outside [0, 1]"
+                )));
+            }
+            specs.push(ClassSpec::devkit(kind.clone(), *row));
+        }
+    }
+    let frames = annos_frames(gt_annos, dt_annos)?;
+    let aos = openpcdet_computes_aos(&frames);
+    let curves = py.detach(|| evaluate_specs(&frames, &specs, aos));
+    let mut rows_of = curves.iter().zip(&specs);
+    let mut out = Vec::new();
+    for (name, rows) in &classes {
+        let mut rows_json = Vec::new();
+        let mut gt = [0; 3];
+        for (cs, spec) in rows_of.by_ref().take(rows.len()) {
+            let mut ap = serde_json::Map::new();
+            let mut precision = serde_json::Map::new();
+            for m in Metric::ALL {
+                let c = &cs[m as usize];
+                ap.insert(
+                    m.name().into(),
+                    serde_json::json!(ap_of(c, |c| Some(&c.precision))),
+                );
+                precision.insert(
+                    m.name().into(),
+                    serde_json::json!(c.iter().map(|c| &c.precision).collect::<Vec<_>>()),
+                );
+            }
+            let bbox = &cs[Metric::Bbox as usize];
+            if let Some(v) = ap_of(bbox, |c| c.aos.as_deref()) {
+                ap.insert("aos".into(), serde_json::json!(v));
+                precision.insert(
+                    "aos".into(),
+                    serde_json::json!(bbox.iter().map(|c| &c.aos).collect::<Vec<_>>()),
+                );
+            }
+            gt = [0, 1, 2].map(|d| bbox[d].n_gt);
+            rows_json.push(serde_json::json!({
+                "min_overlap": spec.min_overlap,
+                "ap": ap,
+                "precision": precision,
+            }));
+        }
+        let kind = ObjectType::parse(name.trim());
+        out.push(serde_json::json!({"name": kind.as_str(), "gt": gt, "rows": rows_json}));
+    }
+    serde_json::to_string(&serde_json::json!({"aos": aos, "classes": out}))
+        .map_err(|e| value_error(format!("serialising the report: {e}")))
 }
 
 /// The native module of `cu_kitti`.
@@ -334,5 +463,6 @@ fn evaluate_annos(
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(evaluate_dirs, m)?)?;
     m.add_function(wrap_pyfunction!(evaluate_annos, m)?)?;
+    m.add_function(wrap_pyfunction!(evaluate_openpcdet, m)?)?;
     Ok(())
 }

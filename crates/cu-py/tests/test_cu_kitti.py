@@ -16,6 +16,9 @@ import pytest
 
 import cu_kitti
 
+sys.path.insert(0, str(Path(__file__).resolve().parent / "data"))
+from openpcdet_cases import read_anno  # noqa: E402  (the annotation reader, shared with test_openpcdet_dropin)
+
 REPO = Path(__file__).resolve().parents[3]
 DATA = REPO / "crates" / "cu-eval" / "tests" / "data"
 FIXTURE = DATA / "eval_fixture"
@@ -45,26 +48,6 @@ def fixture_1000(tmp_path_factory) -> Path:
     subprocess.run([sys.executable, str(DATA / "gen_eval_fixture.py"), "--out", str(out),
                     "--frames", "1000", "--seed", "1000"], check=True, capture_output=True)
     return out
-
-
-def read_anno(path: Path, with_score: bool) -> dict:
-    """A label/result file as OpenPCDet's kitti_common.get_label_anno lays it out
-    (float64 arrays; dimensions reordered from the file's h w l to l h w)."""
-    rows = [line.split() for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
-    num = lambda a, b: np.array([[float(x) for x in r[a:b]] for r in rows], dtype=np.float64).reshape(-1, b - a)
-    anno = {
-        "name": np.array([r[0] for r in rows]),
-        "truncated": num(1, 2).reshape(-1),
-        "occluded": np.array([int(r[2]) for r in rows], dtype=np.int64),
-        "alpha": num(3, 4).reshape(-1),
-        "bbox": num(4, 8),
-        "dimensions": num(8, 11)[:, [2, 0, 1]],
-        "location": num(11, 14),
-        "rotation_y": num(14, 15).reshape(-1),
-    }
-    if with_score:
-        anno["score"] = num(15, 16).reshape(-1)
-    return anno
 
 
 def annos_of(root: Path):
@@ -151,6 +134,10 @@ def test_annos_as_openpcdet_holds_them():
                 assert np.allclose(r["ap"][cls][m][meth], v[meth], atol=2.0), (cls, m, meth)
 
 
+def _fmt(v):
+    return f"{v[0]:.4f}, {v[1]:.4f}, {v[2]:.4f}"
+
+
 def test_get_official_eval_result_has_openpcdet_shape():
     gt, dt = annos_of(FIXTURE)
     report = cu_kitti.evaluate_annos(gt, dt)
@@ -167,7 +154,11 @@ def test_get_official_eval_result_has_openpcdet_shape():
     v = report["ap"]["Car"]["bbox"]["R11"]
     assert lines[1] == f"bbox AP:{v[0]:.4f}, {v[1]:.4f}, {v[2]:.4f}"
     assert lines[5] == "Car AP_R40@0.70, 0.70, 0.70:"
-    assert "Pedestrian AP_R40@0.50, 0.50, 0.50:" in lines and len(lines) == 30
+    # Then the looser overlaps: the same bbox / aos (0.7 again), other bev / 3d.
+    assert lines[10] == "Car AP@0.70, 0.50, 0.50:" and lines[11] == lines[1] and lines[14] == lines[4]
+    assert lines[15] == "Car AP_R40@0.70, 0.50, 0.50:" and lines[12] != lines[2]
+    assert "Pedestrian AP_R40@0.50, 0.50, 0.50:" in lines and len(lines) == 60
+    assert lines[40:42] == ["Cyclist AP@0.50, 0.50, 0.50:", f"bbox AP:{_fmt(report['ap']['Cyclist']['bbox']['R11'])}"]
     # OpenPCDet's integer class ids and a single name.
     assert cu_kitti.get_official_eval_result(gt, dt, [0, 2])[1].keys() == {
         k for k in keys if k.startswith(("Car", "Cyclist"))}
@@ -177,6 +168,20 @@ def test_get_official_eval_result_has_openpcdet_shape():
     no_alpha = [dict(a, alpha=np.full(len(a["name"]), -10.0)) for a in dt]
     text, ret = cu_kitti.get_official_eval_result(gt, no_alpha, "Car")
     assert "aos" not in text and not any("aos" in k for k in ret) and len(ret) == 9
+    assert len(text.splitlines()) == 16
+    # OpenPCDet decides by the first detection alone: one -10 elsewhere keeps AOS (the
+    # devkit's report drops it), a -10 on the first detection drops it.
+    i = next(i for i, a in enumerate(dt) if len(a["name"]) >= 2)
+    one = [dict(a, alpha=np.where(np.arange(len(a["name"])) == 1, -10.0, a["alpha"])) if j == i else a
+           for j, a in enumerate(dt)]
+    assert "aos" not in cu_kitti.evaluate_annos(gt, one)["ap"]["Car"]
+    text, ret = cu_kitti.get_official_eval_result(gt, one, "Car")
+    assert len(ret) == 12 and text.count("aos  AP:") == 4
+    first = next(j for j, a in enumerate(dt) if len(a["name"]))
+    one = [dict(a, alpha=np.where(np.arange(len(a["name"])) == 0, -10.0, a["alpha"])) if j == first else a
+           for j, a in enumerate(dt)]
+    text, ret = cu_kitti.get_official_eval_result(gt, one, "Car")
+    assert len(ret) == 9 and "aos" not in text
 
 
 def small():
@@ -227,8 +232,13 @@ def test_malformed_calls_raise_value_error():
     for bad in (["Van"], ["Bus"], [5], [True], []):
         with pytest.raises(ValueError, match="classes"):
             cu_kitti.evaluate_annos(gt, dt, bad)
-    with pytest.raises(ValueError, match="current_classes: unknown class 'Truck'"):
-        cu_kitti.get_official_eval_result(gt, dt, ["Car", "Truck"])
+    with pytest.raises(ValueError, match="current_classes: unknown class 'Tram'"):
+        cu_kitti.get_official_eval_result(gt, dt, ["Car", "Tram"])
+    # OpenPCDet's other classes are get_official_eval_result's only; numpy ids work everywhere.
+    with pytest.raises(ValueError, match="get_official_eval_result also takes Van"):
+        cu_kitti.evaluate_annos(gt, dt, ["Van"])
+    assert cu_kitti.evaluate_annos(gt, dt, [np.int64(1)]) == cu_kitti.evaluate_annos(gt, dt, "Pedestrian")
+    assert len(cu_kitti.get_official_eval_result(gt, dt, ["Car", "Truck"])[1]) == 24
 
 
 def test_malformed_files_raise(tmp_path):

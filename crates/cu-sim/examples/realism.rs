@@ -192,6 +192,18 @@ fn print_sensor_table(real: &Summary, syn: &Summary) {
             3,
         );
         line(
+            format!("Car {bin}: lowest return above the box bottom, median m"),
+            r.median_bottom_gap,
+            s.median_bottom_gap,
+            3,
+        );
+        line(
+            format!("Car {bin}: highest return below the box top, median m"),
+            r.median_top_gap,
+            s.median_top_gap,
+            3,
+        );
+        line(
             format!("Car {bin}: share of dark returns (r <= 0.05)"),
             r.dark_share,
             s.dark_share,

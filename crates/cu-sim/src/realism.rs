@@ -104,6 +104,12 @@ pub struct ObjectStats {
     pub expected_rays: usize,
     /// Points in the upper 45 % of the box (windows and roof of a car).
     pub upper_points: usize,
+    /// Height of its lowest return above the box's bottom face, metres (`None`: no point).
+    #[serde(default)]
+    pub bottom_gap: Option<f64>,
+    /// Depth of its highest return below the box's top face, metres (`None`: no point).
+    #[serde(default)]
+    pub top_gap: Option<f64>,
     /// Points with reflectance <= [`DARK_REFLECTANCE`].
     pub dark_points: usize,
     /// Sum of the reflectance of its points.
@@ -172,10 +178,13 @@ pub fn frame_stats(
         grown.push(BoxTest::new(&o.box3, 0.3));
         let top = o.box3.y - 0.55 * o.box3.h;
         let (mut n, mut upper, mut dark, mut refl) = (0, 0, 0, 0.0);
+        let (mut y_min, mut y_max) = (f64::INFINITY, f64::NEG_INFINITY);
         for (p, v) in rect.iter().zip(points) {
             if t.contains(p) {
                 n += 1;
                 upper += usize::from(p.y < top);
+                y_min = y_min.min(p.y);
+                y_max = y_max.max(p.y);
                 dark += usize::from(v[3] <= DARK_REFLECTANCE);
                 refl += v[3] as f64;
             }
@@ -186,6 +195,9 @@ pub fn frame_stats(
             points: n,
             expected_rays: expected_rays(&o.box3, calib),
             upper_points: upper,
+            // Camera rect y points down: the bottom face is at y, the top at y - h.
+            bottom_gap: (n > 0).then_some(o.box3.y - y_max),
+            top_gap: (n > 0).then_some(y_min - (o.box3.y - o.box3.h)),
             dark_points: dark,
             reflectance_sum: refl,
             occluded: o.occluded,
@@ -276,6 +288,11 @@ pub struct CarBin {
     pub median_return_share: f64,
     /// Share of the cars' points in the upper 45 % of their boxes (windows and roof).
     pub upper_share: f64,
+    /// Median height of a car's lowest return above its box's bottom face, metres (cars
+    /// with a point; 0 if none): how far the returns stop short of the bottom.
+    pub median_bottom_gap: f64,
+    /// Median depth of a car's highest return below its box's top face, metres.
+    pub median_top_gap: f64,
     /// Share of the cars' points with reflectance <= [`DARK_REFLECTANCE`].
     pub dark_share: f64,
     /// Mean reflectance of the cars' points.
@@ -385,6 +402,11 @@ pub fn summarize(frames: &[FrameStats]) -> Summary {
             .collect();
         share.sort_by(f64::total_cmp);
         let n_pts = cars.iter().map(|o| o.points).sum::<usize>().max(1) as f64;
+        let gaps = |f: fn(&ObjectStats) -> Option<f64>| {
+            let mut g: Vec<f64> = cars.iter().filter_map(|o| f(o)).collect();
+            g.sort_by(f64::total_cmp);
+            median_f(&g)
+        };
         car_bins.push(CarBin {
             from: lo,
             to: hi,
@@ -392,6 +414,8 @@ pub fn summarize(frames: &[FrameStats]) -> Summary {
             median_points: median(&mut pts),
             median_return_share: median_f(&share),
             upper_share: cars.iter().map(|o| o.upper_points).sum::<usize>() as f64 / n_pts,
+            median_bottom_gap: gaps(|o| o.bottom_gap),
+            median_top_gap: gaps(|o| o.top_gap),
             dark_share: cars.iter().map(|o| o.dark_points).sum::<usize>() as f64 / n_pts,
             mean_reflectance: cars.iter().map(|o| o.reflectance_sum).sum::<f64>() / n_pts,
         });
@@ -459,6 +483,8 @@ mod tests {
             points,
             expected_rays: 2 * points,
             upper_points: points / 4,
+            bottom_gap: Some(points as f64 / 100.0),
+            top_gap: (points > 700).then_some(0.2),
             dark_points: 0,
             reflectance_sum: 0.1 * points as f64,
             occluded,
@@ -501,6 +527,9 @@ mod tests {
         assert_eq!(b.cars, 4);
         assert!((b.median_return_share - 0.5).abs() < 1e-12);
         assert!((b.upper_share - 0.25).abs() < 1e-12);
+        // 0-10 m: gaps 10, 5 in each frame -> median 7.5; the top gap of the big car only.
+        assert!((b.median_bottom_gap - 7.5).abs() < 1e-12);
+        assert!((b.median_top_gap - 0.2).abs() < 1e-12);
         assert!((b.mean_reflectance - 0.1).abs() < 1e-12);
         assert!((s.ground_share - 0.5).abs() < 1e-12);
         assert!((s.ground_reflectance - 0.3).abs() < 1e-12);

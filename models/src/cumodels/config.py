@@ -103,7 +103,7 @@ SYNTH_VAL_FRACTION_3DOP = 0.50387
 # weights' shapes or what a weight means. ``rcnn.reg_roi_size`` may go from false to true only
 # (``network.load_rcnn_init`` gives the new inputs zero weights).
 INIT_FREE_KEYS = frozenset({
-    "name", "description", "train", "points.num_points",
+    "name", "description", "train", "points.num_points", "points.keep_beyond",
     "rpn.dropout", "rpn.focal_alpha", "rpn.focal_gamma", "rpn.fg_extra_width", "rpn.nms_train", "rpn.nms_test",
     "rcnn.dropout", "rcnn.roi_per_image", "rcnn.fg_ratio", "rcnn.reg_fg_thresh", "rcnn.cls_fg_thresh",
     "rcnn.cls_bg_thresh", "rcnn.gt_jitter", "rcnn.score_thresh", "rcnn.nms_thresh", "rcnn.final_max_boxes",

@@ -119,9 +119,12 @@ class CV:
     split: str = "train"
     groups: str | None = None  # <id> TAB <group> lines; default ROOT/drives.tsv
     bootstrap: int = 1000  # cu eval --bootstrap N (where cu eval has it; 0: none)
-    # another experiment (its pooled detections of the same frames) to compare with by the
-    # paired bootstrap: cu eval --pred ITS --compare THIS (B - A = this minus it)
-    compare: str | None = None
+    # other experiments (their pooled detections of the same frames) to compare with by the
+    # paired bootstrap: cu eval --pred ITS --compare THIS (B - A = this minus it); a string is one
+    compare: tuple[str, ...] = ()
+    # an experiment without stages whose init bundle was trained on these frames: its detections
+    # are in-sample (an optimistic baseline), and its result line says so
+    in_sample: bool = False
 
 
 @dataclass(frozen=True)
@@ -143,6 +146,7 @@ class TrainOpts:
     log_every: int = 10
     max_frames: int | None = None  # smoke runs: the first N frames of the epoch's set only
     device: str | None = None
+    fast: bool = False  # cumodels.train --fast (fast_train.py: the same steps up to float rounding)
 
 
 @dataclass(frozen=True)
@@ -204,6 +208,8 @@ def from_dict(cls: type, data: Any, where: str) -> Any:
         raise ExperimentError(f"{where}: unknown key {k!r}" + (f" (did you mean {near[0]!r}?)" if near else "")
                               + f"; known keys: {', '.join(fields)}")
     kw = {}
+    if cls is CV and isinstance(data.get("compare"), str):
+        data = {**data, "compare": [data["compare"]]}  # one experiment
     for name, f in fields.items():
         if name in data:
             kw[name] = _convert(hints[name], data[name], f"{where}.{name}")
@@ -292,6 +298,10 @@ def validate(exp: Experiment) -> None:
             raise ExperimentError(f"{w}.data: no entry has cv.root {c.root}: the folds' frames would not be trained on")
         if exp.eval is not None:
             raise ExperimentError(f"{w}: 'eval' and 'cv' exclude each other (cv evaluates the pooled folds)")
+        if c.in_sample and exp.stages:
+            raise ExperimentError(f"{w}.cv.in_sample: only for an experiment without stages (its folds are out-of-fold)")
+        if exp.name and exp.name in c.compare:
+            raise ExperimentError(f"{w}.cv.compare: an experiment is not compared with itself")
 
 
 def config_name(exp: Experiment) -> str:
@@ -522,6 +532,8 @@ class Runner:
             argv += ["--max-frames", str(t.max_frames)]
         if t.device:
             argv += ["--device", t.device]
+        if t.fast:
+            argv += ["--fast"]
         a = exp.aug
         if a.gt_db:
             root, _, split = a.gt_db.partition(":")
@@ -625,7 +637,7 @@ class Runner:
         report = json.loads(report_p.read_text())
         line = self.result_line(report, boot)
         if self.exp.cv and self.exp.cv.compare:
-            line["compare"] = self.compare(self.exp.cv.compare, root, ids, boot)
+            line["compare"] = [self.compare(other, root, ids, boot) for other in self.exp.cv.compare]
         with open(self.results, "a") as f:
             f.write(json.dumps(line) + "\n")
         return {"eval": portable_path(report_p), "results": portable_path(self.results)}
@@ -638,11 +650,11 @@ class Runner:
             return {"against": other, "skipped": f"{other} has not finished: run it, then this eval again"}
         if boot is None or not cu_eval_has(self.cu, "--compare"):
             return {"against": other, "skipped": "this cu eval has no --bootstrap/--compare"}
-        out = self.dir / "compare.json"
+        out = self.dir / f"compare-{other}.json"
         run_logged([str(self.cu), "eval", "--data", str(root), "--split", str(ids), "--pred", str(base / "oof"),
                     "--compare", str(self.pooled), "--classes", ",".join(self.exp.classes), "--bootstrap",
                     str(boot), "--groups", str(self.dir / "splits" / "groups.tsv"), "--json", str(out), "-q"],
-                   self.dir / "compare.out")
+                   self.dir / f"compare-{other}.out")
         rep = json.loads(out.read_text())
         found = {c: {m: [{k: v for k, v in d.items() if not isinstance(v, list)} for d in per]
                      for m, per in ms.items()} for c, ms in rep.get("found", {}).items()}
@@ -657,7 +669,9 @@ class Runner:
             "time": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
             "experiment": exp.name,
             "description": exp.description,
-            "measure": (f"out-of-fold, {exp.cv.folds} folds by {exp.cv.by}, {report.get('frames')} frames of "
+            "measure": (f"in-sample (the bundle trained on them), {report.get('frames')} frames of "
+                        f"{exp.cv.root}:{exp.cv.split}" if exp.cv and exp.cv.in_sample else
+                        f"out-of-fold, {exp.cv.folds} folds by {exp.cv.by}, {report.get('frames')} frames of "
                         f"{exp.cv.root}:{exp.cv.split}" if exp.cv else
                         f"{exp.eval.root}:{exp.eval.split}"),  # type: ignore[union-attr]
             "init": exp.init, "config": config_name(exp), "loss": exp.loss,
@@ -874,12 +888,26 @@ def _interval_mod(line: dict, metric: str) -> tuple[float, float] | None:
         return None
 
 
+def _paired_mod(line: dict) -> list[str]:
+    """The line's paired comparisons as ``B - A [interval] vs A`` (Car 3D R40 moderate)."""
+    comps = line.get("compare") or []
+    out = []
+    for c in [comps] if isinstance(comps, dict) else comps:
+        try:
+            d = c["difference"]["Car"]["3d"]["R40"][1]
+            out.append(f"{d['diff']:+.2f} [{d['interval'][0]:+.1f}, {d['interval'][1]:+.1f}] vs `{c['against']}`")
+        except (KeyError, IndexError, TypeError, ValueError):
+            continue
+    return out
+
+
 def results_table(lines: list[dict]) -> str:
     """A Markdown table of result lines (``results.jsonl``), one row per line in file order:
     experiment, measure, pooled Car 3D R40 moderate with its 95 % interval (the line's
-    ``report.interval``, where the evaluation had ``--bootstrap``), BEV R40 moderate, frames."""
-    rows = ["| experiment | measure | Car 3D R40 mod [95 % interval] | BEV R40 mod | frames |",
-            "| --- | --- | --- | --- | --- |"]
+    ``report.interval``, where the evaluation had ``--bootstrap``), BEV R40 moderate, the paired
+    differences of ``cv.compare`` (this minus the other, with the paired bootstrap's interval), frames."""
+    rows = ["| experiment | measure | Car 3D R40 mod [95 % interval] | BEV R40 mod | paired 3D difference | frames |",
+            "| --- | --- | --- | --- | --- | --- |"]
     for line in lines:
         name = line.get("experiment") or line.get("recipe") or "?"
         ap3 = _ap_mod(line, "3d")
@@ -890,7 +918,8 @@ def results_table(lines: list[dict]) -> str:
         bev = _ap_mod(line, "bev")
         measure = str(line.get("measure", "")).replace("|", "\\|")
         frames = line.get("frames")
-        rows.append(f"| `{name}` | {measure} | {cell} | {'-' if bev is None else f'{bev:.2f}'} | "
+        paired = "; ".join(_paired_mod(line)) or "-"
+        rows.append(f"| `{name}` | {measure} | {cell} | {'-' if bev is None else f'{bev:.2f}'} | {paired} | "
                     f"{'-' if frames is None else frames} |")
     return "\n".join(rows) + "\n"
 

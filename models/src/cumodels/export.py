@@ -212,11 +212,14 @@ def export_bundle(cfg: dict, rpn, rcnn, out: Path, meta: dict, seed: int = 0) ->
         "points": {
             "num_points": cfg["points"]["num_points"],
             "use_intensity": cfg["points"]["use_intensity"],
-            "sampling": "n_in >= N: floor(i * n_in / N); n_in < N: i % n_in (index_ops.subsample_points), over FOV-cropped points in file order",
+            "sampling": ("n_in >= N: floor(i * n_in / N); n_in < N: i % n_in (index_ops.subsample_points), over FOV-cropped points in file order"
+                         if cfg["points"].get("keep_beyond") is None else
+                         f"every FOV point of rect z >= {cfg['points']['keep_beyond']} m kept, the nearer ones thinned by "
+                         "index_ops.subsample_points to fill N; indices ascending (index_ops.subsample_points_range)"),
             "fov_crop": {"image": "depth > 0 and P2 projection inside [0,W)x[0,H) (W,H of image_2, else image_size)",
                          "image_size": cfg["points"]["image_size"], "area_x": cfg["points"]["area_x"],
                          "area_y": cfg["points"]["area_y"], "area_z": cfg["points"]["area_z"]},
-        },
+        } | ({"keep_beyond": cfg["points"]["keep_beyond"]} if cfg["points"].get("keep_beyond") is not None else {}),
         "index_ops": {
             "reference": "models/src/cumodels/index_ops.py; test vectors models/testdata/index_ops.json",
             "rpn_sa": [{"npoint": sa["npoint"], "radius": sa["radius"], "nsample": sa["nsample"]} for sa in cfg["rpn"]["sa"]],

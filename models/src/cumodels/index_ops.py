@@ -143,3 +143,18 @@ def subsample_points(n_in: int, n: int) -> np.ndarray:
     if n_in >= n:
         return (i * n_in) // n
     return i % n_in
+
+
+def subsample_points_range(depth: np.ndarray, n: int, keep_beyond: float) -> np.ndarray:
+    """Range-aware deterministic point budget (config ``points.keep_beyond``): every point of
+    ``depth >= keep_beyond`` (camera rect z, metres) is kept and the nearer ones are thinned by
+    :func:`subsample_points` to fill the rest of the ``n``; indices ascending. When the far points
+    alone fill ``n``, or there is no near point, :func:`subsample_points` runs over the far ones.
+    ``depth`` must not be empty."""
+    depth = np.asarray(depth, dtype=np.float64)  # compared in float64, as cu-infer does
+    far = np.flatnonzero(depth >= keep_beyond)
+    near = np.flatnonzero(~(depth >= keep_beyond))
+    if len(far) >= n or len(near) == 0:
+        return np.sort(far[subsample_points(len(far), n)])
+    sel = near[subsample_points(len(near), n - len(far))]
+    return np.sort(np.concatenate([sel, far]))

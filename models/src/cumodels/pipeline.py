@@ -71,9 +71,30 @@ def rcnn_inputs(cfg: dict, points: np.ndarray, rois: np.ndarray):
     return pooled, empty, sa
 
 
-def sample_points(n_in: int, n: int, rng: np.random.Generator | None) -> np.ndarray:
+def sample_points(n_in: int, n: int, rng: np.random.Generator | None, depth: np.ndarray | None = None,
+                  keep_beyond: float | None = None) -> np.ndarray:
     """Point budget: random without replacement (training, ``rng`` given; padded with a random
-    choice with replacement when short) or ``index_ops.subsample_points`` (inference)."""
+    choice with replacement when short) or ``index_ops.subsample_points`` (inference).
+
+    With ``keep_beyond`` (config ``points.keep_beyond``; ``depth``: the points' camera z) every
+    point at ``depth >= keep_beyond`` is kept and only the nearer ones are sampled, as PointRCNN
+    does beyond 40 m: randomly in training, by ``index_ops.subsample_points_range`` in inference."""
+    if keep_beyond is not None:
+        if depth is None or len(depth) != n_in:
+            raise ValueError("sample_points: keep_beyond needs the depth of every point")
+        if rng is None:
+            return index_ops.subsample_points_range(depth, n, keep_beyond)
+        depth = np.asarray(depth, dtype=np.float64)
+        far = np.flatnonzero(depth >= keep_beyond)
+        near = np.flatnonzero(~(depth >= keep_beyond))
+        if len(far) >= n or len(near) == 0:  # no near point: the far ones, repeated when short
+            return np.sort(rng.choice(far, n, replace=len(far) < n))
+        m = n - len(far)
+        if len(near) >= m:
+            sel = rng.choice(near, m, replace=False)
+        else:
+            sel = np.concatenate([near, rng.choice(near, m - len(near), replace=True)])
+        return np.sort(np.concatenate([sel, far]))
     if rng is None:
         return index_ops.subsample_points(n_in, n)
     if n_in >= n:

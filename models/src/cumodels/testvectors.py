@@ -78,6 +78,12 @@ def build() -> dict:
     for n_in, n in [(10, 4), (3, 7), (16, 16)]:
         cases.append({"op": "subsample_points", "name": f"{n_in}_to_{n}", "n_in": n_in, "n": n,
                       "expected": index_ops.subsample_points(n_in, n).tolist()})
+    # range-aware: near points thinned, far ones kept; far alone over budget; no near point
+    depth = np.round(rng.uniform(0, 70, 40), 2)
+    for name, d, n in [("mixed", depth, 16), ("far_fill", depth, 3), ("all_far", np.full(5, 50.0), 9),
+                       ("all_near", np.arange(6, dtype=float), 4), ("short", depth[:10], 25)]:
+        cases.append({"op": "subsample_points_range", "name": name, "depth": d.tolist(), "n": n,
+                      "keep_beyond": 40.0, "expected": index_ops.subsample_points_range(d, n, 40.0).tolist()})
     return {"version": VERSION, "rules": index_ops.__doc__.strip(), "cases": cases}
 
 
@@ -98,6 +104,8 @@ def run_case(c: dict):
         return [(i.tolist(), c["expected"]), (bool(e), c["expected_empty"])]
     if op == "subsample_points":
         return [(index_ops.subsample_points(c["n_in"], c["n"]).tolist(), c["expected"])]
+    if op == "subsample_points_range":
+        return [(index_ops.subsample_points_range(np.array(c["depth"]), c["n"], c["keep_beyond"]).tolist(), c["expected"])]
     raise ValueError(f"unknown op {op}")
 
 

@@ -78,7 +78,8 @@ def rpn_sample(cfg: dict, frame: Frame, rng: np.random.Generator | None) -> dict
     n = cfg["points"]["num_points"]
     if len(frame.points) == 0:
         raise ValueError(f"frame {frame.id}: no point in the field of view")
-    sel = pipeline.sample_points(len(frame.points), n, rng)
+    sel = pipeline.sample_points(len(frame.points), n, rng, frame.points[:, 2],
+                                 cfg["points"].get("keep_beyond"))
     pts = frame.points[sel]
     label = np.zeros(n, np.float32)
     gt_of = np.zeros((n, 7), np.float64)

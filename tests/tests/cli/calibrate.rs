@@ -143,3 +143,76 @@ fn calibrate_fits_deterministically_detect_applies_it_and_val_is_refused() {
     }
     assert!(n > 0, "no detection to compare");
 }
+
+/// Cross-fitting: the sidecars of one bundle (a fold's) fit the maps of another (the recipe
+/// retrained on every frame) only when that bundle is named with --det-bundles, and only a
+/// bundle of the same config may be named.
+#[test]
+fn cross_fitting_takes_the_sidecars_of_the_named_bundles_only() {
+    let tmp = TempDir::new("calibrate-cross");
+    let root = tmp.path().join("data");
+    let o = run(cu()
+        .args(["synth", "-q", "--frames", "8", "--seed", "5"])
+        .args(["--val-fraction", "0.25", "--out"])
+        .arg(&root));
+    assert!(o.status.success(), "{}", stderr(&o));
+    // Two bundles of one recipe: the same graphs, another model.json (so another digest).
+    let (fold, all) = (tmp.path().join("fold0"), tmp.path().join("all"));
+    plain_default(&fold);
+    plain_default(&all);
+    let p = all.join("model.json");
+    let mut j: Value = serde_json::from_slice(&std::fs::read(&p).unwrap()).unwrap();
+    j["training"]["seed"] = Value::from(999);
+    std::fs::write(&p, serde_json::to_vec_pretty(&j).unwrap()).unwrap();
+
+    // The fold's sidecars of the train split.
+    let det = tmp.path().join("det");
+    let det_s = det.to_str().unwrap();
+    let o = calibrate(
+        &root,
+        "train",
+        &fold,
+        &tmp.path().join("fold-cal"),
+        &["--det-cache", det_s],
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+
+    // Without naming the fold bundle they are another bundle's: refused, naming a file.
+    let out = tmp.path().join("all-cal");
+    let o = calibrate(&root, "train", &all, &out, &["--det", det_s]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("maps fitted on them would not describe it")
+            && stderr(&o).contains(".json"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!out.exists());
+    // Named: fitted, and the section says on what.
+    let fold_s = fold.to_str().unwrap();
+    let o = calibrate(
+        &root,
+        "train",
+        &all,
+        &out,
+        &["--det", det_s, "--det-bundles", fold_s],
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    let j: Value = serde_json::from_slice(&std::fs::read(out.join("model.json")).unwrap()).unwrap();
+    let dataset = j["calibration"]["dataset"].as_str().unwrap();
+    assert!(
+        dataset.contains("cross-fitted") && dataset.contains("1 other bundle of"),
+        "{dataset}"
+    );
+    // A bundle of another config cannot be named.
+    let other = workspace().join("models/lite-realft");
+    let o = calibrate(
+        &root,
+        "train",
+        &all,
+        &tmp.path().join("x"),
+        &["--det", det_s, "--det-bundles", other.to_str().unwrap()],
+    );
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(stderr(&o).contains("same recipe only"), "{}", stderr(&o));
+}

@@ -131,6 +131,18 @@ fn synth(root: &Path) {
     );
 }
 
+/// `cu explain -q --split val --data ROOT --det DET --out OUT`.
+fn explain_val(root: &Path, det: &Path, out: &Path) -> std::process::Command {
+    let mut c = cu();
+    c.args(["explain", "-q", "--split", "val", "--data"])
+        .arg(root)
+        .arg("--det")
+        .arg(det)
+        .arg("--out")
+        .arg(out);
+    c
+}
+
 #[test]
 fn explain_writes_figures_and_a_summary_that_parses() {
     let tmp = TempDir::new("explain");
@@ -141,13 +153,7 @@ fn explain_writes_figures_and_a_summary_that_parses() {
     );
     synth(&root);
     fake_sidecars(&root, &det);
-    let o = run(cu()
-        .args(["explain", "-q", "--split", "val", "--data"])
-        .arg(&root)
-        .arg("--det")
-        .arg(&det)
-        .arg("--out")
-        .arg(&out));
+    let o = run(&mut explain_val(&root, &det, &out));
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(stdout.contains("analysed"), "{stdout}");
@@ -211,10 +217,44 @@ fn explain_writes_figures_and_a_summary_that_parses() {
         .arg(&det)
         .arg("--out")
         .arg(&out2)
-        .args(["--frames", &first, "--bin-width", "10"]));
+        .args(["--frames", &first, "--bin-width", "10"])
+        .args(["--bootstrap", "50", "--seed", "3"]));
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let s2: Value =
         serde_json::from_slice(&std::fs::read(out2.join("summary.json")).unwrap()).unwrap();
+    // --bootstrap: each claim with its intervals and a verdict, in summary.json, summary.md
+    // and on stdout; without it, none.
+    assert!(s.get("claims_interval").is_none());
+    let ci = &s2["claims_interval"];
+    assert_eq!(ci["bootstrap"]["resamples"], 50);
+    assert_eq!(ci["bootstrap"]["unit"], "frame");
+    for c in [
+        "variance_grows_with_distance",
+        "variance_falls_with_iou",
+        "confident_corners_on_dense_side",
+    ] {
+        let v = ci[c]["verdict"].as_str().unwrap();
+        assert!(
+            ["holds", "does-not-hold", "undecided"].contains(&v),
+            "{c}: {v}"
+        );
+    }
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("frame resamples"), "{stdout}");
+    let md = std::fs::read_to_string(out2.join("summary.md")).unwrap();
+    assert!(md.contains("bootstrap resamples of 5 frames"), "{md}");
+    // A groups file that leaves out a frame of the split is an error naming it.
+    let groups = tmp.path().join("groups.tsv");
+    std::fs::write(&groups, "000000 a\n").unwrap();
+    let o = run(explain_val(&root, &det, &tmp.path().join("out3"))
+        .args(["--bootstrap", "10", "--groups"])
+        .arg(&groups));
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("groups.tsv"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     assert!(
         s2["samples"]
             .as_array()

@@ -304,7 +304,7 @@ pub struct BootstrapInfo {
 }
 
 impl BootstrapInfo {
-    fn new(cfg: &BootstrapConfig, units: &Units) -> Self {
+    pub(crate) fn new(cfg: &BootstrapConfig, units: &Units) -> Self {
         Self {
             resamples: cfg.resamples,
             seed: cfg.seed,
@@ -346,7 +346,7 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
 }
 
 /// The central [`LEVEL`] interval of `values` (NaN values dropped).
-fn interval(values: impl Iterator<Item = f64>) -> [f64; 2] {
+pub(crate) fn interval(values: impl Iterator<Item = f64>) -> [f64; 2] {
     let mut v: Vec<f64> = values.filter(|x| !x.is_nan()).collect();
     v.sort_by(f64::total_cmp);
     let tail = (1.0 - LEVEL) / 2.0;

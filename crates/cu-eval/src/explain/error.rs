@@ -28,6 +28,9 @@ pub enum ExplainError {
         /// Who wrote it and who should have.
         msg: String,
     },
+    /// A groups file of the claims' bootstrap is unreadable or does not cover the split.
+    #[error(transparent)]
+    Bootstrap(#[from] crate::bootstrap::BootstrapError),
     /// A file or directory could not be read or written.
     #[error("{op} failed: {source}: {}", path.display())]
     Io {

@@ -9,6 +9,7 @@
 //! - [`stats`]: the per-detection record (distance, IoU, variances, KLD-UD, KLD-R, corner
 //!   errors) and the aggregates (distance bins, correlations, corner loss, the paper's three
 //!   claims);
+//! - [`claims_ci`]: the three claims with bootstrap intervals and a verdict;
 //! - [`calibration`]: reliability, ECE, NLL and sharpness of the corner Laplace
 //!   distributions and of the recovered parameter variances;
 //! - [`recalibrated`]: raw against calibrated, as the sidecars of a calibrated bundle have
@@ -21,6 +22,7 @@
 //! Statistics are pure functions of typed inputs; only [`input`] and [`run`] touch files.
 
 pub mod calibration;
+pub mod claims_ci;
 pub mod error;
 pub mod input;
 pub mod matching;
@@ -34,5 +36,7 @@ pub mod summary;
 
 pub use error::{ExplainError, Result};
 pub use options::ExplainOptions;
-pub use run::{Analysis, ExplainConfig, FrameVisitor, Progress, SampleView, analyse};
+pub use run::{
+    Analysis, ClaimsBootstrap, ExplainConfig, FrameVisitor, Progress, SampleView, analyse,
+};
 pub use summary::ExplainSummary;

@@ -35,6 +35,10 @@ pub struct RequiredBundle {
     /// Which digest must agree: [`DigestLevel::Bundle`] to apply its maps,
     /// [`DigestLevel::Raw`] to fit new ones (`cu calibrate`).
     pub level: DigestLevel,
+    /// Other bundles whose sidecars are accepted too, as `(source, digest)`: the fold
+    /// bundles of a cross-validation, whose out-of-fold detections fit the maps of the
+    /// bundle retrained on every frame (cross-fitting, `cu calibrate --det-bundles`).
+    pub also: Vec<(String, BundleDigest)>,
 }
 
 fn short(d: &str) -> &str {
@@ -63,7 +67,17 @@ impl RequiredBundle {
             source: bundle.source.clone(),
             digest: bundle.digest.clone(),
             level,
+            also: Vec::new(),
         }
+    }
+
+    /// Also accepts the sidecars of `others` (see [`RequiredBundle::also`]).
+    pub fn or_any_of(mut self, others: &[BundleRef]) -> Self {
+        self.also = others
+            .iter()
+            .map(|b| (b.source.clone(), b.digest.clone()))
+            .collect();
+        self
     }
 
     /// Checks that the sidecar at `path`, written by `model`, comes from this bundle.
@@ -76,12 +90,29 @@ impl RequiredBundle {
             DigestLevel::Bundle => "its calibration maps do not apply to them",
             DigestLevel::Raw => "maps fitted on them would not describe it",
         };
+        let by_other = self
+            .also
+            .iter()
+            .any(|(_, d)| model.written_by(d, self.level) == Some(true));
+        let others = if self.also.is_empty() {
+            String::new()
+        } else {
+            format!(
+                " nor by any of {}",
+                self.also
+                    .iter()
+                    .map(|(s, _)| s.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )
+        };
         match model.written_by(&self.digest, self.level) {
             Some(true) => Ok(()),
+            Some(false) if by_other => Ok(()),
             Some(false) => Err(ExplainError::OtherBundle {
                 path: path.to_path_buf(),
                 msg: format!(
-                    "written by {}, not by {} (bundle digest {}): {what}",
+                    "written by {}, not by {} (bundle digest {}){others}: {what}",
                     describe(model),
                     self.source,
                     short(&self.digest.bundle)
@@ -188,6 +219,7 @@ mod tests {
             source: "models/b".into(),
             digest: d.clone(),
             level,
+            also: Vec::new(),
         };
         let p = Path::new("det/000001.json");
         req(&a, DigestLevel::Bundle).check(&side, p).unwrap();
@@ -208,5 +240,28 @@ mod tests {
         let e = req(&a, DigestLevel::Bundle).check(&old, p).unwrap_err();
         assert!(matches!(e, ExplainError::OtherBundle { .. }));
         assert!(e.to_string().contains("re-run `cu detect`"), "{e}");
+    }
+
+    #[test]
+    fn cross_fitting_accepts_the_named_fold_bundles_only() {
+        let fold = |s: &str, d: &str| BundleRef {
+            source: format!("fold{s}"),
+            digest: digest(d, d),
+            calibration: None,
+        };
+        let fin = fold("-all", "f");
+        let req =
+            RequiredBundle::of(&fin, DigestLevel::Raw).or_any_of(&[fold("0", "a"), fold("1", "b")]);
+        let p = Path::new("oof/000002.json");
+        req.check(&model(Some(digest("a", "a"))), p).unwrap();
+        req.check(&model(Some(digest("b", "b"))), p).unwrap();
+        req.check(&model(Some(digest("f", "f"))), p).unwrap();
+        let e = req
+            .check(&model(Some(digest("c", "c"))), p)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("nor by any of fold0, fold1"), "{e}");
+        // Without a digest a sidecar is refused as before.
+        assert!(req.check(&model(None), p).is_err());
     }
 }

@@ -44,6 +44,21 @@ pub struct ExplainConfig {
     /// The bundle every sidecar must come from, checked on each one read (required when
     /// [`ExplainConfig::calibration`] is set).
     pub bundle: Option<super::origin::RequiredBundle>,
+    /// The three claims with bootstrap intervals ([`super::claims_ci`]); `None`: point values
+    /// only.
+    pub claims_bootstrap: Option<ClaimsBootstrap>,
+}
+
+/// How [`ExplainConfig::claims_bootstrap`] resamples.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ClaimsBootstrap {
+    /// Resamples (at least 1).
+    pub resamples: usize,
+    /// Seed.
+    pub seed: u64,
+    /// A groups file (`<frame id> <group>` lines, e.g. the drive): whole groups are drawn;
+    /// `None`: frames.
+    pub groups: Option<PathBuf>,
 }
 
 impl ExplainConfig {
@@ -62,6 +77,7 @@ impl ExplainConfig {
             max_samples: 8,
             calibration: None,
             bundle: None,
+            claims_bootstrap: None,
         }
     }
 }
@@ -352,6 +368,24 @@ pub fn analyse<V: FrameVisitor>(cfg: &ExplainConfig, visitor: &V) -> Result<Anal
 
     let bins = stats::distance_bins(&records, cfg.bin_width);
     let claims = stats::claims(&records);
+    let claims_interval = match &cfg.claims_bootstrap {
+        None => None,
+        Some(b) => {
+            let units = match &b.groups {
+                Some(g) => {
+                    crate::bootstrap::Units::read_groups(g, &ids).map_err(ExplainError::from)?
+                }
+                None => crate::bootstrap::Units::frames(ids.len()),
+            };
+            let bc = crate::bootstrap::BootstrapConfig {
+                resamples: b.resamples,
+                seed: b.seed,
+            };
+            Some(super::claims_ci::claims_with_intervals(
+                &records, &ids, &units, &bc,
+            ))
+        }
+    };
     let cal = calibration(&records);
     let chosen = choose_samples(&records, cfg.frames.as_deref(), cfg.max_samples);
     let mut samples = Vec::new();
@@ -412,6 +446,7 @@ pub fn analyse<V: FrameVisitor>(cfg: &ExplainConfig, visitor: &V) -> Result<Anal
         corner_loss: stats::corner_loss(&records),
         paper_corner_loss: summary::PAPER_CORNER_LOSS,
         claims,
+        claims_interval,
         calibration: cal,
         recalibrated: recal,
         figures: Figures::default(),

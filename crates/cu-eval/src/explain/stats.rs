@@ -570,9 +570,15 @@ pub struct Claims {
 
 /// Tests the three claims on the records.
 pub fn claims(records: &[DetectionRecord]) -> Claims {
+    claims_of(&records.iter().collect::<Vec<_>>())
+}
+
+/// [`claims`] of records given by reference (a bootstrap resample repeats some).
+pub fn claims_of(records: &[&DetectionRecord]) -> Claims {
     let min_distance = 10.0;
     let far: Vec<&DetectionRecord> = records
         .iter()
+        .copied()
         .filter(|r| r.distance >= min_distance)
         .collect();
     let d: Vec<f64> = far.iter().map(|r| r.distance).collect();
@@ -590,11 +596,12 @@ pub fn claims(records: &[DetectionRecord]) -> Claims {
             .all(|c| c.slope.is_some_and(|s| s > 0.0))
     });
 
-    let iou: Vec<f64> = records.iter().map(|r| r.iou).collect();
-    let tv: Vec<f64> = records.iter().map(|r| r.total_variance).collect();
+    let iou: Vec<f64> = records.iter().copied().map(|r| r.iou).collect();
+    let tv: Vec<f64> = records.iter().copied().map(|r| r.total_variance).collect();
     let all = correlation(&iou, &tv);
     let (mi, mt): (Vec<f64>, Vec<f64>) = records
         .iter()
+        .copied()
         .filter(|r| r.matched_gt.is_some())
         .map(|r| (r.iou, r.total_variance))
         .unzip();
@@ -602,6 +609,7 @@ pub fn claims(records: &[DetectionRecord]) -> Claims {
 
     let with_points: Vec<&DetectionRecord> = records
         .iter()
+        .copied()
         .filter(|r| r.kld_ud.value().is_some())
         .collect();
     let kud: Vec<f64> = with_points
@@ -628,7 +636,11 @@ pub fn claims(records: &[DetectionRecord]) -> Claims {
         (Some(s), Some(m), Some(u)) => Some(s > chance && m < u),
         _ => None,
     };
-    let kr: Vec<f64> = records.iter().filter_map(|r| r.kld_r.value()).collect();
+    let kr: Vec<f64> = records
+        .iter()
+        .copied()
+        .filter_map(|r| r.kld_r.value())
+        .collect();
     Claims {
         variance_grows_with_distance: DistanceClaim {
             holds: grows,
@@ -654,7 +666,7 @@ pub fn claims(records: &[DetectionRecord]) -> Claims {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::explain::matching::Match;
     use approx::assert_relative_eq;
@@ -859,7 +871,9 @@ mod tests {
     }
 
     /// Synthetic records: variance growing with distance beyond 10 m and falling with IoU.
-    fn synthetic_records() -> Vec<DetectionRecord> {
+    /// 40 matched cars from 6 m to 64.5 m whose variance grows with distance and falls
+    /// with IoU (one frame, "f").
+    pub(crate) fn synthetic_records() -> Vec<DetectionRecord> {
         let tol = KldTolerances::default();
         (0..40)
             .map(|i| {

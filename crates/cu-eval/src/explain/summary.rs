@@ -86,6 +86,9 @@ pub struct ExplainSummary {
     pub paper_corner_loss: [f64; 3],
     /// The paper's three claims in numbers.
     pub claims: Claims,
+    /// The same with bootstrap intervals and a verdict (`cu explain --bootstrap N`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub claims_interval: Option<super::claims_ci::ClaimsWithIntervals>,
     /// Calibration of corners and recovered parameters.
     pub calibration: CalibrationReport,
     /// Raw against calibrated as the sidecars have them, at 3D IoU >= 0.5 and >= 0.3 and

@@ -17,8 +17,11 @@ or unreadable files).
 from __future__ import annotations
 
 import json
+import operator
 import os
 from pathlib import Path
+
+import numpy as np
 
 from . import _native
 
@@ -27,22 +30,52 @@ __all__ = ["evaluate", "evaluate_annos", "get_official_eval_result", "CLASSES"]
 #: The classes the KITTI benchmark evaluates, in the devkit's order.
 CLASSES = ("Car", "Pedestrian", "Cyclist")
 
-# OpenPCDet's integer class ids (eval.py's class_to_name); cu evaluates the first three.
+# OpenPCDet's integer class ids (eval.py's class_to_name). evaluate / evaluate_annos report
+# the benchmark's three; get_official_eval_result takes all six.
 _CLASS_IDS = {0: "Car", 1: "Pedestrian", 2: "Cyclist", 3: "Van", 4: "Person_sitting", 5: "Truck"}
-_MIN_OVERLAP = {"Car": 0.7, "Pedestrian": 0.5, "Cyclist": 0.5}
+
+# get_official_eval_result's two rows of minimum overlaps per class, each (bbox, bev, 3d):
+# the official one, then the looser one OpenPCDet prints too (its min_overlaps[0] / [1]).
+_OPENPCDET_OVERLAPS = {
+    "Car": ((0.7, 0.7, 0.7), (0.7, 0.5, 0.5)),
+    "Pedestrian": ((0.5, 0.5, 0.5), (0.5, 0.25, 0.25)),
+    "Cyclist": ((0.5, 0.5, 0.5), (0.5, 0.25, 0.25)),
+    "Van": ((0.7, 0.7, 0.7), (0.7, 0.5, 0.5)),
+    "Person_sitting": ((0.5, 0.5, 0.5), (0.5, 0.25, 0.25)),
+    "Truck": ((0.7, 0.7, 0.7), (0.5, 0.5, 0.5)),
+}
 
 
-def _class_names(classes, what="classes"):
-    if isinstance(classes, (str, int)):
+def _class_names(classes, what="classes", known=CLASSES):
+    """Canonical class names of ``classes``: a name, an OpenPCDet class id (a Python or
+    numpy integer) or a sequence of them; names compare case-insensitively."""
+    if isinstance(classes, str) or not hasattr(classes, "__iter__"):
         classes = [classes]
+    canonical = {k.lower(): k for k in known}
     out = []
     for c in classes:
-        if isinstance(c, bool) or not isinstance(c, (str, int)):
+        if isinstance(c, str):
+            name = c.strip()
+        elif isinstance(c, (bool, np.bool_)):
+            name = None
+        else:
+            try:
+                idx = operator.index(c)
+            except TypeError:
+                raise ValueError(f"{what}: expected class names or OpenPCDet class ids, got {c!r}") from None
+            name = _CLASS_IDS.get(idx)
+            if name is None:
+                raise ValueError(f"{what}: unknown class id {idx} (OpenPCDet's are 0-5)")
+        if name is None:
             raise ValueError(f"{what}: expected class names or OpenPCDet class ids, got {c!r}")
-        name = _CLASS_IDS.get(c) if isinstance(c, int) else c
-        if name is None or name.strip().lower() not in {k.lower() for k in CLASSES}:
-            raise ValueError(f"{what}: unknown class {c!r} (cu_kitti evaluates Car, Pedestrian, Cyclist)")
-        out.append(name.strip())
+        if name.lower() not in canonical:
+            if known == CLASSES:
+                hint = ("evaluate and evaluate_annos report Car, Pedestrian, Cyclist; "
+                        "get_official_eval_result also takes Van, Person_sitting, Truck")
+            else:
+                hint = f"OpenPCDet's classes are {', '.join(known)}"
+            raise ValueError(f"{what}: unknown class {c!r} ({hint})")
+        out.append(canonical[name.lower()])
     if not out:
         raise ValueError(f"{what}: names no class")
     return out
@@ -102,42 +135,63 @@ def evaluate_annos(gt_annos, dt_annos, classes=CLASSES) -> dict:
     return json.loads(_native.evaluate_annos(gt_annos, dt_annos, _class_names(classes)))
 
 
-def _line(text, lines):
-    lines.append(text)
+def _triple(label, v, digits):
+    return f"{label} AP:{v[0]:.{digits}f}, {v[1]:.{digits}f}, {v[2]:.{digits}f}"
 
 
 def get_official_eval_result(gt_annos, dt_annos, current_classes, PR_detail_dict=None):
     """Drop-in for OpenPCDet's ``kitti_object_eval_python.eval.get_official_eval_result``.
 
-    Returns ``(result_str, ret_dict)``: the text block OpenPCDet logs (the official
-    minimum overlaps, R11 then R40, per class) and the dict its tensorboard logging reads,
-    ``'<Class>_{3d,bev,image}/{easy,moderate,hard}_R40'`` and, when detections carry a valid
-    alpha, ``'<Class>_aos/{easy,moderate,hard}_R40'`` (AP in percent). ``current_classes`` is a
-    name, an OpenPCDet class id (0 Car, 1 Pedestrian, 2 Cyclist) or a list of them.
+    Returns ``(result_str, ret_dict)`` as OpenPCDet does. ``result_str``: per class, for the
+    official minimum overlaps and then the looser ones (Car 0.7 / 0.5 / 0.5 for bbox / bev /
+    3d, Pedestrian and Cyclist 0.5 / 0.25 / 0.25), an R11 block ``"<Class> AP@a, b, c:"`` and
+    an R40 block ``"<Class> AP_R40@a, b, c:"``, each with the lines ``bbox``, ``bev``, ``3d``
+    and, when AOS is computed, ``aos`` (20 lines a class with AOS). ``ret_dict``: the R40 AP
+    at the official overlaps, ``'<Class>_aos/{easy,moderate,hard}_R40'`` (when AOS is
+    computed), then ``_3d``, ``_bev``, ``_image`` (AP in percent, Python floats).
 
-    Differences from the numba original: the numbers are the devkit's (float64 IoU); only the
-    official-overlap block is printed (not the second, looser "AP@0.70, 0.50, 0.50" block of
-    BEV/3D at 0.5/0.25); ``PR_detail_dict`` is accepted and left unchanged.
+    ``current_classes`` is a name, an OpenPCDet class id (0 Car, 1 Pedestrian, 2 Cyclist,
+    3 Van, 4 Person_sitting, 5 Truck; Python or numpy integers) or a list of them; Van,
+    Person_sitting and Truck are evaluated by the devkit's rules (no neighbour class) at
+    OpenPCDet's overlaps. AOS is computed, as OpenPCDet decides it, when the first frame
+    with detections has a first detection whose alpha is not -10. ``PR_detail_dict``, when a
+    dict, receives OpenPCDet's precision arrays: ``'bbox'``, ``'aos'`` (when computed),
+    ``'bev'``, ``'3d'``, each float64 of shape ``(len(current_classes), 3, 2, 41)`` (class,
+    difficulty, overlap row, the 41-point curve R11 and R40 are read from).
+
+    The numbers are the devkit's (float64 IoU). OpenPCDet's equal them except where its
+    float32 rotated IoU flips a match, and in the few other places crates/cu-py/README.md
+    lists (degenerate box pairs, a ``DontCare`` spelt otherwise).
     """
-    names = _class_names(current_classes, "current_classes")
-    report = evaluate_annos(gt_annos, dt_annos, names)
+    names = _class_names(current_classes, "current_classes", tuple(_OPENPCDET_OVERLAPS))
+    unique = list(dict.fromkeys(names))
+    out = json.loads(_native.evaluate_openpcdet(
+        gt_annos, dt_annos, [(n, [list(r) for r in _OPENPCDET_OVERLAPS[n]]) for n in unique]))
+    by_name = {c["name"]: c for c in out["classes"]}
+    aos = out["aos"]
+    metrics = ("bbox", "bev", "3d") + (("aos",) if aos else ())
     lines = []
     ret = {}
     for name in names:
-        cls = next(k for k in report["ap"] if k.lower() == name.lower())
-        ap = report["ap"][cls]
-        ov = _MIN_OVERLAP[cls]
-        aos = "aos" in ap
-        for method, suffix in (("R11", ""), ("R40", "_R40")):
-            _line(f"{cls} AP{suffix}@{ov:.2f}, {ov:.2f}, {ov:.2f}:", lines)
-            for metric, label in (("bbox", "bbox"), ("bev", "bev "), ("3d", "3d  ")):
-                v = ap[metric][method]
-                _line(f"{label} AP:{v[0]:.4f}, {v[1]:.4f}, {v[2]:.4f}", lines)
-            if aos:
-                v = ap["aos"][method]
-                _line(f"aos  AP:{v[0]:.2f}, {v[1]:.2f}, {v[2]:.2f}", lines)
-        # OpenPCDet's key order: aos (when computed), then 3d, bev, image.
+        rows = by_name[name]["rows"]
+        for row in rows:
+            ov = ", ".join(f"{v:.2f}" for v in row["min_overlap"])
+            ap = row["ap"]
+            for method, suffix in (("R11", ""), ("R40", "_R40")):
+                lines.append(f"{name} AP{suffix}@{ov}:")
+                for metric, label in (("bbox", "bbox"), ("bev", "bev "), ("3d", "3d  ")):
+                    lines.append(_triple(label, ap[metric][method], 4))
+                if aos:
+                    lines.append(_triple("aos ", ap["aos"][method], 2))
+        # OpenPCDet's key order: aos (when computed), then 3d, bev, image; official overlaps.
+        official = rows[0]["ap"]
         for metric, key in ((("aos", "aos"),) if aos else ()) + (("3d", "3d"), ("bev", "bev"), ("bbox", "image")):
             for d, diff in enumerate(("easy", "moderate", "hard")):
-                ret[f"{cls}_{key}/{diff}_R40"] = ap[metric]["R40"][d]
+                ret[f"{name}_{key}/{diff}_R40"] = official[metric]["R40"][d]
+    if PR_detail_dict is not None:
+        for metric in ("bbox", "aos", "bev", "3d"):
+            if metric in metrics:
+                PR_detail_dict[metric] = np.array(
+                    [[[row["precision"][metric][d] for row in by_name[n]["rows"]] for d in range(3)]
+                     for n in names], dtype=np.float64)
     return "".join(line + "\n" for line in lines), ret
