@@ -60,7 +60,10 @@ def test_the_committed_experiments_are_valid():
         pytest.skip("needs ../shared/kitti-real-train")
     for n in names:
         exp = E.load_experiment(n)
-        assert exp.cv is not None and exp.cv.folds >= 4 and exp.init == "models/lite8k-long"
+        assert exp.cv is not None and exp.cv.folds >= 4
+        assert (E.repo_path(exp.init) / "model.json").is_file()  # a committed bundle
+        # out-of-fold: the stages start from the simulation-only bundle, which saw no real frame
+        assert exp.cv.in_sample or exp.init == "models/lite8k-long"
 
 
 # ----------------------------------------------------------------------------- --init's config

@@ -30,9 +30,9 @@ def test_table_rows(tmp_path, capsys):
     assert E.main(["--results", str(res), "table"]) == 0
     out = capsys.readouterr().out.splitlines()
     assert out[0].startswith("| experiment | measure | Car 3D R40 mod")
-    assert out[2] == "| `sim-only` | out-of-fold, 4 folds by drive, 100 frames | 42.49 [21.0, 63.2] | 55.88 | 100 |"
-    assert out[3] == "| `old-recipe` | a\\|b | 10.00 | 20.00 | 15 |"  # no interval, the recipe key
-    assert out[4] == "| `no-ap` | x | - | - | - |"
+    assert out[2] == "| `sim-only` | out-of-fold, 4 folds by drive, 100 frames | 42.49 [21.0, 63.2] | 55.88 | - | 100 |"
+    assert out[3] == "| `old-recipe` | a\\|b | 10.00 | 20.00 | - | 15 |"  # no interval, the recipe key
+    assert out[4] == "| `no-ap` | x | - | - | - | - |"
     assert len(out) == 5
 
 
