@@ -112,14 +112,8 @@ fn run() -> Result<(), String> {
         let t = Instant::now();
         let c = compare(
             &ids,
-            PredSet {
-                name: "all",
-                frames: &frames,
-            },
-            PredSet {
-                name: "fewer",
-                frames: &fewer,
-            },
+            PredSet::new("all", &frames),
+            PredSet::new("fewer", &fewer),
             &Class::ALL,
             &units,
             Some(&cfg),

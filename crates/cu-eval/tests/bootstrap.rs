@@ -317,10 +317,7 @@ fn a_set_compared_with_itself_differs_by_nothing() {
         resamples: 20,
         seed: 4,
     };
-    let set = PredSet {
-        name: "a",
-        frames: &frames,
-    };
+    let set = PredSet::new("a", &frames);
     let c = compare(&ids, set, set, &Class::ALL, &units, Some(&cfg)).unwrap();
     for per in c.difference.values() {
         for d in per.values() {
@@ -356,16 +353,7 @@ fn dropping_detections_loses_exactly_their_frames_boxes() {
         resamples: 30,
         seed: 0,
     };
-    let (a, b) = (
-        PredSet {
-            name: "all",
-            frames: &frames,
-        },
-        PredSet {
-            name: "fewer",
-            frames: &fewer,
-        },
-    );
+    let (a, b) = (PredSet::new("all", &frames), PredSet::new("fewer", &fewer));
     let c = compare(&ids, a, b, &Class::ALL, &units, Some(&cfg)).unwrap();
     let car = &c.found["Car"]["3d"][1];
     assert!(car.a_only > 0 && car.b_only == 0, "{car:?}");
@@ -404,9 +392,6 @@ fn dropping_detections_loses_exactly_their_frames_boxes() {
     assert_eq!(json["b"]["frames"], 200);
     let mut other = frames.clone();
     other[3].gt.pop();
-    let o = PredSet {
-        name: "o",
-        frames: &other,
-    };
+    let o = PredSet::new("o", &other);
     assert!(compare(&ids, a, o, &Class::ALL, &units, None).is_err());
 }
