@@ -384,3 +384,28 @@ def test_config_base_merges_over_its_base(tmp_path):
     b.write_text(json.dumps({"base": str(a)}))
     with pytest.raises(ValueError, match="comes back to itself"):
         load_config(str(a))
+
+
+@pytest.mark.parametrize("fast", [False, True], ids=["reference", "fast"])
+def test_bn_stats_moves_only_the_batchnorm_statistics(tmp_path, fast):
+    """`--bn-stats`: every weight stays --init's; the running statistics become the cumulative
+    mean over the epoch's batches (one batch here: exactly that batch's statistics)."""
+    data = toydata.write_dataset(tmp_path / "data", frames=2, seed=3)
+    cfgp = tmp_path / "tiny.json"
+    cfgp.write_text(json.dumps(tiny_cfg()))
+    common = ["--data", str(data), "--config", str(cfgp), "--batch-size", "2", "--no-val", "--workers", "0"]
+    common += ["--fast"] if fast else []
+    init = tmp_path / "init"
+    train.main(common + ["--out", str(init), "--stage", "rpn", "--epochs", "1"])
+    out = tmp_path / "bn"
+    train.main(common + ["--out", str(out), "--stage", "rpn", "--epochs", "2", "--bn-stats", "--init", str(init)])
+    before = torch.load(init / "rpn.pt", weights_only=True)
+    after = torch.load(out / "rpn.pt", weights_only=True)
+    assert before.keys() == after.keys()
+    moved = {k for k in before if not torch.equal(before[k], after[k])}
+    stats = {k for k in before if k.endswith(("running_mean", "running_var", "num_batches_tracked"))}
+    assert moved and moved <= stats, f"weights moved: {sorted(moved - stats)[:5]}"
+    # two epochs of one batch each: the statistics of 2 batches, cumulatively averaged
+    assert all(int(after[k]) == 2 for k in stats if k.endswith("num_batches_tracked"))
+    with pytest.raises(SystemExit):
+        train.parse_args(["--data", "D", "--out", "O", "--bn-stats"])  # nothing to re-estimate

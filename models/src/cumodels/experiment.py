@@ -89,12 +89,15 @@ class DataSet:
 
 @dataclass(frozen=True)
 class Stage:
-    """One ``cumodels.train`` stage: OneCycle to ``lr`` over ``epochs`` epochs."""
+    """One ``cumodels.train`` stage: OneCycle to ``lr`` over ``epochs`` epochs; with
+    ``bn_stats``, the BatchNorm statistics re-estimated on the data instead (``--bn-stats``: no
+    weight moves, ``lr`` is unused)."""
 
     stage: str
     epochs: int
     lr: float
     batch_size: int | None = None
+    bn_stats: bool = False
 
 
 @dataclass(frozen=True)
@@ -269,6 +272,8 @@ def validate(exp: Experiment) -> None:
             raise ExperimentError(f"{w}.init: {b} is no bundle (no model.json)")
         if exp.stages and not all((b / "torch" / f).is_file() for f in ("rpn.pt", "rcnn.pt")):
             raise ExperimentError(f"{w}.init: {b}/torch/ lacks rpn.pt or rcnn.pt (the weights the stages start from)")
+    if exp.stages and exp.stages[0].bn_stats and exp.init is None:
+        raise ExperimentError(f"{w}.stages[0].bn_stats: re-estimates the statistics of the init bundle's weights: give 'init'")
     if exp.stages and kinds[0] == "rcnn" and exp.init is None:
         raise ExperimentError(f"{w}.stages: an rcnn stage without an rpn stage needs 'init' (its frozen RPN)")
     cfg_name = config_name(exp)
@@ -528,6 +533,8 @@ class Runner:
             argv += ["--rpn", str(rpn)]
         if s.batch_size:
             argv += ["--batch-size", str(s.batch_size)]
+        if s.bn_stats:
+            argv += ["--bn-stats"]
         if t.max_frames:
             argv += ["--max-frames", str(t.max_frames)]
         if t.device:

@@ -27,6 +27,7 @@ DistributedDataParallel (gloo on CPU, nccl on CUDA); frames are sharded by rank,
 from __future__ import annotations
 
 import argparse
+import contextlib
 import functools
 import json
 import math
@@ -420,6 +421,16 @@ def load_rpn_weights(rpn, src: Path):
     rpn.load_state_dict(torch.load(p, map_location="cpu", weights_only=True))
 
 
+def bn_stats_mode(model: torch.nn.Module) -> None:
+    """``--bn-stats``: every BatchNorm of ``model`` forgets its running statistics and averages
+    them over all the batches that follow (``momentum=None``: a cumulative mean, not an
+    exponential one), the population statistics of the new data under the same weights."""
+    for m in model.modules():
+        if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+            m.reset_running_stats()
+            m.momentum = None
+
+
 class Head:
     """One trained network of a stage with its optimiser, schedule, run directory and log. The
     RCNN stage trains several heads (one per stage-2 loss) on the same batches and ROIs."""
@@ -531,6 +542,9 @@ def train_stage(args, cfg, stage: str, outs: dict, device, rank: int, world: int
             check_init(args, cfg, Path(args.init))
             _load_init(load_rpn_weights, rpn, Path(args.init), Path(args.init), cfg, "rpn")
         heads.append(Head(rpn, loss, out, logs[loss], world, lr, wd, total))
+    if args.bn_stats:
+        for h in heads:
+            bn_stats_mode(h.model)
     start_epoch, start_batch, step = 0, 0, 0
     count0, elapsed0 = 0, 0.0
     ckpt_name = f"ckpt_{stage}.pt"
@@ -634,24 +648,28 @@ def train_stage(args, cfg, stage: str, outs: dict, device, rank: int, world: int
             t_log = time.time()
             stop = False
             for j, (frames, samples, brng) in enumerate(loader, start=first):
-                if stage == "rpn":
-                    h = heads[0]
-                    if fast:
-                        losses = [fast_train.rpn_step_loss(cfg, h.model, samples, device)]
+                # --bn-stats: the forward pass alone (it updates the statistics), no graph kept
+                with torch.no_grad() if args.bn_stats else contextlib.nullcontext():
+                    if stage == "rpn":
+                        h = heads[0]
+                        if fast:
+                            losses = [fast_train.rpn_step_loss(cfg, h.model, samples, device)]
+                        else:
+                            pts, o = rpn_forward(h.net, samples, device)
+                            losses = [rpn_loss(cfg, pts, o, samples, device)]
                     else:
-                        pts, o = rpn_forward(h.net, samples, device)
-                        losses = [rpn_loss(cfg, pts, o, samples, device)]
-                else:
-                    batch = (rcnn_cache.to_device(samples, device) if args.rcnn_cache
-                             else rcnn_batch(cfg, rpn, frames, brng, device, train=True, samples=samples))
-                    if len(batch["rois"]) == 0:
-                        continue
-                    losses = []
-                    for h in heads:
-                        fwd = functools.partial(fast_train.rcnn_forward, h.model) if fast else h.net
-                        o = fwd(batch["points"], batch["features"], batch["scores"], batch["rois"], batch["pooled"], batch["sa"])
-                        losses.append(rcnn_loss(cfg, h.loss, o, batch))
+                        batch = (rcnn_cache.to_device(samples, device) if args.rcnn_cache
+                                 else rcnn_batch(cfg, rpn, frames, brng, device, train=True, samples=samples))
+                        if len(batch["rois"]) == 0:
+                            continue
+                        losses = []
+                        for h in heads:
+                            fwd = functools.partial(fast_train.rcnn_forward, h.model) if fast else h.net
+                            o = fwd(batch["points"], batch["features"], batch["scores"], batch["rois"], batch["pooled"], batch["sa"])
+                            losses.append(rcnn_loss(cfg, h.loss, o, batch))
                 for h, (loss, _) in zip(heads, losses):
+                    if args.bn_stats:  # the forward pass updated the statistics; no weight moves
+                        continue
                     h.opt.zero_grad()
                     loss.backward()
                     torch.nn.utils.clip_grad_norm_(h.model.parameters(), 10.0)
@@ -826,8 +844,14 @@ def parse_args(argv=None):
                     help="stage 2 from stage-1 outputs cached in DIR per RPN, frame and view (rcnn_cache.py)")
     ap.add_argument("--rcnn-cache-views", type=int, default=2, metavar="V",
                     help="augmented views cached per frame; epoch e uses view e %% V (default 2)")
+    ap.add_argument("--bn-stats", action="store_true",
+                    help="re-estimate the stage's BatchNorm running statistics on --data only: forward passes in "
+                    "training mode without gradients, the statistics averaged over every batch of the epochs "
+                    "(momentum None, from reset ones); the weights stay --init's")
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     args = ap.parse_args(argv)
+    if args.bn_stats and not args.init:
+        ap.error("--bn-stats re-estimates the statistics of --init's weights: give --init")
     if args.lr is not None and not args.lr >= 0:
         ap.error(f"--lr {args.lr}: must be >= 0")
     if args.stop_after is not None and args.stop_after < 1:
