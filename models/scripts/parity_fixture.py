@@ -81,14 +81,14 @@ def proposals_stable(cfg, pts, cls, reg):
     """``cumodels.train.proposals`` (inference) with a defined order among equal scores: the
     ``pre`` best by score, equal scores by lower point index (``torch.topk`` leaves that order
     unspecified, and an untrained RPN gives many equal scores)."""
-    nms = cfg["rpn"]["nms_test"]
+    nms = cfg.rpn.nms_test
     scores = torch.sigmoid(cls)
     s_np = scores.numpy()
-    k = min(nms["pre"], len(s_np))
+    k = min(nms.pre, len(s_np))
     top = torch.as_tensor(np.lexsort((np.arange(len(s_np)), -s_np))[:k])
     boxes = decode_rpn(cfg, pts[top], reg[top], mean_hwl(cfg))
     b, s = boxes.double().numpy(), scores[top].numpy()
-    keep = geometry.nms_bev(b, s, nms["thresh"], nms["post"])
+    keep = geometry.nms_bev(b, s, nms.thresh, nms.post)
     return b[keep], s[keep]
 
 
@@ -132,13 +132,13 @@ def frame_record(cfg, rpn, rcnn, frame) -> dict:
     else:
         rec["rcnn_scores"], rec["rcnn_boxes"], rec["rcnn_log_scales"] = [], [], []
     # train.detect's final step on these proposals
-    r = cfg["rcnn"]
+    r = cfg.rcnn
     score = np.asarray(rec["rcnn_scores"], dtype=np.float32)
     boxes = np.asarray(rec["rcnn_boxes"], dtype=np.float64).reshape(-1, 7)
     log_scales = np.asarray(rec["rcnn_log_scales"], dtype=np.float32).reshape(-1, 24)
-    m = score >= r["score_thresh"]
+    m = score >= r.score_thresh
     boxes, scores, log_scales = boxes[m], score[m], log_scales[m]
-    fin = geometry.nms_bev(boxes, scores, r["nms_thresh"], r["final_max_boxes"])
+    fin = geometry.nms_bev(boxes, scores, r.nms_thresh, r.final_max_boxes)
     boxes, scores, log_scales = boxes[fin], scores[fin], log_scales[fin]
     tb, ts, _ = detect(cfg, rpn, rcnn, frame)
     rec["train_detect_same"] = bool(tb.shape == boxes.shape and np.allclose(tb, boxes) and np.allclose(ts, scores))

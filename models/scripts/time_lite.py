@@ -23,7 +23,7 @@ def main():
     torch.set_num_threads(a.threads)
     cfg = load_config(a.config)
     rng = np.random.default_rng(0)
-    n = cfg["points"]["num_points"]
+    n = cfg.points.num_points
     rpn, B = RPN(cfg), a.batch
     rcnn = RCNN(cfg, rpn.cout)
     frames = [np.stack([rng.uniform(-20, 20, n), rng.uniform(-1, 2, n), rng.uniform(0, 60, n)], 1).astype(np.float32) for _ in range(B)]
@@ -42,8 +42,8 @@ def main():
     sa, fp = pipeline.collate_rpn(idx)
     pts = torch.as_tensor(np.stack(frames))
     opt = torch.optim.Adam(list(rpn.parameters()) + list(rcnn.parameters()))
-    R = cfg["rcnn"]["roi_per_image"]
-    P = cfg["rcnn"]["num_points"]
+    R = cfg.rcnn.roi_per_image
+    P = cfg.rcnn.num_points
     rois = np.concatenate([frames[0][:R], np.tile([[1.5, 1.6, 3.9, 0.3]], (R, 1))], 1)
     rois[:, 1] += 0.75
     t0 = time.perf_counter()

@@ -100,7 +100,7 @@ def toy(tmp_path_factory):
 def test_rpn_sample_equal(toy):
     cfg, ds = toy
     for i in range(2):
-        f = augment(ds.load(i), cfg["train"]["aug"], np.random.default_rng(i))
+        f = augment(ds.load(i), cfg.train.aug, np.random.default_rng(i))
         a = T.rpn_sample(cfg, f, np.random.default_rng(7))
         b = numpy_path(T.rpn_sample, cfg, f, np.random.default_rng(7))
         for k in ("points", "intensity", "label", "gt"):
@@ -123,7 +123,7 @@ def test_rpn_step_equal(toy):
     cfg, ds = toy
     samples = []
     for i in range(2):
-        f = augment(ds.load(i), cfg["train"]["aug"], np.random.default_rng(i))
+        f = augment(ds.load(i), cfg.train.aug, np.random.default_rng(i))
         s = T.rpn_sample(cfg, f, np.random.default_rng(10 + i))
         samples.append(dict(s, points=s["points"].astype(np.float64)))
     torch.manual_seed(0)
@@ -157,7 +157,7 @@ def test_rcnn_forward_and_grads_equal(toy):
     cfg, ds = toy
     torch.manual_seed(1)
     rpn = T.RPN(cfg).eval()
-    frames = [augment(ds.load(i), cfg["train"]["aug"], np.random.default_rng(i)) for i in range(2)]
+    frames = [augment(ds.load(i), cfg.train.aug, np.random.default_rng(i)) for i in range(2)]
     batch = T.rcnn_batch(cfg, rpn, frames, np.random.default_rng(3), train=True)
     assert len(batch["rois"]) > 0
     b64 = {k: (v.double() if torch.is_tensor(v) and v.is_floating_point() else v) for k, v in batch.items()}

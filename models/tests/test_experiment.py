@@ -150,7 +150,7 @@ def test_cv_experiment_runs_resumes_by_steps_and_records_one_result(tmp_path, mo
     data = toydata.write_dataset(tmp_path / "real", frames=6, seed=9)
     (data / "drives.tsv").write_text("".join(f"{i:06d}\tdrive{i // 2}\n" for i in range(6)))  # 3 drives
     cfgp = tmp_path / "tiny.json"
-    cfgp.write_text(json.dumps(cfg))
+    cfgp.write_text(json.dumps(cfg.to_dict()))
     bundle = tmp_path / "init"
     rpn, rcnn = train.build_models(cfg)
     export.export_bundle(cfg, rpn, rcnn, bundle, {"loss": "corner-laplace"})

@@ -44,13 +44,13 @@ def test_lite_rpn_levels_equal(seed):
     """Every RPN level of the lite config on a 4096-point lidar-like cloud."""
     cfg = load_config("lite")
     rng = np.random.default_rng(seed)
-    levels = [lidar_like(rng, cfg["points"]["num_points"])]
-    for sa in cfg["rpn"]["sa"]:
+    levels = [lidar_like(rng, cfg.points.num_points)]
+    for sa in cfg.rpn.sa:
         cur = levels[-1]
-        c = fast_ops.fps(cur, sa["npoint"])
-        assert np.array_equal(c, index_ops.fps(cur, sa["npoint"]))
+        c = fast_ops.fps(cur, sa.npoint)
+        assert np.array_equal(c, index_ops.fps(cur, sa.npoint))
         new = cur[c]
-        for r, k in zip(sa["radius"], sa["nsample"]):
+        for r, k in zip(sa.radius, sa.nsample):
             check_ball(cur, new, r, k)
         levels.append(new)
     for a, b in zip(levels[:-1], levels[1:]):

@@ -119,7 +119,7 @@ def test_rpn_bins_roundtrip():
     rng = np.random.default_rng(0)
     gt = torch.tensor(np.concatenate([rng.normal(0, 5, (20, 3)), rng.uniform(1.3, 4.5, (20, 3)), rng.uniform(-3.1, 3.1, (20, 1))], 1), dtype=torch.float32)
     pts = gt[:, :3] + torch.tensor(rng.uniform(-1.5, 1.5, (20, 3)), dtype=torch.float32)
-    mean = torch.tensor(cfg["mean_size_hwl"][0], dtype=torch.float32)
+    mean = torch.tensor(cfg.mean_size_hwl[0], dtype=torch.float32)
     t = losses.encode_rpn_targets(cfg, pts, gt, mean)
     lay = losses.bin_layout(cfg)
     reg = torch.zeros(20, 76)

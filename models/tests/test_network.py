@@ -3,11 +3,11 @@
 import pytest
 import torch
 
-from cumodels.config import load_config, validate
+from cumodels.config import ConfigError, NetConfig, load_config, replace
 from cumodels.network import RCNN, load_rcnn_init
 
 
-def _inputs(cfg: dict, n: int = 300, r: int = 5, seed: int = 0):
+def _inputs(cfg: NetConfig, n: int = 300, r: int = 5, seed: int = 0):
     g = torch.Generator().manual_seed(seed)
     c = 128
     points = torch.randn(n, 3, generator=g) * 5 + torch.tensor([0.0, 1.0, 20.0])
@@ -16,13 +16,13 @@ def _inputs(cfg: dict, n: int = 300, r: int = 5, seed: int = 0):
     size = torch.tensor([1.5, 1.6, 3.9]) * (1 + 0.2 * torch.randn(r, 3, generator=g)).clamp(0.5, 1.5)
     rois = torch.cat([torch.randn(r, 3, generator=g) * 3 + torch.tensor([0.0, 1.6, 20.0]), size,
                       torch.rand(r, 1, generator=g) * 6 - 3], 1)
-    p = cfg["rcnn"]["num_points"]
+    p = cfg.rcnn.num_points
     pooled = torch.randint(0, n, (r, p), generator=g)
     sa_idx, prev = [], p
-    for sa in cfg["rcnn"]["sa"]:
-        if sa["npoint"] == -1:
+    for sa in cfg.rcnn.sa:
+        if sa.npoint == -1:
             break
-        m, k = sa["npoint"], sa["nsample"]
+        m, k = sa.npoint, sa.nsample
         sa_idx.append((torch.randint(0, prev, (r, m), generator=g), torch.randint(0, prev, (r, m, k), generator=g)))
         prev = m
     return points, feats, scores, rois, pooled, sa_idx
@@ -30,7 +30,7 @@ def _inputs(cfg: dict, n: int = 300, r: int = 5, seed: int = 0):
 
 def test_lite8k_weights_load_into_the_roi_size_head_unchanged():
     base, ext = load_config("lite8k"), load_config("lite8k-roisize")
-    assert ext["rcnn"]["reg_roi_size"] is True and not base["rcnn"].get("reg_roi_size", False)
+    assert ext.rcnn.reg_roi_size is True and base.rcnn.reg_roi_size is False
     torch.manual_seed(3)
     a = RCNN(base, 128).eval()
     with torch.no_grad():  # non-trivial BatchNorm statistics and weights
@@ -66,7 +66,5 @@ def test_the_roi_size_reaches_the_residual_once_trained():
 
 
 def test_reg_roi_size_must_be_a_bool():
-    cfg = load_config("lite8k")
-    cfg["rcnn"]["reg_roi_size"] = 1
-    with pytest.raises(ValueError, match="reg_roi_size"):
-        validate(cfg)
+    with pytest.raises(ConfigError, match=r"rcnn\.reg_roi_size: expected bool, got 1"):
+        replace(load_config("lite8k"), {"rcnn.reg_roi_size": 1})

@@ -45,7 +45,7 @@ def test_stop_after_mid_epoch_then_resume_equals_uninterrupted(tmp_path, data):
     then one command with --resume; the resumed half runs with a DataLoader worker, the
     uninterrupted run without (the batches do not depend on it)."""
     cfgp = tmp_path / "tiny.json"
-    cfgp.write_text(json.dumps(tiny_cfg()))
+    cfgp.write_text(json.dumps(tiny_cfg().to_dict()))
     common = ["--stage", "rpn", "--epochs", "2", "--ckpt-every", "0"]
     ref = tmp_path / "ref"
     train.main(_args(data, cfgp, ref, *common))
@@ -73,7 +73,7 @@ def test_crash_after_a_time_checkpoint_then_resume_equals_uninterrupted(tmp_path
     mid-epoch checkpoint is a time-based one; the run crashes inside step 4 (the checkpoint of
     step 3 stands) and is resumed with the same command plus --resume."""
     cfgp = tmp_path / "tiny.json"
-    cfgp.write_text(json.dumps(tiny_cfg(rcnn_dropout=0.3)))
+    cfgp.write_text(json.dumps(tiny_cfg(rcnn_dropout=0.3).to_dict()))
     rpn_run = tmp_path / "rpn"
     train.main(_args(data, cfgp, rpn_run, "--stage", "rpn", "--epochs", "1"))
     common = ["--stage", "rcnn", "--epochs", "2", "--rpn", str(rpn_run), "--loss", "corner-laplace",
@@ -104,7 +104,7 @@ def test_sigterm_checkpoints_after_the_step_and_exits(tmp_path, data, monkeypatc
     """SIGTERM during step 2: the step is finished, checkpointed, the process exits 143; the
     resumed run ends where an uninterrupted one does."""
     cfgp = tmp_path / "tiny.json"
-    cfgp.write_text(json.dumps(tiny_cfg()))
+    cfgp.write_text(json.dumps(tiny_cfg().to_dict()))
     common = ["--stage", "rpn", "--epochs", "1", "--ckpt-every", "0", "--ckpt-minutes", "0"]
     ref = tmp_path / "ref"
     train.main(_args(data, cfgp, ref, *common))

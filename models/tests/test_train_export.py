@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from cumodels import export, geometry, toydata, train
-from cumodels.config import load_config
+from cumodels.config import Aug, ConfigError, load_config, replace
 from cumodels.data import KittiDataset, augment
 from cumodels.losses import STAGE2_LOSSES
 
@@ -23,13 +23,9 @@ if os.environ.get("CU_REQUIRE_SHARED") == "1" and not KITTI_SAMPLE.exists():
 
 
 def tiny_cfg():
-    cfg = load_config("lite")
-    cfg["points"]["num_points"] = 1024
-    for sa, n in zip(cfg["rpn"]["sa"], (256, 64, 16, 8)):
-        sa["npoint"] = n
-    cfg["rcnn"]["roi_per_image"] = 16
-    cfg["rcnn"]["num_points"] = 64
-    return cfg
+    changes = {"points.num_points": 1024, "rcnn.roi_per_image": 16, "rcnn.num_points": 64}
+    changes.update({f"rpn.sa.{i}.npoint": n for i, n in enumerate((256, 64, 16, 8))})
+    return replace(load_config("lite"), changes)
 
 
 @pytest.mark.skipif(not KITTI_SAMPLE.exists(), reason="needs ../shared/kitti-sample")
@@ -50,7 +46,7 @@ def test_augment_keeps_points_in_boxes(tmp_path):
     f = KittiDataset(tmp_path, "train", cfg).load(0)
     rng = np.random.default_rng(0)
     for _ in range(4):
-        a = augment(f, {"flip": True, "rot_range_deg": 30, "scale": [0.9, 1.1]}, rng)
+        a = augment(f, Aug(flip=True, rot_range_deg=30.0, scale=(0.9, 1.1)), rng)
         for b0, b1 in zip(f.boxes, a.boxes):
             m0, m1 = geometry.points_in_box(f.points, b0), geometry.points_in_box(a.points, b1)
             # toy points lie exactly on box faces: float32 rounding may flip a few
@@ -96,7 +92,7 @@ def test_overfit_two_frames(tmp_path):
 def test_train_cli_resume_and_val(tmp_path):
     data = toydata.write_dataset(tmp_path / "data", frames=2, seed=2)
     cfgp = tmp_path / "tiny.json"
-    cfgp.write_text(json.dumps(tiny_cfg()))
+    cfgp.write_text(json.dumps(tiny_cfg().to_dict()))
     out = tmp_path / "run"
     common = ["--data", str(data), "--config", str(cfgp), "--out", str(out), "--batch-size", "2", "--log-every", "1"]
     train.main(common + ["--stage", "rpn", "--epochs", "1"])
@@ -116,8 +112,7 @@ def test_train_cli_resume_and_val(tmp_path):
 @pytest.mark.parametrize("roi_size", [False, True], ids=["plain", "reg_roi_size"])
 def test_export_parity(tmp_path, roi_size):
     torch.manual_seed(0)
-    cfg = tiny_cfg()
-    cfg["rcnn"]["reg_roi_size"] = roi_size
+    cfg = replace(tiny_cfg(), {"rcnn.reg_roi_size": roi_size})
     rpn, rcnn = train.build_models(cfg)
     # make BatchNorm statistics non-trivial so parity is tested on a non-identity graph
     for m in list(rpn.modules()) + list(rcnn.modules()):
@@ -161,7 +156,7 @@ def test_mid_epoch_checkpoint_and_resume(tmp_path, monkeypatch):
     per-batch generators make the batches independent of where the run was resumed."""
     data = toydata.write_dataset(tmp_path / "data", frames=4, seed=3)
     cfgp = tmp_path / "tiny.json"
-    cfgp.write_text(json.dumps(tiny_cfg()))
+    cfgp.write_text(json.dumps(tiny_cfg().to_dict()))
     out = tmp_path / "run"
     common = ["--data", str(data), "--config", str(cfgp), "--out", str(out), "--batch-size", "1",
               "--log-every", "1", "--ckpt-every", "2", "--workers", "0", "--stage", "rpn", "--epochs", "1"]
@@ -199,7 +194,7 @@ def test_several_losses_side_by_side_equal_separate_runs(tmp_path):
     the weights are the same, and each gets a complete run dir OUT/<loss>/ with val results."""
     data = toydata.write_dataset(tmp_path / "data", frames=2, seed=4)
     cfgp = tmp_path / "tiny.json"
-    cfgp.write_text(json.dumps(tiny_cfg()))
+    cfgp.write_text(json.dumps(tiny_cfg().to_dict()))
     common = ["--data", str(data), "--config", str(cfgp), "--batch-size", "2", "--log-every", "1",
               "--workers", "0", "--threads", "1"]
     rpn_run = tmp_path / "rpn"
@@ -246,7 +241,7 @@ def test_resume_with_other_epochs_reschedules(tmp_path):
     the new length at the checkpoint's step."""
     data = toydata.write_dataset(tmp_path / "data", frames=4, seed=5)
     cfgp = tmp_path / "tiny.json"
-    cfgp.write_text(json.dumps(tiny_cfg()))
+    cfgp.write_text(json.dumps(tiny_cfg().to_dict()))
     out = tmp_path / "run"
     common = ["--data", str(data), "--config", str(cfgp), "--out", str(out), "--batch-size", "2",
               "--log-every", "1", "--workers", "0", "--stage", "rpn"]
@@ -284,7 +279,7 @@ def test_torchrun_ddp_two_cpu_processes(tmp_path):
         pytest.skip("no torchrun")
     data = toydata.write_dataset(tmp_path / "data", frames=5, seed=6)
     cfgp = tmp_path / "tiny.json"
-    cfgp.write_text(json.dumps(tiny_cfg()))
+    cfgp.write_text(json.dumps(tiny_cfg().to_dict()))
     out = tmp_path / "run"
     cmd = [str(torchrun if torchrun.exists() else "torchrun"), "--standalone", "--nproc_per_node", "2",
            "-m", "cumodels.train", "--data", str(data), "--config", str(cfgp), "--out", str(out),
@@ -376,9 +371,9 @@ def test_lr_zero_is_a_learning_rate_and_negative_is_refused():
 def test_config_base_merges_over_its_base(tmp_path):
     """`"base": NAME` configs: lite8k is lite with 8192 points; nested keys merge, a cycle is refused."""
     lite, l8 = load_config("lite"), load_config("lite8k")
-    assert l8["points"]["num_points"] == 8192 and l8["name"] == "lite8k"
-    assert l8["points"]["area_z"] == lite["points"]["area_z"] and l8["rpn"] == lite["rpn"]
-    assert "base" not in l8
+    assert l8.points.num_points == 8192 and l8.name == "lite8k"
+    assert l8.points.area_z == lite.points.area_z and l8.rpn == lite.rpn
+    assert "base" not in l8.to_dict()
     a, b = tmp_path / "a.json", tmp_path / "b.json"
     a.write_text(json.dumps({"base": str(b)}))
     b.write_text(json.dumps({"base": str(a)}))
@@ -392,7 +387,7 @@ def test_bn_stats_moves_only_the_batchnorm_statistics(tmp_path, fast):
     mean over the epoch's batches (one batch here: exactly that batch's statistics)."""
     data = toydata.write_dataset(tmp_path / "data", frames=2, seed=3)
     cfgp = tmp_path / "tiny.json"
-    cfgp.write_text(json.dumps(tiny_cfg()))
+    cfgp.write_text(json.dumps(tiny_cfg().to_dict()))
     common = ["--data", str(data), "--config", str(cfgp), "--batch-size", "2", "--no-val", "--workers", "0"]
     common += ["--fast"] if fast else []
     init = tmp_path / "init"

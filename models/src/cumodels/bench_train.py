@@ -47,7 +47,7 @@ import torch
 
 from . import fast_ops, fast_train, index_ops, rcnn_cache
 from . import train as T
-from .config import load_config
+from .config import NetConfig, load_config
 from .data import KittiDataset, augment
 
 PARTS = ["load+aug", "budget+labels", "FPS", "ball query", "three-NN", "RPN fwd (frozen)", "proposals+NMS",
@@ -121,7 +121,7 @@ def synth_root(arg: "str | None", frames: int, tmp: Path) -> tuple[Path, str]:
 class Path_:
     """One path's models, optimisers and steps."""
 
-    def __init__(self, name: str, cfg: dict, rpn0, rcnn0, ds, cache: "rcnn_cache.ViewCache | None"):
+    def __init__(self, name: str, cfg: NetConfig, rpn0, rcnn0, ds, cache: "rcnn_cache.ViewCache | None"):
         self.name, self.cfg, self.ds, self.cache = name, cfg, ds, cache
         self.fast = name == "fast"
         self.rpn = copy.deepcopy(rpn0)  # stage 1 (trained)
@@ -136,7 +136,7 @@ class Path_:
         frames, samples = [], []
         for i in ids:
             with tm.part("load+aug"):
-                f = augment(self.ds.load(int(i)), self.cfg["train"]["aug"], rng)
+                f = augment(self.ds.load(int(i)), self.cfg.train.aug, rng)
             with tm.part("budget+labels"):
                 s = T.rpn_sample(self.cfg, f, rng)
             frames.append(f)
@@ -187,7 +187,7 @@ class Path_:
             return len(batch["rois"])
 
 
-def run_source(label: str, ds, cfg: dict, a, rpn0, rcnn0, cache_root: Path) -> dict:
+def run_source(label: str, ds, cfg: NetConfig, a, rpn0, rcnn0, cache_root: Path) -> dict:
     """Interleaved A/B timing on one dataset: {stage: {path: Timers.t}} per frame, + cache fill."""
     n = min(len(ds), a.batch * a.batches)
     batches = [list(range(k, min(k + a.batch, n))) for k in range(0, n, a.batch)]
@@ -271,9 +271,9 @@ def main(argv=None) -> None:
         rpn_note = str(rpn_pt)
     else:
         rpn_note = "random RPN weights (no bundle)"
-    out: dict = {"config": cfg["name"], "threads": a.threads, "batch": a.batch, "rpn": rpn_note,
+    out: dict = {"config": cfg.name, "threads": a.threads, "batch": a.batch, "rpn": rpn_note,
                  "native": fast_ops.native_available(), "command": " ".join(sys.argv)}
-    lines = [f"bench_train: config {cfg['name']}, {cfg['points']['num_points']} points, batch {a.batch}, "
+    lines = [f"bench_train: config {cfg.name}, {cfg.points.num_points} points, batch {a.batch}, "
              f"{a.threads} torch thread(s), RPN {rpn_note}, native kernels {'on' if out['native'] else 'unavailable'}",
              f"A/B interleaved, {a.reps} timed rounds after 1 warm-up; ratios = baseline time / fast time"]
     with tempfile.TemporaryDirectory(prefix="bench_train-") as tmp:

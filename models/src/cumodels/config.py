@@ -1,18 +1,181 @@
 """Network configurations live in files (models/configs/*.json), never in code.
 
 ``load_config("lite")`` reads the packaged ``configs/lite.json`` next to this repository's
-``models/`` folder, or any path to a JSON file. A file with ``"base": NAME`` is that config with
+``models/`` folder, or any path to a JSON file, into a :class:`NetConfig`: frozen dataclasses
+whose every key and type is checked (:mod:`cumodels.schema`), so a misspelt or mistyped key is a
+:class:`ConfigError` naming the file and the key. A file with ``"base": NAME`` is that config with
 the file's other keys merged over it, key by key (``configs/lite8k.json``: ``lite`` with another
-point budget); the result is a whole config, as run directories and bundles record it.
+point budget); each file's own keys are checked against the schema, the merged whole must be
+complete. The readers use attributes (``cfg.rpn.sa[0].npoint``); :meth:`NetConfig.to_dict` gives
+the JSON object that run directories (``config.json``) and bundles (``model.json``) record, with
+the source's key order, so that a config read and written again is the same bytes.
 """
 
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
+
+from .schema import OMIT_DEFAULT, SchemaError, join, parse, to_json
 
 CONFIG_DIR = Path(__file__).resolve().parents[2] / "configs"
+
+
+class ConfigError(SchemaError):
+    """A config that does not fit the schema or breaks one of its rules (names file and key)."""
+
+
+# ----------------------------------------------------------------------------- the schema
+
+
+@dataclass(frozen=True)
+class Points:
+    """The point budget and the field of view (camera rect coordinates)."""
+
+    num_points: int
+    use_intensity: bool
+    area_x: tuple[float, float]
+    area_y: tuple[float, float]
+    area_z: tuple[float, float]
+    image_size: tuple[int, int]  # W, H: the FOV crop when a frame has no image_2
+    # range-aware budget: every FOV point at rect z >= keep_beyond is kept (index_ops.subsample_points_range)
+    keep_beyond: float | None = field(default=None, metadata=OMIT_DEFAULT)
+
+
+@dataclass(frozen=True)
+class RpnSA:
+    """One RPN set-abstraction level (multi-scale grouping: one radius, nsample, MLP per scale)."""
+
+    npoint: int
+    radius: tuple[float, ...]
+    nsample: tuple[int, ...]
+    mlps: tuple[tuple[int, ...], ...]
+
+
+@dataclass(frozen=True)
+class Nms:
+    """Proposal NMS: the top ``pre`` scores, BEV IoU ``thresh``, at most ``post`` kept."""
+
+    pre: int
+    post: int
+    thresh: float
+
+
+@dataclass(frozen=True)
+class Rpn:
+    """Stage 1: the point-wise backbone, its heads, bins, focal loss and proposals."""
+
+    sa: tuple[RpnSA, ...]
+    fp: tuple[tuple[int, ...], ...]
+    cls_fc: tuple[int, ...]
+    reg_fc: tuple[int, ...]
+    dropout: float
+    loc_scope: float
+    loc_bin_size: float
+    num_head_bin: int
+    focal_alpha: float
+    focal_gamma: float
+    fg_extra_width: float
+    nms_train: Nms
+    nms_test: Nms
+
+
+@dataclass(frozen=True)
+class RcnnSA:
+    """One RCNN set-abstraction layer; ``npoint`` -1 is the global one (no radius, nsample)."""
+
+    npoint: int
+    radius: float | None
+    nsample: int | None
+    mlp: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class GtJitter:
+    """Jittered copies of the GT boxes among the training ROIs (normal sigmas)."""
+
+    copies: int
+    xyz: float
+    hwl: float
+    ry: float
+
+
+@dataclass(frozen=True)
+class Rcnn:
+    """Stage 2: ROI pooling, the refinement network, ROI sampling and the final boxes."""
+
+    pool_extra_width: float
+    num_points: int
+    xyz_up: tuple[int, ...]
+    sa: tuple[RcnnSA, ...]
+    cls_fc: tuple[int, ...]
+    reg_fc: tuple[int, ...]
+    scale_fc: tuple[int, ...]
+    dropout: float
+    range_norm: float
+    roi_per_image: int
+    fg_ratio: float
+    reg_fg_thresh: float
+    cls_fg_thresh: float
+    cls_bg_thresh: float
+    gt_jitter: GtJitter
+    score_thresh: float
+    nms_thresh: float
+    log_scale_clamp: float
+    final_max_boxes: int = 100  # configs written before the key all used 100
+    # the box regression also sees the ROI's log size (network.RCNN)
+    reg_roi_size: bool = field(default=False, metadata=OMIT_DEFAULT)
+
+
+@dataclass(frozen=True)
+class StageTrain:
+    """A stage's default schedule (``cumodels.train`` flags override it)."""
+
+    epochs: int
+    batch_size: int
+    lr: float
+    weight_decay: float
+
+
+@dataclass(frozen=True)
+class Aug:
+    """The geometric augmentation of every training frame (``data.augment``)."""
+
+    flip: bool
+    rot_range_deg: float
+    scale: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class Train:
+    rpn: StageTrain
+    rcnn: StageTrain
+    aug: Aug
+
+
+@dataclass(frozen=True)
+class NetConfig:
+    """A whole network configuration (one ``configs/*.json`` with its base chain resolved)."""
+
+    name: str
+    description: str
+    classes: tuple[str, ...]
+    mean_size_hwl: tuple[tuple[float, float, float], ...]
+    points: Points
+    rpn: Rpn
+    rcnn: Rcnn
+    train: Train
+
+    def to_dict(self) -> dict:
+        """The JSON object of this config (a fresh ``dict``; the source file's key order)."""
+        return to_json(self)
+
+
+# ----------------------------------------------------------------------------- loading
 
 
 def config_path(name_or_path: str | Path) -> Path:
@@ -26,25 +189,50 @@ def config_path(name_or_path: str | Path) -> Path:
     raise FileNotFoundError(f"no config {name_or_path!r}: give a .json path or one of {known}")
 
 
-def load_config(name_or_path: str | Path | dict) -> dict:
-    """The config as a plain dict (a deep copy when a dict is given)."""
-    if isinstance(name_or_path, dict):
-        return upgrade(copy.deepcopy(name_or_path))
-    cfg = _read(config_path(name_or_path), ())
-    validate(cfg)
-    return upgrade(cfg)
+def load_config(source: str | Path | dict | NetConfig, where: str | None = None) -> NetConfig:
+    """The config of a name (``models/configs/NAME.json``), a ``.json`` path, or a JSON object
+    (``where`` names it in errors, e.g. the run directory's ``config.json``)."""
+    if isinstance(source, NetConfig):
+        return source
+    if isinstance(source, dict):
+        return from_dict(source, where or "config")
+    path = config_path(source)
+    raw, chain = _read(path, ())
+    label = str(path) if len(chain) == 1 else f"{path} (base {' <- '.join(p.name for p in chain[1:])})"
+    return from_dict(raw, where or label)
 
 
-def _read(path: Path, seen: tuple) -> dict:
-    """One config file with its ``base`` chain resolved."""
+def from_dict(raw: dict, where: str) -> NetConfig:
+    """A whole config from its JSON object: the schema, then :func:`validate`."""
+    cfg = parse(NetConfig, raw, f"{where}: ", ConfigError)
+    validate(cfg, where)
+    return cfg
+
+
+def _read(path: Path, seen: tuple) -> tuple[dict, tuple[Path, ...]]:
+    """One config file with its ``base`` chain resolved (each file's own keys checked), and the
+    chain of files (this one first)."""
     if path.resolve() in seen:
-        raise ValueError(f"{path}: its 'base' chain comes back to itself")
-    with open(path) as f:
-        cfg = json.load(f)
+        raise ConfigError(f"{path}: its 'base' chain comes back to itself")
+    try:
+        with open(path) as f:
+            cfg = json.load(f)
+    except json.JSONDecodeError as e:
+        raise ConfigError(f"{path}: not JSON ({e})") from None
+    if not isinstance(cfg, dict):
+        raise ConfigError(f"{path}: expected a JSON object")
     base = cfg.pop("base", None)
+    parse(NetConfig, cfg, f"{path}: ", ConfigError, partial=base is not None)
     if base is None:
-        return cfg
-    return _merge(_read(config_path(base), (*seen, path.resolve())), cfg)
+        return cfg, (path,)
+    if not isinstance(base, str):
+        raise ConfigError(f"{path}: base: expected the name or path of a config, got {json.dumps(base)}")
+    try:
+        base_path = config_path(base)
+    except FileNotFoundError as e:
+        raise ConfigError(f"{path}: base: {e}") from None
+    under, chain = _read(base_path, (*seen, path.resolve()))
+    return _merge(under, cfg), (path, *chain)
 
 
 def _merge(base: dict, over: dict) -> dict:
@@ -55,44 +243,61 @@ def _merge(base: dict, over: dict) -> dict:
     return out
 
 
-def upgrade(cfg: dict) -> dict:
-    """Fills keys that configs written before them lack (run directories, bundles of format
-    1), with the value every such config used: ``rcnn.final_max_boxes`` 100."""
-    cfg["rcnn"].setdefault("final_max_boxes", 100)
-    return cfg
+def validate(cfg: NetConfig, where: str = "config") -> None:
+    """The rules across keys (:class:`ConfigError` naming ``where`` and the key)."""
 
+    def bad(key: str, why: str) -> ConfigError:
+        return ConfigError(f"{join(where + ': ', key)}: {why}")
 
-def validate(cfg: dict) -> None:
-    rpn, rcnn = cfg["rpn"], cfg["rcnn"]
-    if len(rpn["fp"]) != len(rpn["sa"]):
-        raise ValueError("rpn.fp needs one entry per SA level")
-    n = cfg["points"]["num_points"]
-    for sa in rpn["sa"]:
-        if not (len(sa["radius"]) == len(sa["nsample"]) == len(sa["mlps"])):
-            raise ValueError("each rpn SA level needs as many radii, nsample and mlps")
-        if sa["npoint"] > n:
-            raise ValueError("rpn SA npoint must not grow")
-        n = sa["npoint"]
+    rpn, rcnn = cfg.rpn, cfg.rcnn
+    if len(rpn.fp) != len(rpn.sa):
+        raise bad("rpn.fp", f"needs one entry per SA level ({len(rpn.sa)}), has {len(rpn.fp)}")
+    n = cfg.points.num_points
+    for i, sa in enumerate(rpn.sa):
+        if not (len(sa.radius) == len(sa.nsample) == len(sa.mlps)):
+            raise bad(f"rpn.sa[{i}]", "needs as many radius, nsample and mlps entries")
+        if sa.npoint > n:
+            raise bad(f"rpn.sa[{i}].npoint", f"{sa.npoint} > the level before's {n}: must not grow")
+        n = sa.npoint
     if n < 3:
-        raise ValueError("the last rpn SA level needs >= 3 points (three-NN)")
-    if not isinstance(rcnn.get("reg_roi_size", False), bool):
-        raise ValueError("rcnn.reg_roi_size must be true or false")
-    if rcnn["sa"][-1]["npoint"] != -1:
-        raise ValueError("the last rcnn SA layer must be global (npoint -1)")
+        raise bad(f"rpn.sa[{len(rpn.sa) - 1}].npoint", "the last level needs >= 3 points (three-NN)")
+    if not rcnn.sa or rcnn.sa[-1].npoint != -1:
+        raise bad("rcnn.sa", "the last layer must be global (npoint -1)")
+    for i, sa in enumerate(rcnn.sa[:-1]):
+        if sa.npoint < 1 or sa.radius is None or sa.nsample is None:
+            raise bad(f"rcnn.sa[{i}]", "a non-global layer needs npoint >= 1, a radius and an nsample")
+    if not cfg.classes or len(cfg.mean_size_hwl) < 1:
+        raise bad("classes", "name at least one class, with its mean_size_hwl")
 
 
-def reg_channels(cfg: dict) -> int:
+def reg_channels(cfg: NetConfig) -> int:
     """Channels of the RPN's bin-based box output."""
-    r = cfg["rpn"]
-    per_loc = int(round(r["loc_scope"] / r["loc_bin_size"])) * 2
-    return per_loc * 4 + 1 + r["num_head_bin"] * 2 + 3
+    r = cfg.rpn
+    per_loc = int(round(r.loc_scope / r.loc_bin_size)) * 2
+    return per_loc * 4 + 1 + r.num_head_bin * 2 + 3
+
+
+def replace(cfg: NetConfig, changes: dict[str, Any]) -> NetConfig:
+    """``cfg`` with dotted keys changed (``{"points.num_points": 512, "rpn.sa.0.npoint": 128}``:
+    a number indexes a list), checked like a file."""
+    d = cfg.to_dict()
+    for key, value in changes.items():
+        *path, last = key.split(".")
+        node: Any = d
+        for p in path:
+            node = node[int(p)] if isinstance(node, list) else node[p]
+        if isinstance(node, list):
+            node[int(last)] = value
+        else:
+            node[last] = value
+    return from_dict(d, f"{cfg.name} with {', '.join(changes)}")
 
 
 # ----------------------------------------------------------------------------- named constants
 
 # `cu synth --val-fraction` of the synthetic KITTI stand-in: the split takes frame i into val when
 # floor((i + 1) f) > floor(i f), so over 7481 frames this f gives exactly the 3DOP sizes,
-# 3712 train / 3769 val (models/README.md, "Train").
+# 3712 train / 3769 val (models/README.md, "Train"). Dataset files say "3dop" for it.
 SYNTH_VAL_FRACTION_3DOP = 0.50387
 
 
@@ -109,6 +314,9 @@ INIT_FREE_KEYS = frozenset({
     "rcnn.cls_bg_thresh", "rcnn.gt_jitter", "rcnn.score_thresh", "rcnn.nms_thresh", "rcnn.final_max_boxes",
     "rcnn.log_scale_clamp",
 })
+
+# The keys the RPN's weights depend on (``--rpn``'s check; the RCNN keys are the run's own).
+RPN_KEYS = ("classes", "mean_size_hwl", "points", "rpn")
 
 
 class InitConfigError(ValueError):
@@ -128,7 +336,7 @@ def config_diff(a: dict, b: dict, prefix: str = "") -> list[tuple[str, object, o
     return out
 
 
-def init_config(src: str | Path) -> tuple[dict, Path] | None:
+def init_config(src: str | Path) -> tuple[NetConfig, Path] | None:
     """The config that the weights at ``src`` were trained with, and the file it was read from:
     a run directory's ``config.json``, or the ``model.json`` of the bundle whose ``torch/`` holds
     them (``src`` may be that ``torch/`` directory, a weights file in it, or the bundle). None
@@ -138,9 +346,9 @@ def init_config(src: str | Path) -> tuple[dict, Path] | None:
     for cand in (d / "config.json", d / "model.json", d.parent / "model.json"):
         if cand.is_file():
             data = json.loads(cand.read_text())
-            cfg = data.get("config") if cand.name == "model.json" else data
-            if isinstance(cfg, dict) and "rpn" in cfg and "rcnn" in cfg:
-                return upgrade(copy.deepcopy(cfg)), cand
+            raw = data.get("config") if cand.name == "model.json" else data
+            if isinstance(raw, dict) and "rpn" in raw and "rcnn" in raw:
+                return from_dict(raw, f"{cand}" + (" config" if cand.name == "model.json" else "")), cand
     return None
 
 
@@ -148,31 +356,45 @@ def _free(key: str) -> bool:
     return any(key == k or key.startswith(k + ".") for k in INIT_FREE_KEYS)
 
 
-def check_init_config(run_cfg: dict, src: str | Path) -> Path | None:
-    """Refuses weights from ``src`` trained with a config whose network differs from
-    ``run_cfg``'s (:class:`InitConfigError` naming both configs and the keys; both stages' keys
-    are compared, as the RCNN reads the RPN's features). Returns the file the init's config was
-    read from (None: none found, nothing to compare)."""
-    found = init_config(src)
-    if found is None:
-        return None
-    init_cfg, where = found
-    a, b = copy.deepcopy(run_cfg), copy.deepcopy(init_cfg)
-    for c in (a, b):  # configs of before the key read it as false
-        c["rcnn"].setdefault("reg_roi_size", False)
+def _full(cfg: NetConfig) -> dict:
+    """Every field, defaults included (tuples as lists): what two configs are compared on."""
+    return json.loads(json.dumps(dataclasses.asdict(cfg)))
+
+
+def network_diff(run_cfg: NetConfig, init_cfg: NetConfig, only: tuple[str, ...] | None = None) -> list[tuple]:
+    """``(key, run's value, init's value)`` of the network keys where weights trained with
+    ``init_cfg`` do not fit ``run_cfg`` (``only``: these top-level keys)."""
     bad = []
-    for key, mine, theirs in config_diff(a, b):
-        if _free(key):
+    for key, mine, theirs in config_diff(_full(run_cfg), _full(init_cfg)):
+        if _free(key) or (only is not None and key.split(".")[0] not in only):
             continue
         if key == "rcnn.reg_roi_size" and mine and not theirs:
             continue  # the upgrade load_rcnn_init does
         bad.append((key, mine, theirs))
+    return bad
+
+
+def describe_diff(bad: list[tuple]) -> str:
+    diffs = "; ".join(f"{k}: {json.dumps(m)} here, {json.dumps(t)} in the init" for k, m, t in bad[:6])
+    return diffs + (f" (and {len(bad) - 6} more)" if len(bad) > 6 else "")
+
+
+def check_init_config(run_cfg: NetConfig, src: str | Path, flag: str = "--init",
+                      only: tuple[str, ...] | None = None) -> Path | None:
+    """Refuses weights from ``src`` trained with a config whose network differs from
+    ``run_cfg``'s (:class:`InitConfigError` naming both configs and the keys; both stages' keys
+    are compared, as the RCNN reads the RPN's features; ``only``: these top-level keys, e.g.
+    :data:`RPN_KEYS` for a frozen RPN). Returns the file the init's config was read from (None:
+    none found, nothing to compare)."""
+    found = init_config(src)
+    if found is None:
+        return None
+    init_cfg, where = found
+    bad = network_diff(run_cfg, init_cfg, only)
     if bad:
-        diffs = "; ".join(f"{k}: {json.dumps(m)} here, {json.dumps(t)} in the init" for k, m, t in bad[:6])
-        more = f" (and {len(bad) - 6} more)" if len(bad) > 6 else ""
         raise InitConfigError(
-            f"--init {src}: its weights were trained with config {init_cfg.get('name')!r} ({where}), but this run's "
-            f"config is {run_cfg.get('name')!r}, whose network differs: {diffs}{more}. Train with --config "
-            f"{init_cfg.get('name')} (or a config whose network is the same), or start without --init."
+            f"{flag} {src}: its weights were trained with config {init_cfg.name!r} ({where}), but this run's "
+            f"config is {run_cfg.name!r}, whose network differs: {describe_diff(bad)}. Train with --config "
+            f"{init_cfg.name} (or a config whose network is the same), or start without {flag}."
         )
     return where

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from . import geometry
+from .config import Aug, NetConfig
 from .layout import KittiRoot
 
 
@@ -97,13 +98,12 @@ def png_size(path: Path):
     return int(w), int(h)
 
 
-def fov_mask(cfg: dict, calib: Calib, rect: np.ndarray, image_size) -> np.ndarray:
-    p = cfg["points"]
+def fov_mask(cfg: NetConfig, calib: Calib, rect: np.ndarray, image_size) -> np.ndarray:
+    p = cfg.points
     uv, depth = calib.project(rect)
     w, h = image_size
     m = (depth > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
-    for ax, key in ((0, "area_x"), (1, "area_y"), (2, "area_z")):
-        lo, hi = p[key]
+    for ax, (lo, hi) in enumerate((p.area_x, p.area_y, p.area_z)):
         m &= (rect[:, ax] >= lo) & (rect[:, ax] <= hi)
     return m
 
@@ -122,13 +122,13 @@ class Frame:
 class KittiDataset:
     """Frames of one split; ``load(i)`` gives a :class:`Frame` (no augmentation)."""
 
-    def __init__(self, root, split: str, cfg: dict, require_labels: bool = True):
+    def __init__(self, root, split: str, cfg: NetConfig, require_labels: bool = True):
         self.root = Path(root)
         self.layout = KittiRoot(root)
         self.cfg = cfg
         self.require_labels = require_labels
         self.ids = self.layout.read_split(split)
-        self.classes = cfg["classes"]
+        self.classes = cfg.classes
 
     def __len__(self):
         return len(self.ids)
@@ -140,7 +140,7 @@ class KittiDataset:
         raw = read_velodyne(k.velodyne(fid))
         rect = calib.velo_to_rect(raw[:, :3])
         img = k.image(fid)
-        size = png_size(img) if img.exists() else tuple(self.cfg["points"]["image_size"])
+        size = png_size(img) if img.exists() else tuple(self.cfg.points.image_size)
         m = fov_mask(self.cfg, calib, rect, size)
         boxes, ignore = np.zeros((0, 7)), np.zeros((0, 7))
         lab = k.label(fid)
@@ -151,18 +151,18 @@ class KittiDataset:
         return Frame(fid, rect[m].astype(np.float32), raw[m, 3].copy(), boxes, calib, size, ignore)
 
 
-def augment(frame: Frame, aug: dict, rng: np.random.Generator) -> Frame:
+def augment(frame: Frame, aug: Aug, rng: np.random.Generator) -> Frame:
     """Seeded flip (x -> -x), rotation about the camera y axis and global scaling."""
     pts = frame.points.astype(np.float64)
     boxes = frame.boxes.copy()
     ign = frame.ignore.copy()
 
-    if aug.get("flip") and rng.random() < 0.5:
+    if aug.flip and rng.random() < 0.5:
         pts[:, 0] = -pts[:, 0]
         for b in (boxes, ign):
             b[:, 0] = -b[:, 0]
             b[:, 6] = geometry.wrap_angle(math.pi - b[:, 6])
-    rot = math.radians(aug.get("rot_range_deg", 0.0))
+    rot = math.radians(aug.rot_range_deg)
     if rot > 0:
         a = rng.uniform(-rot, rot)
         c, s = math.cos(a), math.sin(a)
@@ -171,7 +171,7 @@ def augment(frame: Frame, aug: dict, rng: np.random.Generator) -> Frame:
         for b in (boxes, ign):
             b[:, :3] = b[:, :3] @ R.T
             b[:, 6] = geometry.wrap_angle(b[:, 6] + a)
-    lo, hi = aug.get("scale", [1.0, 1.0])
+    lo, hi = aug.scale
     if hi > lo:
         k = rng.uniform(lo, hi)
         pts = pts * k

@@ -21,7 +21,8 @@ import torch
 from torch import nn
 
 from . import geometry, pipeline, toydata
-from .config import load_config, reg_channels
+from .config import NetConfig, load_config, reg_channels
+from .schema import to_json
 from .losses import STAGE2_LOSSES, bin_layout
 from .provenance import portable_meta
 from .train import build_models, rpn_sample, sample_rois
@@ -42,14 +43,14 @@ ALLOWED_OPS = {
 
 
 class RPNExport(nn.Module):
-    def __init__(self, rpn, cfg):
+    def __init__(self, rpn, cfg: NetConfig):
         super().__init__()
-        self.rpn, self.cfg = rpn, cfg
-        self.nscale = [len(sa["radius"]) for sa in cfg["rpn"]["sa"]]
+        self.rpn, self.use_intensity = rpn, cfg.points.use_intensity
+        self.nscale = [len(sa.radius) for sa in cfg.rpn.sa]
 
     def forward(self, points, *args):
         args = list(args)
-        inten = args.pop(0).unsqueeze(0) if self.cfg["points"]["use_intensity"] else None
+        inten = args.pop(0).unsqueeze(0) if self.use_intensity else None
         sa = []
         for ns in self.nscale:
             c = args.pop(0).unsqueeze(0)
@@ -74,20 +75,20 @@ class RCNNExport(nn.Module):
         return self.rcnn(points, point_features, point_scores, rois, pooled_idx, pairs)
 
 
-def rpn_io(cfg: dict, c_feat: int):
-    n = cfg["points"]["num_points"]
+def rpn_io(cfg: NetConfig, c_feat: int):
+    n = cfg.points.num_points
     ins = [("points", "float32", [n, 3])]
-    if cfg["points"]["use_intensity"]:
+    if cfg.points.use_intensity:
         ins.append(("intensity", "float32", [n, 1]))
     prev = n
     levels = [n]
-    for l, sa in enumerate(cfg["rpn"]["sa"]):
-        ins.append((f"sa{l}_centers", "int64", [sa["npoint"]]))
-        for s, k in enumerate(sa["nsample"]):
-            ins.append((f"sa{l}_group{s}", "int64", [sa["npoint"], k]))
-        prev = sa["npoint"]
+    for l, sa in enumerate(cfg.rpn.sa):
+        ins.append((f"sa{l}_centers", "int64", [sa.npoint]))
+        for s, k in enumerate(sa.nsample):
+            ins.append((f"sa{l}_group{s}", "int64", [sa.npoint, k]))
+        prev = sa.npoint
         levels.append(prev)
-    for k in range(len(cfg["rpn"]["fp"])):
+    for k in range(len(cfg.rpn.fp)):
         ins.append((f"fp{k}_idx", "int64", [levels[k], 3]))
         ins.append((f"fp{k}_weight", "float32", [levels[k], 3]))
     outs = [("point_features", "float32", [n, c_feat]), ("rpn_cls", "float32", [n]),
@@ -95,21 +96,21 @@ def rpn_io(cfg: dict, c_feat: int):
     return ins, outs
 
 
-def rcnn_io(cfg: dict, c_feat: int):
-    n, p = cfg["points"]["num_points"], cfg["rcnn"]["num_points"]
+def rcnn_io(cfg: NetConfig, c_feat: int):
+    n, p = cfg.points.num_points, cfg.rcnn.num_points
     ins = [("points", "float32", [n, 3]), ("point_features", "float32", [n, c_feat]),
            ("point_scores", "float32", [n]), ("rois", "float32", ["R", 7]), ("pooled_idx", "int64", ["R", p])]
-    for l, sa in enumerate(cfg["rcnn"]["sa"]):
-        if sa["npoint"] == -1:
+    for l, sa in enumerate(cfg.rcnn.sa):
+        if sa.npoint == -1:
             break
-        ins.append((f"rsa{l}_centers", "int64", ["R", sa["npoint"]]))
-        ins.append((f"rsa{l}_group", "int64", ["R", sa["npoint"], sa["nsample"]]))
+        ins.append((f"rsa{l}_centers", "int64", ["R", sa.npoint]))
+        ins.append((f"rsa{l}_group", "int64", ["R", sa.npoint, sa.nsample]))
     outs = [("rcnn_cls", "float32", ["R"]), ("box_residual", "float32", ["R", 7]),
             ("log_scales", "float32", ["R", 24]), ("boxes", "float32", ["R", 7])]
     return ins, outs
 
 
-def sample_inputs(cfg: dict, rpn, seed: int = 0):
+def sample_inputs(cfg: NetConfig, rpn, seed: int = 0):
     """Realistic feeds for both graphs from a toy frame (reference index ops)."""
     with tempfile.TemporaryDirectory() as d:
         toydata.write_dataset(Path(d), frames=1, seed=seed)
@@ -118,7 +119,7 @@ def sample_inputs(cfg: dict, rpn, seed: int = 0):
         frame = KittiDataset(d, "train", cfg).load(0)
     s = rpn_sample(cfg, frame, None)
     feeds = {"points": s["points"].astype(np.float32)}
-    if cfg["points"]["use_intensity"]:
+    if cfg.points.use_intensity:
         feeds["intensity"] = s["intensity"][:, None].astype(np.float32)
     for l, (c, gs) in enumerate(s["idx"]["sa"]):
         feeds[f"sa{l}_centers"] = c
@@ -176,7 +177,7 @@ def sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def export_bundle(cfg: dict, rpn, rcnn, out: Path, meta: dict, seed: int = 0) -> dict:
+def export_bundle(cfg: NetConfig, rpn, rcnn, out: Path, meta: dict, seed: int = 0) -> dict:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rpn.eval()
@@ -186,7 +187,7 @@ def export_bundle(cfg: dict, rpn, rcnn, out: Path, meta: dict, seed: int = 0) ->
     rcnn_in, rcnn_out = rcnn_io(cfg, rpn.cout)
     assert [n for n, _, _ in rpn_in] == list(feeds), (list(feeds), rpn_in)
     assert [n for n, _, _ in rcnn_in] == list(r_feeds)
-    n_sa = sum(1 for sa in cfg["rcnn"]["sa"] if sa["npoint"] != -1)
+    n_sa = sum(1 for sa in cfg.rcnn.sa if sa.npoint != -1)
     rpn_m, rcnn_m = RPNExport(rpn, cfg).eval(), RCNNExport(rcnn, n_sa).eval()
     ops_rpn = _export(rpn_m, feeds, rpn_out, out / "rpn.onnx", None)
     dyn = {n: {0: "R"} for n, _, shape in rcnn_in + rcnn_out if shape and shape[0] == "R"}
@@ -196,7 +197,7 @@ def export_bundle(cfg: dict, rpn, rcnn, out: Path, meta: dict, seed: int = 0) ->
     # a different ROI count than the one traced, to prove the dynamic axis
     sub = {k: (v[:2] if k in {n for n, _, s in rcnn_in if s[0] == "R"} else v) for k, v in r_feeds.items()}
     diff_rcnn_r2 = parity(rcnn_m, sub, out / "rcnn.onnx", [o[0] for o in rcnn_out])
-    r = cfg["rcnn"]
+    r, p = cfg.rcnn, cfg.points
     lay = bin_layout(cfg)
     if meta.get("loss") not in LOG_SCALES:
         raise ValueError(f"unknown stage-2 loss {meta.get('loss')!r}: one of {sorted(STAGE2_LOSSES)} or None")
@@ -204,45 +205,45 @@ def export_bundle(cfg: dict, rpn, rcnn, out: Path, meta: dict, seed: int = 0) ->
     tensors = lambda io: [{"name": n, "dtype": d, "shape": s} for n, d, s in io]  # noqa: E731
     model = {
         "format_version": FORMAT_VERSION,
-        "config_name": cfg["name"],
-        "config": cfg,
-        "class_names": cfg["classes"],
-        "mean_size_hwl": cfg["mean_size_hwl"],
+        "config_name": cfg.name,
+        "config": cfg.to_dict(),
+        "class_names": list(cfg.classes),
+        "mean_size_hwl": to_json(cfg.mean_size_hwl),
         "frame": "camera rect (x right, y down, z forward), KITTI boxes: bottom-centre location, h w l, ry",
         "points": {
-            "num_points": cfg["points"]["num_points"],
-            "use_intensity": cfg["points"]["use_intensity"],
+            "num_points": p.num_points,
+            "use_intensity": p.use_intensity,
             "sampling": ("n_in >= N: floor(i * n_in / N); n_in < N: i % n_in (index_ops.subsample_points), over FOV-cropped points in file order"
-                         if cfg["points"].get("keep_beyond") is None else
-                         f"every FOV point of rect z >= {cfg['points']['keep_beyond']} m kept, the nearer ones thinned by "
+                         if p.keep_beyond is None else
+                         f"every FOV point of rect z >= {p.keep_beyond} m kept, the nearer ones thinned by "
                          "index_ops.subsample_points to fill N; indices ascending (index_ops.subsample_points_range)"),
             "fov_crop": {"image": "depth > 0 and P2 projection inside [0,W)x[0,H) (W,H of image_2, else image_size)",
-                         "image_size": cfg["points"]["image_size"], "area_x": cfg["points"]["area_x"],
-                         "area_y": cfg["points"]["area_y"], "area_z": cfg["points"]["area_z"]},
-        } | ({"keep_beyond": cfg["points"]["keep_beyond"]} if cfg["points"].get("keep_beyond") is not None else {}),
+                         "image_size": list(p.image_size), "area_x": list(p.area_x),
+                         "area_y": list(p.area_y), "area_z": list(p.area_z)},
+        } | ({"keep_beyond": p.keep_beyond} if p.keep_beyond is not None else {}),
         "index_ops": {
             "reference": "models/src/cumodels/index_ops.py; test vectors models/testdata/index_ops.json",
-            "rpn_sa": [{"npoint": sa["npoint"], "radius": sa["radius"], "nsample": sa["nsample"]} for sa in cfg["rpn"]["sa"]],
+            "rpn_sa": [{"npoint": sa.npoint, "radius": list(sa.radius), "nsample": list(sa.nsample)} for sa in cfg.rpn.sa],
             "rpn_fp": "fp{k}: three_nn(level k points, level k+1 points), level 0 = input points, level l+1 = sa{l} centres",
-            "roi_pool": {"extra_width": r["pool_extra_width"], "num_points": r["num_points"],
+            "roi_pool": {"extra_width": r.pool_extra_width, "num_points": r.num_points,
                          "empty": "all indices 0; the ROI is dropped before the RCNN"},
-            "rcnn_sa": [{"npoint": sa["npoint"], "radius": sa["radius"], "nsample": sa["nsample"]} for sa in r["sa"]],
+            "rcnn_sa": [{"npoint": sa.npoint, "radius": sa.radius, "nsample": sa.nsample} for sa in r.sa],
             "rcnn_sa_coords": "the pooled points' camera-frame coordinates, per ROI; indices local to the ROI",
         },
         "rpn": {
-            "bins": {"loc_scope": cfg["rpn"]["loc_scope"], "loc_bin_size": cfg["rpn"]["loc_bin_size"],
-                     "num_head_bin": cfg["rpn"]["num_head_bin"], "layout": lay,
+            "bins": {"loc_scope": cfg.rpn.loc_scope, "loc_bin_size": cfg.rpn.loc_bin_size,
+                     "num_head_bin": cfg.rpn.num_head_bin, "layout": lay,
                      "decode": "losses.decode_rpn: x,z = point + bin*size + size/2 - scope + res*size; centre y = point y + y_res; ry = bin*2pi/nh + res*pi/nh; hwl = mean*(1+res); location y = centre y + h/2"},
-            "nms_test": cfg["rpn"]["nms_test"],
+            "nms_test": to_json(cfg.rpn.nms_test),
             "score": "sigmoid(rpn_cls)",
         },
         "rcnn": {
             "decode": "network.decode_residual (boxes output is already decoded)",
-            "score_thresh": r["score_thresh"], "nms_thresh": r["nms_thresh"],
+            "score_thresh": r.score_thresh, "nms_thresh": r.nms_thresh,
             "log_scales": log_scales,
             "log_scales_layout": "corners24: s = ln b; index 3*k + j: corner k (corner_order), component j = x, y, z (camera rect); box7: first 7 = log scales of the x y z h w l ry residuals; untrained: the scale head was not trained (no uncertainty)",
         },
-        "nms": {"rpn": cfg["rpn"]["nms_test"], "final_bev_iou": r["nms_thresh"], "final_max_boxes": r["final_max_boxes"]},
+        "nms": {"rpn": to_json(cfg.rpn.nms_test), "final_bev_iou": r.nms_thresh, "final_max_boxes": r.final_max_boxes},
         "corner_order": {"signs_x_top_z": [list(s) for s in geometry.CORNER_SIGNS],
                          "doc": "crates/cu-core/src/box3.rs: local (x*l/2, -top*h, z*w/2), camera = R(ry) local + location"},
         "tensors": {"rpn": {"inputs": tensors(rpn_in), "outputs": tensors(rpn_out)},
@@ -310,7 +311,7 @@ def main(argv=None):
     else:
         if a.run is None:
             ap.error("give RUN_DIR or --random")
-        cfg = load_config(json.loads((a.run / "config.json").read_text()))
+        cfg = load_config(json.loads((a.run / "config.json").read_text()), str(a.run / "config.json"))
         rpn, rcnn = build_models(cfg)
         rpn.load_state_dict(torch.load(a.run / "rpn.pt", map_location="cpu", weights_only=True))
         rcnn.load_state_dict(torch.load(a.run / "rcnn.pt", map_location="cpu", weights_only=True))

@@ -39,6 +39,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from . import fast_ops, pipeline
+from .config import NetConfig
 from .losses import encode_rpn_targets, rpn_reg_loss, sigmoid_focal
 from .network import _BN, MLP, RCNN, RPN, decode_residual, rot_points
 
@@ -276,7 +277,7 @@ def rpn_forward(rpn: RPN, points: torch.Tensor, intensity: "torch.Tensor | None"
     return up.view(b, n, c), cls.view(b, n), reg
 
 
-def rpn_step_loss(cfg: dict, rpn: RPN, samples: list[dict], device="cpu"):
+def rpn_step_loss(cfg: NetConfig, rpn: RPN, samples: list[dict], device="cpu"):
     """``train.rpn_loss(cfg, *train.rpn_forward(rpn, samples))`` with :func:`rpn_forward`:
     ``(loss, parts)``."""
     from .train import mean_hwl
@@ -291,8 +292,8 @@ def rpn_step_loss(cfg: dict, rpn: RPN, samples: list[dict], device="cpu"):
     gt = torch.as_tensor(np.stack([s["gt"] for s in samples]), device=device, dtype=torch.float32)
     pos = (label > 0).float()
     w = (label >= 0).float() / torch.clamp(pos.sum(), min=1.0)
-    r = cfg["rpn"]
-    l_cls = sigmoid_focal(cls, pos, w, r["focal_alpha"], r["focal_gamma"])
+    r = cfg.rpn
+    l_cls = sigmoid_focal(cls, pos, w, r.focal_alpha, r.focal_gamma)
     if len(rows):
         p, g = pts.reshape(-1, 3)[fg], gt.reshape(-1, 7)[fg]
         t = encode_rpn_targets(cfg, p, g, mean_hwl(cfg).to(device))

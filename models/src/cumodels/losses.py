@@ -25,6 +25,7 @@ import torch
 import torch.nn.functional as F
 
 from . import geometry
+from .config import NetConfig
 
 STAGE2_LOSSES = ("l1", "corner-l1", "laplace", "corner-laplace")
 LN2 = math.log(2.0)
@@ -48,10 +49,10 @@ def sigmoid_focal(logits, labels, weights, alpha: float = 0.25, gamma: float = 2
 # ------------------------------------------------------------------------- RPN bins
 
 
-def bin_layout(cfg: dict) -> dict:
-    r = cfg["rpn"]
-    nb = int(round(r["loc_scope"] / r["loc_bin_size"])) * 2
-    nh = r["num_head_bin"]
+def bin_layout(cfg: NetConfig) -> dict:
+    r = cfg.rpn
+    nb = int(round(r.loc_scope / r.loc_bin_size)) * 2
+    nh = r.num_head_bin
     o = {"x_bin": 0, "z_bin": nb, "x_res": 2 * nb, "z_res": 3 * nb, "y_res": 4 * nb}
     o["ry_bin"] = 4 * nb + 1
     o["ry_res"] = o["ry_bin"] + nh
@@ -60,10 +61,10 @@ def bin_layout(cfg: dict) -> dict:
     return o
 
 
-def encode_rpn_targets(cfg: dict, pts, gt, mean_hwl):
+def encode_rpn_targets(cfg: NetConfig, pts, gt, mean_hwl):
     """Bin targets of points ``pts [F, 3]`` inside boxes ``gt [F, 7]`` (torch)."""
-    r, lay = cfg["rpn"], bin_layout(cfg)
-    scope, bs = r["loc_scope"], r["loc_bin_size"]
+    r, lay = cfg.rpn, bin_layout(cfg)
+    scope, bs = r.loc_scope, r.loc_bin_size
     centre_y = gt[:, 1] - gt[:, 3] / 2
     t = {}
     for k, ax in (("x", 0), ("z", 2)):
@@ -82,7 +83,7 @@ def encode_rpn_targets(cfg: dict, pts, gt, mean_hwl):
     return t
 
 
-def rpn_reg_loss(cfg: dict, reg, t):
+def rpn_reg_loss(cfg: NetConfig, reg, t):
     """PointRCNN's bin loss for foreground points: CE on bins, smooth L1 on the residuals."""
     lay = bin_layout(cfg)
     nb, nh = lay["nb"], lay["nh"]
@@ -100,11 +101,11 @@ def rpn_reg_loss(cfg: dict, reg, t):
     return loss
 
 
-def decode_rpn(cfg: dict, pts, reg, mean_hwl):
+def decode_rpn(cfg: NetConfig, pts, reg, mean_hwl):
     """Boxes ``[N, 7]`` (KITTI convention) from the RPN's bin outputs at points ``[N, 3]``."""
-    r, lay = cfg["rpn"], bin_layout(cfg)
+    r, lay = cfg.rpn, bin_layout(cfg)
     nb, nh = lay["nb"], lay["nh"]
-    scope, bs = r["loc_scope"], r["loc_bin_size"]
+    scope, bs = r.loc_scope, r.loc_bin_size
     out = []
     for k, ax in (("x", 0), ("z", 2)):
         b = reg[:, lay[k + "_bin"] : lay[k + "_bin"] + nb].argmax(1)

@@ -25,7 +25,7 @@ import math
 import torch
 from torch import nn
 
-from .config import reg_channels
+from .config import NetConfig, reg_channels
 
 
 def batched_gather(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
@@ -105,27 +105,27 @@ def head(cin: int, widths: list[int], cout: int, dropout: float = 0.0) -> nn.Seq
 
 
 class RPN(nn.Module):
-    def __init__(self, cfg: dict):
+    def __init__(self, cfg: NetConfig):
         super().__init__()
-        r = cfg["rpn"]
-        self.use_intensity = cfg["points"]["use_intensity"]
+        r = cfg.rpn
+        self.use_intensity = cfg.points.use_intensity
         cin = 1 if self.use_intensity else 0
         skip = [cin]
         self.sa = nn.ModuleList()
-        for sa in r["sa"]:
-            m = SetAbstraction(cin, sa["mlps"])
+        for sa in r.sa:
+            m = SetAbstraction(cin, sa.mlps)
             self.sa.append(m)
             cin = m.cout
             skip.append(cin)
-        self.fp = nn.ModuleList([None] * len(r["fp"]))  # type: ignore[list-item]
+        self.fp = nn.ModuleList([None] * len(r.fp))  # type: ignore[list-item]
         up = skip[-1]
-        for k in reversed(range(len(r["fp"]))):
-            m = FeaturePropagation(skip[k] + up, r["fp"][k])
+        for k in reversed(range(len(r.fp))):
+            m = FeaturePropagation(skip[k] + up, r.fp[k])
             self.fp[k] = m
             up = m.cout
         self.cout = up
-        self.cls_head = head(up, r["cls_fc"], 1)
-        self.reg_head = head(up, r["reg_fc"], reg_channels(cfg), r["dropout"])
+        self.cls_head = head(up, r.cls_fc, 1)
+        self.reg_head = head(up, r.reg_fc, reg_channels(cfg), r.dropout)
         nn.init.constant_(self.cls_head[-1].bias, -math.log((1 - 0.01) / 0.01))
 
     def forward(self, points, intensity, sa_idx, fp_idx):
@@ -204,31 +204,31 @@ def encode_residual(rois: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
 
 
 class RCNN(nn.Module):
-    def __init__(self, cfg: dict, point_channels: int):
+    def __init__(self, cfg: NetConfig, point_channels: int):
         super().__init__()
-        r = cfg["rcnn"]
-        self.range_norm = float(r["range_norm"])
-        self.xyz_up = MLP(5, r["xyz_up"])
+        r = cfg.rcnn
+        self.range_norm = float(r.range_norm)
+        self.xyz_up = MLP(5, r.xyz_up)
         cu = self.xyz_up.cout
         self.merge = MLP(cu + point_channels, [cu])
         cin = cu
         self.sa = nn.ModuleList()
-        for sa in r["sa"]:
-            m = MLP(cin + 3, sa["mlp"])
+        for sa in r.sa:
+            m = MLP(cin + 3, sa.mlp)
             self.sa.append(m)
             cin = m.cout
-        self.cls_head = head(cin, r["cls_fc"], 1, r["dropout"])
+        self.cls_head = head(cin, r.cls_fc, 1, r.dropout)
         # rcnn.reg_roi_size: the box regression also sees the ROI's log size relative to the
         # class mean. Its targets are sizes relative to the ROI's (``encode_residual``), which
         # the canonical-frame features carry only through where the points fall. Tested against
-        # a control run (models/scripts/long_train.sh, g against eplus): it did not widen the
-        # predicted size spread.
-        self.reg_roi_size = bool(r.get("reg_roi_size", False))
-        self.log_mean_hwl = [math.log(v) for v in cfg["mean_size_hwl"][0]]
-        self.reg_head = head(cin + (3 if self.reg_roi_size else 0), r["reg_fc"], 7, r["dropout"])
+        # a control run (experiment sim8k-roisize-rcnn-plus2 against sim8k-rcnn-4ep-plus2): it did
+        # not widen the predicted size spread.
+        self.reg_roi_size = r.reg_roi_size
+        self.log_mean_hwl = [math.log(v) for v in cfg.mean_size_hwl[0]]
+        self.reg_head = head(cin + (3 if self.reg_roi_size else 0), r.reg_fc, 7, r.dropout)
         # The scale head also sees the ROI's heading and range: the scales are of camera-frame
         # corner components, which the canonical-frame features alone cannot orient.
-        self.scale_head = head(cin + 3, r["scale_fc"], 24, r["dropout"])
+        self.scale_head = head(cin + 3, r.scale_fc, 24, r.dropout)
         nn.init.normal_(self.reg_head[-1].weight, std=1e-3)
         nn.init.zeros_(self.reg_head[-1].bias)
         nn.init.normal_(self.scale_head[-1].weight, std=1e-3)

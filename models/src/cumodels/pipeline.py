@@ -15,20 +15,21 @@ import numpy as np
 import torch
 
 from . import fast_ops, index_ops
+from .config import NetConfig
 
 
-def rpn_indices(cfg: dict, xyz: np.ndarray) -> dict:
+def rpn_indices(cfg: NetConfig, xyz: np.ndarray) -> dict:
     """Index inputs of the RPN for one frame's points ``[N, 3]``."""
     out: dict = {"sa": [], "fp": []}
     levels = [np.asarray(xyz, dtype=np.float32)]
-    for sa in cfg["rpn"]["sa"]:
+    for sa in cfg.rpn.sa:
         cur = levels[-1]
-        c = fast_ops.fps(cur, sa["npoint"])
+        c = fast_ops.fps(cur, sa.npoint)
         new = cur[c]
-        groups = [fast_ops.ball_query(cur, new, r, k) for r, k in zip(sa["radius"], sa["nsample"])]
+        groups = [fast_ops.ball_query(cur, new, r, k) for r, k in zip(sa.radius, sa.nsample)]
         out["sa"].append((c, groups))
         levels.append(new)
-    for k in range(len(cfg["rpn"]["fp"])):
+    for k in range(len(cfg.rpn.fp)):
         out["fp"].append(fast_ops.three_nn(levels[k], levels[k + 1]))
     return out
 
@@ -48,25 +49,25 @@ def collate_rpn(idx_list: list[dict], device="cpu"):
     return sa_idx, fp_idx
 
 
-def rcnn_indices(cfg: dict, pooled_xyz: np.ndarray) -> list:
+def rcnn_indices(cfg: NetConfig, pooled_xyz: np.ndarray) -> list:
     """Index inputs of the RCNN's SA layers for pooled points ``[R, P, 3]`` (batched over R)."""
     out = []
     cur = np.asarray(pooled_xyz, dtype=np.float32)
-    for sa in cfg["rcnn"]["sa"]:
-        if sa["npoint"] == -1:
+    for sa in cfg.rcnn.sa:
+        if sa.npoint == -1:
             break
-        c = fast_ops.fps(cur, sa["npoint"])
+        c = fast_ops.fps(cur, sa.npoint)
         new = np.take_along_axis(cur, c[..., None], axis=1)
-        g = fast_ops.ball_query(cur, new, sa["radius"], sa["nsample"])
+        g = fast_ops.ball_query(cur, new, sa.radius, sa.nsample)
         out.append((c, g))
         cur = new
     return out
 
 
-def rcnn_inputs(cfg: dict, points: np.ndarray, rois: np.ndarray):
+def rcnn_inputs(cfg: NetConfig, points: np.ndarray, rois: np.ndarray):
     """Pooling + SA indices for ROIs of one frame: (pooled_idx [R,P], empty [R], sa_idx)."""
-    r = cfg["rcnn"]
-    pooled, empty = fast_ops.roi_pool_many(points, rois, r["pool_extra_width"], r["num_points"])
+    r = cfg.rcnn
+    pooled, empty = fast_ops.roi_pool_many(points, rois, r.pool_extra_width, r.num_points)
     sa = rcnn_indices(cfg, np.asarray(points, dtype=np.float32)[pooled])
     return pooled, empty, sa
 

@@ -37,7 +37,9 @@ import numpy as np
 import torch
 
 from . import fast_ops, geometry, pipeline, realaug
+from .config import NetConfig
 from .data import augment
+from .schema import to_json
 
 #: metres added around each GT box (beyond ``pool_extra_width``) when choosing the stored points
 GT_MARGIN = 2.5
@@ -54,11 +56,11 @@ def rpn_digest(rpn: torch.nn.Module) -> str:
     return h.hexdigest()
 
 
-def cfg_digest(cfg: dict, extra: "dict | None" = None) -> str:
+def cfg_digest(cfg: NetConfig, extra: "dict | None" = None) -> str:
     """sha256 of what a view depends on besides the RPN: points, rpn, the augmentation and the
     pool width (``extra``: e.g. the real-scan augmentation's settings)."""
-    key = {"points": cfg["points"], "rpn": cfg["rpn"], "aug": cfg["train"]["aug"],
-           "pool": cfg["rcnn"]["pool_extra_width"], "margin": GT_MARGIN, "extra": extra or {}}
+    key = {"points": to_json(cfg.points), "rpn": to_json(cfg.rpn), "aug": to_json(cfg.train.aug),
+           "pool": cfg.rcnn.pool_extra_width, "margin": GT_MARGIN, "extra": extra or {}}
     return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()
 
 
@@ -74,21 +76,21 @@ class View:
     full: bool  # every sampled point kept (recomputed views)
 
 
-def draw_view(cfg: dict, ds, i: int, view: int, seed: int, real: "realaug.RealAug | None" = None,
+def draw_view(cfg: NetConfig, ds, i: int, view: int, seed: int, real: "realaug.RealAug | None" = None,
               aug_sets: "frozenset[int] | None" = None):
     """Frame ``i``'s augmented view ``view`` and its ``rpn_sample`` (the draws of ``EpochBatches``)."""
     rng = np.random.default_rng([seed, _VIEW_TAG, i, view])
     f = ds.load(int(i))
     if real is not None and real.active() and (aug_sets is None or realaug.set_of(ds, int(i)) in aug_sets):
         f = real(f, rng)
-    f = augment(f, cfg["train"]["aug"], rng)
+    f = augment(f, cfg.train.aug, rng)
     from .train import rpn_sample  # train imports this module
 
     return f, rpn_sample(cfg, f, rng)
 
 
 @torch.no_grad()
-def compute_view(cfg: dict, rpn, frame, sample: dict, device="cpu", full: bool = False) -> View:
+def compute_view(cfg: NetConfig, rpn, frame, sample: dict, device="cpu", full: bool = False) -> View:
     """RPN forward + training proposals of one view (``train.rcnn_batch``'s stage-1 part)."""
     from .train import proposals, rpn_forward
 
@@ -100,7 +102,7 @@ def compute_view(cfg: dict, rpn, frame, sample: dict, device="cpu", full: bool =
     if full:
         keep = np.arange(len(p))
     else:
-        extra = cfg["rcnn"]["pool_extra_width"]
+        extra = cfg.rcnn.pool_extra_width
         m = np.zeros(len(p), bool)
         if len(props):
             m |= fast_ops.points_in_boxes(p, props, extra).any(0)
@@ -137,11 +139,11 @@ def _contained(roi: np.ndarray, gt: np.ndarray, width: float) -> bool:
     return bool(np.all(np.abs(lo[:, 0]) <= big[5] / 2) and np.all(np.abs(lo[:, 2]) <= big[4] / 2))
 
 
-def rois_reachable(cfg: dict, v: View, rois: np.ndarray) -> bool:
+def rois_reachable(cfg: NetConfig, v: View, rois: np.ndarray) -> bool:
     """Whether pooling every ROI on the stored points is pooling it on all the sampled points."""
     if v.full:
         return True
-    width = cfg["rcnn"]["pool_extra_width"]
+    width = cfg.rcnn.pool_extra_width
     for r in rois:
         if len(v.proposals) and np.any(np.all(v.proposals == r, axis=1)):
             continue
@@ -150,7 +152,7 @@ def rois_reachable(cfg: dict, v: View, rois: np.ndarray) -> bool:
     return True
 
 
-def assemble(cfg: dict, views: list[View], rng: np.random.Generator, device="cpu") -> dict:
+def assemble(cfg: NetConfig, views: list[View], rng: np.random.Generator, device="cpu") -> dict:
     """``train.rcnn_batch(train=True)`` on cached views: ROI sampling + jitter, pooling, indices,
     concatenated (indices into the concatenated stored points). The ``View`` list may be edited
     in place (a view whose ROIs left its stored points is replaced by ``recompute``)."""
@@ -205,7 +207,7 @@ class _Unreachable(Exception):
 class ViewCache:
     """Views of one dataset on one frozen RPN, in ``root/<rpn hash>-<config hash>/``."""
 
-    def __init__(self, root: Path, cfg: dict, rpn, ds, seed: int, views: int,
+    def __init__(self, root: Path, cfg: NetConfig, rpn, ds, seed: int, views: int,
                  real: "realaug.RealAug | None" = None, aug_sets: "frozenset[int] | None" = None,
                  real_key: "dict | None" = None):
         self.cfg, self.rpn, self.ds, self.seed, self.views = cfg, rpn, ds, seed, max(1, int(views))
@@ -265,7 +267,7 @@ class CachedEpochBatches(torch.utils.data.Dataset):
         return ids, self.cache.batch(ids, self.key[1], rng), rng
 
 
-def for_training(args, cfg: dict, rpn, ds, real, epoch: int, order, bs: int, rank: int) -> CachedEpochBatches:
+def for_training(args, cfg: NetConfig, rpn, ds, real, epoch: int, order, bs: int, rank: int) -> CachedEpochBatches:
     """The stage-2 epoch source of ``train.py --rcnn-cache DIR`` (one cache per RPN and config)."""
     key = {"gt_db": args.gt_db, "gt_target": args.gt_target, "object_dropout": args.object_dropout,
            "beam_dropout": list(args.beam_dropout), "point_dropout": args.point_dropout,

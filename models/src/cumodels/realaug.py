@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from . import geometry
+from .config import NetConfig
 from .data import Frame, KittiDataset
 
 
@@ -49,14 +50,14 @@ def parse_set(text: str) -> tuple[str, str, int]:
 class MixedDataset:
     """Frames of several KITTI sets; set ``k`` appears ``repeat_k`` times per epoch."""
 
-    def __init__(self, sets: list[tuple[str, str, int]], cfg: dict):
+    def __init__(self, sets: list[tuple[str, str, int]], cfg: NetConfig):
         self.sets = [KittiDataset(root, split, cfg) for root, split, _ in sets]
         self.index: list[tuple[int, int]] = []
         for k, (_, _, rep) in enumerate(sets):
             for _ in range(rep):
                 self.index.extend((k, i) for i in range(len(self.sets[k])))
         self.cfg = cfg
-        self.classes = cfg["classes"]
+        self.classes = cfg.classes
         self.ids = [self.sets[k].ids[i] for k, i in self.index]
 
     def __len__(self):
@@ -114,7 +115,7 @@ class GtDatabase:
         return len(self.entries)
 
     @staticmethod
-    def build(root: str | Path, split: str, cfg: dict, min_points: int = 5, margin: float = 0.1) -> "GtDatabase":
+    def build(root: str | Path, split: str, cfg: NetConfig, min_points: int = 5, margin: float = 0.1) -> "GtDatabase":
         ds = KittiDataset(root, split, cfg)
         out = []
         for i in range(len(ds)):

@@ -45,7 +45,7 @@ import torch
 import torch.nn.functional as F
 
 from . import fast_ops, fast_train, geometry, index_ops, pipeline, realaug
-from .config import InitConfigError, check_init_config, load_config
+from .config import RPN_KEYS, ConfigError, InitConfigError, NetConfig, check_init_config, load_config
 from .data import Frame, KittiDataset, augment, write_kitti_results
 from .losses import (
     STAGE2_LOSSES,
@@ -62,29 +62,29 @@ from .provenance import portable_meta
 # ----------------------------------------------------------------------------- models
 
 
-def build_models(cfg: dict):
+def build_models(cfg: NetConfig):
     rpn = RPN(cfg)
     return rpn, RCNN(cfg, rpn.cout)
 
 
-def mean_hwl(cfg: dict) -> torch.Tensor:
-    return torch.tensor(cfg["mean_size_hwl"][0], dtype=torch.float32)
+def mean_hwl(cfg: NetConfig) -> torch.Tensor:
+    return torch.tensor(cfg.mean_size_hwl[0], dtype=torch.float32)
 
 
 # ----------------------------------------------------------------------------- RPN
 
 
-def rpn_sample(cfg: dict, frame: Frame, rng: np.random.Generator | None) -> dict:
+def rpn_sample(cfg: NetConfig, frame: Frame, rng: np.random.Generator | None) -> dict:
     """Point budget, labels, per-point gt box and index inputs of one frame."""
-    n = cfg["points"]["num_points"]
+    n = cfg.points.num_points
     if len(frame.points) == 0:
         raise ValueError(f"frame {frame.id}: no point in the field of view")
     sel = pipeline.sample_points(len(frame.points), n, rng, frame.points[:, 2],
-                                 cfg["points"].get("keep_beyond"))
+                                 cfg.points.keep_beyond)
     pts = frame.points[sel]
     label = np.zeros(n, np.float32)
     gt_of = np.zeros((n, 7), np.float64)
-    extra = cfg["rpn"]["fg_extra_width"]
+    extra = cfg.rpn.fg_extra_width
     # The inside tests of all boxes at once (the masks do not depend on the labels).
     ins = fast_ops.points_in_boxes(pts, frame.boxes)
     near_all = fast_ops.points_in_boxes(pts, frame.boxes, extra)
@@ -110,14 +110,14 @@ def rpn_forward(rpn, samples: list[dict], device="cpu"):
     return pts, rpn(pts, inten, sa, fp)
 
 
-def rpn_loss(cfg: dict, pts, out, samples, device="cpu"):
+def rpn_loss(cfg: NetConfig, pts, out, samples, device="cpu"):
     _, cls, reg = out
     label = torch.as_tensor(np.stack([s["label"] for s in samples]), device=device)
     gt = torch.as_tensor(np.stack([s["gt"] for s in samples]), device=device, dtype=torch.float32)
     pos = (label > 0).float()
     w = (label >= 0).float() / torch.clamp(pos.sum(), min=1.0)
-    r = cfg["rpn"]
-    l_cls = sigmoid_focal(cls, pos, w, r["focal_alpha"], r["focal_gamma"])
+    r = cfg.rpn
+    l_cls = sigmoid_focal(cls, pos, w, r.focal_alpha, r.focal_gamma)
     fg = label.reshape(-1) > 0
     if fg.any():
         p, g = pts.reshape(-1, 3)[fg], gt.reshape(-1, 7)[fg]
@@ -128,38 +128,38 @@ def rpn_loss(cfg: dict, pts, out, samples, device="cpu"):
     return l_cls + l_reg, {"cls": float(l_cls), "reg": float(l_reg), "fg": int(fg.sum())}
 
 
-def proposals(cfg: dict, pts, cls, reg, train: bool):
+def proposals(cfg: NetConfig, pts, cls, reg, train: bool):
     """Decoded + NMS'd proposals of one frame: (boxes [K, 7], scores [K]) numpy."""
-    nms = cfg["rpn"]["nms_train" if train else "nms_test"]
+    nms = cfg.rpn.nms_train if train else cfg.rpn.nms_test
     scores = torch.sigmoid(cls)
-    k = min(nms["pre"], len(scores))
+    k = min(nms.pre, len(scores))
     top = torch.topk(scores, k).indices
     boxes = decode_rpn(cfg, pts[top], reg[top], mean_hwl(cfg).to(pts.device))
     b, s = boxes.detach().cpu().double().numpy(), scores[top].detach().cpu().numpy()
-    keep = geometry.nms_bev(b, s, nms["thresh"], nms["post"])
+    keep = geometry.nms_bev(b, s, nms.thresh, nms.post)
     return b[keep], s[keep]
 
 
 # ----------------------------------------------------------------------------- RCNN
 
 
-def jitter_gt(cfg: dict, gt: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    j = cfg["rcnn"]["gt_jitter"]
+def jitter_gt(cfg: NetConfig, gt: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    j = cfg.rcnn.gt_jitter
     out = []
-    for _ in range(j["copies"]):
+    for _ in range(j.copies):
         b = gt.copy()
-        b[:, :3] += rng.normal(0, j["xyz"], (len(b), 3))
-        b[:, 3:6] *= np.exp(rng.normal(0, j["hwl"], (len(b), 3)))
-        b[:, 6] += rng.normal(0, j["ry"], len(b))
+        b[:, :3] += rng.normal(0, j.xyz, (len(b), 3))
+        b[:, 3:6] *= np.exp(rng.normal(0, j.hwl, (len(b), 3)))
+        b[:, 6] += rng.normal(0, j.ry, len(b))
         out.append(b)
     return np.concatenate(out) if out else np.zeros((0, 7))
 
 
-def sample_rois(cfg: dict, props: np.ndarray, gt: np.ndarray, rng: np.random.Generator):
+def sample_rois(cfg: NetConfig, props: np.ndarray, gt: np.ndarray, rng: np.random.Generator):
     """PointRCNN-style ROI sampling: (rois [R,7], gt of each [R,7], iou [R])."""
-    r = cfg["rcnn"]
+    r = cfg.rcnn
     cand = np.concatenate([props.reshape(-1, 7), jitter_gt(cfg, gt, rng)]) if len(gt) else props
-    n = r["roi_per_image"]
+    n = r.roi_per_image
     if len(cand) == 0:
         return np.zeros((0, 7)), np.zeros((0, 7)), np.zeros(0)
     if len(gt):
@@ -168,9 +168,9 @@ def sample_rois(cfg: dict, props: np.ndarray, gt: np.ndarray, rng: np.random.Gen
         gt_of = gt[arg]
     else:
         best, gt_of = np.zeros(len(cand)), np.tile(np.array([[0, 0, 1, 1.5, 1.6, 3.9, 0]]), (len(cand), 1))
-    fg = np.nonzero(best >= min(r["reg_fg_thresh"], r["cls_fg_thresh"]))[0]
-    bg = np.nonzero(best < r["cls_bg_thresh"])[0]
-    nfg = min(len(fg), int(round(n * r["fg_ratio"])))
+    fg = np.nonzero(best >= min(r.reg_fg_thresh, r.cls_fg_thresh))[0]
+    bg = np.nonzero(best < r.cls_bg_thresh)[0]
+    nfg = min(len(fg), int(round(n * r.fg_ratio)))
     pick_fg = rng.choice(fg, nfg, replace=False) if nfg else np.zeros(0, np.int64)
     nbg = min(len(bg), n - nfg)
     pick_bg = rng.choice(bg, nbg, replace=False) if nbg else np.zeros(0, np.int64)
@@ -178,7 +178,7 @@ def sample_rois(cfg: dict, props: np.ndarray, gt: np.ndarray, rng: np.random.Gen
     return cand[pick], gt_of[pick], best[pick]
 
 
-def rcnn_batch(cfg: dict, rpn, frames: list[Frame], rng, device="cpu", train=True, rois_given=None, samples=None):
+def rcnn_batch(cfg: NetConfig, rpn, frames: list[Frame], rng, device="cpu", train=True, rois_given=None, samples=None):
     """Frozen-RPN features + sampled ROIs of several frames, concatenated for the RCNN
     (``samples``: their ``rpn_sample``s when already computed, e.g. in a DataLoader worker)."""
     if samples is None:
@@ -224,19 +224,19 @@ def rcnn_batch(cfg: dict, rpn, frames: list[Frame], rng, device="cpu", train=Tru
     }
 
 
-def rcnn_loss(cfg: dict, kind: str, out, batch):
+def rcnn_loss(cfg: NetConfig, kind: str, out, batch):
     cls, res, log_scales, boxes = out
-    r = cfg["rcnn"]
+    r = cfg.rcnn
     iou = batch["iou"]
     lab = torch.full_like(iou, -1.0)
-    lab[iou > r["cls_fg_thresh"]] = 1
-    lab[iou < r["cls_bg_thresh"]] = 0
+    lab[iou > r.cls_fg_thresh] = 1
+    lab[iou < r.cls_bg_thresh] = 0
     valid = lab >= 0
     l_cls = F.binary_cross_entropy_with_logits(cls[valid], lab[valid]) if valid.any() else cls.sum() * 0
-    fg = iou >= r["reg_fg_thresh"]
+    fg = iou >= r.reg_fg_thresh
     if fg.any():
         l_reg = stage2_reg_loss(
-            kind, batch["rois"][fg], res[fg], log_scales[fg], boxes[fg], batch["gt"][fg], r["log_scale_clamp"]
+            kind, batch["rois"][fg], res[fg], log_scales[fg], boxes[fg], batch["gt"][fg], r.log_scale_clamp
         ).mean()
     else:
         l_reg = res.sum() * 0 + log_scales.sum() * 0
@@ -247,7 +247,7 @@ def rcnn_loss(cfg: dict, kind: str, out, batch):
 
 
 @torch.no_grad()
-def detect_many(cfg: dict, rpn, rcnns: list, frame: Frame, device="cpu", sample: dict | None = None):
+def detect_many(cfg: NetConfig, rpn, rcnns: list, frame: Frame, device="cpu", sample: dict | None = None):
     """Two-stage inference of several RCNNs on one frame's shared RPN pass and proposals: one
     ``(boxes [D,7], scores [D], log_scales [D,24])`` per RCNN (``sample``: the frame's
     ``rpn_sample`` when already computed, e.g. in a DataLoader worker)."""
@@ -264,15 +264,15 @@ def detect_many(cfg: dict, rpn, rcnns: list, frame: Frame, device="cpu", sample:
         )
         score = torch.sigmoid(cls).cpu().numpy()
         boxes = boxes.double().cpu().numpy()
-        r = cfg["rcnn"]
-        m = score >= r["score_thresh"]
+        r = cfg.rcnn
+        m = score >= r.score_thresh
         boxes, score, ls = boxes[m], score[m], ls.cpu().numpy()[m]
-        keep = geometry.nms_bev(boxes, score, r["nms_thresh"], r["final_max_boxes"])
+        keep = geometry.nms_bev(boxes, score, r.nms_thresh, r.final_max_boxes)
         outs.append((boxes[keep], score[keep], ls[keep]))
     return outs
 
 
-def detect(cfg: dict, rpn, rcnn, frame: Frame, device="cpu"):
+def detect(cfg: NetConfig, rpn, rcnn, frame: Frame, device="cpu"):
     """Full two-stage inference on one frame: (boxes [D,7], scores [D], log_scales [D,24])."""
     return detect_many(cfg, rpn, [rcnn], frame, device)[0]
 
@@ -398,7 +398,7 @@ class EpochBatches(torch.utils.data.Dataset):
         raw = [self.ds.load(int(i)) for i in ids]
         if self.real is not None:
             raw = [self.real(f, rng) if self._real_aug(int(i)) else f for i, f in zip(ids, raw)]
-        frames = [augment(f, self.cfg["train"]["aug"], rng) for f in raw]
+        frames = [augment(f, self.cfg.train.aug, rng) for f in raw]
         samples = [rpn_sample(self.cfg, f, rng) for f in frames]
         return frames, samples, rng
 
@@ -475,14 +475,19 @@ def _prob_share(text: str) -> tuple[float, float]:
     return p, s
 
 
-def check_init(args, cfg, src: Path) -> None:
-    """``--init``'s weights must come from a run of the same network (``config.check_init_config``,
-    the init's config read from its run dir or bundle); ``--allow-init-config-diff`` skips it."""
-    if not args.allow_init_config_diff:
-        check_init_config(cfg, src)
+def check_init(args, cfg: NetConfig) -> None:
+    """``--init``'s weights must come from a run of the same network, and ``--rpn``'s from one of
+    the same RPN (``config.check_init_config``, their config read from their run dir or bundle);
+    ``--allow-init-config-diff`` skips it. Checked before the run directory is written."""
+    if args.allow_init_config_diff:
+        return
+    if args.init:
+        check_init_config(cfg, Path(args.init))
+    if args.rpn is not None and args.stage in ("rcnn", "val"):
+        check_init_config(cfg, Path(args.rpn), flag="--rpn", only=RPN_KEYS)
 
 
-def _load_init(load, model, state_or_path, src: Path, cfg: dict, part: str) -> None:
+def _load_init(load, model, state_or_path, src: Path, cfg: NetConfig, part: str) -> None:
     """``load(model, state_or_path)``, a shape mismatch reported with both configs' names."""
     try:
         load(model, state_or_path)
@@ -491,7 +496,7 @@ def _load_init(load, model, state_or_path, src: Path, cfg: dict, part: str) -> N
             raise
         first = str(e).strip().splitlines()
         raise InitConfigError(
-            f"--init {src}: its {part} weights do not fit this run's config {cfg.get('name')!r} "
+            f"--init {src}: its {part} weights do not fit this run's config {cfg.name!r} "
             f"(no config of theirs found beside them to name): {' '.join(first[:3])}") from e
 
 
@@ -502,9 +507,9 @@ def train_stage(args, cfg, stage: str, outs: dict, device, rank: int, world: int
     torch.manual_seed(args.seed)  # the RPN's initial weights (stage rpn without --init)
     rpn = RPN(cfg)
     rpn.to(device)
-    tcfg = cfg["train"][stage]
-    epochs = args.epochs if args.epochs is not None else tcfg["epochs"]
-    bs = args.batch_size or tcfg["batch_size"]
+    tcfg = cfg.train.rpn if stage == "rpn" else cfg.train.rcnn
+    epochs = args.epochs if args.epochs is not None else tcfg.epochs
+    bs = args.batch_size or tcfg.batch_size
     ds = training_set(args, cfg)
     real = real_aug(args, cfg)
     ids = list(range(len(ds)))
@@ -515,8 +520,8 @@ def train_stage(args, cfg, stage: str, outs: dict, device, rank: int, world: int
     if per_rank == 0:
         raise ValueError(f"{len(ids)} training frames for {world} processes")
     steps_per_epoch = max(1, math.ceil(per_rank / bs))
-    lr = tcfg["lr"] if args.lr is None else args.lr  # --lr 0 is a learning rate, not "unset"
-    wd, total = tcfg["weight_decay"], epochs * steps_per_epoch
+    lr = tcfg.lr if args.lr is None else args.lr  # --lr 0 is a learning rate, not "unset"
+    wd, total = tcfg.weight_decay, epochs * steps_per_epoch
     heads: list[Head] = []
     if stage == "rcnn":
         src_rpn = Path(args.rpn)
@@ -531,7 +536,6 @@ def train_stage(args, cfg, stage: str, outs: dict, device, rank: int, world: int
             torch.manual_seed(args.seed)  # the same initial weights for every loss
             rcnn = RCNN(cfg, rpn.cout)
             if args.init:
-                check_init(args, cfg, Path(args.init))
                 _load_init(load_rcnn_init, rcnn,
                            torch.load(Path(args.init) / "rcnn.pt", map_location="cpu", weights_only=True),
                            Path(args.init), cfg, "rcnn")
@@ -539,7 +543,6 @@ def train_stage(args, cfg, stage: str, outs: dict, device, rank: int, world: int
     else:
         (loss, out), = outs.items()
         if args.init:
-            check_init(args, cfg, Path(args.init))
             _load_init(load_rpn_weights, rpn, Path(args.init), Path(args.init), cfg, "rpn")
         heads.append(Head(rpn, loss, out, logs[loss], world, lr, wd, total))
     if args.bn_stats:
@@ -761,7 +764,7 @@ def validate(args, cfg, outs: dict, device, logs: dict):
     first_log = next(iter(logs.values()))
     for i, (f, sample) in enumerate(loader):
         for vdir, (boxes, scores, _) in zip(vdirs, detect_many(cfg, rpn, rcnns, f, device, sample)):
-            write_kitti_results(vdir / f"{f.id}.txt", boxes, scores, f.calib, f.image_size, cfg["classes"][0])
+            write_kitti_results(vdir / f"{f.id}.txt", boxes, scores, f.calib, f.image_size, cfg.classes[0])
         if (i + 1) % max(1, args.log_every * 50) == 0 or time.time() - t_log > 60:
             first_log(event="val-progress", frames=i + 1, of=n, seconds=round(time.time() - t0, 1))
             t_log = time.time()
@@ -776,7 +779,7 @@ def validate(args, cfg, outs: dict, device, logs: dict):
         return
     ids = ds.ids[:n]
     for loss, vdir in zip(outs, vdirs):
-        report = cu_kitti.evaluate(args.data, vdir, split=ids, classes=cfg["classes"])
+        report = cu_kitti.evaluate(args.data, vdir, split=ids, classes=list(cfg.classes))
         (vdir / "eval.json").write_text(json.dumps(report, indent=2))
         logs[loss](event="eval", json=str(vdir / "eval.json"),
                    ap_3d_r40={c: v["3d"]["R40"] for c, v in report["ap"].items()})
@@ -867,6 +870,7 @@ def main(argv=None):
     args = parse_args(argv)
     torch.set_num_threads(args.threads)
     cfg = load_config(args.config)
+    check_init(args, cfg)
     rank, world = dist_info()
     device = torch.device(args.device)
     if device.type == "cuda" and world > 1:
@@ -878,8 +882,8 @@ def main(argv=None):
     if rank == 0:
         for loss, d in [*outs.items(), *([] if len(losses) == 1 else [(None, out)])]:
             d.mkdir(parents=True, exist_ok=True)
-            (d / "config.json").write_text(json.dumps(cfg, indent=2))
-            meta = portable_meta({"data": str(Path(args.data).resolve()), "seed": args.seed, "config": cfg["name"],
+            (d / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
+            meta = portable_meta({"data": str(Path(args.data).resolve()), "seed": args.seed, "config": cfg.name,
                                   "train_split": args.train_split, "command": " ".join(sys.argv),
                                   "mix": args.mix, "data_repeat": args.data_repeat, "init": args.init,
                                   "real_aug": {"gt_db": args.gt_db, "gt_target": args.gt_target,
@@ -913,5 +917,15 @@ def main(argv=None):
     if rank == 0 and not args.no_val and args.stage in ("rcnn", "both", "val"):
         validate(args, cfg, outs, device, logs)
 
+def cli(argv=None) -> int:
+    """``main`` with a config or ``--init`` mismatch reported as one line (exit 2)."""
+    try:
+        main(argv)
+    except (ConfigError, InitConfigError) as e:
+        print(f"cumodels.train: error: {e}", file=sys.stderr)
+        return 2
+    return 0
+
+
 if __name__ == "__main__":
-    main()
+    sys.exit(cli())
