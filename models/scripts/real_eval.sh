@@ -14,7 +14,7 @@
 # 100 real frames, 388 cars, where a bundle trained on simulation only has never seen them; the 15
 # val frames cap Car R40 at 22.5 / 50 / 55 ((n - 1) / 40 with n = 10 / 21 / 23 GT: fewer GT than the
 # devkit's 40 recall points), 100 frames do not (perfect boxes score 100 there).
-# Not a held-out figure for a bundle trained on those frames (F, F2, G2, lite8k-real ...).
+# Not a held-out figure for a bundle trained on those frames (the default, lite8k-longreal, ...).
 set -euo pipefail
 src=${1:?usage: real_eval.sh RUN_OR_BUNDLE SYNTH_ROOT [OUT]}
 synth=${2:?usage: real_eval.sh RUN_OR_BUNDLE SYNTH_ROOT [OUT]}

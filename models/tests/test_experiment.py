@@ -3,6 +3,7 @@ its errors, the fold assignment, --init's config check, and a whole 2-fold exper
 frames (real training and export, a stand-in `cu` for detect and eval) that resumes by steps."""
 import json
 import os
+import shutil
 import stat
 import sys
 from pathlib import Path
@@ -11,6 +12,7 @@ import pytest
 import torch
 
 from cumodels import experiment as E
+from cumodels import experiment_spec as S
 from cumodels import export, toydata, train
 from cumodels.config import InitConfigError, load_config
 from tiny import tiny_cfg
@@ -53,17 +55,33 @@ def test_val_frames_are_refused_as_training_data(tmp_path):
         E.load_experiment("v", tmp_path)
 
 
-def test_the_committed_experiments_are_valid():
-    names = sorted(p.stem for p in E.EXPERIMENTS_DIR.glob("*.json"))
-    assert {"sim-only", "realft-rcnn", "realft-both"} <= set(names)
+def need_shared() -> None:
     if not REAL_TRAIN.exists():
+        if os.environ.get("CU_REQUIRE_SHARED") == "1":
+            raise RuntimeError(f"CU_REQUIRE_SHARED=1 but {REAL_TRAIN} is missing")
         pytest.skip("needs ../shared/kitti-real-train")
+
+
+def test_the_committed_experiments_are_valid(tmp_path, capsys):
+    """Every committed experiment parses and validates (with the experiments and removed bundles
+    its weights come from, and its datasets), and `check` prints its plan; the recipes of the
+    training scripts they replace are among them."""
+    names = sorted(p.stem for p in E.EXPERIMENTS_DIR.glob("*.json"))
+    assert {"sim-only", "realft-rcnn", "realft-both", "sim8k-rcnn-4ep", "sim8k-real5-roisize-rcnn-plus2",
+            "layouts-sim1000-lite-both", "noise-kitti-labels-4losses-s1", "loss-ablation-sim-4losses-3ep"} <= set(names)
+    need_shared()
     for n in names:
         exp = E.load_experiment(n)
-        assert exp.cv is not None and exp.cv.folds >= 4
-        assert (E.repo_path(exp.init) / "model.json").is_file()  # a committed bundle
-        # out-of-fold: the stages start from the simulation-only bundle, which saw no real frame
-        assert exp.cv.in_sample or exp.init == "models/lite8k-long"
+        plan = [s.name for s in E.Runner(exp, tmp_path).plan()]
+        assert plan and len(exp.description) > 40, n
+        assert E.main(["--runs", str(tmp_path), "check", n]) == 0
+        out = capsys.readouterr().out
+        assert out.startswith(f"{n}: {exp.description}\n")
+        assert [line.split()[0] for line in out.split("  steps:\n")[1].splitlines()] == plan
+        if exp.cv is not None:  # out-of-fold: the stages start from the simulation-only bundle
+            assert exp.cv.folds >= 4 and (exp.cv.in_sample or exp.init == "models/lite8k-long"), n
+        else:
+            assert exp.eval_sets, f"{n} evaluates nothing"
 
 
 # ----------------------------------------------------------------------------- --init's config
@@ -71,7 +89,7 @@ def test_the_committed_experiments_are_valid():
 
 def test_init_with_another_network_config_fails_naming_both(tmp_path):
     """models/lite8k-longreal2 was trained with lite8k-roisize (3 more RCNN inputs): --config
-    lite8k used to fail deep in PyTorch ("size mismatch for reg_head.0.net.0.weight")."""
+    lite8k would fail deep in PyTorch ("size mismatch for reg_head.0.net.0.weight")."""
     data = toydata.write_dataset(tmp_path / "data", frames=1, seed=1)
     rpn, _ = train.build_models(load_config("lite8k"))
     torch.save(rpn.state_dict(), tmp_path / "rpn.pt")  # a frozen RPN of the run's network
@@ -80,11 +98,29 @@ def test_init_with_another_network_config_fails_naming_both(tmp_path):
             "--epochs", "1", "--workers", "0", "--no-val"]
     with pytest.raises(InitConfigError, match=r"config 'lite8k-roisize'.*this run's config is 'lite8k'.*reg_roi_size"):
         train.main(argv)
-    # another point budget (long_train.sh E: lite's weights at lite8k's) and the roisize upgrade stay allowed
+    # another point budget (sim8k-rcnn-4ep: lite's weights at lite8k's) and the roisize upgrade stay allowed
     from cumodels.config import check_init_config
 
     assert check_init_config(load_config("lite"), REPO / "models/lite8k-long/torch") is not None
     assert check_init_config(load_config("lite8k-roisize"), REPO / "models/lite8k-long/torch") is not None
+
+
+def test_the_train_cli_reports_an_init_of_another_config_in_one_line(tmp_path, capsys):
+    """As a new user would try it: the default bundle's weights with the plain lite8k config.
+    One line naming both configs, exit 2, and no run directory written; a frozen RPN of another
+    network (--rpn) likewise."""
+    out = tmp_path / "run"
+    rc = train.cli(["--data", str(tmp_path), "--init", str(REPO / "models/lite8k-longreal2/torch"),
+                    "--config", "lite8k", "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2 and len(err.strip().splitlines()) == 1 and not out.exists()
+    assert "config 'lite8k-roisize'" in err and "this run's config is 'lite8k'" in err and "rcnn.reg_roi_size" in err
+    cfgp = tmp_path / "tiny.json"
+    cfgp.write_text(json.dumps(tiny_cfg().to_dict()))
+    rc = train.cli(["--data", str(tmp_path), "--config", str(cfgp), "--stage", "rcnn", "--out", str(out),
+                    "--rpn", str(REPO / "models/lite8k-long/torch/rpn.pt")])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.startswith("cumodels.train: error: --rpn ") and "rpn.sa" in err and not out.exists()
 
 
 # ----------------------------------------------------------------------------- folds
@@ -139,9 +175,20 @@ elif a[0] == "detect":
 elif a[0] == "eval":
     ids = [l for l in Path(a[a.index("--split") + 1]).read_text().split()]
     rep = {"ap": {"Car": {"3d": {"R40": [1.0, 2.0, 3.0]}}}, "frames": len(ids), "gt": {"Car": [1, 2, 3]},
-           "detections": {"Car": 0}, "bootstrap": {"n": int(a[a.index("--bootstrap") + 1])}}
+           "detections": {"Car": 0}}
+    if "--bootstrap" in a:
+        rep["bootstrap"] = {"n": int(a[a.index("--bootstrap") + 1])}
     Path(a[a.index("--json") + 1]).write_text(json.dumps(rep))
+elif a[0] == "synth":
+    sys.path.insert(0, {src!r})
+    from cumodels import toydata
+    out = Path(a[a.index("--out") + 1])
+    toydata.write_dataset(out, frames=int(a[a.index("--frames") + 1]), seed=int(a[a.index("--seed") + 1]))
 '''
+
+
+def fake_cu() -> str:
+    return FAKE_CU.replace("{python}", sys.executable).replace("{src!r}", repr(str(REPO / "models" / "src")))
 
 
 def test_cv_experiment_runs_resumes_by_steps_and_records_one_result(tmp_path, monkeypatch):
@@ -158,7 +205,7 @@ def test_cv_experiment_runs_resumes_by_steps_and_records_one_result(tmp_path, mo
     torch.save(rpn.state_dict(), bundle / "torch" / "rpn.pt")
     torch.save(rcnn.state_dict(), bundle / "torch" / "rcnn.pt")
     cu = tmp_path / "cu"
-    cu.write_text(FAKE_CU.replace("{python}", sys.executable))
+    cu.write_text(fake_cu())
     cu.chmod(cu.stat().st_mode | stat.S_IEXEC)
     monkeypatch.setenv("FAKE_CU_LOG", str(tmp_path / "cu.log"))
     exps, runs, results = tmp_path / "exps", tmp_path / "runs", tmp_path / "results.jsonl"
@@ -205,17 +252,19 @@ def test_cv_experiment_runs_resumes_by_steps_and_records_one_result(tmp_path, mo
 
 
 def test_the_3dop_val_fraction_has_one_value():
-    """0.50387 (3712 train / 3769 val of 7481 under cu synth's floor rule) is named once in Python
-    and once in real_train.sh, with the same value."""
+    """0.50387 (3712 train / 3769 val of 7481 under cu synth's floor rule) is named once, in
+    config.py; the datasets say "3dop" for it."""
     import math
-    import re
 
     from cumodels.config import SYNTH_VAL_FRACTION_3DOP as f
 
     assert sum(math.floor((i + 1) * f) > math.floor(i * f) for i in range(7481)) == 3769
-    sh = (REPO / "models/scripts/real_train.sh").read_text()
-    m = re.search(r"^VAL_FRACTION_3DOP=([0-9.]+)$", sh, re.M)
-    assert m and float(m.group(1)) == f and sh.count("0.50387") == 1
+    files = [p for d in ("src", "scripts", "experiments", "tests") for p in (REPO / "models" / d).rglob("*")
+             if p.suffix in (".py", ".sh", ".json", ".toml") and p.name != "test_experiment.py"]
+    files += [REPO / "models" / "datasets.json", REPO / "Makefile", *(REPO / "mk").glob("*.mk")]
+    holders = [p.relative_to(REPO).as_posix() for p in files if "0.50387" in p.read_text()]
+    assert holders == ["models/src/cumodels/config.py"]
+    assert S.datasets()["synth-kitti"].synth.fraction() == f
 
 
 def test_toml_experiment_files_read_like_json(tmp_path):
@@ -287,3 +336,137 @@ def test_realcal_table_reads_the_recalibrated_report():
     assert "| y | 0.300 / 1.04 / 0.90 | 0.012 / 1.04 / 0.90 |" in t  # raw: the recovery before the map
     assert "| corner y | 0.200 / 1.04 / 0.90 | - |" in t
     assert "no recalibrated report" in realcal.table({})
+
+
+# ----------------------------------------------------------------------------- sources, variants, datasets
+
+
+def test_sources_variants_and_datasets_are_checked(tmp_path, monkeypatch):
+    ds = tmp_path / "datasets.json"
+    ds.write_text(json.dumps({"toy": {"description": "made", "root": str(tmp_path / "toy"),
+                                      "synth": {"frames": 4, "seed": 1}},
+                              "gone": {"description": "copy it from the shared drive", "root": str(tmp_path / "gone")},
+                              "val": {"description": "val frames", "root": "../shared/kitti-sample"}}))
+    monkeypatch.setattr(S, "DATASETS", ds)
+    base = {"description": "x", "init": "models/lite8k-long", "data": [{"root": "dataset:toy"}],
+            "stages": [{"stage": "rcnn", "epochs": 1, "lr": 1e-4}]}
+    write(tmp_path, "ok", base)
+    exp = E.load_experiment("ok", tmp_path)  # a missing synthetic dataset is made when run
+    assert [s.name for s in E.Runner(exp, tmp_path / "runs").plan()] == ["train0-rcnn", "export"]
+    cases = {
+        "gone": ({**base, "data": [{"root": "dataset:gone"}]}, "copy it from the shared drive"),
+        "nosuch": ({**base, "data": [{"root": "dataset:nosuch"}]}, "no dataset 'nosuch'"),
+        "valset": ({**base, "data": [{"root": "dataset:val", "split": "val"}]}, "val frames"),
+        "split": ({**base, "data": [{"root": "dataset:toy", "split": "val500"}]}, "cu synth writes train, val"),
+        "gitnone": ({**base, "init": "git:no-such-bundle"}, "no models/no-such-bundle in the git history"),
+        "gittorch": ({**base, "init": "git:lite8k"}, "no torch/rpn.pt and rcnn.pt of its own"),
+        "noexp": ({**base, "init": "experiment:nope"}, "no experiment 'nope'"),
+        "self": ({**base, "init": "experiment:self"}, "comes back to this experiment"),
+        "rpnstage": ({**base, "rpn": "models/lite8k-long", "stages": [{"stage": "rpn", "epochs": 1, "lr": 1e-4}]},
+                     "an rpn stage trains the RPN"),
+        "losses": ({**base, "loss": ["l1", "laplace"], "stages": [{"stage": "rpn", "epochs": 1, "lr": 1e-4},
+                                                                   {"stage": "rcnn", "epochs": 1, "lr": 1e-4}]},
+                   "one rcnn stage, the only stage"),
+        "epochs": ({**base, "eval_epochs": [2]}, "eval_epochs: epochs of the last stage"),
+        "twosets": ({**base, "eval": [{"root": "dataset:toy", "split": "val"}, {"root": "dataset:toy", "split": "val"}]},
+                    "two sets are named 'toy-val'"),
+    }
+    for name, (spec, msg) in cases.items():
+        write(tmp_path, name, spec)
+        with pytest.raises(E.ExperimentError, match=msg):
+            E.load_experiment(name, tmp_path)
+    # an experiment's weights: the config must take them (lite8k-roisize's RCNN under lite8k)
+    write(tmp_path, "roisize", {**base, "config": "lite8k-roisize", "init": "models/lite8k-longreal2"})
+    write(tmp_path, "fromit", {**base, "config": "lite8k", "init": "experiment:roisize"})
+    with pytest.raises(E.ExperimentError, match=r"fromit\.init: experiment:roisize's weights .* 'lite8k-roisize'"):
+        E.load_experiment("fromit", tmp_path)
+    write(tmp_path, "cyc1", {**base, "init": "experiment:cyc2"})
+    write(tmp_path, "cyc2", {**base, "init": "experiment:cyc1"})
+    with pytest.raises(E.ExperimentError, match="comes back"):
+        E.load_experiment("cyc1", tmp_path)
+
+
+def test_a_chain_of_experiments_with_a_made_dataset_losses_side_by_side_and_epochs(tmp_path, monkeypatch):
+    """`base` trains on a dataset that `cu synth` makes first and is evaluated on two sets (one
+    its first 2 frames); `next` starts from base's final weights, trains two stage-2 losses side
+    by side and evaluates each after epoch 1: one export, detection and result line each."""
+    torch.manual_seed(0)
+    cfg = tiny_cfg()
+    cfgp = tmp_path / "tiny.json"
+    cfgp.write_text(json.dumps(cfg.to_dict()))
+    bundle = tmp_path / "init"
+    rpn, rcnn = train.build_models(cfg)
+    export.export_bundle(cfg, rpn, rcnn, bundle, {"loss": "corner-laplace"})
+    (bundle / "torch").mkdir()
+    torch.save(rpn.state_dict(), bundle / "torch" / "rpn.pt")
+    torch.save(rcnn.state_dict(), bundle / "torch" / "rcnn.pt")
+    ds = tmp_path / "datasets.json"
+    toy = tmp_path / "data" / "toy"
+    ds.write_text(json.dumps({"toy": {"description": "toy frames", "root": str(toy),
+                                      "synth": {"frames": 4, "seed": 3, "val_fraction": 0.5}}}))
+    monkeypatch.setattr(S, "DATASETS", ds)
+    cu = tmp_path / "cu"
+    cu.write_text(fake_cu())
+    cu.chmod(cu.stat().st_mode | stat.S_IEXEC)
+    monkeypatch.setenv("FAKE_CU_LOG", str(tmp_path / "cu.log"))
+    exps, runs, results = tmp_path / "exps", tmp_path / "runs", tmp_path / "results.jsonl"
+    opts = {"threads": 1, "workers": 0, "log_every": 1}
+    write(exps, "base", {"description": "toy base", "init": str(bundle), "config": str(cfgp), "seed": 1,
+                         "data": [{"root": "dataset:toy", "split": "train", "first": 3}],
+                         "stages": [{"stage": "rcnn", "epochs": 1, "lr": 1e-4, "batch_size": 2}],
+                         "eval": [{"root": "dataset:toy", "split": "val", "name": "val"},
+                                  {"root": "dataset:toy", "split": "train", "first": 2}],
+                         "train": opts})
+    write(exps, "next", {"description": "toy next", "init": "experiment:base", "config": str(cfgp), "seed": 1,
+                         "loss": ["corner-laplace", "l1"], "eval_epochs": [1],
+                         "data": [{"root": "dataset:toy", "split": "train"}],
+                         "stages": [{"stage": "rcnn", "epochs": 1, "lr": 1e-4, "batch_size": 2}],
+                         "eval": {"root": "dataset:toy", "split": "val"}, "train": opts})
+    base = ["--experiments", str(exps), "--runs", str(runs), "--results", str(results), "--cu", str(cu),
+            "--datasets", str(ds)]
+    assert E.main(base + ["run", "next"]) == 1  # base has not run: its weights are not there
+    assert E.main(base + ["run", "base"]) == 0
+    assert (toy / "synth.json").exists() and KittiRootIds(toy, "train") == [f"{i:06d}" for i in range(4)]
+    r = E.Runner(E.load_experiment("base", exps), runs, results, cu, experiments=exps)
+    assert "first3.txt" in r.record("train0-rcnn")["command"]
+    assert [s.name for s in r.plan()] == ["train0-rcnn", "export", "detect-val", "detect-toy-train-first2",
+                                          "eval-val", "eval-toy-train-first2"]
+    assert sorted(p.name for p in (runs / "base" / "oof-toy-train-first2").iterdir()) == ["000000.txt", "000001.txt"]
+    real = E.run_logged
+
+    def copy_export(argv, log, env=None, cwd=None):  # next's exports: base's bundle (the export is tested above)
+        if argv[1:3] == ["-m", "cumodels.export"]:
+            shutil.copytree(runs / "base" / "export" / "bundle", argv[argv.index("--out") + 1])
+            return None
+        return real(argv, log, env, cwd)
+
+    monkeypatch.setattr(E, "run_logged", copy_export)
+    assert E.main(base + ["run", "next"]) == 0
+    n = E.Runner(E.load_experiment("next", exps), runs, results, cu, experiments=exps)
+    cmd = n.record("train0-rcnn")["command"]
+    assert f"--init {runs / 'base' / 'export' / 'src'}" in cmd and "--loss corner-laplace,l1" in cmd
+    assert "--save-epochs" in cmd
+    calls = [json.loads(l) for l in (tmp_path / "cu.log").read_text().splitlines()]
+    for loss in ("corner-laplace", "l1"):
+        assert n.record(f"export-{loss}-e1") and n.record(f"eval-{loss}-e1")
+        src = runs / "next" / f"export-{loss}-e1" / "src"
+        meta = json.loads((src / "meta.json").read_text())
+        assert meta["loss"] == loss and meta["epoch"] == 1
+        trained = runs / "next" / "train0-rcnn" / loss
+        assert (src / "rcnn.pt").read_bytes() == (trained / "epochs" / "rcnn-e1.pt").read_bytes()
+        assert (src / "rpn.pt").read_bytes() == (trained / "rpn.pt").read_bytes()
+        model = [c[c.index("--model") + 1] for c in calls if c[0] == "detect" and f"oof-{loss}-e1" in c[c.index("--out") + 1]]
+        assert model == [str(src.parent / "bundle")]
+    lines = [json.loads(l) for l in results.read_text().splitlines()]
+    assert [(l["experiment"], l.get("eval_set"), (l.get("variant") or {}).get("loss")) for l in lines] == [
+        ("base", "val", None), ("base", "toy-train-first2", None), ("next", None, "corner-laplace"), ("next", None, "l1")]
+    table = E.results_table(lines).splitlines()
+    assert table[2].startswith("| `base` on val |") and table[5].startswith("| `next` (l1, epoch 1) |")
+    synths = [c for c in calls if c[0] == "synth"]
+    assert len(synths) == 1 and "--val-fraction" in synths[0]
+
+
+def KittiRootIds(root: Path, split: str) -> list[str]:
+    from cumodels.layout import KittiRoot
+
+    return KittiRoot(root).read_split(split)

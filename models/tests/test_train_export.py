@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from cumodels import export, geometry, toydata, train
-from cumodels.config import Aug, ConfigError, load_config, replace
+from cumodels.config import Aug, load_config, replace
 from cumodels.data import KittiDataset, augment
 from cumodels.losses import STAGE2_LOSSES
 

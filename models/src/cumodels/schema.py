@@ -104,7 +104,7 @@ def parse(cls: type, data: Any, where: str, error: type[Exception] = SchemaError
     if unknown:
         k = unknown[0]
         near = difflib.get_close_matches(str(k), names, 1)
-        raise error(f"{join(where, str(k))}: unknown key" + (f" (did you mean {near[0]!r}?)" if near else "")
+        raise error(f"{where.rstrip(': ') or 'top level'}: unknown key {k!r}" + (f" (did you mean {near[0]!r}?)" if near else "")
                     + f"; known keys: {', '.join(names)}")
     hints = typing.get_type_hints(cls)
     kw: dict[str, Any] = {}
@@ -114,7 +114,7 @@ def parse(cls: type, data: Any, where: str, error: type[Exception] = SchemaError
         if f.name in data:
             kw[f.name] = convert(hints[f.name], data[f.name], join(where, f.name), error, partial)
         elif not partial and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-            raise error(f"{where}: missing key {f.name!r}" if where else f"missing key {f.name!r}")
+            raise error(f"{where.rstrip(': ') or 'top level'}: missing key {f.name!r}")
     if partial:
         return kw
     obj = cls(**kw)
