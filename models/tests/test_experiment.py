@@ -359,7 +359,6 @@ def test_sources_variants_and_datasets_are_checked(tmp_path, monkeypatch):
         "valset": ({**base, "data": [{"root": "dataset:val", "split": "val"}]}, "val frames"),
         "split": ({**base, "data": [{"root": "dataset:toy", "split": "val500"}]}, "cu synth writes train, val"),
         "gitnone": ({**base, "init": "git:no-such-bundle"}, "no models/no-such-bundle in the git history"),
-        "gittorch": ({**base, "init": "git:lite8k"}, "no torch/rpn.pt and rcnn.pt of its own"),
         "noexp": ({**base, "init": "experiment:nope"}, "no experiment 'nope'"),
         "self": ({**base, "init": "experiment:self"}, "comes back to this experiment"),
         "rpnstage": ({**base, "rpn": "models/lite8k-long", "stages": [{"stage": "rpn", "epochs": 1, "lr": 1e-4}]},
@@ -375,6 +374,9 @@ def test_sources_variants_and_datasets_are_checked(tmp_path, monkeypatch):
         write(tmp_path, name, spec)
         with pytest.raises(E.ExperimentError, match=msg):
             E.load_experiment(name, tmp_path)
+    # git:lite8k's torch/ is a link to lite's: its weights are there
+    write(tmp_path, "linked", {**base, "init": "git:lite8k", "config": "lite8k"})
+    assert E.load_experiment("linked", tmp_path).init == "git:lite8k"
     # an experiment's weights: the config must take them (lite8k-roisize's RCNN under lite8k)
     write(tmp_path, "roisize", {**base, "config": "lite8k-roisize", "init": "models/lite8k-longreal2"})
     write(tmp_path, "fromit", {**base, "config": "lite8k", "init": "experiment:roisize"})
@@ -470,3 +472,13 @@ def KittiRootIds(root: Path, split: str) -> list[str]:
     from cumodels.layout import KittiRoot
 
     return KittiRoot(root).read_split(split)
+
+
+def test_a_removed_bundle_is_restored_with_the_bundle_its_links_point_into(tmp_path, monkeypatch):
+    """git:lite8k-longreal: its torch/rpn.pt is a link to ../../lite/torch/rpn.pt (the RPN it
+    was trained on), so lite is restored beside it."""
+    monkeypatch.setattr(S, "RESTORED", tmp_path)
+    out = S.restore_bundle("lite8k-longreal")
+    assert out == tmp_path / "lite8k-longreal" and (out / "model.json").is_file()
+    assert (tmp_path / "lite" / "model.json").is_file()
+    assert (out / "torch" / "rpn.pt").read_bytes() == (REPO / "models/lite8k-long/torch/rpn.pt").read_bytes()

@@ -65,6 +65,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
+from . import experiment_spec
 from .config import load_config
 from .experiment_spec import (  # noqa: F401  (the schema is part of this module's interface)
     CV,
@@ -99,11 +100,11 @@ from .experiment_spec import (  # noqa: F401  (the schema is part of this module
     variant_tag,
     variants,
 )
-from . import experiment_spec
 from .layout import KittiRoot
 from .provenance import REPO, portable_meta, portable_path
-from .runproc import StepLock, cu_eval_has, default_cu, git_head, make_dataset, need_cu, run_logged, runs_dir  # noqa: F401
 from .results import RESULTS, TABLE_BEGIN, TABLE_END, read_results, results_table, write_table  # noqa: F401
+from .runproc import StepLock, cu_eval_has, default_cu, git_head, make_dataset, need_cu, run_logged, runs_dir  # noqa: F401
+from .schema import SchemaError
 
 
 # ----------------------------------------------------------------------------- folds by drive
@@ -762,7 +763,7 @@ def _command(a: argparse.Namespace, runs: Path) -> int:
         print(f"experiment {exp.name}: {'done' if ok else 'not finished (steps held by another run)'}; {runner.dir}",
               file=sys.stderr)
         return 0 if ok else 3
-    except ExperimentError as e:
+    except SchemaError as e:  # an experiment, dataset or config file that cannot run as written
         print(f"experiment: {e}", file=sys.stderr)
         return 2
     except RuntimeError as e:  # a step failed; its log is named

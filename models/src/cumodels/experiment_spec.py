@@ -320,9 +320,26 @@ def removed_rev(name: str) -> str | None:
     return rev if _git("cat-file", "-e", f"{rev}:models/{name}/model.json").returncode == 0 else None
 
 
+def _in_tree(rev: str, path: str, hops: int = 0) -> str | None:
+    """``path`` in the tree of ``rev`` with its symbolic links followed (None: not there)."""
+    parts = path.split("/")
+    for i in range(1, len(parts) + 1):
+        head = "/".join(parts[:i])
+        entry = _git("ls-tree", rev, "--", head).stdout.decode().split(maxsplit=3)
+        if len(entry) < 4 or entry[3].strip() != head:
+            return None
+        if entry[0] == "120000":  # a link (lite8k/torch -> ../lite/torch)
+            target = _git("cat-file", "-p", entry[2]).stdout.decode().strip()
+            new = os.path.normpath(os.path.join(os.path.dirname(head), target))
+            rest = "/".join(parts[i:])
+            return _in_tree(rev, f"{new}/{rest}" if rest else new, hops + 1) if hops < 8 else None
+    return path
+
+
 def git_has(name: str, rel: str) -> bool:
+    """Whether the removed bundle ``NAME`` had the file ``rel`` (links followed)."""
     rev = removed_rev(name)
-    return rev is not None and _git("cat-file", "-e", f"{rev}:models/{name}/{rel}").returncode == 0
+    return rev is not None and _in_tree(rev, f"models/{name}/{rel}") is not None
 
 
 def git_model_json(name: str) -> dict:
@@ -341,6 +358,11 @@ def restore_bundle(name: str) -> Path:
                            text=True, env={**os.environ, "OUT": str(out)})
         if r.returncode != 0:
             raise RuntimeError(f"git:{name}: {r.stderr.strip() or 'removed_bundle.sh failed'}")
+    for link in [q for q in out.rglob("*") if q.is_symlink() and not q.exists()]:
+        # a file shared with a sibling bundle (lite8k-longreal/torch/rpn.pt -> ../../lite/torch/rpn.pt)
+        target = Path(os.path.normpath(link.parent / os.readlink(link)))
+        if target.is_relative_to(RESTORED) and target.relative_to(RESTORED).parts[0] != name:
+            restore_bundle(target.relative_to(RESTORED).parts[0])
     return out
 
 
@@ -375,7 +397,7 @@ def source_check(exp: Experiment, key: str, text: str, directory: Path, seen: tu
         if removed_rev(src.name) is None:
             raise ExperimentError(f"{w}: git:{src.name}: no models/{src.name} in the git history")
         if weights and not all(git_has(src.name, f"torch/{f}") for f in ("rpn.pt", "rcnn.pt")):
-            raise ExperimentError(f"{w}: git:{src.name} has no torch/rpn.pt and rcnn.pt of its own in the history")
+            raise ExperimentError(f"{w}: git:{src.name} has no torch/rpn.pt and rcnn.pt in the history")
     else:
         if src.name == exp.name or src.name in seen:
             raise ExperimentError(f"{w}: experiment:{src.name} comes back to this experiment")
