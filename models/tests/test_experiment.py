@@ -482,3 +482,18 @@ def test_a_removed_bundle_is_restored_with_the_bundle_its_links_point_into(tmp_p
     assert out == tmp_path / "lite8k-longreal" and (out / "model.json").is_file()
     assert (tmp_path / "lite" / "model.json").is_file()
     assert (out / "torch" / "rpn.pt").read_bytes() == (REPO / "models/lite8k-long/torch/rpn.pt").read_bytes()
+
+
+def test_git_sources_without_the_history_validate_and_fail_clearly_when_run(monkeypatch, tmp_path):
+    """A shallow clone (or one without .git) still validates every committed experiment: a
+    `git:` source is checked when it runs, where restoring it says what is missing."""
+    from cumodels import experiment_spec as S
+
+    monkeypatch.setattr(S, "history_available", lambda: False)
+    names = sorted(p.stem for p in S.EXPERIMENTS_DIR.glob("*.json"))
+    assert any('"git:' in (S.EXPERIMENTS_DIR / f"{n}.json").read_text() for n in names)
+    for n in names:
+        E.load_experiment(n)
+    monkeypatch.setattr(S, "RESTORED", tmp_path)
+    with pytest.raises(RuntimeError, match="git:lite: needs the git history"):
+        S.restore_bundle("lite")

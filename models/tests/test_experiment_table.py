@@ -4,6 +4,7 @@ import json
 from pathlib import Path
 
 from cumodels import experiment as E
+from cumodels import results as R
 
 
 def _ap(mod3d: float, modbev: float) -> dict:
@@ -34,6 +35,14 @@ def test_table_rows(tmp_path, capsys):
     assert out[3] == "| `old-recipe` | a\\|b | 10.00 | 20.00 | - | 15 |"  # no interval, the recipe key
     assert out[4] == "| `no-ap` | x | - | - | - | - |"
     assert len(out) == 5
+
+
+def test_a_rerun_replaces_its_row_in_place(tmp_path, capsys):
+    rerun = {**LINES[2], "ap": _ap(11.0, 22.0), "frames": 7}
+    res = _write(tmp_path / "results.jsonl", [*LINES, rerun])
+    assert E.main(["--results", str(res), "table"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert len(out) == 5 and out[4] == "| `no-ap` | x | 11.00 | 22.00 | - | 7 |"
 
 
 def test_table_write_between_markers(tmp_path):
@@ -68,4 +77,5 @@ def test_table_errors(tmp_path, capsys):
 def test_table_of_the_committed_results():
     lines = E.read_results(E.RESULTS)
     table = E.results_table(lines)
-    assert table.count("\n") == 2 + len(lines)
+    names = {R.row_name(x) for x in lines}
+    assert table.count("\n") == 2 + len(names)  # one row per experiment

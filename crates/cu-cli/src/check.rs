@@ -1,7 +1,7 @@
 //! `cu check`: flags -> `cu_eval::check::check_split` -> printed summary.
 
 use crate::args::CheckArgs;
-use crate::output::{errln, outln};
+use crate::output::{errln, out};
 use crate::progress::bar;
 use anyhow::Result;
 use cu_core::kitti::read_split;
@@ -25,18 +25,7 @@ pub fn run(args: CheckArgs) -> Result<ExitCode> {
             errln!("cu: error: {e}");
         }
     }
-    outln!(
-        "{} of {} frames read: {}",
-        r.good,
-        r.frames,
-        split_file.display()
-    );
-    if let Some(mean) = r.mean_points() {
-        outln!("points per scan: {mean:.0} on average");
-    }
-    for (k, n) in &r.classes {
-        outln!("  {k:<15} {n:>7}");
-    }
+    out!("{}", r.summary(&split_file));
     if r.skipped > 0 {
         errln!("cu: interrupted: {} frame(s) not checked", r.skipped);
         return Ok(ExitCode::from(130));

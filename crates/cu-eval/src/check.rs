@@ -5,6 +5,7 @@ use cu_core::kitti::{read_objects_with_lines, read_velodyne, size_errors};
 use cu_core::{Calib, CoreError, KittiRoot};
 use rayon::prelude::*;
 use std::collections::BTreeMap;
+use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 /// A frame with at least one bad file.
@@ -37,6 +38,31 @@ impl CheckReport {
     /// Mean points per good scan (`None` without a good frame).
     pub fn mean_points(&self) -> Option<f64> {
         (self.good > 0).then(|| self.points as f64 / self.good as f64)
+    }
+
+    /// What the split holds, as `cu check` prints it: frames read (of `split`, a name or a
+    /// path), mean points per scan, label objects per class.
+    pub fn summary<'a>(&'a self, split: &'a Path) -> impl std::fmt::Display + 'a {
+        Summary { report: self, split }
+    }
+}
+
+struct Summary<'a> {
+    report: &'a CheckReport,
+    split: &'a Path,
+}
+
+impl std::fmt::Display for Summary<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let r = self.report;
+        writeln!(f, "{} of {} frames read: {}", r.good, r.frames, self.split.display())?;
+        if let Some(mean) = r.mean_points() {
+            writeln!(f, "points per scan: {mean:.0} on average")?;
+        }
+        for (k, n) in &r.classes {
+            writeln!(f, "  {k:<15} {n:>7}")?;
+        }
+        Ok(())
     }
 }
 

@@ -37,6 +37,7 @@ pub mod realism;
 pub mod scene;
 pub mod select;
 pub mod sensor;
+pub mod summary;
 
 pub use actors::ActorKind;
 pub use error::SimError;
@@ -44,6 +45,7 @@ pub use label::{ActorTruth, LabelConfig, LabelNoise, LabelStatus};
 pub use scene::{Actor, Scene};
 pub use select::FrameSelection;
 pub use sensor::{Scan, SensorConfig};
+pub use summary::Summary;
 
 use cu_core::KittiRoot;
 use cu_core::calib::Calib;

@@ -311,6 +311,18 @@ def _git(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(["git", "-C", str(REPO), *args], capture_output=True)
 
 
+@functools.lru_cache(maxsize=1)
+def history_available() -> bool:
+    """Whether this checkout has the git history that ``git:NAME`` sources are restored from
+    (not a shallow clone, not an export without ``.git``). Without it, validation leaves those
+    sources unchecked and running one fails with :data:`NO_HISTORY`."""
+    r = _git("rev-parse", "--is-shallow-repository")
+    return r.returncode == 0 and r.stdout.decode().strip() == "false"
+
+
+NO_HISTORY = "needs the git history of models/ (this checkout is shallow or has no .git: `git fetch --unshallow`)"
+
+
 @functools.lru_cache(maxsize=32)
 def removed_rev(name: str) -> str | None:
     """The commit whose tree last held ``models/NAME`` (the parent of its removal; HEAD while it
@@ -354,6 +366,8 @@ def restore_bundle(name: str) -> Path:
     the git history once (``models/scripts/removed_bundle.sh``)."""
     out = RESTORED / name
     if not (out / "model.json").is_file():
+        if not history_available():
+            raise RuntimeError(f"git:{name}: {NO_HISTORY}")
         r = subprocess.run([str(REPO / "models" / "scripts" / "removed_bundle.sh"), name], capture_output=True,
                            text=True, env={**os.environ, "OUT": str(out)})
         if r.returncode != 0:
@@ -366,14 +380,17 @@ def restore_bundle(name: str) -> Path:
     return out
 
 
-def source_config(src: Source, where: str, directory: Path, seen: tuple[str, ...]) -> NetConfig:
-    """The config the weights of ``src`` were trained with (checked against the run's)."""
+def source_config(src: Source, where: str, directory: Path, seen: tuple[str, ...]) -> NetConfig | None:
+    """The config the weights of ``src`` were trained with (checked against the run's; None: a
+    ``git:`` source without the history, see :func:`history_available`)."""
     if src.kind == "bundle":
         b = repo_path(src.name)
         if not (b / "model.json").is_file():
             raise ExperimentError(f"{where}: {b} is no bundle (no model.json)")
         return load_config(json.loads((b / "model.json").read_text())["config"], f"{b}/model.json config")
     if src.kind == "git":
+        if not history_available():
+            return None  # checked when it runs (restore_bundle)
         return load_config(git_model_json(src.name)["config"], f"git:{src.name} model.json config")
     if src.name in seen:
         raise ExperimentError(f"{where}: experiment:{src.name} comes back to this experiment")
@@ -394,7 +411,9 @@ def source_check(exp: Experiment, key: str, text: str, directory: Path, seen: tu
         if weights and not all((b / "torch" / f).is_file() for f in ("rpn.pt", "rcnn.pt")):
             raise ExperimentError(f"{w}: {b}/torch/ lacks rpn.pt or rcnn.pt (the weights the stages start from)")
     elif src.kind == "git":
-        if removed_rev(src.name) is None:
+        if not history_available():
+            pass  # checked when it runs (restore_bundle): NO_HISTORY
+        elif removed_rev(src.name) is None:
             raise ExperimentError(f"{w}: git:{src.name}: no models/{src.name} in the git history")
         if weights and not all(git_has(src.name, f"torch/{f}") for f in ("rpn.pt", "rcnn.pt")):
             raise ExperimentError(f"{w}: git:{src.name} has no torch/rpn.pt and rcnn.pt in the history")
@@ -409,6 +428,8 @@ def source_check(exp: Experiment, key: str, text: str, directory: Path, seen: tu
     if exp.stages or exp.rpn:
         run_cfg = load_config(config_name(exp, directory, seen))
         theirs = source_config(src, w, directory, (*seen, exp.name))
+        if theirs is None:
+            return
         bad = network_diff(run_cfg, theirs, RPN_KEYS if key == "rpn" else None)
         if bad:
             raise ExperimentError(
@@ -422,7 +443,10 @@ def config_name(exp: Experiment, directory: Path = EXPERIMENTS_DIR, seen: tuple[
         return exp.config
     if exp.init is None:
         raise ExperimentError(f"{exp.name}.config: give a config (or an init to take it from)")
-    return source_config(Source.of(exp.init), f"{exp.name}.init", directory, (*seen, exp.name)).name
+    cfg = source_config(Source.of(exp.init), f"{exp.name}.init", directory, (*seen, exp.name))
+    if cfg is None:
+        raise ExperimentError(f"{exp.name}.config: the config of init {exp.init} {NO_HISTORY}; or give 'config'")
+    return cfg.name
 
 
 def variants(exp: Experiment) -> list[tuple[str, int | None]]:

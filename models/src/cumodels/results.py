@@ -61,14 +61,16 @@ def row_name(line: dict) -> str:
 
 
 def results_table(lines: list[dict]) -> str:
-    """A Markdown table of result lines (``results.jsonl``), one row per line in file order:
-    experiment, measure, pooled Car 3D R40 moderate with its 95 % interval (the line's
+    """A Markdown table of result lines (``results.jsonl``), one row per row name (its last
+    line: a rerun replaces the row, in the place of its first line): experiment, measure, pooled Car 3D R40 moderate with its 95 % interval (the line's
     ``report.interval``, where the evaluation had ``--bootstrap``), BEV R40 moderate, the paired
     differences of ``cv.compare`` (this minus the other, with the paired bootstrap's interval), frames."""
     rows = ["| experiment | measure | Car 3D R40 mod [95 % interval] | BEV R40 mod | paired 3D difference | frames |",
             "| --- | --- | --- | --- | --- | --- |"]
+    last: dict[str, dict] = {}
     for line in lines:
-        name = row_name(line)
+        last[row_name(line)] = line
+    for name, line in last.items():
         ap3 = _ap_mod(line, "3d")
         iv = _interval_mod(line, "3d")
         cell = "-" if ap3 is None else f"{ap3:.2f}"
