@@ -30,6 +30,15 @@ pub fn run(a: SynthArgs) -> Result<ExitCode> {
     pb.finish_and_clear();
     let (layouts_dir, only) = (a.layouts.as_deref(), a.only.as_deref());
     let seconds = start.elapsed().as_secs_f64();
-    out!("{}", Summary { report: &report, cfg: &cfg, layouts_dir, only, seconds });
+    out!(
+        "{}",
+        Summary {
+            report: &report,
+            cfg: &cfg,
+            layouts_dir,
+            only,
+            seconds
+        }
+    );
     Ok(ExitCode::SUCCESS)
 }

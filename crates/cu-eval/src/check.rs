@@ -43,7 +43,10 @@ impl CheckReport {
     /// What the split holds, as `cu check` prints it: frames read (of `split`, a name or a
     /// path), mean points per scan, label objects per class.
     pub fn summary<'a>(&'a self, split: &'a Path) -> impl std::fmt::Display + 'a {
-        Summary { report: self, split }
+        Summary {
+            report: self,
+            split,
+        }
     }
 }
 
@@ -55,7 +58,13 @@ struct Summary<'a> {
 impl std::fmt::Display for Summary<'_> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let r = self.report;
-        writeln!(f, "{} of {} frames read: {}", r.good, r.frames, self.split.display())?;
+        writeln!(
+            f,
+            "{} of {} frames read: {}",
+            r.good,
+            r.frames,
+            self.split.display()
+        )?;
         if let Some(mean) = r.mean_points() {
             writeln!(f, "points per scan: {mean:.0} on average")?;
         }

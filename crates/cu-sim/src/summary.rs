@@ -26,7 +26,11 @@ impl fmt::Display for Summary<'_> {
         let (r, cfg) = (self.report, self.cfg);
         if let Some(dir) = self.layouts_dir {
             let n = cfg.layouts.len();
-            writeln!(f, "layouts: {n} label files of {} (frame i takes file i mod {n})", dir.display())?;
+            writeln!(
+                f,
+                "layouts: {n} label files of {} (frame i takes file i mod {n})",
+                dir.display()
+            )?;
         }
         writeln!(
             f,
@@ -38,7 +42,11 @@ impl fmt::Display for Summary<'_> {
             self.seconds,
             r.frames as f64 / self.seconds.max(1e-9)
         )?;
-        writeln!(f, "{:.0} points per scan on average", r.points as f64 / r.frames.max(1) as f64)?;
+        writeln!(
+            f,
+            "{:.0} points per scan on average",
+            r.points as f64 / r.frames.max(1) as f64
+        )?;
         if let Some(spec) = self.only {
             writeln!(
                 f,
@@ -73,8 +81,14 @@ mod tests {
         };
         let mut cfg = SynthConfig::new("/tmp/s");
         cfg.frames = 10;
-        let text = Summary { report: &report, cfg: &cfg, layouts_dir: None, only: Some("val:2"), seconds: 2.0 }
-            .to_string();
+        let text = Summary {
+            report: &report,
+            cfg: &cfg,
+            layouts_dir: None,
+            only: Some("val:2"),
+            seconds: 2.0,
+        }
+        .to_string();
         assert_eq!(
             text,
             "wrote 4 frames (2 train, 2 val) to /tmp/s in 2.0 s (2.0 frames/s)\n\
