@@ -26,13 +26,11 @@ DistributedDataParallel (gloo on CPU, nccl on CUDA); frames are sharded by rank,
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import functools
 import json
 import math
 import os
-import random
 import shutil
 import signal
 import sys
@@ -44,11 +42,10 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from . import fast_ops, fast_train, geometry, index_ops, pipeline, realaug
+from . import fast_ops, fast_train, geometry, pipeline, realaug
 from .config import RPN_KEYS, ConfigError, InitConfigError, NetConfig, check_init_config, load_config
 from .data import Frame, KittiDataset, augment, write_kitti_results
 from .losses import (
-    STAGE2_LOSSES,
     decode_rpn,
     encode_rpn_targets,
     rpn_reg_loss,
@@ -57,6 +54,8 @@ from .losses import (
 )
 from .network import RCNN, RPN, load_rcnn_init
 from .provenance import portable_meta
+from .runstate import Logger, Stopped, _StopSignals, dist_info, rng_state, save_atomic, set_rng_state  # noqa: F401
+from .train_args import loss_list, parse_args  # noqa: F401
 
 
 # ----------------------------------------------------------------------------- models
@@ -280,96 +279,6 @@ def detect(cfg: NetConfig, rpn, rcnn, frame: Frame, device="cpu"):
 # ----------------------------------------------------------------------------- driver
 
 
-class Logger:
-    def __init__(self, path: Path | None, **fixed):
-        self.f = open(path, "a") if path else None
-        self.fixed = {k: v for k, v in fixed.items() if v is not None}
-
-    def __call__(self, **rec):
-        rec = {**self.fixed, **rec, "time": round(time.time(), 3)}
-        line = json.dumps(rec)
-        print(line, flush=True)
-        if self.f:
-            self.f.write(line + "\n")
-            self.f.flush()
-
-
-def save_atomic(obj, path: Path):
-    """``torch.save`` to a temporary file beside ``path``, flushed to disk, then renamed over
-    ``path``: a reader (or a resume after a crash) sees the old file or the new one, never a part."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as f:
-        torch.save(obj, f)
-        f.flush()
-        os.fsync(f.fileno())
-    tmp.replace(path)
-
-
-def rng_state() -> dict:
-    """Every RNG state of this process that training draws from (or might): python, numpy's
-    global one, torch's CPU and (when there is one) CUDA generators."""
-    st = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()}
-    if torch.cuda.is_available() and torch.cuda.is_initialized():
-        st["cuda"] = torch.cuda.get_rng_state_all()
-    return st
-
-
-def set_rng_state(st: dict) -> None:
-    """Restores what :func:`rng_state` returned."""
-    random.setstate(st["python"])
-    np.random.set_state(st["numpy"])
-    torch.set_rng_state(st["torch"])
-    if "cuda" in st and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(st["cuda"])
-
-
-class Stopped(Exception):
-    """A stage stopped before its end, its checkpoint written (``--stop-after``, or ``signum``)."""
-
-    def __init__(self, stage: str, step: int, signum: int | None):
-        super().__init__(f"{stage}: stopped at step {step}" + (f" (signal {signum})" if signum else ""))
-        self.stage, self.step, self.signum = stage, step, signum
-
-
-class _StopSignals:
-    """While active (one process, main thread): the first SIGTERM / SIGINT only sets ``signum``,
-    so that the step under way finishes and a checkpoint is written; a second one acts as usual."""
-
-    def __init__(self, enable: bool):
-        self.signum: int | None = None
-        self.enable = enable
-        self.old: dict = {}
-
-    def _handle(self, signum, _frame):
-        self.signum = signum
-        for s, h in self.old.items():  # a second signal is not deferred
-            signal.signal(s, h)
-
-    def __enter__(self):
-        import threading
-
-        if self.enable and threading.current_thread() is threading.main_thread():
-            for s in (signal.SIGTERM, signal.SIGINT):
-                self.old[s] = signal.signal(s, self._handle)
-        return self
-
-    def __exit__(self, *exc):
-        for s, h in self.old.items():
-            signal.signal(s, h)
-        self.old = {}
-
-
-def dist_info():
-    ws = int(os.environ.get("WORLD_SIZE", "1"))
-    if ws > 1:
-        import torch.distributed as dist
-
-        if not dist.is_initialized():
-            dist.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
-        return dist.get_rank(), ws
-    return 0, 1
-
-
 class EpochBatches(torch.utils.data.Dataset):
     """Batch ``j`` of one epoch: augmented frames + their RPN samples (point budget, labels,
     index inputs), computed in DataLoader workers so the index ops overlap the network.
@@ -463,16 +372,6 @@ def real_aug(args, cfg) -> "realaug.RealAug":
         db = realaug.GtDatabase.build(root, split, cfg)
     prob, share = args.beam_dropout
     return realaug.RealAug(db, args.gt_target, args.object_dropout, prob, share, args.point_dropout)
-
-
-def _prob_share(text: str) -> tuple[float, float]:
-    try:
-        p, s = (float(v) for v in text.split(":"))
-    except ValueError as e:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected PROB:SHARE, e.g. 0.5:0.3") from e
-    if not (0 <= p <= 1 and 0 <= s <= 1):
-        raise argparse.ArgumentTypeError(f"{text!r}: both values must be in [0, 1]")
-    return p, s
 
 
 def check_init(args, cfg: NetConfig) -> None:
@@ -783,87 +682,6 @@ def validate(args, cfg, outs: dict, device, logs: dict):
         (vdir / "eval.json").write_text(json.dumps(report, indent=2))
         logs[loss](event="eval", json=str(vdir / "eval.json"),
                    ap_3d_r40={c: v["3d"]["R40"] for c, v in report["ap"].items()})
-
-
-def loss_list(text: str) -> list[str]:
-    out = [t.strip() for t in text.split(",") if t.strip()]
-    bad = [t for t in out if t not in STAGE2_LOSSES]
-    if bad or not out or len(set(out)) != len(out):
-        raise argparse.ArgumentTypeError(f"{text!r}: expected distinct losses among {', '.join(STAGE2_LOSSES)}")
-    return out
-
-
-def parse_args(argv=None):
-    ap = argparse.ArgumentParser(prog="python -m cumodels.train", description=__doc__.split("\n")[0])
-    ap.add_argument("--data", required=True, help="KITTI-layout root")
-    ap.add_argument("--config", default="lite", help="config name (models/configs) or .json path")
-    ap.add_argument("--loss", default="corner-laplace", type=loss_list,
-                    help=f"stage-2 loss ({', '.join(STAGE2_LOSSES)}), or several, comma-separated: "
-                    "they are trained side by side on the same batches and ROIs, each in OUT/<loss>/")
-    ap.add_argument("--out", required=True, type=Path, help="run directory")
-    ap.add_argument("--stage", default="both", choices=["rpn", "rcnn", "both", "val"])
-    ap.add_argument("--rpn", help="RPN run dir or rpn.pt for --stage rcnn / val (default: OUT/rpn.pt)")
-    ap.add_argument("--resume", action="store_true")
-    ap.add_argument("--save-epochs", action="store_true",
-                    help="also keep the weights after each epoch as OUT/<loss>/epochs/<stage>-e<N>.pt")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--epochs", type=int, help="override the config's epochs")
-    ap.add_argument("--batch-size", type=int)
-    ap.add_argument("--lr", type=float)
-    ap.add_argument("--max-frames", type=int, help="train on the first N frames of the split only")
-    ap.add_argument("--max-val", type=int, help="validate on the first N frames only")
-    ap.add_argument("--train-split", default="train")
-    ap.add_argument("--data-repeat", type=int, default=1, help="--data's frames appear N times per epoch")
-    ap.add_argument("--mix", action="append", default=[], metavar="ROOT:SPLIT:REPEAT",
-                    help="another KITTI set in the training epochs (repeatable), e.g. the real train frames")
-    ap.add_argument("--init", help="start from the weights in DIR (rpn.pt for the RPN stage, rcnn.pt for the RCNN)")
-    ap.add_argument("--gt-db", metavar="ROOT:SPLIT", help="GT-box sampling from the Car boxes of these (real) frames")
-    ap.add_argument("--gt-target", type=int, default=0, help="paste database boxes until a frame has N cars")
-    ap.add_argument("--object-dropout", type=float, default=0.0, help="drop up to this share of each GT box's points")
-    ap.add_argument("--beam-dropout", type=_prob_share, default=(0.0, 0.0), metavar="PROB:SHARE",
-                    help="with probability PROB drop up to SHARE of the 64 laser rings")
-    ap.add_argument("--point-dropout", type=float, default=0.0, help="drop up to this share of all points")
-    ap.add_argument("--aug-sets", default="all", metavar="all|mix|K,...",
-                    help="which sets get the GT sampling and dropouts: all (default), mix (the --mix sets "
-                    "only), or set numbers (0 = --data, 1.. = each --mix in order)")
-    ap.add_argument("--val-split", default="val")
-    ap.add_argument("--no-val", action="store_true")
-    ap.add_argument("--no-eval", action="store_true", help="write the val results without evaluating them (cu_kitti)")
-    ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--log-every", type=int, default=10)
-    ap.add_argument("--ckpt-every", type=int, default=200, help="also checkpoint every N steps mid-epoch (0: epoch ends only)")
-    ap.add_argument("--ckpt-minutes", type=float, default=10.0,
-                    help="and at least every M minutes of training (0: by steps and epoch ends only)")
-    ap.add_argument("--stop-after", type=int, metavar="STEPS",
-                    help="stop the stage once it has taken STEPS steps (counted from its start, resumed "
-                    "steps included), its checkpoint written; --resume continues it")
-    ap.add_argument("--allow-init-config-diff", action="store_true",
-                    help="load --init's weights even when the config they were trained with (their run's "
-                    "config.json or bundle's model.json) has another network than --config")
-    ap.add_argument("--workers", type=int, default=1, help="DataLoader workers computing frames + index ops (0: in process)")
-    ap.add_argument("--fast", action="store_true",
-                    help="fast_train.py's training steps (the same computation up to float rounding; one process)")
-    ap.add_argument("--rcnn-cache", metavar="DIR",
-                    help="stage 2 from stage-1 outputs cached in DIR per RPN, frame and view (rcnn_cache.py)")
-    ap.add_argument("--rcnn-cache-views", type=int, default=2, metavar="V",
-                    help="augmented views cached per frame; epoch e uses view e %% V (default 2)")
-    ap.add_argument("--bn-stats", action="store_true",
-                    help="re-estimate the stage's BatchNorm running statistics on --data only: forward passes in "
-                    "training mode without gradients, the statistics averaged over every batch of the epochs "
-                    "(momentum None, from reset ones); the weights stay --init's")
-    ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
-    args = ap.parse_args(argv)
-    if args.bn_stats and not args.init:
-        ap.error("--bn-stats re-estimates the statistics of --init's weights: give --init")
-    if args.lr is not None and not args.lr >= 0:
-        ap.error(f"--lr {args.lr}: must be >= 0")
-    if args.stop_after is not None and args.stop_after < 1:
-        ap.error(f"--stop-after {args.stop_after}: must be >= 1")
-    try:  # the sets of --aug-sets, parsed once (None: every frame)
-        args.aug_set_ids = realaug.parse_aug_sets(args.aug_sets, 1 + len(args.mix))
-    except ValueError as e:
-        ap.error(str(e))
-    return args
 
 
 def main(argv=None):
