@@ -50,6 +50,16 @@ fn floor_mod<F: Real>(a: F, b: F) -> F {
 
 /// Wraps an angle (radians) into [-pi, pi) (see the [module docs](self)): `f64` or `f32`.
 /// A NaN stays NaN, an infinity gives NaN.
+///
+/// ```
+/// use cu_core::angle::wrap_angle;
+/// use std::f64::consts::PI;
+///
+/// assert!((wrap_angle(3.0 * PI / 2.0) + PI / 2.0).abs() < 1e-12);
+/// assert_eq!(wrap_angle(PI), -PI);
+/// assert_eq!(wrap_angle(0.25f32), 0.25f32);
+/// assert!(wrap_angle(f64::INFINITY).is_nan());
+/// ```
 #[inline]
 pub fn wrap_angle<F: Real>(a: F) -> F {
     floor_mod(a + F::PI, F::TAU) - F::PI

@@ -56,6 +56,24 @@ use std::f64::consts::PI;
 pub type Vec3 = Vector3<f64>;
 
 /// A yaw-only 3D box in KITTI's camera-rect convention (see the [module docs](self)).
+///
+/// ```
+/// use cu_core::{Box3, Vec3};
+///
+/// // A KITTI label's fields in file order: h w l x y z ry.
+/// let b = Box3::from_kitti(1.5, 1.6, 4.0, 2.0, 1.7, 20.0, 0.0);
+/// assert!(b.is_valid());
+/// assert!((b.volume() - 9.6).abs() < 1e-12);
+/// // The location is the bottom-face centre; the geometric centre is h/2 above it (-y).
+/// assert_eq!(b.center(), Vec3::new(2.0, 1.7 - 0.75, 20.0));
+/// // With ry = 0 the length runs along camera x: corner 0 is front (+l/2), bottom, +w/2,
+/// // and corner 4 is the top corner above it.
+/// let c = b.corners();
+/// assert!((c[0] - Vec3::new(4.0, 1.7, 20.8)).norm() < 1e-12);
+/// assert!((c[4] - Vec3::new(4.0, 0.2, 20.8)).norm() < 1e-12);
+/// // A zero length is no box.
+/// assert!(!Box3 { l: 0.0, ..b }.is_valid());
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Box3 {
     /// Bottom-face centre, x (right), metres.
@@ -188,6 +206,16 @@ impl Box3 {
     }
 
     /// The box turned by pi about its vertical axis (same corners, opposite heading).
+    ///
+    /// ```
+    /// use cu_core::Box3;
+    ///
+    /// let b = Box3::from_kitti(1.5, 1.6, 4.0, 2.0, 1.7, 20.0, 0.5);
+    /// let f = b.flipped();
+    /// assert!((f.ry - (0.5 - std::f64::consts::PI)).abs() < 1e-12);
+    /// // The same 8 corners, relabelled: corner 0 of one is corner 2 of the other.
+    /// assert!((f.corners()[0] - b.corners()[2]).norm() < 1e-12);
+    /// ```
     pub fn flipped(&self) -> Self {
         Self {
             ry: wrap_angle(self.ry + PI),
@@ -210,6 +238,15 @@ impl Box3 {
     /// Converts a point from the camera rect frame into the box's local frame: origin at the
     /// bottom centre, local x along the heading, local y down, local z = local x turned
     /// by -90 degrees about y.
+    ///
+    /// ```
+    /// use cu_core::{Box3, Vec3};
+    ///
+    /// // Heading along camera -z (ry = pi/2): a point 1 m ahead of the bottom centre.
+    /// let b = Box3::from_kitti(1.5, 1.6, 4.0, 0.0, 1.7, 20.0, std::f64::consts::FRAC_PI_2);
+    /// let p = b.to_local(&Vec3::new(0.0, 1.7, 19.0));
+    /// assert!((p - Vec3::new(1.0, 0.0, 0.0)).norm() < 1e-12);
+    /// ```
     pub fn to_local(&self, p: &Vec3) -> Vec3 {
         let d = p - self.location();
         let (s, c) = self.ry.sin_cos();

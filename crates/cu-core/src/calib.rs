@@ -98,8 +98,11 @@ fn to4(m: &Matrix3x4<f64>) -> Matrix4<f64> {
 }
 
 impl Calib {
-    /// Builds a calibration from its three matrices. Fails if the velodyne -> rect
-    /// transform is not invertible or has non-finite entries.
+    /// Builds a calibration from its three matrices.
+    ///
+    /// # Errors
+    /// [`CoreError::NonFinite`] for a non-finite entry of `P2` or of the velodyne -> rect
+    /// transform, [`CoreError::Singular`] if that transform is not invertible.
     pub fn new(
         p2: Matrix3x4<f64>,
         r0_rect: Matrix3<f64>,
@@ -108,13 +111,19 @@ impl Calib {
         let mut r0 = Matrix4::identity();
         r0.fixed_view_mut::<3, 3>(0, 0).copy_from(&r0_rect);
         let velo_to_rect = r0 * to4(&tr_velo_to_cam);
-        let all_finite = p2.iter().chain(velo_to_rect.iter()).all(|v| v.is_finite());
-        let rect_to_velo = velo_to_rect
-            .try_inverse()
-            .filter(|_| all_finite)
-            .ok_or_else(|| {
-                CoreError::Invalid("calibration matrices are singular or not finite".into())
-            })?;
+        if let Some(v) = p2
+            .iter()
+            .chain(velo_to_rect.iter())
+            .find(|v| !v.is_finite())
+        {
+            return Err(CoreError::NonFinite {
+                what: "calibration: an entry of P2 or of R0_rect * Tr_velo_to_cam".into(),
+                value: *v,
+            });
+        }
+        let rect_to_velo = velo_to_rect.try_inverse().ok_or(CoreError::Singular {
+            what: "calibration: the velodyne -> rect transform R0_rect * Tr_velo_to_cam",
+        })?;
         Ok(Self {
             p2,
             r0_rect,
@@ -125,6 +134,24 @@ impl Calib {
     }
 
     /// Parses the text of a KITTI calib file; `path` only names the file in errors.
+    ///
+    /// ```
+    /// use cu_core::{Calib, CoreError, Vec3};
+    /// use std::path::Path;
+    ///
+    /// let text = "P2: 721.5 0 609.6 44.9 0 721.5 172.9 0.2 0 0 1 0.003\n\
+    ///             R0_rect: 1 0 0 0 1 0 0 0 1\n\
+    ///             Tr_velo_to_cam: 0 -1 0 0 0 0 -1 -0.08 1 0 0 -0.27\n";
+    /// let calib = Calib::parse(text, Path::new("calib/000001.txt"))?;
+    /// // 10 m ahead of the LiDAR is 9.73 m ahead of the camera (z forward, y down).
+    /// let p = calib.velo_to_rect(&Vec3::new(10.0, 0.0, 0.0));
+    /// assert!((p - Vec3::new(0.0, -0.08, 9.73)).norm() < 1e-12);
+    /// assert!((calib.rect_to_velo(&p) - Vec3::new(10.0, 0.0, 0.0)).norm() < 1e-12);
+    /// // A malformed line is an error naming the file and the line.
+    /// let e = Calib::parse("P2: 1 2 three\n", Path::new("calib/000002.txt"));
+    /// assert!(matches!(e, Err(CoreError::Parse { line: 1, .. })));
+    /// # Ok::<(), CoreError>(())
+    /// ```
     /// Tolerates CRLF, blank lines, a leading UTF-8 byte order mark and unknown keys; requires `P2`, `R0_rect` and
     /// `Tr_velo_to_cam` (the raw-data name `Tr_velo_cam` is accepted too).
     pub fn parse(text: &str, path: &Path) -> Result<Self> {
@@ -374,6 +401,36 @@ Tr_velo_to_cam: 7.533745e-03 -9.999714e-01 -6.166020e-04 -4.069766e-03 1.480249e
         assert!(
             msg.contains("P2") && msg.ends_with("calib/000007.txt"),
             "{msg}"
+        );
+    }
+
+    #[test]
+    fn singular_or_non_finite_matrices_are_refused() {
+        let c = Calib::parse(SAMPLE, Path::new("x.txt")).unwrap();
+        let e = Calib::new(c.p2, Matrix3::zeros(), c.tr_velo_to_cam);
+        assert!(matches!(e, Err(CoreError::Singular { .. })), "{e:?}");
+        let mut p2 = c.p2;
+        p2[(1, 2)] = f64::INFINITY;
+        let e = Calib::new(p2, c.r0_rect, c.tr_velo_to_cam);
+        assert!(
+            matches!(e, Err(CoreError::NonFinite { value, .. }) if value.is_infinite()),
+            "{e:?}"
+        );
+        // Parsed from a file, the error names the file.
+        let text: String = SAMPLE
+            .lines()
+            .map(|l| {
+                if l.starts_with("R0_rect:") {
+                    "R0_rect: 0 0 0 0 0 0 0 0 0\n".to_string()
+                } else {
+                    format!("{l}\n")
+                }
+            })
+            .collect();
+        let e = Calib::parse(&text, Path::new("calib/000009.txt"));
+        assert!(
+            matches!(&e, Err(CoreError::Format { path, msg }) if msg.contains("singular") && path.ends_with("calib/000009.txt")),
+            "{e:?}"
         );
     }
 

@@ -47,6 +47,16 @@ pub fn overlap_2d(a: &Rect, b: &Rect, norm: Normalise) -> f64 {
 }
 
 /// IoU of two image rectangles, in [0, 1].
+///
+/// ```
+/// use cu_core::calib::Rect;
+/// use cu_core::iou::iou_2d;
+///
+/// let a = Rect { x1: 0.0, y1: 0.0, x2: 10.0, y2: 10.0 };
+/// let b = Rect { x1: 5.0, y1: 0.0, x2: 15.0, y2: 10.0 };
+/// // Intersection 50 px^2, union 150 px^2.
+/// assert!((iou_2d(&a, &b) - 1.0 / 3.0).abs() < 1e-12);
+/// ```
 pub fn iou_2d(a: &Rect, b: &Rect) -> f64 {
     overlap_2d(a, b, Normalise::Union)
 }
@@ -181,11 +191,36 @@ pub fn overlap_3d(a: &Box3, b: &Box3, norm: Normalise) -> f64 {
 }
 
 /// Bird's-eye-view IoU, in [0, 1].
+///
+/// ```
+/// use cu_core::Box3;
+/// use cu_core::iou::iou_bev;
+///
+/// let a = Box3::from_kitti(1.5, 1.6, 4.0, 0.0, 1.7, 20.0, 0.0);
+/// // Turned by 90 degrees about its centre: the footprints overlap in a 1.6 m square.
+/// let b = Box3 { ry: std::f64::consts::FRAC_PI_2, ..a };
+/// let inter = 1.6 * 1.6;
+/// assert!((iou_bev(&a, &b) - inter / (2.0 * 6.4 - inter)).abs() < 1e-9);
+/// ```
 pub fn iou_bev(a: &Box3, b: &Box3) -> f64 {
     overlap_bev(a, b, Normalise::Union)
 }
 
 /// 3D IoU, in [0, 1].
+///
+/// ```
+/// use cu_core::Box3;
+/// use cu_core::iou::iou_3d;
+///
+/// let a = Box3::from_kitti(1.5, 1.6, 4.0, 2.0, 1.7, 20.0, 0.0);
+/// assert!((iou_3d(&a, &a) - 1.0).abs() < 1e-12);
+/// // Moved by half its length along its heading: a third of the union is shared.
+/// let b = Box3 { x: a.x + 2.0, ..a };
+/// assert!((iou_3d(&a, &b) - 1.0 / 3.0).abs() < 1e-12);
+/// // Stacked on top of it: no common volume.
+/// let c = Box3 { y: a.y - a.h, ..a };
+/// assert_eq!(iou_3d(&a, &c), 0.0);
+/// ```
 pub fn iou_3d(a: &Box3, b: &Box3) -> f64 {
     overlap_3d(a, b, Normalise::Union)
 }

@@ -233,6 +233,28 @@ impl Object {
 }
 
 /// Parses the text of a label or result file; `path` names the file in errors.
+///
+/// ```
+/// use cu_core::CoreError;
+/// use cu_core::kitti::{ObjectType, format_objects, parse_objects};
+/// use std::path::Path;
+///
+/// let text = "Car 0.00 0 -1.58 587.01 173.33 614.12 200.12 1.65 1.67 3.64 -0.65 1.71 46.70 -1.59\n\
+///             Pedestrian 0.00 0 0.21 423.17 173.67 433.17 224.03 1.60 0.48 0.77 -5.12 1.85 36.60 0.07 0.93\n";
+/// let objects = parse_objects(text, Path::new("label_2/000001.txt"))?;
+/// assert_eq!(objects.len(), 2);
+/// assert_eq!(objects[0].kind, ObjectType::Car);
+/// assert_eq!(objects[0].box3.z, 46.70);
+/// assert_eq!(objects[0].score, None);
+/// assert_eq!(objects[1].score, Some(0.93)); // a result line's 16th field
+/// // Written back with KITTI's precision, the lines read the same.
+/// assert_eq!(parse_objects(&format_objects(&objects), Path::new("x.txt"))?, objects);
+/// // A wrong field count names the file and the line.
+/// let e = parse_objects("Car 0 0\n", Path::new("label_2/000002.txt"));
+/// assert!(matches!(&e, Err(CoreError::Parse { line: 1, .. })));
+/// assert!(e.unwrap_err().to_string().ends_with("label_2/000002.txt:1"));
+/// # Ok::<(), CoreError>(())
+/// ```
 pub fn parse_objects(text: &str, path: &Path) -> Result<Vec<Object>> {
     Ok(parse_objects_with_lines(text, path)?
         .into_iter()
@@ -424,6 +446,10 @@ fn temp_name(name: &str) -> String {
 /// unique to this call), then renamed over `path`, so that a reader never sees a half-written
 /// file and an existing file is replaced whole or not at all. Concurrent writers of one path
 /// each replace it whole; the last rename wins.
+///
+/// # Errors
+/// [`CoreError::NotAFile`] for a path without a file name, [`CoreError::Io`] if the file
+/// cannot be written or renamed.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let dir = match path.parent() {
         Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
@@ -431,7 +457,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     };
     let name = path
         .file_name()
-        .ok_or_else(|| CoreError::Invalid(format!("not a file path: {}", path.display())))?;
+        .ok_or_else(|| CoreError::NotAFile { path: path.into() })?;
     let tmp = dir.join(temp_name(&name.to_string_lossy()));
     let write = || -> std::io::Result<()> {
         let mut f = std::fs::File::create(&tmp)?;
@@ -480,10 +506,16 @@ DontCare -1 -1 -10 503.89 169.71 590.61 190.13 -1 -1 -1 -1000 -1000 -1000 -10\n"
             objs.iter().map(|(l, _)| *l).collect::<Vec<_>>(),
             [1, 3, 4, 5, 6, 7]
         );
-        let errs: Vec<String> = size_errors(p, &objs)
+        let found = size_errors(p, &objs);
+        let lines: Vec<usize> = found
             .iter()
-            .map(|e| e.to_string())
+            .filter_map(|e| match e {
+                CoreError::Parse { line, .. } => Some(*line),
+                _ => None,
+            })
             .collect();
+        assert_eq!(lines, [3, 4, 5]);
+        let errs: Vec<String> = found.iter().map(|e| e.to_string()).collect();
         assert_eq!(errs.len(), 3, "{errs:?}");
         assert!(
             errs[0].contains("h = 0") && errs[0].ends_with("label_2/000007.txt:3"),
@@ -550,6 +582,10 @@ DontCare -1 -1 -10 503.89 169.71 590.61 190.13 -1 -1 -1 -1000 -1000 -1000 -10\n"
     fn errors_name_file_and_line() {
         let bad = "Car 0 0 0 1 2 3 4 1 1 1 1 1 1\n";
         let e = parse_objects(&format!("{}{bad}", LABEL), Path::new("label_2/000001.txt"));
+        assert!(
+            matches!(&e, Err(CoreError::Parse { path, line: 4, .. }) if path.ends_with("label_2/000001.txt")),
+            "{e:?}"
+        );
         let msg = e.unwrap_err().to_string();
         assert!(
             msg.contains("found 14") && msg.ends_with("label_2/000001.txt:4"),
@@ -610,6 +646,13 @@ DontCare -1 -1 -10 503.89 169.71 590.61 190.13 -1 -1 -1 -1000 -1000 -1000 -10\n"
         assert_eq!(std::fs::read(&p).unwrap(), b"two");
         assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 1);
         std::fs::remove_dir_all(&dir).unwrap();
+        for bad in ["/", "..", "a/.."] {
+            let e = write_atomic(Path::new(bad), b"x");
+            assert!(
+                matches!(&e, Err(CoreError::NotAFile { path }) if path == Path::new(bad)),
+                "{e:?}"
+            );
+        }
     }
 
     #[test]

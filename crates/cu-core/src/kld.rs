@@ -26,8 +26,10 @@
 //!   variance ties the minimum in KLD-R, or a zero scale) would make the KLD infinite; it is
 //!   floored at [`KldTolerances::eps`] instead, giving a large finite value.
 //! - When a statistic is not defined the result is [`KldValue::Undefined`] with the reason
-//!   (no points, all variances equal, ...), never NaN. Invalid input (non-finite numbers,
-//!   negative scales) is a [`CoreError::Invalid`].
+//!   (no points, all variances equal, ...), never NaN. Invalid input is an error:
+//!   [`CoreError::NonFinite`] for a non-finite corner or point, [`CoreError::InvalidScale`]
+//!   for a non-finite or negative scale, [`CoreError::OutOfRange`] for an `eps` outside
+//!   (0, 1).
 
 use crate::box3::{Corners, Vec3};
 use crate::error::{CoreError, Result};
@@ -137,19 +139,28 @@ pub fn kl_divergence(p: &[f64; 8], q: &[f64; 8], eps: f64) -> f64 {
 }
 
 fn check_inputs(corners: &Corners, scales: &CornerScales, points: &[Vec3]) -> Result<()> {
-    if corners
+    let named = corners
         .iter()
-        .chain(points)
-        .any(|p| !p.iter().all(|v| v.is_finite()))
-    {
-        return Err(CoreError::Invalid(
-            "KLD: corners and points must be finite".into(),
-        ));
+        .enumerate()
+        .map(|(k, c)| ("corner", k, c))
+        .chain(points.iter().enumerate().map(|(i, p)| ("point", i, p)));
+    for (kind, i, p) in named {
+        if let Some(j) = p.iter().position(|v| !v.is_finite()) {
+            return Err(CoreError::NonFinite {
+                what: format!("KLD: {kind} {i} component {j}"),
+                value: p[j],
+            });
+        }
     }
-    if scales.iter().flatten().any(|b| !b.is_finite() || *b < 0.0) {
-        return Err(CoreError::Invalid(
-            "KLD: Laplace scales must be finite and >= 0".into(),
-        ));
+    for (k, s) in scales.iter().enumerate() {
+        if let Some(j) = s.iter().position(|b| !b.is_finite() || *b < 0.0) {
+            return Err(CoreError::InvalidScale {
+                corner: k,
+                axis: j,
+                expected: "finite and >= 0",
+                value: s[j],
+            });
+        }
     }
     Ok(())
 }
@@ -158,10 +169,11 @@ fn check_eps(tol: &KldTolerances) -> Result<()> {
     if tol.eps > 0.0 && tol.eps < 1.0 {
         Ok(())
     } else {
-        Err(CoreError::Invalid(format!(
-            "KLD: eps must be in (0, 1), got {}",
-            tol.eps
-        )))
+        Err(CoreError::OutOfRange {
+            what: "KLD: eps".into(),
+            expected: "in (0, 1)",
+            value: tol.eps,
+        })
     }
 }
 
@@ -173,9 +185,41 @@ fn check_eps(tol: &KldTolerances) -> Result<()> {
 /// `Undefined(NoPoints)` for an empty `points`, `Undefined(ZeroVariances)` when every scale
 /// is 0, `Undefined(ZeroDistances)` when every `d_k` is 0.
 ///
+/// ```
+/// use cu_core::kld::{KldTolerances, KldUndefined, KldValue, kld_ud, mean_corner_distances};
+/// use cu_core::{Box3, CoreError, CornerScales, Vec3};
+///
+/// let b = Box3::from_kitti(1.5, 1.6, 4.0, 2.0, 1.7, 15.0, 0.3);
+/// let c = b.corners();
+/// // Points on the front face, so that the rear corners are far from them.
+/// let points: Vec<Vec3> = [0, 1, 4, 5].iter().map(|&k| c[k] * 0.9 + b.center() * 0.1).collect();
+/// let tol = KldTolerances::default();
+/// // Corner variances proportional to the mean distances (sum_j 2 b^2 = d_k): U = D, KLD 0.
+/// let d = mean_corner_distances(&c, &points).ok_or("no points")?;
+/// let matched: CornerScales = d.map(|dk| [(dk / 6.0).sqrt(); 3]);
+/// let v = kld_ud(&c, &points, &matched, &tol)?.value().ok_or("undefined")?;
+/// assert!(v.abs() < 1e-12);
+/// // Equal scales do not follow the points: a positive KLD.
+/// let equal = kld_ud(&c, &points, &[[0.1; 3]; 8], &tol)?.value().ok_or("undefined")?;
+/// assert!(equal > 0.01);
+/// // Without points the statistic is undefined (not NaN).
+/// assert_eq!(
+///     kld_ud(&c, &[], &matched, &tol)?,
+///     KldValue::Undefined(KldUndefined::NoPoints)
+/// );
+/// // A negative scale is an error naming the corner and component.
+/// let mut bad = matched;
+/// bad[6][2] = -0.1;
+/// assert!(matches!(
+///     kld_ud(&c, &points, &bad, &tol),
+///     Err(CoreError::InvalidScale { corner: 6, axis: 2, .. })
+/// ));
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
+///
 /// # Errors
-/// [`CoreError::Invalid`] for non-finite corners, points or scales, a negative scale, or an
-/// `eps` outside (0, 1).
+/// [`CoreError::NonFinite`] for a non-finite corner or point, [`CoreError::InvalidScale`] for
+/// a non-finite or negative scale, [`CoreError::OutOfRange`] for an `eps` outside (0, 1).
 pub fn kld_ud(
     corners: &Corners,
     points: &[Vec3],
@@ -205,9 +249,33 @@ pub fn kld_ud(
 /// `Undefined(EqualVariances)` when the variance excesses are all (relatively, `eps`) zero,
 /// `Undefined(ZeroDistances)` for a degenerate box whose corners all coincide.
 ///
+/// ```
+/// use cu_core::kld::{KldTolerances, KldUndefined, KldValue, kld_r, least_uncertain_corner};
+/// use cu_core::{Box3, CornerScales};
+///
+/// let b = Box3::from_kitti(1.5, 1.6, 4.0, 2.0, 1.7, 15.0, 0.3);
+/// let c = b.corners();
+/// let tol = KldTolerances::default();
+/// // Scales whose variance excess over corner 0 grows as the square of the distance from
+/// // it (sigma_k = sqrt(excess) ∝ distance): R_sigma = R_d, KLD-R 0.
+/// let s: CornerScales = std::array::from_fn(|k| {
+///     let d2 = (c[k] - c[0]).norm_squared();
+///     [((0.01 + d2) / 6.0).sqrt(); 3]
+/// });
+/// assert_eq!(least_uncertain_corner(&s), 0);
+/// let v = kld_r(&c, &s, &tol)?.value().ok_or("undefined")?;
+/// assert!(v.abs() < 1e-12);
+/// // All corners equally uncertain: no confident corner to measure from.
+/// assert_eq!(
+///     kld_r(&c, &[[0.2; 3]; 8], &tol)?,
+///     KldValue::Undefined(KldUndefined::EqualVariances)
+/// );
+/// # Ok::<(), Box<dyn std::error::Error>>(())
+/// ```
+///
 /// # Errors
-/// [`CoreError::Invalid`] for non-finite corners or scales, a negative scale, or an `eps`
-/// outside (0, 1).
+/// [`CoreError::NonFinite`] for a non-finite corner, [`CoreError::InvalidScale`] for a
+/// non-finite or negative scale, [`CoreError::OutOfRange`] for an `eps` outside (0, 1).
 pub fn kld_r(corners: &Corners, scales: &CornerScales, tol: &KldTolerances) -> Result<KldValue> {
     check_inputs(corners, scales, &[])?;
     check_eps(tol)?;
@@ -363,10 +431,20 @@ mod tests {
         assert!(value(kld_ud(&c, &pts, &s, &tol)).is_finite());
         let mut bad = pts.clone();
         bad[0].y = f64::NAN;
-        assert!(kld_ud(&c, &bad, &s, &tol).is_err());
+        let e = kld_ud(&c, &bad, &s, &tol);
+        assert!(
+            matches!(&e, Err(CoreError::NonFinite { what, .. }) if what == "KLD: point 0 component 1"),
+            "{e:?}"
+        );
         s[1][1] = -0.1;
-        assert!(kld_ud(&c, &pts, &s, &tol).is_err());
-        assert!(kld_ud(&c, &pts, &scales(true), &KldTolerances { eps: 0.0 }).is_err());
+        assert!(matches!(
+            kld_ud(&c, &pts, &s, &tol),
+            Err(CoreError::InvalidScale { corner: 1, axis: 1, value, .. }) if value == -0.1
+        ));
+        assert!(matches!(
+            kld_ud(&c, &pts, &scales(true), &KldTolerances { eps: 0.0 }),
+            Err(CoreError::OutOfRange { value, .. }) if value == 0.0
+        ));
         assert_eq!(KldValue::Undefined(KldUndefined::NoPoints).value(), None);
         assert_eq!(KldValue::Value(0.5).value(), Some(0.5));
     }
@@ -427,10 +505,21 @@ mod tests {
         );
         let mut cn = c;
         cn[4].z = f64::INFINITY;
-        assert!(kld_r(&cn, &s, &tol).is_err());
+        let e = kld_r(&cn, &s, &tol);
+        assert!(
+            matches!(&e, Err(CoreError::NonFinite { what, .. }) if what == "KLD: corner 4 component 2"),
+            "{e:?}"
+        );
         let mut sn = s;
         sn[7][2] = f64::NAN;
-        assert!(kld_r(&c, &sn, &tol).is_err());
+        assert!(matches!(
+            kld_r(&c, &sn, &tol),
+            Err(CoreError::InvalidScale {
+                corner: 7,
+                axis: 2,
+                ..
+            })
+        ));
     }
 
     #[test]

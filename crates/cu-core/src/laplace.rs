@@ -13,7 +13,7 @@
 //!
 //! Scalar functions take `b` (or `s`) directly and do not validate it: `b` must be finite and
 //! `> 0` (a non-positive `b` gives NaN or infinities). [`Laplace`] validates on construction.
-//! Functions taking a probability `p` return [`CoreError::Invalid`] for `p` outside their
+//! Functions taking a probability `p` return [`CoreError::OutOfRange`] for `p` outside their
 //! domain.
 
 use crate::error::{CoreError, Result};
@@ -26,6 +26,19 @@ pub type CornerScales = [[f64; 3]; 8];
 
 /// Negative log likelihood of `x` under `Laplace(mu, b = exp(s))`, in nats:
 /// `s + ln 2 + |x - mu| exp(-s)`.
+///
+/// ```
+/// use cu_core::laplace::{nll, pdf};
+///
+/// // b = 1 (s = 0), residual 1: ln 2 + 1.
+/// assert!((nll(1.5, 0.5, 0.0) - (2f64.ln() + 1.0)).abs() < 1e-15);
+/// // It is -ln of the density.
+/// let (x, mu, b) = (0.3, -0.2, 0.7f64);
+/// assert!((nll(x, mu, b.ln()) + pdf(x, mu, b).ln()).abs() < 1e-14);
+/// // Finite for large log scales; a zero residual adds exactly 0 whatever s is.
+/// assert!(nll(1.0, 0.0, -700.0).is_finite());
+/// assert_eq!(nll(0.0, 0.0, -800.0), -800.0 + 2f64.ln());
+/// ```
 ///
 /// Numerics: working in `s` avoids `ln(2 b)` of a tiny `b`. The residual term is computed as
 /// `|x - mu| * exp(-s)` when `exp(-s)` is a normal finite number (always the case for
@@ -110,11 +123,24 @@ pub fn coverage(t: f64, b: f64) -> f64 {
 }
 
 /// Quantile (inverse CDF): the `x` with `P(X <= x) = p`:
+///
+/// ```
+/// use cu_core::CoreError;
+/// use cu_core::laplace::{cdf, quantile};
+///
+/// assert_eq!(quantile(0.5, 3.0, 2.0)?, 3.0);
+/// let x = quantile(0.9, 1.0, 0.5)?;
+/// assert!((cdf(x, 1.0, 0.5) - 0.9).abs() < 1e-12);
+/// // A probability outside [0, 1] is an error a caller can branch on.
+/// assert!(matches!(quantile(1.5, 0.0, 1.0), Err(CoreError::OutOfRange { .. })));
+/// # Ok::<(), CoreError>(())
+/// ```
+///
 /// `mu + b ln(2 p)` for `p < 1/2`, `mu - b ln(2 (1 - p))` otherwise.
 /// `p = 0` gives `-inf` and `p = 1` gives `+inf`.
 ///
 /// # Errors
-/// [`CoreError::Invalid`] if `p` is not in `[0, 1]` (or is NaN).
+/// [`CoreError::OutOfRange`] if `p` is not in `[0, 1]` (or is NaN).
 pub fn quantile(p: f64, mu: f64, b: f64) -> Result<f64> {
     check_probability(p, "quantile", true)?;
     Ok(if p < 0.5 {
@@ -128,7 +154,7 @@ pub fn quantile(p: f64, mu: f64, b: f64) -> Result<f64> {
 /// (the inverse of [`coverage`]); metres. `p = 0` gives 0.
 ///
 /// # Errors
-/// [`CoreError::Invalid`] if `p` is not in `[0, 1)` (or is NaN).
+/// [`CoreError::OutOfRange`] if `p` is not in `[0, 1)` (or is NaN).
 pub fn interval_half_width(p: f64, b: f64) -> Result<f64> {
     check_probability(p, "interval level", false)?;
     Ok(-b * (-p).ln_1p())
@@ -143,14 +169,39 @@ fn check_probability(p: f64, what: &str, one_allowed: bool) -> Result<()> {
     if ok {
         Ok(())
     } else {
-        let range = if one_allowed { "[0, 1]" } else { "[0, 1)" };
-        Err(CoreError::Invalid(format!(
-            "Laplace {what}: probability {p} is not in {range}"
-        )))
+        Err(CoreError::OutOfRange {
+            what: format!("Laplace {what}: probability"),
+            expected: if one_allowed {
+                "in [0, 1]"
+            } else {
+                "in [0, 1)"
+            },
+            value: p,
+        })
     }
 }
 
 /// A Laplace distribution with location `mu` (metres) and scale `b > 0` (metres).
+///
+/// ```
+/// use cu_core::{CoreError, Laplace};
+///
+/// let d = Laplace::new(0.0, 0.5)?;
+/// assert_eq!(d.variance(), 0.5); // 2 b^2
+/// // The central interval holding 90 %: mu +- b ln 10.
+/// let t = d.interval_half_width(0.9)?;
+/// assert!((t - 0.5 * 10f64.ln()).abs() < 1e-12);
+/// assert!((d.coverage(t) - 0.9).abs() < 1e-12);
+/// // The network predicts log scales.
+/// let e = Laplace::from_log_scale(0.0, 0.5f64.ln())?;
+/// assert!((e.b - 0.5).abs() < 1e-15);
+/// // A scale that is not > 0 is refused.
+/// assert!(matches!(
+///     Laplace::new(0.0, -1.0),
+///     Err(CoreError::OutOfRange { expected: "finite and > 0", .. })
+/// ));
+/// # Ok::<(), CoreError>(())
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Laplace {
     /// Location (mean, median and mode), metres.
@@ -163,12 +214,21 @@ impl Laplace {
     /// A Laplace distribution.
     ///
     /// # Errors
-    /// [`CoreError::Invalid`] unless `mu` is finite and `b` is finite and `> 0`.
+    /// [`CoreError::NonFinite`] unless `mu` is finite, [`CoreError::OutOfRange`] unless `b`
+    /// is finite and `> 0`.
     pub fn new(mu: f64, b: f64) -> Result<Self> {
-        if !mu.is_finite() || !b.is_finite() || b <= 0.0 {
-            return Err(CoreError::Invalid(format!(
-                "Laplace needs a finite location and a finite scale > 0, got mu = {mu}, b = {b}"
-            )));
+        if !mu.is_finite() {
+            return Err(CoreError::NonFinite {
+                what: "Laplace location mu".into(),
+                value: mu,
+            });
+        }
+        if !b.is_finite() || b <= 0.0 {
+            return Err(CoreError::OutOfRange {
+                what: "Laplace scale b".into(),
+                expected: "finite and > 0",
+                value: b,
+            });
         }
         Ok(Self { mu, b })
     }
@@ -221,7 +281,7 @@ impl Laplace {
     /// distribution.
     ///
     /// # Errors
-    /// [`CoreError::Invalid`] if `p` is not in `[0, 1]`.
+    /// [`CoreError::OutOfRange`] if `p` is not in `[0, 1]`.
     pub fn quantile(&self, p: f64) -> Result<f64> {
         quantile(p, self.mu, self.b)
     }
@@ -229,7 +289,7 @@ impl Laplace {
     /// Half-width of the central interval of level `p`, see [`interval_half_width`].
     ///
     /// # Errors
-    /// [`CoreError::Invalid`] if `p` is not in `[0, 1)`.
+    /// [`CoreError::OutOfRange`] if `p` is not in `[0, 1)`.
     pub fn interval_half_width(&self, p: f64) -> Result<f64> {
         interval_half_width(p, self.b)
     }
@@ -339,9 +399,13 @@ mod tests {
             let t = interval_half_width(p, 0.7).unwrap_or(f64::NAN);
             assert_relative_eq!(coverage(t, 0.7), p, max_relative = 1e-12);
         }
-        assert!(interval_half_width(1.0, 1.0).is_err());
-        assert!(interval_half_width(-0.1, 1.0).is_err());
-        assert!(interval_half_width(f64::NAN, 1.0).is_err());
+        for p in [1.0, -0.1, f64::NAN] {
+            let e = interval_half_width(p, 1.0);
+            assert!(
+                matches!(&e, Err(CoreError::OutOfRange { expected: "in [0, 1)", value, .. }) if value.to_bits() == p.to_bits()),
+                "{e:?}"
+            );
+        }
     }
 
     #[test]
@@ -364,17 +428,32 @@ mod tests {
         }
         assert_eq!(quantile(0.0, 0.0, 1.0).ok(), Some(f64::NEG_INFINITY));
         assert_eq!(quantile(1.0, 0.0, 1.0).ok(), Some(f64::INFINITY));
-        assert!(quantile(1.5, 0.0, 1.0).is_err());
-        assert!(quantile(f64::NAN, 0.0, 1.0).is_err());
+        for p in [1.5, f64::NAN] {
+            let e = quantile(p, 0.0, 1.0);
+            assert!(
+                matches!(
+                    &e,
+                    Err(CoreError::OutOfRange {
+                        expected: "in [0, 1]",
+                        ..
+                    })
+                ),
+                "{e:?}"
+            );
+        }
     }
 
     #[test]
     fn struct_validates_and_delegates() {
-        assert!(Laplace::new(0.0, 0.0).is_err());
-        assert!(Laplace::new(0.0, -1.0).is_err());
-        assert!(Laplace::new(f64::NAN, 1.0).is_err());
-        assert!(Laplace::new(0.0, f64::INFINITY).is_err());
-        assert!(Laplace::from_log_scale(0.0, -800.0).is_err());
+        let bad_scale = |r: Result<Laplace>| matches!(r, Err(CoreError::OutOfRange { .. }));
+        assert!(bad_scale(Laplace::new(0.0, 0.0)));
+        assert!(bad_scale(Laplace::new(0.0, -1.0)));
+        assert!(bad_scale(Laplace::new(0.0, f64::INFINITY)));
+        assert!(bad_scale(Laplace::from_log_scale(0.0, -800.0)));
+        assert!(matches!(
+            Laplace::new(f64::NAN, 1.0),
+            Err(CoreError::NonFinite { .. })
+        ));
         let Ok(d) = Laplace::from_log_scale(1.0, 0.5f64.ln()) else {
             panic!("valid Laplace rejected");
         };

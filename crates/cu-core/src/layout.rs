@@ -49,6 +49,17 @@ pub struct FrameFiles {
 
 /// A KITTI object dataset root (see the [module docs](self) for the layout).
 ///
+/// ```
+/// use cu_core::KittiRoot;
+/// use std::path::Path;
+///
+/// let root = KittiRoot::new("/data/kitti");
+/// let f = root.frame("000042");
+/// assert_eq!(f.velodyne, Path::new("/data/kitti/training/velodyne/000042.bin"));
+/// assert_eq!(f.label, Path::new("/data/kitti/training/label_2/000042.txt"));
+/// assert_eq!(root.split_list("val"), Path::new("/data/kitti/ImageSets/val.txt"));
+/// ```
+///
 /// Building one touches no file; [`KittiRoot::open`] also checks that the root is a
 /// directory, and [`KittiRoot::split_file`] that a split exists.
 #[derive(Debug, Clone, PartialEq, Eq)]

@@ -70,6 +70,22 @@ pub fn points_in_box(b: &Box3, margin: f64, points: &[Vec3], out: &mut Vec<usize
 }
 
 /// Number of points inside `b` enlarged by `margin` metres.
+///
+/// ```
+/// use cu_core::points::count_points_in_box;
+/// use cu_core::{Box3, Vec3};
+///
+/// let b = Box3::from_kitti(1.5, 1.6, 4.0, 0.0, 1.7, 20.0, 0.0);
+/// let points = [
+///     Vec3::new(0.0, 1.0, 20.0), // inside
+///     Vec3::new(1.9, 1.7, 20.7), // inside, near corner 0 of the bottom face
+///     Vec3::new(0.0, 0.1, 20.0), // 0.1 m above the roof
+///     Vec3::new(2.5, 1.0, 20.0), // 0.5 m ahead of the front face
+/// ];
+/// assert_eq!(count_points_in_box(&b, 0.0, &points), 2);
+/// // Enlarged by 0.5 m on every side, the box holds all four.
+/// assert_eq!(count_points_in_box(&b, 0.5, &points), 4);
+/// ```
 pub fn count_points_in_box(b: &Box3, margin: f64, points: &[Vec3]) -> usize {
     let t = BoxTest::new(b, margin);
     points.iter().filter(|p| t.contains(p)).count()

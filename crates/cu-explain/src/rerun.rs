@@ -601,10 +601,10 @@ impl Recording {
         let size = (f64::from(w), f64::from(h));
         let calib = Calib::from_file(&calib_file)?;
         let Some((k, translation)) = camera_from_p2(&calib) else {
-            return Err(ExplainError::Core(cu_core::CoreError::Invalid(format!(
-                "P2 has a singular left 3x3 block: {}",
-                calib_file.display()
-            )))
+            return Err(ExplainError::Core(cu_core::CoreError::Format {
+                path: calib_file,
+                msg: "P2 has a singular left 3x3 block".into(),
+            })
             .into());
         };
         rec.log(

@@ -216,7 +216,8 @@ pub struct Calibrated {
 /// (camera rect); `gt` the frame's GT list that `m` indexes.
 ///
 /// # Errors
-/// [`cu_core::CoreError::Invalid`] for non-finite inputs (the KLD functions' checks).
+/// [`cu_core::CoreError::NonFinite`] or [`cu_core::CoreError::InvalidScale`] for non-finite
+/// inputs (the KLD functions' checks).
 pub fn detection_record(
     frame: &str,
     det: &DetInput,
