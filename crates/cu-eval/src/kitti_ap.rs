@@ -62,6 +62,14 @@ impl Class {
     }
 
     /// Parses a name case-insensitively.
+    ///
+    /// ```
+    /// use cu_eval::Class;
+    ///
+    /// assert_eq!(Class::parse(" pedestrian "), Some(Class::Pedestrian));
+    /// assert_eq!(Class::parse("Van"), None); // evaluated through a `ClassSpec` instead
+    /// assert_eq!(Class::Car.min_overlap(), 0.7);
+    /// ```
     pub fn parse(s: &str) -> Option<Self> {
         Self::ALL
             .into_iter()
@@ -608,6 +616,39 @@ pub fn devkit_computes_aos(frames: &[FrameData]) -> bool {
 ///
 /// AOS is computed (from the 2D pass) only when no detection has the devkit's "invalid"
 /// alpha of -10, as the devkit does ([`devkit_computes_aos`]).
+///
+/// ```
+/// use cu_core::Box3;
+/// use cu_core::calib::Rect;
+/// use cu_core::kitti::{Object, ObjectType};
+/// use cu_eval::kitti_ap::{Class, FrameData, Metric, ap_r11, ap_r40, evaluate_frames};
+///
+/// let ped = |score: Option<f64>| Object {
+///     kind: ObjectType::Pedestrian,
+///     truncated: 0.0,
+///     occluded: 0,
+///     alpha: -10.0, // no orientation: the devkit computes no AOS then
+///     bbox: Rect { x1: 300.0, y1: 150.0, x2: 330.0, y2: 230.0 },
+///     box3: Box3::from_kitti(1.75, 0.6, 0.8, -3.0, 1.7, 12.0, 0.0),
+///     score,
+/// };
+/// // One pedestrian, found, and a false positive of a lower score in a second frame.
+/// let frames = [
+///     FrameData { gt: vec![ped(None)], det: vec![ped(Some(0.9))] },
+///     FrameData { gt: vec![], det: vec![ped(Some(0.4))] },
+/// ];
+/// let curves = evaluate_frames(&frames, &[Class::Pedestrian]);
+/// let moderate_3d = &curves[0].curves[Metric::ThreeD as usize][1];
+/// assert_eq!(moderate_3d.n_gt, 1);
+/// assert!(moderate_3d.aos.is_none());
+/// // With one GT box there is one threshold (the match's score, 0.9, where the false
+/// // positive does not count): precision 1 at the first of the 41 recall points only. R11
+/// // counts that point, R40 does not.
+/// assert_eq!(moderate_3d.precision[0], 1.0);
+/// assert!(moderate_3d.precision[1..].iter().all(|p| *p == 0.0));
+/// assert!((ap_r11(&moderate_3d.precision) - 100.0 / 11.0).abs() < 1e-12);
+/// assert_eq!(ap_r40(&moderate_3d.precision), 0.0);
+/// ```
 pub fn evaluate_frames(frames: &[FrameData], classes: &[Class]) -> Vec<ClassCurves> {
     let specs: Vec<ClassSpec> = classes.iter().map(|c| c.spec()).collect();
     evaluate_specs(frames, &specs, devkit_computes_aos(frames))

@@ -42,6 +42,53 @@ pub struct EvalReport {
 }
 
 /// Evaluates `frames` for `classes` (see [`crate::kitti_ap`]) into a report.
+///
+/// ```
+/// use cu_core::Box3;
+/// use cu_core::calib::Rect;
+/// use cu_core::kitti::{Object, ObjectType};
+/// use cu_eval::{Class, FrameData, evaluate};
+///
+/// // A fully visible car 50 px tall in the image, `x` metres right of the camera.
+/// let car = |x: f64, z: f64, score: Option<f64>| Object {
+///     kind: ObjectType::Car,
+///     truncated: 0.0,
+///     occluded: 0,
+///     alpha: 0.0,
+///     bbox: Rect { x1: 500.0, y1: 150.0, x2: 600.0, y2: 200.0 },
+///     box3: Box3::from_kitti(1.5, 1.6, 3.9, x, 1.7, z, 0.0),
+///     score,
+/// };
+/// // 41 frames, one car each, every one detected exactly.
+/// let frames: Vec<FrameData> = (0..41)
+///     .map(|i| {
+///         let z = 10.0 + i as f64;
+///         let score = Some(0.5 + 0.01 * i as f64);
+///         FrameData { gt: vec![car(0.0, z, None)], det: vec![car(0.0, z, score)] }
+///     })
+///     .collect();
+/// let report = evaluate(&frames, &[Class::Car]);
+/// assert_eq!(report.frames, 41);
+/// assert_eq!(report.gt["Car"], [41, 41, 41]);
+/// for metric in ["bbox", "bev", "3d", "aos"] {
+///     assert_eq!(report.ap["Car"][metric].r40, [100.0; 3], "{metric}");
+/// }
+/// assert!(report.to_string().contains("Car AP R40 @0.70"));
+///
+/// // The same image boxes, but every 3D box 1 m off along its length: a 3D IoU of
+/// // 2.9 / 4.9 < 0.7, so 2D AP stays 100 and BEV and 3D AP fall to 0.
+/// let shifted: Vec<FrameData> = frames
+///     .iter()
+///     .map(|f| FrameData {
+///         gt: f.gt.clone(),
+///         det: vec![Object { box3: Box3 { x: 1.0, ..f.det[0].box3 }, ..f.det[0].clone() }],
+///     })
+///     .collect();
+/// let report = evaluate(&shifted, &[Class::Car]);
+/// assert_eq!(report.ap["Car"]["bbox"].r40, [100.0; 3]);
+/// assert_eq!(report.ap["Car"]["3d"].r40, [0.0; 3]);
+/// assert_eq!(report.ap["Car"]["bev"].r11, [0.0; 3]);
+/// ```
 pub fn evaluate(frames: &[FrameData], classes: &[Class]) -> EvalReport {
     let mut classes = classes.to_vec();
     classes.sort();

@@ -35,6 +35,16 @@ pub const HAS_RERUN: bool = cfg!(feature = "rerun");
 /// Refuses a recording request (`rrd` set) in a build without rerun (`has_rerun` false;
 /// [`explain`] and the CLI pass [`HAS_RERUN`]) with [`NO_RERUN`], before anything runs.
 ///
+/// ```
+/// use cu_explain::{NO_RERUN, RenderError, check_rrd};
+/// use std::path::Path;
+///
+/// assert!(check_rrd(None, false).is_ok());
+/// assert!(check_rrd(Some(Path::new("run.rrd")), true).is_ok());
+/// let e = check_rrd(Some(Path::new("run.rrd")), false);
+/// assert!(matches!(e, Err(RenderError::Config(msg)) if msg == NO_RERUN));
+/// ```
+///
 /// # Errors
 /// [`RenderError::Config`] with [`NO_RERUN`].
 pub fn check_rrd(rrd: Option<&std::path::Path>, has_rerun: bool) -> Result<()> {

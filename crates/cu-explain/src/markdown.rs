@@ -171,6 +171,18 @@ fn recalibrated(o: &mut String, r: &RecalibratedReport) {
 
 /// `summary.md`: the numbers and the figures, readable on its own (figure links are relative
 /// to the output directory).
+///
+/// ```
+/// use cu_eval::explain::ExplainSummary;
+///
+/// let json = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/summary.json"));
+/// let summary: ExplainSummary = serde_json::from_str(json)?;
+/// let md = cu_explain::markdown::to_markdown(&summary);
+/// assert!(md.starts_with("# cu explain: uncertainty analysis\n"));
+/// assert!(md.contains("## The paper's three claims"));
+/// assert!(md.contains("37 detections, 18 matched"));
+/// # Ok::<(), serde_json::Error>(())
+/// ```
 pub fn to_markdown(s: &ExplainSummary) -> String {
     let mut o = String::new();
     let _ = writeln!(o, "# cu explain: uncertainty analysis\n");

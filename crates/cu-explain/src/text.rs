@@ -6,6 +6,33 @@ use crate::{ExplainOutput, RenderConfig};
 use std::fmt;
 
 /// A finished run as `cu explain` prints it on stdout (its `Display`, one line each).
+///
+/// ```
+/// use cu_eval::explain::{Analysis, ExplainConfig, ExplainSummary};
+/// use cu_explain::text::Outcome;
+/// use cu_explain::{ExplainOutput, RenderConfig};
+///
+/// // The summary of the shipped model on the 15 real val frames of the test data.
+/// let json = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/summary.json"));
+/// let summary: ExplainSummary = serde_json::from_str(json)?;
+/// let cfg = RenderConfig {
+///     analysis: ExplainConfig::new("kitti".into(), "val.txt".into(), "dets".into(), "out".into()),
+///     rrd: None,
+/// };
+/// let out = ExplainOutput {
+///     analysis: Analysis { summary, records: vec![], sample_views: vec![] },
+///     files: vec!["out/summary.md".into(), "out/summary.json".into()],
+/// };
+/// let text = Outcome { cfg: &cfg, out: &out }.to_string();
+/// let lines: Vec<&str> = text.lines().collect();
+/// assert_eq!(
+///     lines[0],
+///     "analysed 37 detections (18 matched, 37 with points) in 15 of 15 frames; wrote 2 files to out"
+/// );
+/// assert!(lines[1].starts_with("variance grows with distance beyond 10 m: holds"));
+/// assert_eq!(lines.last(), Some(&"summary: out/summary.md"));
+/// # Ok::<(), serde_json::Error>(())
+/// ```
 #[derive(Debug, Clone, Copy)]
 pub struct Outcome<'a> {
     /// What was run.

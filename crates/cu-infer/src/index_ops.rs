@@ -24,6 +24,18 @@ fn d2(p: &P3, q: &P3) -> f64 {
 /// squared distance to the nearest chosen point, ties to the lowest index. With `m > N` (or
 /// once all remaining distances are 0) the rule goes on and indices repeat (0 first). Empty
 /// `xyz` gives no index.
+///
+/// ```
+/// use cu_infer::index_ops::fps;
+///
+/// // Points on a line at x = 0, 1, 2, 3, 10: from point 0, the farthest is x = 10 (index
+/// // 4), then the one farthest from both chosen points, x = 3 (3 m from the nearer one).
+/// let xyz: Vec<[f32; 3]> = [0.0, 1.0, 2.0, 3.0, 10.0].iter().map(|&x| [x, 0.0, 0.0]).collect();
+/// assert_eq!(fps(&xyz, 3), [0, 4, 3]);
+/// // Asking for more than there are repeats indices.
+/// assert_eq!(fps(&xyz[..2], 3), [0, 1, 0]);
+/// assert!(fps(&[], 2).is_empty());
+/// ```
 pub fn fps(xyz: &[P3], m: usize) -> Vec<i64> {
     let n = xyz.len();
     if n == 0 {
@@ -64,6 +76,16 @@ pub fn fps(xyz: &[P3], m: usize) -> Vec<i64> {
 /// Ball query: for each centre, the first `k` indices of `xyz` in increasing order whose
 /// squared distance is `< r * r` (strict); a short row is padded with its first index, and a
 /// row with none is all 0. Returns `centres.len() * k` indices, row-major.
+///
+/// ```
+/// use cu_infer::index_ops::ball_query;
+///
+/// let xyz = [[0.0f32, 0.0, 0.0], [0.5, 0.0, 0.0], [3.0, 0.0, 0.0], [0.9, 0.0, 0.0]];
+/// let centres = [[0.0f32, 0.0, 0.0], [3.2, 0.0, 0.0], [9.0, 0.0, 0.0]];
+/// // Radius 1 m, 3 per centre: the first centre finds 0, 1, 3; the second only 2 (padded);
+/// // the third none (zeros).
+/// assert_eq!(ball_query(&xyz, &centres, 1.0, 3), [0, 1, 3, 2, 2, 2, 0, 0, 0]);
+/// ```
 pub fn ball_query(xyz: &[P3], centres: &[P3], r: f64, k: usize) -> Vec<i64> {
     let r2 = r * r;
     let mut out = vec![0i64; centres.len() * k];
@@ -163,6 +185,14 @@ pub fn roi_pool(xyz: &[P3], bbox: &[f64; 7], extra: f64, p: usize) -> (Vec<i64>,
 
 /// The deterministic point budget of inference: `n` indices of `n_in` points,
 /// `floor(i * n_in / n)` when `n_in >= n`, else `i % n_in` (cyclic). Empty for `n_in == 0`.
+///
+/// ```
+/// use cu_infer::index_ops::subsample_points;
+///
+/// assert_eq!(subsample_points(10, 4), [0, 2, 5, 7]);
+/// assert_eq!(subsample_points(3, 5), [0, 1, 2, 0, 1]);
+/// assert!(subsample_points(0, 5).is_empty());
+/// ```
 pub fn subsample_points(n_in: usize, n: usize) -> Vec<i64> {
     if n_in == 0 {
         return Vec::new();

@@ -21,6 +21,13 @@ pub fn sigmoid(x: f32) -> f32 {
 }
 
 /// Indices of the `k` largest scores, best first; equal scores by lower index (NaN last).
+///
+/// ```
+/// use cu_infer::post::top_k;
+///
+/// assert_eq!(top_k(&[0.2, f32::NAN, 0.9, 0.2, 0.5], 4), [2, 4, 0, 3]);
+/// assert_eq!(top_k(&[0.1], 3), [0]);
+/// ```
 pub fn top_k(scores: &[f32], k: usize) -> Vec<usize> {
     let mut idx: Vec<usize> = (0..scores.len()).collect();
     idx.sort_by(|&a, &b| {
@@ -87,6 +94,24 @@ pub fn to_box3(b: &[f64; 7]) -> Box3 {
 /// Greedy rotated-BEV NMS (`geometry.nms_bev`): boxes in order of decreasing score (equal
 /// scores in input order), each kept unless its BEV IoU ([`cu_core::iou::iou_bev`]) with a
 /// kept one is `> thresh`; at most `max_keep`. Returns the kept indices, best first.
+///
+/// ```
+/// use cu_core::Box3;
+/// use cu_infer::post::nms_bev;
+///
+/// let a = Box3::from_kitti(1.5, 1.6, 3.9, 0.0, 1.7, 20.0, 0.0);
+/// let boxes = [
+///     a,
+///     Box3 { x: 0.3, ..a },  // the same car, 0.3 m off (BEV IoU 0.86 with box 0)
+///     Box3 { z: 30.0, ..a }, // another car
+///     Box3 { x: 2.5, ..a },  // beside it (BEV IoU 0.28 with box 1)
+/// ];
+/// let scores = [0.9, 0.95, 0.5, 0.7];
+/// // Box 1 scores best and suppresses box 0; box 3 survives a threshold of 0.7, not 0.1.
+/// assert_eq!(nms_bev(&boxes, &scores, 0.7, 10), [1, 3, 2]);
+/// assert_eq!(nms_bev(&boxes, &scores, 0.1, 10), [1, 2]);
+/// assert_eq!(nms_bev(&boxes, &scores, 0.7, 1), [1]);
+/// ```
 pub fn nms_bev(boxes: &[Box3], scores: &[f32], thresh: f64, max_keep: usize) -> Vec<usize> {
     let order = top_k(scores, scores.len());
     let mut keep: Vec<usize> = Vec::new();
@@ -227,6 +252,18 @@ pub struct Detection {
 }
 
 /// Laplace scales `b = exp(clamp(s, -c, c))` of the 24 log scales.
+///
+/// ```
+/// use cu_infer::post::scales_from_log;
+///
+/// let mut s = [0.0f32; 24];
+/// s[4] = (0.25f32).ln(); // corner 1, component y
+/// s[23] = 100.0; // clamped
+/// let b = scales_from_log(&s, 5.0);
+/// assert_eq!(b[0], [1.0; 3]);
+/// assert!((b[1][1] - 0.25).abs() < 1e-7);
+/// assert!((b[7][2] - 5f64.exp()).abs() < 1e-9);
+/// ```
 pub fn scales_from_log(log_scales: &[f32; 24], clamp: f64) -> CornerScales {
     let mut s = [[0.0; 3]; 8];
     for (k, row) in s.iter_mut().enumerate() {

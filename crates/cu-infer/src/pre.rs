@@ -122,6 +122,17 @@ pub fn rpn_input(cfg: &NetConfig, fov: &[P3], intensity: &[f32]) -> Option<RpnIn
 }
 
 /// Width and height of a PNG from its header (`None` if not a PNG).
+///
+/// ```
+/// use cu_infer::pre::png_size;
+///
+/// // The signature, the IHDR chunk's length and type, then width and height (big-endian).
+/// let mut head = b"\x89PNG\r\n\x1a\n\0\0\0\x0dIHDR".to_vec();
+/// head.extend(1242u32.to_be_bytes());
+/// head.extend(375u32.to_be_bytes());
+/// assert_eq!(png_size(&head), Some((1242.0, 375.0)));
+/// assert_eq!(png_size(b"GIF89a"), None);
+/// ```
 pub fn png_size(head: &[u8]) -> Option<(f64, f64)> {
     if head.len() < 24 || &head[..8] != b"\x89PNG\r\n\x1a\n" {
         return None;

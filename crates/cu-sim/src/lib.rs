@@ -154,6 +154,16 @@ impl SynthConfig {
 
     /// True if frame `index` belongs to the val split: `round(frames * val_fraction)`
     /// frames, spread evenly.
+    ///
+    /// ```
+    /// use cu_sim::SynthConfig;
+    ///
+    /// let mut cfg = SynthConfig::new("out");
+    /// cfg.frames = 10;
+    /// cfg.val_fraction = 0.3;
+    /// let val: Vec<usize> = (0..10).filter(|&i| cfg.is_val(i)).collect();
+    /// assert_eq!(val, [3, 6, 9]);
+    /// ```
     pub fn is_val(&self, index: usize) -> bool {
         let f = self.val_fraction;
         ((index + 1) as f64 * f).floor() > (index as f64 * f).floor()
@@ -181,6 +191,32 @@ pub struct Frame {
 }
 
 /// Builds frame `index` of the dataset `cfg` (scene, scan, labels); writes nothing.
+///
+/// ```
+/// use cu_core::kitti::ObjectType;
+/// use cu_sim::{LabelStatus, SensorConfig, SynthConfig, generate_frame};
+///
+/// let mut cfg = SynthConfig::new("unused: nothing is written");
+/// // A coarse sensor keeps the example fast: 16 beams, 1 firing per degree.
+/// cfg.sensor = SensorConfig { beams: 16, columns: 360, ..SensorConfig::hdl64() };
+/// let frame = generate_frame(&cfg, 7)?;
+/// assert_eq!(frame.index, 7);
+/// assert_eq!(frame.scan.points.len(), frame.scan.owners.len());
+/// assert!(!frame.scan.points.is_empty());
+/// // One truth per actor, pointing at its label line (a class or DontCare) when in view.
+/// assert_eq!(frame.truth.len(), frame.scene.actors.len());
+/// for t in &frame.truth {
+///     match t.status {
+///         LabelStatus::Labelled(line) => assert_ne!(frame.objects[line].kind, ObjectType::DontCare),
+///         LabelStatus::DontCare(line) => assert_eq!(frame.objects[line].kind, ObjectType::DontCare),
+///         LabelStatus::OutOfView => {}
+///     }
+/// }
+/// // Frames derive from (seed, index) alone.
+/// let again = generate_frame(&cfg, 7)?;
+/// assert_eq!(again.scan.points, frame.scan.points);
+/// # Ok::<(), cu_sim::SimError>(())
+/// ```
 pub fn generate_frame(cfg: &SynthConfig, index: usize) -> Result<Frame, SimError> {
     let calib = match &cfg.calib {
         Some(c) => c.clone(),

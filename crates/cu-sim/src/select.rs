@@ -58,6 +58,17 @@ impl FrameSelection {
     /// (`train:N,val:M`, N and M at least 1) when it starts with `train:` or `val:`;
     /// anything else is the path of an id list file, read now ([`FrameSelection::parse_list`];
     /// write `./val:3` for a file of that name).
+    ///
+    /// ```
+    /// use cu_sim::FrameSelection;
+    ///
+    /// assert_eq!(
+    ///     FrameSelection::parse("train:20,val:5")?,
+    ///     FrameSelection::Splits { train: Some(20), val: Some(5) }
+    /// );
+    /// assert!(FrameSelection::parse("val:0").is_err());
+    /// # Ok::<(), cu_sim::SimError>(())
+    /// ```
     pub fn parse(spec: &str) -> Result<Self, SimError> {
         let s = spec.trim();
         if s.starts_with("train:") || s.starts_with("val:") {
