@@ -1,5 +1,5 @@
 //! The weighted least-squares view of the 24 corner components: the analytic corner
-//! Jacobian ([`corner_jacobian`]), the covariance `(J^T W J)^-1` of the fit ([`wls`]) and the
+//! Jacobian ([`corner_jacobian`](crate::recovery::corner_jacobian)), the covariance `(J^T W J)^-1` of the fit ([`wls`]) and the
 //! Gauss-Newton fit of a box to noisy corners ([`fit_box_to_corners`]).
 
 use super::{check_box, component_variances};
@@ -8,11 +8,11 @@ use crate::error::{CoreError, Result};
 use crate::laplace::CornerScales;
 use nalgebra::{SMatrix, SVector};
 
-/// A 7x7 covariance of `(x, y, z, h, w, l, ry)` (order of [`PARAM_NAMES`]).
+/// A 7x7 covariance of `(x, y, z, h, w, l, ry)` (order of [`PARAM_NAMES`](crate::recovery::PARAM_NAMES)).
 pub type ParamCovariance = SMatrix<f64, 7, 7>;
 
 /// The 24x7 Jacobian `d corners / d params`: row `3 k + j` is corner `k`, component `j`,
-/// column `i` is parameter [`PARAM_NAMES`]`[i]`.
+/// column `i` is parameter [`PARAM_NAMES`](crate::recovery::PARAM_NAMES)`[i]`.
 pub type CornerJacobian = SMatrix<f64, 24, 7>;
 
 /// The 3 Jacobian rows of corner `k` (x, y, z components), analytic.
@@ -94,7 +94,7 @@ pub fn weights_from_scales(scales: &CornerScales) -> Result<[[f64; 3]; 8]> {
 }
 
 /// Covariance `(J^T W J)^-1` of the weighted least-squares fit of `(x, y, z, h, w, l, ry)` to
-/// the 24 corner components, `W = diag(1 / (2 b^2))`, with `J` = [`corner_jacobian`] at the
+/// the 24 corner components, `W = diag(1 / (2 b^2))`, with `J` = [`corner_jacobian`](crate::recovery::corner_jacobian) at the
 /// predicted box `b` (first-order; the estimator of [`fit_box_to_corners`]). Units: metres
 /// squared, radians for `ry`.
 ///

@@ -1,5 +1,5 @@
 //! Fitting the [`SharedShare`] of the correlation-aware recovery to matched detections
-//! ([`fit_share`]).
+//! ([`fit_share`](crate::recovery::fit_share)).
 
 use super::PARAM_NAMES;
 use super::shared::{PARAM_GROUPS, ShareBasis, SharedShare, share_basis};
@@ -8,13 +8,13 @@ use crate::error::{CoreError, Result};
 use crate::laplace::CornerScales;
 use serde::{Deserialize, Serialize};
 
-/// One matched detection for [`fit_share`]: its [`ShareBasis`] and the actual errors of its
+/// One matched detection for [`fit_share`](crate::recovery::fit_share): its [`ShareBasis`] and the actual errors of its
 /// 7 parameters.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ShareSample {
     /// The basis of the predicted box and scales.
     pub basis: ShareBasis,
-    /// `truth - predicted` per parameter (order of [`PARAM_NAMES`]), `ry` wrapped into
+    /// `truth - predicted` per parameter (order of [`PARAM_NAMES`](crate::recovery::PARAM_NAMES)), `ry` wrapped into
     /// (-pi, pi] after the caller's heading-flip choice.
     pub errors: [f64; 7],
 }
@@ -39,7 +39,7 @@ impl ShareSample {
     }
 }
 
-/// What [`fit_share`] optimises.
+/// What [`fit_share`](crate::recovery::fit_share) optimises.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ShareObjective {
@@ -52,7 +52,7 @@ pub enum ShareObjective {
     Likelihood,
 }
 
-/// Result of [`fit_share`].
+/// Result of [`fit_share`](crate::recovery::fit_share).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ShareFit {
     /// The fitted shares.
@@ -61,7 +61,7 @@ pub struct ShareFit {
     pub objective: ShareObjective,
     /// Samples used.
     pub n: usize,
-    /// Mean `z^2` per group ([`GROUP_NAMES`]) at the fitted shares.
+    /// Mean `z^2` per group ([`GROUP_NAMES`](crate::recovery::GROUP_NAMES)) at the fitted shares.
     pub mean_z2: [f64; 3],
     /// Mean Gaussian NLL per parameter at the fitted shares, nats.
     pub mean_nll: f64,
@@ -139,7 +139,7 @@ fn minimise_1d(hi: f64, f: impl Fn(f64) -> f64) -> (f64, f64) {
     best
 }
 
-/// Fits the [`SharedShare`] of [`correlated`] to matched detections (deterministic).
+/// Fits the [`SharedShare`] of [`correlated`](crate::recovery::correlated) to matched detections (deterministic).
 ///
 /// The recovered variances are linear in the shares (`C_pp = rho_g(p) S_p + beta W_pp`), so
 /// each evaluation costs 7 divisions per sample. The four coordinates
@@ -264,7 +264,7 @@ fn newton_mean_z2(samples: &[ShareSample], c: &mut [f64; 4]) -> bool {
     norm(&f) < 1e-10
 }
 
-/// Pairwise coordinate descent of [`fit_share`] from `c`; returns the sweeps done.
+/// Pairwise coordinate descent of [`fit_share`](crate::recovery::fit_share) from `c`; returns the sweeps done.
 fn descend(samples: &[ShareSample], c: &mut [f64; 4], objective: ShareObjective) -> usize {
     let mut value = share_objective(samples, c, objective);
     let mut sweeps = 0;

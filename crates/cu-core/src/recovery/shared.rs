@@ -1,4 +1,4 @@
-//! The correlation-aware recovery ([`correlated`]): a shared translation, size and yaw error
+//! The correlation-aware recovery ([`correlated`](crate::recovery::correlated)): a shared translation, size and yaw error
 //! plus independent corner noise, with the shares of [`SharedShare`].
 
 use super::ParamVariances;
@@ -9,8 +9,8 @@ use crate::error::{CoreError, Result};
 use crate::laplace::CornerScales;
 use serde::{Deserialize, Serialize};
 
-/// The parameter groups of the shared error of [`correlated`]: 0 = translation (`x y z`),
-/// 1 = size (`h w l`), 2 = yaw (`ry`), indexed like [`PARAM_NAMES`].
+/// The parameter groups of the shared error of [`correlated`](crate::recovery::correlated): 0 = translation (`x y z`),
+/// 1 = size (`h w l`), 2 = yaw (`ry`), indexed like [`PARAM_NAMES`](crate::recovery::PARAM_NAMES).
 pub const PARAM_GROUPS: [usize; 7] = [0, 0, 0, 1, 1, 1, 2];
 
 /// Names of the groups of [`PARAM_GROUPS`].
@@ -24,12 +24,12 @@ pub const GROUP_NAMES: [&str; 3] = ["translation", "size", "yaw"];
 pub const NNLS_RIDGE: f64 = 1e-2;
 
 /// The shares of every corner component's predicted variance `sigma_i^2 = 2 b_i^2` that
-/// [`correlated`] attributes to a shared translation, size and yaw error; the rest,
+/// [`correlated`](crate::recovery::correlated) attributes to a shared translation, size and yaw error; the rest,
 /// `1 - translation - size - yaw`, is independent per-component noise.
 ///
 /// Each share is in `[0, 1]` and their sum is at most 1. All zero: the components are
-/// independent and [`correlated`] equals [`wls`]. The shares are fitted on training data
-/// ([`fit_share`]).
+/// independent and [`correlated`](crate::recovery::correlated) equals [`wls`]. The shares are fitted on training data
+/// ([`fit_share`](crate::recovery::fit_share)).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct SharedShare {
     /// Share of a shared translation error `(dx, dy, dz)`.
@@ -41,7 +41,7 @@ pub struct SharedShare {
 }
 
 impl SharedShare {
-    /// No shared error: [`correlated`] equals [`wls`].
+    /// No shared error: [`correlated`](crate::recovery::correlated) equals [`wls`].
     pub const INDEPENDENT: Self = Self {
         translation: 0.0,
         size: 0.0,
@@ -81,7 +81,7 @@ impl SharedShare {
         Ok(())
     }
 
-    /// `[translation, size, yaw]`, indexed like [`GROUP_NAMES`].
+    /// `[translation, size, yaw]`, indexed like [`GROUP_NAMES`](crate::recovery::GROUP_NAMES).
     pub fn to_array(&self) -> [f64; 3] {
         [self.translation, self.size, self.yaw]
     }
@@ -92,13 +92,13 @@ impl SharedShare {
     }
 }
 
-/// What [`correlated`] needs of one box besides the shares: the full-share variances `S` and
+/// What [`correlated`](crate::recovery::correlated) needs of one box besides the shares: the full-share variances `S` and
 /// the `wls` covariance `W`. The recovered covariance is linear in the shares (see
 /// [`ShareBasis::covariance`]), so a fit evaluates it cheaply for many shares.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ShareBasis {
     /// `S_p`: the variance of parameter `p` when its group's shared error alone explains
-    /// every corner component's predicted variance (share 1), order of [`PARAM_NAMES`].
+    /// every corner component's predicted variance (share 1), order of [`PARAM_NAMES`](crate::recovery::PARAM_NAMES).
     pub full_share: [f64; 7],
     /// `W = (J^T Sigma^-1 J)^-1`, [`wls`].
     pub wls: ParamCovariance,
@@ -196,7 +196,7 @@ fn ridge_nnls(cols: &[[f64; 24]], y: &[f64; 24], lambda: f64) -> [f64; 3] {
 /// The groups are solved separately because the joint system is rank-deficient: the `l`
 /// column is `cos^2(ry)/4` times the `x` column plus `sin^2(ry)/4` times the `z` column (and
 /// likewise `w`), so the corner marginals alone cannot tell a translation from a size error;
-/// the fitted shares ([`fit_share`]) decide it from training data.
+/// the fitted shares ([`fit_share`](crate::recovery::fit_share)) decide it from training data.
 ///
 /// # Errors
 /// As [`wls`].
@@ -218,11 +218,11 @@ pub fn share_basis(b: &Box3, scales: &CornerScales) -> Result<ShareBasis> {
     Ok(ShareBasis { full_share, wls: w })
 }
 
-/// Result of [`correlated`].
+/// Result of [`correlated`](crate::recovery::correlated).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct CorrelatedRecovery {
     /// The recovered 7x7 covariance `Sigma_theta + (J^T D^-1 J)^-1` (order of
-    /// [`PARAM_NAMES`]; metres squared, radians for `ry`).
+    /// [`PARAM_NAMES`](crate::recovery::PARAM_NAMES); metres squared, radians for `ry`).
     pub covariance: ParamCovariance,
     /// The diagonal of the shared part `Sigma_theta`.
     pub shared: [f64; 7],
@@ -241,7 +241,7 @@ impl CorrelatedRecovery {
 /// errors share a box-parameter error.
 ///
 /// Model (first order, at the predicted box): the 24 corner errors are
-/// `e = J d_theta + eps`, with `J` the [`corner_jacobian`], `d_theta` a shared error of the
+/// `e = J d_theta + eps`, with `J` the [`corner_jacobian`](crate::recovery::corner_jacobian), `d_theta` a shared error of the
 /// box parameters with diagonal covariance `Sigma_theta` (zero mean, independent of `eps`),
 /// and `eps` independent per-component noise with variances `D = diag(beta sigma^2)`. The
 /// predicted marginal variance `sigma_i^2 = 2 b_i^2` of each component is split into shares:
