@@ -191,6 +191,16 @@ def fake_cu() -> str:
     return FAKE_CU.replace("{python}", sys.executable).replace("{src!r}", repr(str(REPO / "models" / "src")))
 
 
+def _init_bundle(cfg, bundle: Path) -> Path:
+    """An untrained bundle of ``cfg`` with its torch weights: an experiment's init."""
+    rpn, rcnn = train.build_models(cfg)
+    export.export_bundle(cfg, rpn, rcnn, bundle, {"loss": "corner-laplace"})
+    (bundle / "torch").mkdir()
+    torch.save(rpn.state_dict(), bundle / "torch" / "rpn.pt")
+    torch.save(rcnn.state_dict(), bundle / "torch" / "rcnn.pt")
+    return bundle
+
+
 def test_cv_experiment_runs_resumes_by_steps_and_records_one_result(tmp_path, monkeypatch):
     torch.manual_seed(0)
     cfg = tiny_cfg()
@@ -198,12 +208,7 @@ def test_cv_experiment_runs_resumes_by_steps_and_records_one_result(tmp_path, mo
     (data / "drives.tsv").write_text("".join(f"{i:06d}\tdrive{i // 2}\n" for i in range(6)))  # 3 drives
     cfgp = tmp_path / "tiny.json"
     cfgp.write_text(json.dumps(cfg.to_dict()))
-    bundle = tmp_path / "init"
-    rpn, rcnn = train.build_models(cfg)
-    export.export_bundle(cfg, rpn, rcnn, bundle, {"loss": "corner-laplace"})
-    (bundle / "torch").mkdir()
-    torch.save(rpn.state_dict(), bundle / "torch" / "rpn.pt")
-    torch.save(rcnn.state_dict(), bundle / "torch" / "rcnn.pt")
+    bundle = _init_bundle(cfg, tmp_path / "init")
     cu = tmp_path / "cu"
     cu.write_text(fake_cu())
     cu.chmod(cu.stat().st_mode | stat.S_IEXEC)
@@ -396,12 +401,7 @@ def test_a_chain_of_experiments_with_a_made_dataset_losses_side_by_side_and_epoc
     cfg = tiny_cfg()
     cfgp = tmp_path / "tiny.json"
     cfgp.write_text(json.dumps(cfg.to_dict()))
-    bundle = tmp_path / "init"
-    rpn, rcnn = train.build_models(cfg)
-    export.export_bundle(cfg, rpn, rcnn, bundle, {"loss": "corner-laplace"})
-    (bundle / "torch").mkdir()
-    torch.save(rpn.state_dict(), bundle / "torch" / "rpn.pt")
-    torch.save(rcnn.state_dict(), bundle / "torch" / "rcnn.pt")
+    bundle = _init_bundle(cfg, tmp_path / "init")
     ds = tmp_path / "datasets.json"
     toy = tmp_path / "data" / "toy"
     ds.write_text(json.dumps({"toy": {"description": "toy frames", "root": str(toy),
