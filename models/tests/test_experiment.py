@@ -321,7 +321,7 @@ def test_fast_reaches_the_training_command_and_the_table_shows_paired_difference
             "report": {"interval": {"Car": {"3d": {"R40": [[0, 1], [30.0, 50.0], [0, 1]]}}}},
             "compare": [{"against": "a", "difference": {"Car": {"3d": {"R40": [d, d, d]}}}},
                         {"against": "c", "skipped": "c has not finished"}]}
-    old = {**line, "compare": {"against": "a", "difference": {"Car": {"3d": {"R40": [d, d, d]}}}}}
+    old = {**line, "experiment": "b-old", "compare": {"against": "a", "difference": {"Car": {"3d": {"R40": [d, d, d]}}}}}
     t = E.results_table([line, old]).splitlines()
     assert t[0].count("|") == 7 and "paired 3D difference" in t[0]
     assert "| 40.00 [30.0, 50.0] | 50.00 | +2.50 [-1.2, +6.0] vs `a` | 100 |" in t[2]
