@@ -5,7 +5,7 @@
 #![allow(rustdoc::invalid_html_tags)]
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
-use cu_core::calibration::CalibrationMethod;
+use cu_core::uncertainty_maps::CalibrationMethod;
 use std::path::PathBuf;
 
 /// cu: LiDAR 3D object detection with per-corner uncertainty, and an exact, fast KITTI

@@ -117,6 +117,15 @@ pub enum CoreError {
     /// of their own).
     #[error("invalid input: {0}")]
     Invalid(String),
+    /// A field of a bundle's `calibration` section (the uncertainty maps of
+    /// [`crate::uncertainty_maps::CalibrationSection`]) is invalid.
+    #[error("invalid input: calibration.{field}: {msg}")]
+    CalibrationField {
+        /// The field's path below `calibration`, e.g. `maps.params.x.scaling.factor`.
+        field: String,
+        /// What is wrong with it.
+        msg: String,
+    },
 }
 
 /// `Result` with [`CoreError`].

@@ -11,8 +11,9 @@
 //! - [`laplace`]: the Laplace corner-uncertainty model (NLL, CDF, quantiles, intervals).
 //! - [`recovery`]: uncertainty of the 7 box parameters from the 24 corner scales (`pairs`,
 //!   `wls`, and the correlation-aware `correlated`).
-//! - [`calibration`]: post-hoc recalibration maps (variance scaling, isotonic CDF) and their
-//!   scores.
+//! - [`uncertainty_maps`]: uncertainty calibration, the post-hoc maps of the predicted
+//!   distributions (variance scaling, isotonic CDF), their scores and the `calibration`
+//!   section of `model.json` (not the sensor calibration of [`calib`]).
 //! - [`kld`]: the paper's KLD-UD / KLD-R statistics of the corner uncertainties.
 //! - [`sidecar`]: the detection sidecar `cu detect` writes and `cu explain` reads (one
 //!   versioned serde type, [`Sidecar`]).
@@ -23,7 +24,6 @@
 pub mod angle;
 pub mod box3;
 pub mod calib;
-pub mod calibration;
 pub mod error;
 pub mod iou;
 pub mod kitti;
@@ -33,6 +33,7 @@ pub mod layout;
 pub mod points;
 pub mod recovery;
 pub mod sidecar;
+pub mod uncertainty_maps;
 
 pub use box3::{Box3, CenteredBox, Corners, Vec3};
 pub use calib::Calib;

@@ -18,10 +18,10 @@
 //! change the version: readers ignore unknown keys and absent optional ones are `None`.
 
 use crate::box3::Box3;
-use crate::calibration::CalibrationMethod;
 use crate::error::{CoreError, Result};
 use crate::laplace::CornerScales;
 use crate::recovery::{PairsRecovery, ParamCovariance, ParamVariances};
+use crate::uncertainty_maps::CalibrationMethod;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
@@ -191,7 +191,7 @@ impl From<&PairsRecovery> for PairsVariances {
 }
 
 /// The calibrated uncertainty of one detection, written when the bundle has a `calibration`
-/// section ([`crate::calibration::CalibrationSection::apply`]). The raw values
+/// section ([`crate::uncertainty_maps::CalibrationSection::apply`]). The raw values
 /// ([`SidecarDetection::scales`], [`SidecarDetection::pairs_variances`],
 /// [`SidecarDetection::wls_covariance`]) stay where they are.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -211,8 +211,8 @@ pub struct CalibratedVariances {
 }
 
 impl CalibratedVariances {
-    /// The sidecar form of a [`crate::calibration::CalibratedBox`].
-    pub fn new(method: CalibrationMethod, c: &crate::calibration::CalibratedBox) -> Self {
+    /// The sidecar form of a [`crate::uncertainty_maps::CalibratedBox`].
+    pub fn new(method: CalibrationMethod, c: &crate::uncertainty_maps::CalibratedBox) -> Self {
         Self {
             method,
             recovered_variances: ParamVariances::from_array(c.recovered),

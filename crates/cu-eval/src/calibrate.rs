@@ -16,8 +16,8 @@
 
 use crate::explain::recalibration::{self, FitConfig, RecalibrationReport};
 use crate::explain::{ExplainConfig, ExplainError, Progress, Result, analyse};
-use cu_core::calibration::{CalibrationMethod, CalibrationSection, MatchingRule};
 use cu_core::kitti::{ObjectType, read_split, write_atomic};
+use cu_core::uncertainty_maps::{CalibrationMethod, CalibrationSection, MatchingRule};
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
@@ -252,9 +252,9 @@ pub fn write_bundle(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use cu_core::calibration::ParamCalibrators;
-    use cu_core::calibration::{AxisCalibrators, BoxCalibration, Calibrator, Family};
     use cu_core::recovery::SharedShare;
+    use cu_core::uncertainty_maps::ParamCalibrators;
+    use cu_core::uncertainty_maps::{AxisCalibrators, BoxCalibration, Calibrator, Family};
 
     fn section() -> CalibrationSection {
         let g = || Calibrator::identity(Family::Gaussian);

@@ -1,7 +1,7 @@
 //! `summary.md`: the Markdown rendering of cu-eval's typed [`ExplainSummary`] (which
 //! cu-eval writes as `summary.json`).
 
-use cu_core::calibration::Scores;
+use cu_core::uncertainty_maps::Scores;
 use cu_eval::explain::calibration::ParamCalibration;
 use cu_eval::explain::recalibrated::{CheckSet, RecalibratedReport, ThresholdCheck};
 use cu_eval::explain::stats::{COMPONENTS, KLD_UD_HIGH, MeanStd};

@@ -10,7 +10,7 @@
 
 use crate::error::{RenderError, Result};
 use cu_core::Vec3;
-use cu_core::calibration::{LEVELS, Scores};
+use cu_core::uncertainty_maps::{LEVELS, Scores};
 use cu_eval::explain::SampleView;
 use cu_eval::explain::calibration::{CalibrationReport, ParamCalibration};
 use cu_eval::explain::recalibrated::{QuantityScores, RecalibratedReport};

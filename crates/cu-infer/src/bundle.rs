@@ -193,7 +193,7 @@ impl Bundle {
     }
 
     /// The calibration a detector applies (model.json's `calibration`, validated).
-    pub fn calibration(&self) -> Option<&cu_core::calibration::CalibrationSection> {
+    pub fn calibration(&self) -> Option<&cu_core::uncertainty_maps::CalibrationSection> {
         self.model.calibration.as_ref()
     }
 

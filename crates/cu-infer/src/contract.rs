@@ -127,7 +127,7 @@ pub struct ModelJson {
     /// The post-hoc calibration `cu calibrate` fitted (absent: the bundle writes raw
     /// uncertainty only). Validated at load ([`crate::Bundle::load`]).
     #[serde(default)]
-    pub calibration: Option<cu_core::calibration::CalibrationSection>,
+    pub calibration: Option<cu_core::uncertainty_maps::CalibrationSection>,
 }
 
 /// `model.json`'s `rpn`.

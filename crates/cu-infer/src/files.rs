@@ -119,7 +119,7 @@ pub fn kitti_objects(dets: &[Detection]) -> Vec<Object> {
 /// score, 2D box, corners (cu-core's order) and what the bundle's log scales give: for
 /// `corners24` the log scales, scales `b`, corner variances `2 b^2`, `pairs` variances and
 /// the `wls` covariance, and with a calibrated bundle the calibrated values (`calibrated`,
-/// [`cu_core::calibration::CalibrationSection::apply`]) and a top-level `calibration` saying
+/// [`cu_core::uncertainty_maps::CalibrationSection::apply`]) and a top-level `calibration` saying
 /// what was applied (or that nothing was); for `box7` the 7 raw log scales; for `untrained`
 /// nothing.
 pub fn sidecar(

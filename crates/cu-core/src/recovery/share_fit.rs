@@ -152,7 +152,7 @@ fn minimise_1d(hi: f64, f: impl Fn(f64) -> f64) -> (f64, f64) {
 /// coordinate descent on `sum_g (ln mean z^2)^2` does. When no shares reach mean `z^2 = 1`
 /// (errors larger than even the full share explains), the fit stops at the boundary; the
 /// reported `mean_z2` says so and a post-hoc recalibration
-/// ([`crate::calibration`]) takes the rest.
+/// ([`crate::uncertainty_maps`]) takes the rest.
 ///
 /// ```
 /// use cu_core::recovery::{ShareObjective, ShareSample, fit_share};

@@ -10,8 +10,8 @@
 use super::error::{ExplainError, Result};
 use super::input::read_sidecar;
 use super::run::ExplainConfig;
-use cu_core::calibration::CalibrationSection;
 use cu_core::sidecar::{BundleDigest, DigestLevel, SidecarModel};
+use cu_core::uncertainty_maps::CalibrationSection;
 use std::path::Path;
 
 /// A bundle as the analysis knows it: its name, identity and calibration.

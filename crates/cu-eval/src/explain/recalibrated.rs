@@ -2,10 +2,10 @@
 //! calibration a bundle applied (`cu calibrate` fits it, `cu detect` writes the calibrated
 //! values beside the raw ones).
 //!
-//! Per box parameter (Gaussian, [`cu_core::calibration::score`]): the raw `pairs` and `wls`
+//! Per box parameter (Gaussian, [`cu_core::uncertainty_maps::score`]): the raw `pairs` and `wls`
 //! variances, the correlation-aware recovery before the map (`recovered`) and the calibrated
 //! variances. Per corner axis (Laplace, 8 corners per box): the raw and the calibrated
-//! scales. Scores: ECE over [`cu_core::calibration::LEVELS`], coverage of the 50 / 90 / 95 %
+//! scales. Scores: ECE over [`cu_core::uncertainty_maps::LEVELS`], coverage of the 50 / 90 / 95 %
 //! central intervals, mean `z^2`, mean NLL and sharpness. For the `scaling` method the
 //! calibrated distribution is the raw family with the calibrated variance, scored from the
 //! sidecar alone. For `isotonic` the calibrated distribution is the map's CDF `R(F(z))` of
@@ -18,10 +18,10 @@
 //! distance bins of [`BIN_WIDTH`] metres. See [`MATCHING_RULE`] and [`HEADING_FLIP`].
 
 use super::stats::DetectionRecord;
-use cu_core::calibration::{
+use cu_core::recovery::PARAM_NAMES;
+use cu_core::uncertainty_maps::{
     Applied, CalibrationMethod, CalibrationSection, Family, IsotonicCdf, Sample, Scores, score,
 };
-use cu_core::recovery::PARAM_NAMES;
 use serde::{Deserialize, Serialize};
 
 /// The matching thresholds reported (3D IoU), besides the run's own.
@@ -351,7 +351,7 @@ mod tests {
     }
 
     fn identity_section() -> CalibrationSection {
-        use cu_core::calibration::{
+        use cu_core::uncertainty_maps::{
             AxisCalibrators, BoxCalibration, Calibrator, MatchingRule, ParamCalibrators,
         };
         let l = || Calibrator::identity(Family::Laplace);

@@ -1,6 +1,6 @@
 //! Post-hoc recalibration on `cu explain`'s records: [`fit`] fits the correlation-aware
 //! recovery's shares ([`cu_core::recovery::fit_share`]) and the per-parameter and
-//! per-corner-axis maps ([`cu_core::calibration`]) on the matched detections of one split;
+//! per-corner-axis maps ([`cu_core::uncertainty_maps`]) on the matched detections of one split;
 //! [`report`] measures raw against calibrated on another split's records, overall and per
 //! distance bin.
 //!
@@ -15,16 +15,16 @@
 //!
 //! # What is measured
 //!
-//! Per box parameter (Gaussian, [`cu_core::calibration::score`]): `pairs`, `wls` and
+//! Per box parameter (Gaussian, [`cu_core::uncertainty_maps::score`]): `pairs`, `wls` and
 //! `correlated` raw, and `correlated` after variance scaling and after the isotonic CDF map.
 //! Per corner axis (Laplace, 8 corners per box): raw, scaled and isotonic.
 
 use super::stats::DetectionRecord;
-use cu_core::calibration::{
+use cu_core::recovery::{self, PARAM_NAMES, ShareObjective, ShareSample, SharedShare};
+use cu_core::uncertainty_maps::{
     Applied, AxisCalibrators, BoxCalibration, Calibrator, Family, ParamCalibrators, Sample,
     ScalingObjective, Scores, score,
 };
-use cu_core::recovery::{self, PARAM_NAMES, ShareObjective, ShareSample, SharedShare};
 use cu_core::{CoreError, Result};
 use serde::{Deserialize, Serialize};
 

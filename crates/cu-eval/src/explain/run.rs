@@ -40,7 +40,7 @@ pub struct ExplainConfig {
     /// The calibration of the sidecars' bundle, when known: with the `isotonic` method its
     /// CDF maps score the calibrated values ([`recalibrated::report`]). Set it with
     /// [`ExplainConfig::use_bundle_maps`]: maps need [`ExplainConfig::bundle`].
-    pub calibration: Option<cu_core::calibration::CalibrationSection>,
+    pub calibration: Option<cu_core::uncertainty_maps::CalibrationSection>,
     /// The bundle every sidecar must come from, checked on each one read (required when
     /// [`ExplainConfig::calibration`] is set).
     pub bundle: Option<super::origin::RequiredBundle>,

@@ -203,7 +203,7 @@ pub struct DetectionRecord {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Calibrated {
     /// The map the bundle applied.
-    pub method: cu_core::calibration::CalibrationMethod,
+    pub method: cu_core::uncertainty_maps::CalibrationMethod,
     /// The correlation-aware recovery's variances before the map (x y z h w l ry).
     pub recovered: [f64; 7],
     /// Calibrated variances of x y z h w l ry.
