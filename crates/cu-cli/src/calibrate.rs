@@ -107,29 +107,21 @@ pub fn run(a: CalibrateArgs) -> Result<ExitCode> {
     outln!("in-sample (a check of the fit; measure on val with `cu explain`):");
     let all = &report.in_sample.all;
     for (p, c) in all.params.iter().zip(s.maps.params.as_array()) {
-        let cal = match method {
-            CalibrationMethod::Scaling => p.scaled.as_ref(),
-            CalibrationMethod::Isotonic => p.isotonic.as_ref(),
-        };
         outln!(
             "  {:<9} k {:>8.4}  raw wls: {}  calibrated: {}",
             p.name,
             c.scaling.factor,
-            cell(p.wls.as_ref()),
-            cell(cal)
+            cell(p.raw.as_ref()),
+            cell(p.calibrated.as_ref())
         );
     }
     for (ax, c) in all.corner_axes.iter().zip(s.maps.corner_axes.as_array()) {
-        let cal = match method {
-            CalibrationMethod::Scaling => ax.scaled.as_ref(),
-            CalibrationMethod::Isotonic => ax.isotonic.as_ref(),
-        };
         outln!(
-            "  corner {:<2} k {:>8.4}  raw: {}  calibrated: {}",
+            "  {:<9} k {:>8.4}  raw: {}  calibrated: {}",
             ax.name,
             c.scaling.factor,
             cell(ax.raw.as_ref()),
-            cell(cal)
+            cell(ax.calibrated.as_ref())
         );
     }
     for f in &files {

@@ -7,14 +7,16 @@
 //! pi, whichever has the closer corners), fits the correlation-aware recovery's shares and
 //! the per-parameter and per-corner-axis maps ([`crate::explain::recalibration::fit`], from
 //! the *raw* corner scales, so an already calibrated bundle refits the same way), and
-//! returns the [`CalibrationSection`] with the in-sample scores. [`refuse_val`] refuses a
+//! returns the [`CalibrationSection`] with the in-sample scores
+//! ([`crate::explain::recalibrated::in_sample`]). [`refuse_val`] refuses a
 //! split named `val` or one sharing a frame id with the dataset's `ImageSets/val.txt`.
 //! [`model_json_with`] and [`write_bundle`] put the section into a copy of the bundle.
 //!
 //! Everything is deterministic: the frames are read in split order, the fits sort with
 //! `total_cmp` and draw no random numbers.
 
-use crate::explain::recalibration::{self, FitConfig, RecalibrationReport};
+use crate::explain::recalibrated::{self, ThresholdScores};
+use crate::explain::recalibration::{self, FitConfig};
 use crate::explain::{ExplainConfig, ExplainError, Progress, Result, analyse};
 use cu_core::kitti::{ObjectType, read_split, write_atomic};
 use cu_core::uncertainty_maps::{CalibrationMethod, CalibrationSection, MatchingRule};
@@ -64,9 +66,10 @@ pub struct CalibrateReport {
     pub frames_with_sidecar: usize,
     /// Detections of the classes read.
     pub detections: usize,
-    /// Raw against calibrated on the fit split itself (in-sample: a check of the fit, not a
-    /// measurement; measure on val with `cu explain`).
-    pub in_sample: RecalibrationReport,
+    /// Raw against calibrated on the fit split itself at the fit's matching, with the
+    /// section's method (in-sample: a check of the fit, not a measurement; measure on val
+    /// with `cu explain`).
+    pub in_sample: ThresholdScores,
 }
 
 /// Refuses to calibrate on `split` of `root`: a split named `val`, or one that shares a
@@ -131,7 +134,6 @@ pub fn calibrate(cfg: &CalibrateConfig, on_frame: &(dyn Fn() + Sync)) -> Result<
     };
     let maps = recalibration::fit(&analysis.records, &cfg.split, &fit_cfg)
         .map_err(|e| ExplainError::Config(format!("{e} (split {})", cfg.split_file.display())))?;
-    let in_sample = recalibration::report(&analysis.records, &maps, cfg.min_iou, 10.0)?;
     let section = CalibrationSection {
         method: cfg.method,
         dataset: cfg.dataset.clone(),
@@ -144,6 +146,7 @@ pub fn calibrate(cfg: &CalibrateConfig, on_frame: &(dyn Fn() + Sync)) -> Result<
         maps,
     };
     section.validate()?;
+    let in_sample = recalibrated::in_sample(&analysis.records, &section);
     Ok(CalibrateReport {
         section,
         frames: analysis.summary.frames,

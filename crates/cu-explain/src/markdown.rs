@@ -3,7 +3,7 @@
 
 use cu_core::uncertainty_maps::Scores;
 use cu_eval::explain::calibration::ParamCalibration;
-use cu_eval::explain::recalibrated::{CheckSet, RecalibratedReport, ThresholdCheck};
+use cu_eval::explain::recalibrated::{RecalibratedReport, ScoreSet, ThresholdScores};
 use cu_eval::explain::stats::{COMPONENTS, KLD_UD_HIGH, MeanStd};
 use cu_eval::explain::summary::ExplainSummary;
 use std::fmt::Write as _;
@@ -73,7 +73,7 @@ fn score_cells(s: Option<&Scores>) -> String {
     }
 }
 
-fn check_table(o: &mut String, set: &CheckSet) {
+fn check_table(o: &mut String, set: &ScoreSet) {
     let _ = writeln!(
         o,
         "| quantity | uncertainty | ECE | coverage 50 / 90 / 95 % | mean z² | mean NLL | sharpness |"
@@ -97,7 +97,7 @@ fn check_table(o: &mut String, set: &CheckSet) {
     }
 }
 
-fn bin_table(o: &mut String, t: &ThresholdCheck) {
+fn bin_table(o: &mut String, t: &ThresholdScores) {
     let _ = writeln!(
         o,
         "| distance (m) | n | quantity | ECE raw → calibrated | 90 % coverage raw → calibrated | mean z² raw → calibrated |"

@@ -10,10 +10,12 @@
 //!   errors) and the aggregates (distance bins, correlations, corner loss, the paper's three
 //!   claims);
 //! - [`claims_ci`]: the three claims with bootstrap intervals and a verdict;
-//! - [`calibration`]: reliability, ECE, NLL and sharpness of the corner Laplace
-//!   distributions and of the recovered parameter variances;
-//! - [`recalibrated`]: raw against calibrated, as the sidecars of a calibrated bundle have
-//!   them (at 3D IoU >= 0.5 and >= 0.3, per distance bin);
+//! - [`calibration`]: reliability, ECE, NLL and sharpness of the raw corner Laplace
+//!   distributions and of the recovered parameter variances (scored by
+//!   [`cu_core::uncertainty_maps::score`]);
+//! - [`recalibrated`]: the one report of raw against calibrated, as the sidecars of a
+//!   calibrated bundle have them (`cu explain`: at 3D IoU >= 0.5 and >= 0.3, per distance
+//!   bin) or as freshly fitted maps give them (`cu calibrate`'s in-sample check);
 //! - [`origin`]: which bundle wrote the sidecars, and whether its calibration maps apply;
 //! - [`recalibration`]: fitting the recalibration maps on one split's records;
 //! - [`summary`]: the typed summary (`summary.json`);

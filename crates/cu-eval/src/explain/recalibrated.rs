@@ -1,26 +1,34 @@
-//! Raw against calibrated, as the sidecars have them: the report of `cu explain` on the
-//! calibration a bundle applied (`cu calibrate` fits it, `cu detect` writes the calibrated
-//! values beside the raw ones).
+//! Raw against calibrated: the one report of calibrated uncertainty measured on matched
+//! detections, for `cu explain` (the calibration a bundle applied, as its sidecars have it:
+//! [`report`]) and `cu calibrate` (the maps just fitted, on the fit split: [`in_sample`]).
 //!
-//! Per box parameter (Gaussian, [`cu_core::uncertainty_maps::score`]): the raw `pairs` and `wls`
-//! variances, the correlation-aware recovery before the map (`recovered`) and the calibrated
-//! variances. Per corner axis (Laplace, 8 corners per box): the raw and the calibrated
-//! scales. Scores: ECE over [`cu_core::uncertainty_maps::LEVELS`], coverage of the 50 / 90 / 95 %
-//! central intervals, mean `z^2`, mean NLL and sharpness. For the `scaling` method the
-//! calibrated distribution is the raw family with the calibrated variance, scored from the
-//! sidecar alone. For `isotonic` the calibrated distribution is the map's CDF `R(F(z))` of
-//! the correlated recovery (parameters) or of the raw scales (corners): scored with the
-//! bundle's maps when they are given ([`report`]'s `section`), otherwise as the raw family
-//! with the sidecar's calibrated variance (the map's second moment), and the report says which
-//! ([`RecalibratedReport::scored_with`]).
+//! Per box parameter (Gaussian, [`cu_core::uncertainty_maps::score`]): the raw `pairs` and
+//! `wls` variances, the correlation-aware recovery before the map (`recovered`) and the
+//! calibrated variances. Per corner axis (Laplace, 8 corners per box): the raw and the
+//! calibrated scales. Scores: ECE over [`cu_core::uncertainty_maps::LEVELS`], coverage of the
+//! 50 / 90 / 95 % central intervals, mean `z^2`, mean NLL and sharpness.
 //!
-//! At two matching thresholds ([`THRESHOLDS`] and the explain run's own), overall and in
-//! distance bins of [`BIN_WIDTH`] metres. See [`MATCHING_RULE`] and [`HEADING_FLIP`].
+//! # Where the calibrated values come from
+//!
+//! - [`report`], from the sidecars: `recovered` is the sidecar's. For the `scaling` method the
+//!   calibrated distribution is the raw family with the calibrated variance, scored from the
+//!   sidecar alone. For `isotonic` the calibrated distribution is the map's CDF `R(F(z))` of
+//!   the correlated recovery (parameters) or of the raw scales (corners): scored with the
+//!   bundle's maps when they are given ([`report`]'s `section`), otherwise as the raw family
+//!   with the sidecar's calibrated variance (the map's second moment), and the report says
+//!   which ([`RecalibratedReport::scored_with`]).
+//! - [`in_sample`], from a section's maps: `recovered` is the correlated recovery with the
+//!   section's shares, recomputed from the raw corner scales, and the calibrated values are
+//!   the section's map ([`CalibrationSection::method`]) applied to it and to the raw scales.
+//!
+//! At matching thresholds ([`THRESHOLDS`] and the explain run's own for [`report`], the fit's
+//! for [`in_sample`]), overall and in distance bins of [`BIN_WIDTH`] metres. See
+//! [`MATCHING_RULE`] and [`HEADING_FLIP`].
 
 use super::stats::DetectionRecord;
-use cu_core::recovery::PARAM_NAMES;
+use cu_core::recovery::{self, PARAM_NAMES, SharedShare};
 use cu_core::uncertainty_maps::{
-    Applied, CalibrationMethod, CalibrationSection, Family, IsotonicCdf, Sample, Scores, score,
+    Applied, CalibrationMethod, CalibrationSection, Calibrator, Family, Sample, Scores, score,
 };
 use serde::{Deserialize, Serialize};
 
@@ -41,16 +49,19 @@ pub const HEADING_FLIP: &str = "a detection's errors are taken against its groun
     that box turned by pi, whichever has the closer corners (the corner loss's choice); so a \
     heading off by about pi counts as a small error";
 
+/// The corner axes, as [`QuantityScores::name`] has them.
+pub const CORNER_AXES: [&str; 3] = ["corner x", "corner y", "corner z"];
+
 /// The scores of one quantity; `None` where there is nothing to score.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct QuantityScores {
-    /// `x` ... `ry`, or `corner x` ... `corner z`.
+    /// `x` ... `ry`, or `corner x` ... `corner z` ([`CORNER_AXES`]).
     pub name: String,
     /// Raw `pairs` variances (box parameters only).
     pub pairs: Option<Scores>,
     /// Raw `wls` variances (box parameters), or the raw corner scales.
     pub raw: Option<Scores>,
-    /// The correlation-aware recovery with the bundle's shares, before the map (box
+    /// The correlation-aware recovery with the calibration's shares, before the map (box
     /// parameters only).
     pub recovered: Option<Scores>,
     /// Calibrated.
@@ -59,7 +70,7 @@ pub struct QuantityScores {
 
 /// The scores of a set of matched records.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct CheckSet {
+pub struct ScoreSet {
     /// Matched records scored.
     pub n_boxes: usize,
     /// Of them, with calibrated values.
@@ -72,24 +83,24 @@ pub struct CheckSet {
 
 /// One distance bin.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct BinCheck {
+pub struct BinScores {
     /// Lower edge (ground range of the predicted box), metres.
     pub lo: f64,
     /// Upper edge, metres.
     pub hi: f64,
     /// Its scores.
-    pub scores: CheckSet,
+    pub scores: ScoreSet,
 }
 
-/// The report at one matching threshold.
+/// The scores at one matching threshold.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ThresholdCheck {
+pub struct ThresholdScores {
     /// 3D IoU threshold of the matching.
     pub min_iou: f64,
     /// All matched records.
-    pub all: CheckSet,
+    pub all: ScoreSet,
     /// Per distance bin (`[lo, hi)`), empty bins left out.
-    pub by_distance: Vec<BinCheck>,
+    pub by_distance: Vec<BinScores>,
 }
 
 /// Raw against calibrated over a split ([`report`]).
@@ -106,59 +117,105 @@ pub struct RecalibratedReport {
     #[serde(default)]
     pub scored_with: String,
     /// One per threshold, highest first.
-    pub thresholds: Vec<ThresholdCheck>,
+    pub thresholds: Vec<ThresholdScores>,
 }
 
-fn opt(family: Family, samples: &[Sample]) -> Option<Scores> {
-    let s: Vec<Sample> = samples
-        .iter()
-        .copied()
-        .filter(|s| s.pred.is_finite() && s.pred > 0.0 && s.residual.is_finite())
-        .collect();
-    if s.is_empty() {
-        None
-    } else {
-        score(family, &s, Applied::Raw).ok()
+/// Where a record's recovered and calibrated values come from (see the
+/// [module docs](self)).
+#[derive(Debug, Clone, Copy)]
+enum Values<'a> {
+    /// The sidecars' ([`DetectionRecord::calibrated`]); with a section (of method isotonic),
+    /// its maps score the calibrated values from `recovered` and the raw scales.
+    Sidecars(Option<&'a CalibrationSection>),
+    /// The section's maps on the raw values.
+    Maps(&'a CalibrationSection),
+}
+
+impl<'a> Values<'a> {
+    /// The maps that score the calibrated values, if any.
+    fn maps(self) -> Option<&'a CalibrationSection> {
+        match self {
+            Self::Sidecars(s) => s,
+            Self::Maps(s) => Some(s),
+        }
+    }
+
+    /// Whether `r` has calibrated values.
+    fn has_calibrated(self, r: &DetectionRecord) -> bool {
+        match self {
+            Self::Sidecars(_) => r.calibrated.is_some(),
+            Self::Maps(_) => true,
+        }
+    }
+
+    /// The correlated recovery's variances of `r` before the map.
+    fn recovered(self, r: &DetectionRecord) -> Option<[f64; 7]> {
+        match self {
+            Self::Sidecars(_) => r.calibrated.map(|c| c.recovered),
+            Self::Maps(s) => {
+                let share = s.maps.share.unwrap_or(SharedShare::INDEPENDENT);
+                recovery::share_basis(&r.box3, &r.scales)
+                    .ok()
+                    .map(|b| b.variances(&share))
+            }
+        }
     }
 }
 
-fn opt_iso(family: Family, samples: &[Sample], map: &IsotonicCdf) -> Option<Scores> {
-    let s: Vec<Sample> = samples
-        .iter()
-        .copied()
-        .filter(|s| s.pred.is_finite() && s.pred > 0.0 && s.residual.is_finite())
-        .collect();
-    if s.is_empty() {
-        None
-    } else {
-        score(family, &s, Applied::Isotonic(map)).ok()
+/// The map of `method` in `c`, for [`score`].
+fn applied(c: &Calibrator, method: CalibrationMethod) -> Applied<'_> {
+    match method {
+        CalibrationMethod::Scaling => Applied::Scaling(&c.scaling),
+        CalibrationMethod::Isotonic => Applied::Isotonic(&c.isotonic),
     }
 }
 
-fn check_set(m: &[&DetectionRecord], iso: Option<&CalibrationSection>) -> CheckSet {
+/// The scores of the valid samples ([`Sample::is_valid`]); `None` when there is none.
+fn opt(family: Family, samples: &[Sample], map: Applied<'_>) -> Option<Scores> {
+    let s: Vec<Sample> = samples.iter().copied().filter(Sample::is_valid).collect();
+    if s.is_empty() {
+        None
+    } else {
+        score(family, &s, map).ok()
+    }
+}
+
+fn score_set(m: &[&DetectionRecord], values: Values<'_>) -> ScoreSet {
     let g = Family::Gaussian;
+    let maps = values.maps();
+    let recovered: Vec<Option<[f64; 7]>> = m.iter().map(|r| values.recovered(r)).collect();
     let params = (0..7)
         .map(|p| {
-            let pick = |v: &dyn Fn(&DetectionRecord) -> Option<f64>| -> Vec<Sample> {
+            let pick = |v: &dyn Fn(usize, &DetectionRecord) -> Option<f64>| -> Vec<Sample> {
                 m.iter()
-                    .filter_map(|r| {
+                    .enumerate()
+                    .filter_map(|(i, r)| {
                         let e = r.gt.as_ref()?.param_errors[p];
-                        v(r).map(|pred| Sample { pred, residual: e })
+                        v(i, r).map(|pred| Sample { pred, residual: e })
                     })
                     .collect()
             };
+            let rec = pick(&|i, _| recovered[i].map(|v| v[p]));
             QuantityScores {
                 name: PARAM_NAMES[p].to_string(),
-                pairs: opt(g, &pick(&|r| r.pairs_variances.map(|v| v[p]))),
-                raw: opt(g, &pick(&|r| r.wls_variances.map(|v| v[p]))),
-                recovered: opt(g, &pick(&|r| r.calibrated.map(|c| c.recovered[p]))),
-                calibrated: match iso {
-                    Some(sec) => opt_iso(
+                pairs: opt(
+                    g,
+                    &pick(&|_, r| r.pairs_variances.map(|v| v[p])),
+                    Applied::Raw,
+                ),
+                raw: opt(
+                    g,
+                    &pick(&|_, r| r.wls_variances.map(|v| v[p])),
+                    Applied::Raw,
+                ),
+                recovered: opt(g, &rec, Applied::Raw),
+                calibrated: match maps {
+                    Some(sec) => opt(g, &rec, applied(sec.maps.params.as_array()[p], sec.method)),
+                    None => opt(
                         g,
-                        &pick(&|r| r.calibrated.map(|c| c.recovered[p])),
-                        &sec.maps.params.as_array()[p].isotonic,
+                        &pick(&|_, r| r.calibrated.map(|c| c.variances[p])),
+                        Applied::Raw,
                     ),
-                    None => opt(g, &pick(&|r| r.calibrated.map(|c| c.variances[p]))),
                 },
             }
         })
@@ -170,12 +227,12 @@ fn check_set(m: &[&DetectionRecord], iso: Option<&CalibrationSection>) -> CheckS
                 m.iter()
                     .filter_map(|r| Some((r, r.gt.as_ref()?)))
                     .flat_map(|(r, g)| {
-                        // The isotonic map applies to the raw scales (only boxes with
-                        // calibrated values, as in the other case).
-                        let scales = match (cal, iso) {
+                        // The maps apply to the raw scales (only boxes with calibrated values,
+                        // as in the other case).
+                        let scales = match (cal, maps) {
                             (false, _) => Some(r.scales),
                             (true, None) => r.calibrated.map(|c| c.scales),
-                            (true, Some(_)) => r.calibrated.map(|_| r.scales),
+                            (true, Some(_)) => values.has_calibrated(r).then_some(r.scales),
                         };
                         scales.into_iter().flat_map(move |s| {
                             (0..8).map(move |k| Sample {
@@ -187,32 +244,34 @@ fn check_set(m: &[&DetectionRecord], iso: Option<&CalibrationSection>) -> CheckS
                     .collect()
             };
             QuantityScores {
-                name: format!("corner {}", ["x", "y", "z"][j]),
+                name: CORNER_AXES[j].to_string(),
                 pairs: None,
-                raw: opt(l, &pick(false)),
+                raw: opt(l, &pick(false), Applied::Raw),
                 recovered: None,
-                calibrated: match iso {
-                    Some(sec) => {
-                        opt_iso(l, &pick(true), &sec.maps.corner_axes.as_array()[j].isotonic)
-                    }
-                    None => opt(l, &pick(true)),
+                calibrated: match maps {
+                    Some(sec) => opt(
+                        l,
+                        &pick(true),
+                        applied(sec.maps.corner_axes.as_array()[j], sec.method),
+                    ),
+                    None => opt(l, &pick(true), Applied::Raw),
                 },
             }
         })
         .collect();
-    CheckSet {
+    ScoreSet {
         n_boxes: m.len(),
-        n_calibrated: m.iter().filter(|r| r.calibrated.is_some()).count(),
+        n_calibrated: m.iter().filter(|r| values.has_calibrated(r)).count(),
         params,
         corner_axes,
     }
 }
 
-fn threshold_check(
+fn threshold_scores(
     records: &[DetectionRecord],
     min_iou: f64,
-    iso: Option<&CalibrationSection>,
-) -> ThresholdCheck {
+    values: Values<'_>,
+) -> ThresholdScores {
     let m: Vec<&DetectionRecord> = records
         .iter()
         .filter(|r| r.matched_gt.is_some() && r.gt.is_some() && r.iou >= min_iou)
@@ -231,26 +290,26 @@ fn threshold_check(
                 .copied()
                 .filter(|r| r.distance >= lo && r.distance < hi)
                 .collect();
-            (!sub.is_empty()).then(|| BinCheck {
+            (!sub.is_empty()).then(|| BinScores {
                 lo,
                 hi,
-                scores: check_set(&sub, iso),
+                scores: score_set(&sub, values),
             })
         })
         .collect();
-    ThresholdCheck {
+    ThresholdScores {
         min_iou,
-        all: check_set(&m, iso),
+        all: score_set(&m, values),
         by_distance,
     }
 }
 
-/// The report: for each threshold `t` of `thresholds` (highest first), the records of
-/// `strict` (matched at the explain run's IoU `strict_iou`) when `t >= strict_iou`, else of
-/// `loose` (the same detections matched at `t`), counted when matched with a best 3D IoU
-/// `>= t`. `section`: the sidecars' bundle's calibration, if known; its isotonic maps score
-/// the calibrated values when the sidecars' method is `isotonic` (see the
-/// [module docs](self)).
+/// The report of `cu explain`: for each threshold `t` of `thresholds` (highest first), the
+/// records of `strict` (matched at the explain run's IoU `strict_iou`) when
+/// `t >= strict_iou`, else of `loose` (the same detections matched at `t`), counted when
+/// matched with a best 3D IoU `>= t`. `section`: the sidecars' bundle's calibration, if
+/// known; its isotonic maps score the calibrated values when the sidecars' method is
+/// `isotonic` (see the [module docs](self)).
 pub fn report(
     strict: &[DetectionRecord],
     strict_iou: f64,
@@ -282,7 +341,10 @@ pub fn report(
     };
     let thresholds = thresholds
         .iter()
-        .map(|t| threshold_check(if *t >= strict_iou { strict } else { loose }, *t, iso))
+        .map(|t| {
+            let records = if *t >= strict_iou { strict } else { loose };
+            threshold_scores(records, *t, Values::Sidecars(iso))
+        })
         .collect();
     RecalibratedReport {
         method,
@@ -291,6 +353,15 @@ pub fn report(
         scored_with,
         thresholds,
     }
+}
+
+/// The in-sample check of `cu calibrate`: `section`'s maps on the records they were fitted
+/// on (or any others), matched at the section's `matching.min_iou`; the calibrated values
+/// are `section.method`'s map of the correlated recovery with the section's shares and of
+/// the raw corner scales (see the [module docs](self)). A check of the fit, not a
+/// measurement: measure on val with [`report`].
+pub fn in_sample(records: &[DetectionRecord], section: &CalibrationSection) -> ThresholdScores {
+    threshold_scores(records, section.matching.min_iou, Values::Maps(section))
 }
 
 /// The thresholds of a run matched at `min_iou`: [`THRESHOLDS`] and `min_iou`, highest

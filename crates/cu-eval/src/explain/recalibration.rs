@@ -1,8 +1,9 @@
-//! Post-hoc recalibration on `cu explain`'s records: [`fit`] fits the correlation-aware
-//! recovery's shares ([`cu_core::recovery::fit_share`]) and the per-parameter and
-//! per-corner-axis maps ([`cu_core::uncertainty_maps`]) on the matched detections of one split;
-//! [`report`] measures raw against calibrated on another split's records, overall and per
-//! distance bin.
+//! Fitting the post-hoc recalibration on `cu explain`'s records: [`fit`] fits the
+//! correlation-aware recovery's shares ([`cu_core::recovery::fit_share`]) and the
+//! per-parameter and per-corner-axis maps ([`cu_core::uncertainty_maps`]) on the matched
+//! detections of one split. Raw against calibrated is measured by [`super::recalibrated`]
+//! ([`super::recalibrated::in_sample`] on the fit split, [`super::recalibrated::report`] on
+//! another split's calibrated sidecars).
 //!
 //! # Matching
 //!
@@ -13,20 +14,18 @@
 //! the closer corners (the heading-flip choice of the corner loss); both rules cut off the
 //! largest errors, so the figures describe matched detections only.
 //!
-//! # What is measured
+//! # What is fitted
 //!
-//! Per box parameter (Gaussian, [`cu_core::uncertainty_maps::score`]): `pairs`, `wls` and
-//! `correlated` raw, and `correlated` after variance scaling and after the isotonic CDF map.
-//! Per corner axis (Laplace, 8 corners per box): raw, scaled and isotonic.
+//! The shares on the 7 parameter errors of every matched record; per box parameter (Gaussian)
+//! both maps of a [`Calibrator`] on the correlated recovery's variances with those shares; per
+//! corner axis (Laplace, 8 corners per box) both maps on the raw scales.
 
 use super::stats::DetectionRecord;
-use cu_core::recovery::{self, PARAM_NAMES, ShareObjective, ShareSample, SharedShare};
+use cu_core::recovery::{self, PARAM_NAMES, ShareObjective, ShareSample};
 use cu_core::uncertainty_maps::{
-    Applied, AxisCalibrators, BoxCalibration, Calibrator, Family, ParamCalibrators, Sample,
-    ScalingObjective, Scores, score,
+    AxisCalibrators, BoxCalibration, Calibrator, Family, ParamCalibrators, Sample, ScalingObjective,
 };
 use cu_core::{CoreError, Result};
-use serde::{Deserialize, Serialize};
 
 /// The three corner axes.
 pub const AXES: [&str; 3] = ["x", "y", "z"];
@@ -144,213 +143,17 @@ pub fn fit(
     })
 }
 
-/// The scores of one box parameter; `None` where there is nothing to score.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ParamScores {
-    /// Parameter name.
-    pub name: String,
-    /// `pairs`, raw.
-    pub pairs: Option<Scores>,
-    /// `wls`, raw.
-    pub wls: Option<Scores>,
-    /// `correlated` with the fitted shares, raw.
-    pub correlated: Option<Scores>,
-    /// `correlated` after variance scaling.
-    pub scaled: Option<Scores>,
-    /// `correlated` after the isotonic CDF map.
-    pub isotonic: Option<Scores>,
-}
-
-/// The scores of one corner axis.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct AxisScores {
-    /// Axis name.
-    pub name: String,
-    /// Raw Laplace scales.
-    pub raw: Option<Scores>,
-    /// After variance scaling.
-    pub scaled: Option<Scores>,
-    /// After the isotonic CDF map.
-    pub isotonic: Option<Scores>,
-}
-
-/// Scores of a set of records.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ScoreSet {
-    /// Matched records scored.
-    pub n_boxes: usize,
-    /// Per parameter.
-    pub params: Vec<ParamScores>,
-    /// Per corner axis.
-    pub corner_axes: Vec<AxisScores>,
-}
-
-/// One distance bin of the [`RecalibrationReport`].
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct DistanceScores {
-    /// Lower edge, metres (ground range of the predicted box).
-    pub lo: f64,
-    /// Upper edge, metres.
-    pub hi: f64,
-    /// The scores of the bin.
-    pub scores: ScoreSet,
-}
-
-/// Raw against calibrated, overall and per distance bin.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct RecalibrationReport {
-    /// The split the maps were fitted on.
-    pub fitted_on: String,
-    /// The shares used.
-    pub share: Option<SharedShare>,
-    /// Records with a best 3D IoU below this were left out.
-    pub min_iou: f64,
-    /// All matched records.
-    pub all: ScoreSet,
-    /// Per distance bin (`[lo, hi)`), empty bins left out.
-    pub by_distance: Vec<DistanceScores>,
-}
-
-fn opt_score(family: Family, samples: &[Sample], applied: Applied<'_>) -> Option<Scores> {
-    if samples.is_empty() {
-        None
-    } else {
-        score(family, samples, applied).ok()
-    }
-}
-
-fn score_set(records: &[DetectionRecord], cal: &BoxCalibration, min_iou: f64) -> ScoreSet {
-    let share = cal.share.unwrap_or(SharedShare::INDEPENDENT);
-    let m: Vec<_> = matched(records, min_iou).collect();
-    let bases: Vec<_> = m
-        .iter()
-        .map(|(r, g)| {
-            recovery::share_basis(&r.box3, &r.scales)
-                .ok()
-                .map(|b| (b.variances(&share), g.param_errors))
-        })
-        .collect();
-    let params = cal
-        .params
-        .as_array()
-        .iter()
-        .enumerate()
-        .map(|(p, c)| {
-            let pick = |v: fn(&DetectionRecord) -> Option<[f64; 7]>| -> Vec<Sample> {
-                m.iter()
-                    .filter_map(|(r, g)| {
-                        v(r).map(|a| Sample {
-                            pred: a[p],
-                            residual: g.param_errors[p],
-                        })
-                    })
-                    .filter(|s| s.pred.is_finite() && s.pred > 0.0)
-                    .collect()
-            };
-            let corr: Vec<Sample> = bases
-                .iter()
-                .flatten()
-                .map(|(v, e)| Sample {
-                    pred: v[p],
-                    residual: e[p],
-                })
-                .filter(|s| s.pred.is_finite() && s.pred > 0.0)
-                .collect();
-            let g = Family::Gaussian;
-            ParamScores {
-                name: PARAM_NAMES[p].to_string(),
-                pairs: opt_score(g, &pick(|r| r.pairs_variances), Applied::Raw),
-                wls: opt_score(g, &pick(|r| r.wls_variances), Applied::Raw),
-                correlated: opt_score(g, &corr, Applied::Raw),
-                scaled: opt_score(g, &corr, Applied::Scaling(&c.scaling)),
-                isotonic: opt_score(g, &corr, Applied::Isotonic(&c.isotonic)),
-            }
-        })
-        .collect();
-    let corner_axes = cal
-        .corner_axes
-        .as_array()
-        .iter()
-        .enumerate()
-        .map(|(j, c)| {
-            let s: Vec<Sample> = m
-                .iter()
-                .flat_map(|(r, g)| {
-                    (0..8).map(move |k| Sample {
-                        pred: r.scales[k][j],
-                        residual: g.corner_errors[k][j],
-                    })
-                })
-                .collect();
-            let l = Family::Laplace;
-            AxisScores {
-                name: AXES[j].to_string(),
-                raw: opt_score(l, &s, Applied::Raw),
-                scaled: opt_score(l, &s, Applied::Scaling(&c.scaling)),
-                isotonic: opt_score(l, &s, Applied::Isotonic(&c.isotonic)),
-            }
-        })
-        .collect();
-    ScoreSet {
-        n_boxes: m.len(),
-        params,
-        corner_axes,
-    }
-}
-
-/// Measures `cal` on `records` (another split than the one it was fitted on): matched
-/// records with a best 3D IoU `>= min_iou`, overall and in distance bins of `bin_width`
-/// metres.
-///
-/// # Errors
-/// [`CoreError::Invalid`] for a `bin_width` that is not finite and `> 0`, or an invalid
-/// calibration.
-pub fn report(
-    records: &[DetectionRecord],
-    cal: &BoxCalibration,
-    min_iou: f64,
-    bin_width: f64,
-) -> Result<RecalibrationReport> {
-    if !(bin_width.is_finite() && bin_width > 0.0) {
-        return Err(CoreError::Invalid(format!(
-            "recalibration report: bin width {bin_width} is not > 0"
-        )));
-    }
-    cal.validate()?;
-    let max_d = records
-        .iter()
-        .map(|r| r.distance)
-        .filter(|d| d.is_finite())
-        .fold(0.0, f64::max);
-    let n_bins = (max_d / bin_width).floor() as usize + 1;
-    let by_distance = (0..n_bins)
-        .filter_map(|b| {
-            let (lo, hi) = (b as f64 * bin_width, (b + 1) as f64 * bin_width);
-            let sub: Vec<DetectionRecord> = records
-                .iter()
-                .filter(|r| r.distance >= lo && r.distance < hi)
-                .cloned()
-                .collect();
-            let scores = score_set(&sub, cal, min_iou);
-            (scores.n_boxes > 0).then_some(DistanceScores { lo, hi, scores })
-        })
-        .collect();
-    Ok(RecalibrationReport {
-        fitted_on: cal.fitted_on.clone(),
-        share: cal.share,
-        min_iou,
-        all: score_set(records, cal, min_iou),
-        by_distance,
-    })
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::explain::stats::gt_errors;
+    use crate::explain::recalibrated::{in_sample, report};
+    use crate::explain::stats::{Calibrated, gt_errors};
+    use approx::assert_relative_eq;
     use cu_core::Box3;
     use cu_core::kld::KldValue;
     use cu_core::laplace::CornerScales;
+    use cu_core::recovery::SharedShare;
+    use cu_core::uncertainty_maps::{CalibrationMethod, CalibrationSection, MatchingRule};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
     use rand_distr::{Distribution, StandardNormal};
@@ -445,41 +248,96 @@ mod tests {
         };
         assert_eq!(cal.n_boxes, 2700);
         assert!(cal.validate().is_ok());
-        let Ok(rep) = report(&val, &cal, 0.5, 10.0) else {
-            panic!("report failed");
-        };
-        assert_eq!(rep.all.n_boxes, 2700);
-        assert!(!rep.by_distance.is_empty());
-        assert_eq!(
-            rep.by_distance
-                .iter()
-                .map(|b| b.scores.n_boxes)
-                .sum::<usize>(),
-            2700
-        );
-        for p in &rep.all.params {
-            let (Some(w), Some(s), Some(iso)) = (&p.wls, &p.scaled, &p.isotonic) else {
-                panic!("{}: missing scores", p.name);
+        for method in [CalibrationMethod::Scaling, CalibrationMethod::Isotonic] {
+            let section = CalibrationSection {
+                method,
+                dataset: "synth".into(),
+                split: "train".into(),
+                n_boxes: cal.n_boxes,
+                matching: MatchingRule {
+                    min_iou: 0.5,
+                    rule: "r".into(),
+                },
+                maps: cal.clone(),
             };
-            for (what, sc) in [("scaled", s), ("isotonic", iso)] {
-                assert!(sc.ece <= 0.03, "{} {what}: {sc:?}", p.name);
+            assert!(section.validate().is_ok());
+            // Measured on another split than the one fitted on.
+            let rep = in_sample(&val, &section);
+            assert_eq!((rep.all.n_boxes, rep.all.n_calibrated), (2700, 2700));
+            assert!(!rep.by_distance.is_empty());
+            assert_eq!(
+                rep.by_distance
+                    .iter()
+                    .map(|b| b.scores.n_boxes)
+                    .sum::<usize>(),
+                2700
+            );
+            for p in &rep.all.params {
+                let (Some(w), Some(sc)) = (&p.raw, &p.calibrated) else {
+                    panic!("{}: missing scores", p.name);
+                };
+                assert!(sc.ece <= 0.03, "{} {method:?}: {sc:?}", p.name);
                 let c90 = sc.coverage_50_90_95[1];
-                assert!((0.87..=0.93).contains(&c90), "{} {what}: {sc:?}", p.name);
                 assert!(
-                    (0.85..=1.2).contains(&sc.mean_z2),
-                    "{} {what}: {sc:?}",
+                    (0.87..=0.93).contains(&c90),
+                    "{} {method:?}: {sc:?}",
                     p.name
                 );
+                assert!(
+                    (0.85..=1.2).contains(&sc.mean_z2),
+                    "{} {method:?}: {sc:?}",
+                    p.name
+                );
+                if ["x", "z"].contains(&p.name.as_str()) {
+                    assert!(w.mean_z2 > 3.0, "{}: wls {w:?}", p.name);
+                }
             }
-            if ["x", "z"].contains(&p.name.as_str()) {
-                assert!(w.mean_z2 > 3.0, "{}: wls {w:?}", p.name);
+            for a in &rep.all.corner_axes {
+                let Some(sc) = &a.calibrated else {
+                    panic!("{}: missing scores", a.name);
+                };
+                if method == CalibrationMethod::Isotonic {
+                    assert!(sc.ece <= 0.03, "{}: {sc:?}", a.name);
+                }
             }
-        }
-        for a in &rep.all.corner_axes {
-            let Some(iso) = &a.isotonic else {
-                panic!("{}: missing scores", a.name);
-            };
-            assert!(iso.ece <= 0.03, "corner {}: {iso:?}", a.name);
+            if method == CalibrationMethod::Scaling {
+                // The sidecars of a bundle with these maps carry the same values: `cu explain`
+                // reports what the in-sample check does.
+                let detected: Vec<DetectionRecord> = val
+                    .iter()
+                    .cloned()
+                    .map(|mut r| {
+                        r.calibrated = section.apply(&r.box3, &r.scales).ok().map(|c| Calibrated {
+                            method,
+                            recovered: c.recovered,
+                            variances: c.variances,
+                            scales: c.scales,
+                        });
+                        r
+                    })
+                    .collect();
+                let sidecars = report(&detected, 0.5, &detected, &[0.5], None);
+                let a = &sidecars.thresholds[0].all;
+                assert_eq!((a.n_boxes, a.n_calibrated), (2700, 2700));
+                let pairs = a
+                    .params
+                    .iter()
+                    .chain(&a.corner_axes)
+                    .zip(rep.all.params.iter().chain(&rep.all.corner_axes));
+                for (x, y) in pairs {
+                    assert_eq!((&x.name, &x.raw, &x.pairs), (&y.name, &y.raw, &y.pairs));
+                    for (u, v) in [(&x.recovered, &y.recovered), (&x.calibrated, &y.calibrated)] {
+                        let (Some(u), Some(v)) = (u, v) else {
+                            assert!(u.is_none() && v.is_none(), "{}", x.name);
+                            continue;
+                        };
+                        assert_eq!(u.observed, v.observed, "{}", x.name);
+                        assert_relative_eq!(u.mean_z2, v.mean_z2, max_relative = 1e-9);
+                        assert_relative_eq!(u.mean_nll, v.mean_nll, max_relative = 1e-9);
+                        assert_relative_eq!(u.sharpness, v.sharpness, max_relative = 1e-9);
+                    }
+                }
+            }
         }
         // Deterministic.
         assert_eq!(fit(&train, "train", &FitConfig::default()).ok(), Some(cal));
