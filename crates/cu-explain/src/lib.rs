@@ -140,7 +140,7 @@ pub fn explain(cfg: &RenderConfig, progress: &(dyn Fn() + Sync)) -> Result<Expla
     )?;
     plots::kld_ud_vs_distance(&analysis.records, &out(&fg.kld_ud_vs_distance))?;
     plots::kld_r_vs_kld_ud(&analysis.records, &out(&fg.kld_r_vs_kld_ud))?;
-    plots::reliability(&s.calibration, &s.recalibrated, &out(&fg.reliability))?;
+    plots::reliability(&s.recalibrated, &out(&fg.reliability))?;
     for f in [
         &fg.variance_vs_distance,
         &fg.variance_vs_iou,

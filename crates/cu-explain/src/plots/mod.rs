@@ -1,0 +1,187 @@
+//! The PNG figures of `cu explain`, drawn with plotters' bitmap backend.
+//!
+//! Text uses DejaVu Sans embedded in the binary (`crates/cu-explain/assets/`, registered with
+//! plotters' `ab_glyph` backend under the family name `sans-serif`), so the figures look the
+//! same on any machine and never depend on system fonts.
+//!
+//! Colours: components x, y, z are blue, green, red everywhere; IoU is shown with a
+//! viridis-like scale (dark purple = 0, yellow = 1); corner uncertainty in the sample views
+//! goes from dark blue (lowest variance of the box) to dark red (highest), as in the paper.
+//!
+//! One module per figure family, with the shared drawing helpers here:
+//!
+//! - [`variance`]: the paper's Fig. 2a and 2b (variance vs distance, vs IoU);
+//! - [`kld`]: the KLD-UD / KLD-R scatter plots, coloured by IoU;
+//! - [`reliability`](mod@reliability): the reliability diagram, raw against calibrated;
+//! - [`sample_view`](mod@sample_view): the per-detection views of the paper's sample figures.
+
+pub mod kld;
+pub mod reliability;
+pub mod sample_view;
+pub mod variance;
+
+pub use kld::{kld_r_vs_kld_ud, kld_ud_vs_distance};
+pub use reliability::reliability;
+pub use sample_view::sample_view;
+pub use variance::{variance_vs_distance, variance_vs_iou};
+
+use crate::error::{RenderError, Result};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use plotters::style::FontStyle;
+use std::path::Path;
+use std::sync::OnceLock;
+
+/// The embedded font (DejaVu Sans 2.37, see `assets/README.md`).
+static FONT: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
+
+const FAMILY: &str = "sans-serif";
+/// Colours of the components x, y, z.
+pub const COMPONENT_COLOURS: [RGBColor; 3] = [
+    RGBColor(31, 119, 180),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+];
+
+/// What the drawing functions return (plotters' errors are of several types).
+type DrawResult = std::result::Result<(), Box<dyn std::error::Error>>;
+
+/// Registers the embedded font with plotters (once per process).
+///
+/// # Errors
+/// [`RenderError::Plot`] if the embedded font does not parse (a broken build).
+pub fn register_font() -> Result<()> {
+    static DONE: OnceLock<bool> = OnceLock::new();
+    let ok = *DONE
+        .get_or_init(|| plotters::style::register_font(FAMILY, FontStyle::Normal, FONT).is_ok());
+    if ok {
+        Ok(())
+    } else {
+        Err(RenderError::Plot {
+            path: "assets/DejaVuSans.ttf".into(),
+            msg: "the embedded font does not parse".into(),
+        })
+    }
+}
+
+/// The result of drawing `path`, its error as [`RenderError::Plot`].
+fn finish(path: &Path, r: DrawResult) -> Result<()> {
+    r.map_err(|e| RenderError::Plot {
+        path: path.to_path_buf(),
+        msg: e.to_string(),
+    })
+}
+
+fn lerp_stops(stops: &[(u8, u8, u8)], t: f64) -> RGBColor {
+    let t = if t.is_finite() {
+        t.clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    let n = stops.len() - 1;
+    let x = t * n as f64;
+    let i = (x.floor() as usize).min(n - 1);
+    let f = x - i as f64;
+    let (a, b) = (stops[i], stops[i + 1]);
+    let mix = |p: u8, q: u8| (f64::from(p) + (f64::from(q) - f64::from(p)) * f).round() as u8;
+    RGBColor(mix(a.0, b.0), mix(a.1, b.1), mix(a.2, b.2))
+}
+
+/// The IoU colour scale (viridis-like), `t` in [0, 1].
+pub fn iou_colour(t: f64) -> RGBColor {
+    lerp_stops(
+        &[
+            (68, 1, 84),
+            (59, 82, 139),
+            (33, 145, 140),
+            (94, 201, 98),
+            (253, 231, 37),
+        ],
+        t,
+    )
+}
+
+/// The corner-uncertainty colour scale, dark blue (0) to dark red (1), `t` in [0, 1].
+pub fn uncertainty_colour(t: f64) -> RGBColor {
+    lerp_stops(
+        &[
+            (0, 0, 140),
+            (0, 70, 255),
+            (0, 200, 230),
+            (250, 200, 0),
+            (240, 40, 20),
+            (130, 0, 0),
+        ],
+        t,
+    )
+}
+
+fn font(size: u32) -> TextStyle<'static> {
+    (FAMILY, size).into_font().color(&BLACK)
+}
+
+fn range_of(v: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
+    v.filter(|x| x.is_finite()).fold(None, |acc, x| match acc {
+        None => Some((x, x)),
+        Some((a, b)) => Some((a.min(x), b.max(x))),
+    })
+}
+
+/// `[0, max * 1.08]` of the values, at least `[0, min_top]`.
+fn upper(v: impl Iterator<Item = f64>, min_top: f64) -> f64 {
+    range_of(v).map_or(min_top, |(_, b)| (b * 1.08).max(min_top))
+}
+
+/// A vertical colour bar in `area` from `lo` to `hi`, with a caption.
+fn colour_bar(
+    area: &DrawingArea<BitMapBackend<'_>, Shift>,
+    lo: f64,
+    hi: f64,
+    caption: &str,
+    cmap: fn(f64) -> RGBColor,
+) -> DrawResult {
+    let hi = if hi > lo { hi } else { lo + 1.0 };
+    let mut c = ChartBuilder::on(area)
+        .caption(caption, font(18))
+        .margin_top(40)
+        .margin_bottom(60)
+        .margin_right(10)
+        .y_label_area_size(70)
+        .build_cartesian_2d(0f64..1f64, lo..hi)?;
+    c.configure_mesh()
+        .disable_mesh()
+        .disable_x_axis()
+        .y_labels(6)
+        .y_label_formatter(&|v| {
+            if hi - lo >= 0.5 {
+                format!("{v:.2}")
+            } else {
+                format!("{v:.3}")
+            }
+        })
+        .label_style(font(15))
+        .draw()?;
+    let steps = 100;
+    c.draw_series((0..steps).map(|i| {
+        let (a, b) = (i as f64 / steps as f64, (i + 1) as f64 / steps as f64);
+        Rectangle::new(
+            [(0.0, lo + a * (hi - lo)), (1.0, lo + b * (hi - lo))],
+            cmap((a + b) / 2.0).filled(),
+        )
+    }))?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn colour_scales_run_from_end_to_end() {
+        assert_eq!(uncertainty_colour(0.0), RGBColor(0, 0, 140));
+        assert_eq!(uncertainty_colour(1.0), RGBColor(130, 0, 0));
+        assert_eq!(uncertainty_colour(f64::NAN), RGBColor(0, 0, 140));
+        assert_eq!(iou_colour(2.0), RGBColor(253, 231, 37));
+        assert!(register_font().is_ok());
+    }
+}
