@@ -1,7 +1,7 @@
 //! Frames on disk: where a scan's calibration and image are, reading a scan, writing its
 //! KITTI result file and JSON sidecar (atomically), and running many frames in parallel.
 
-use crate::detector::{Detector, Scan, StageTimes};
+use crate::detector::{Detector, FrameOutput, Scan, StageTimes};
 use crate::error::{InferError, Result};
 use crate::post::Detection;
 use crate::pre;
@@ -73,6 +73,31 @@ impl CalibSource {
 /// A missing or malformed scan (size not a multiple of 16, non-finite value) or calib.
 pub fn read_scan(job: &FrameJob, default_size: (f64, f64)) -> Result<Scan> {
     let points = kitti::read_velodyne(&job.velodyne)?;
+    scan_with_points(job, points, default_size)
+}
+
+/// [`read_scan`] of a scan whose bytes were read elsewhere (a `.bin` file's contents, by a
+/// distributed reader, say): the points are decoded from `bytes`, the calib and the image
+/// size read as for `job.velodyne`, which names the frame in errors.
+///
+/// # Errors
+/// Malformed bytes (size not a multiple of 16, non-finite value), a missing or malformed
+/// calib.
+pub fn scan_from_bytes(job: &FrameJob, bytes: &[u8], default_size: (f64, f64)) -> Result<Scan> {
+    let points = kitti::parse_velodyne(bytes, &job.velodyne)?;
+    scan_with_points(job, points, default_size)
+}
+
+/// The scan of `job` with its points given: its calib, and the size of its image when there
+/// is one beside the scan (else `default_size`).
+///
+/// # Errors
+/// A missing or malformed calib, an image that is not a PNG.
+pub fn scan_with_points(
+    job: &FrameJob,
+    points: Vec<kitti::VeloPoint>,
+    default_size: (f64, f64),
+) -> Result<Scan> {
     if !job.calib.is_file() {
         return Err(InferError::input(
             format!("no calib file for scan {}", job.velodyne.display()),
@@ -264,22 +289,73 @@ pub fn run_frame(det: &Detector, job: &FrameJob, out: &Path) -> Result<FrameDone
     let p = &det.config().points;
     let scan = read_scan(job, (p.image_size[0], p.image_size[1]))?;
     let read = t0.elapsed();
-    let fo = det.detect(&scan)?;
-    let t1 = Instant::now();
+    let mut done = write_frame(det, job, &scan, out)?;
+    done.times.read = read;
+    Ok(done)
+}
+
+/// One frame's outputs as `cu detect` writes them, before they are written.
+#[derive(Debug, Clone)]
+pub struct FrameFiles {
+    /// Frame id (the scan's file stem).
+    pub id: String,
+    /// The sidecar ([`sidecar`]).
+    pub sidecar: Sidecar,
+    /// The KITTI result objects ([`kitti_objects`]).
+    pub objects: Vec<Object>,
+    /// Stage times of the detection (read and write are the caller's).
+    pub times: StageTimes,
+}
+
+impl FrameFiles {
+    /// The KITTI result file's text ([`kitti::format_objects`]).
+    pub fn kitti_text(&self) -> String {
+        kitti::format_objects(&self.objects)
+    }
+}
+
+/// Detects a scan of `job` and builds what `cu detect` writes for it: the sidecar (naming
+/// `job`'s files) and the KITTI result objects.
+///
+/// # Errors
+/// Detection errors, naming the scan.
+pub fn detect_frame(det: &Detector, job: &FrameJob, scan: &Scan) -> Result<FrameFiles> {
+    let fo = det.detect(scan)?;
+    Ok(frame_files(det, job, scan, fo))
+}
+
+fn frame_files(det: &Detector, job: &FrameJob, scan: &Scan, fo: FrameOutput) -> FrameFiles {
     let id = frame_id(&job.velodyne);
-    let objs = kitti_objects(&fo.detections);
-    let kitti_path = out.join(format!("{id}.txt"));
-    let json_path = out.join(format!("{id}.json"));
-    let side = sidecar(&id, job, det, &fo.detections, scan.image_size);
-    let text = side.to_json(&json_path)?;
+    let objects = kitti_objects(&fo.detections);
+    let sidecar = sidecar(&id, job, det, &fo.detections, scan.image_size);
+    FrameFiles {
+        id,
+        sidecar,
+        objects,
+        times: fo.times,
+    }
+}
+
+/// Detects a scan of `job` that is already read ([`read_scan`], [`scan_from_bytes`]) and
+/// writes `<out>/<id>.txt` and `<out>/<id>.json`, each atomically (the sidecar first), as
+/// [`run_frame`] does; the read time is the caller's.
+///
+/// # Errors
+/// Detection or writing errors, naming the file.
+pub fn write_frame(det: &Detector, job: &FrameJob, scan: &Scan, out: &Path) -> Result<FrameDone> {
+    let fo = det.detect(scan)?;
+    let t1 = Instant::now();
+    let f = frame_files(det, job, scan, fo);
+    let kitti_path = out.join(format!("{}.txt", f.id));
+    let json_path = out.join(format!("{}.json", f.id));
+    let text = f.sidecar.to_json(&json_path)?;
     kitti::write_atomic(&json_path, text.as_bytes())?;
-    kitti::write_atomic(&kitti_path, kitti::format_objects(&objs).as_bytes())?;
-    let mut times = fo.times;
-    times.read = read;
+    kitti::write_atomic(&kitti_path, f.kitti_text().as_bytes())?;
+    let mut times = f.times;
     times.write = t1.elapsed();
     Ok(FrameDone {
-        detections: fo.detections.len(),
-        kitti_lines: objs.len(),
+        detections: f.sidecar.detections.len(),
+        kitti_lines: f.objects.len(),
         kitti: kitti_path,
         json: json_path,
         times,

@@ -7,7 +7,9 @@
 //!   inputs, equal to the Python reference on the shared vectors);
 //! - [`pre`] / [`post`]: pre- and post-processing as pure functions (no runtime);
 //! - [`detector`]: the per-frame pipeline, timed by stage;
-//! - [`files`]: frames on disk, KITTI result files and JSON sidecars, many frames in parallel;
+//! - [`files`]: frames on disk, KITTI result files and JSON sidecars, many frames in parallel,
+//!   and one frame's detection into them for callers that bring their own loop (`cu_kitti`'s
+//!   `Detector` and Ray Data actors: [`files::detect_frame`], [`files::write_frame`]);
 //! - [`cache`]: a directory of detections that re-detects only the frames whose model,
 //!   inputs or code changed;
 //! - [`run`]: detection runs as the `cu` commands start them (the embedded default bundle,

@@ -11,6 +11,10 @@
 //!   OpenPCDet's `get_official_eval_result` asks (any of its six classes, several rows of
 //!   minimum overlaps, its rule for computing AOS), with the 41-point precision curves.
 //!
+//! And cu-infer's detector ([`detect`]): the class `Detector` (one frame at a time, the
+//! code path of `cu detect`, without the GIL), `split_frames` and `calib_beside` (where
+//! `cu` finds a split's scans and a scan's calib).
+//!
 //! Every malformed input raises `ValueError` (a missing or unreadable file `OSError`) with
 //! the frame and field named; nothing here panics on user input. The evaluation itself runs
 //! without the GIL, on rayon's threads.
@@ -27,6 +31,8 @@ use pyo3::exceptions::{PyFileNotFoundError, PyOSError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyMapping, PySequence, PyString};
 use std::path::PathBuf;
+
+mod detect;
 
 fn value_error(msg: impl Into<String>) -> PyErr {
     PyValueError::new_err(msg.into())
@@ -464,5 +470,9 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(evaluate_dirs, m)?)?;
     m.add_function(wrap_pyfunction!(evaluate_annos, m)?)?;
     m.add_function(wrap_pyfunction!(evaluate_openpcdet, m)?)?;
+    m.add_class::<detect::PyDetector>()?;
+    m.add_function(wrap_pyfunction!(detect::split_frames, m)?)?;
+    m.add_function(wrap_pyfunction!(detect::calib_beside, m)?)?;
+    m.add_function(wrap_pyfunction!(detect::bundle_info, m)?)?;
     Ok(())
 }

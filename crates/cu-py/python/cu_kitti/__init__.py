@@ -1,6 +1,7 @@
-"""cu's exact KITTI object evaluator (the C++ devkit's semantics, float64 rotated IoU).
+"""cu's exact KITTI object evaluator (the C++ devkit's semantics, float64 rotated IoU), and
+cu's LiDAR 3D detector.
 
-Three entry points:
+Three evaluation entry points:
 
 - :func:`evaluate` — label and result files, the report of ``cu eval --json`` as a dict;
 - :func:`evaluate_annos` — OpenPCDet's per-frame annotation dicts, the same report;
@@ -12,6 +13,10 @@ Three entry points:
 
 Malformed input raises ``ValueError`` naming the frame and field (``OSError`` for missing
 or unreadable files).
+
+Detection: :class:`Detector` (``cu detect``'s code path, ONNX Runtime from the ``onnxruntime``
+wheel), and over many machines ``python -m cu_kitti.ray_detect`` (Ray Data, the extra
+``cu-kitti[ray]``).
 """
 
 from __future__ import annotations
@@ -24,8 +29,9 @@ from pathlib import Path
 import numpy as np
 
 from . import _native
+from .detector import Detector, detections_arrays
 
-__all__ = ["evaluate", "evaluate_annos", "get_official_eval_result", "CLASSES"]
+__all__ = ["evaluate", "evaluate_annos", "get_official_eval_result", "CLASSES", "Detector", "detections_arrays"]
 
 #: The classes the KITTI benchmark evaluates, in the devkit's order.
 CLASSES = ("Car", "Pedestrian", "Cyclist")
