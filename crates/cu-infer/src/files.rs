@@ -299,7 +299,7 @@ pub fn run_frame(det: &Detector, job: &FrameJob, out: &Path) -> Result<FrameDone
 pub struct FrameFiles {
     /// Frame id (the scan's file stem).
     pub id: String,
-    /// The sidecar ([`sidecar`]).
+    /// The sidecar ([`sidecar()`]).
     pub sidecar: Sidecar,
     /// The KITTI result objects ([`kitti_objects`]).
     pub objects: Vec<Object>,

@@ -11,9 +11,10 @@
 //!   OpenPCDet's `get_official_eval_result` asks (any of its six classes, several rows of
 //!   minimum overlaps, its rule for computing AOS), with the 41-point precision curves.
 //!
-//! And cu-infer's detector ([`detect`]): the class `Detector` (one frame at a time, the
+//! And cu-infer's detector (module `detect`): the class `Detector` (one frame at a time, the
 //! code path of `cu detect`, without the GIL), `split_frames` and `calib_beside` (where
-//! `cu` finds a split's scans and a scan's calib).
+//! `cu` finds a split's scans and a scan's calib) and `bundle_info` (a bundle's name without
+//! starting ONNX Runtime).
 //!
 //! Every malformed input raises `ValueError` (a missing or unreadable file `OSError`) with
 //! the frame and field named; nothing here panics on user input. The evaluation itself runs
