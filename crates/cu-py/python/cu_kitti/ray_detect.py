@@ -176,7 +176,7 @@ def run(root, split="val", out="detections", address=None, num_workers=None, bun
             ds = ray.data.read_binary_files(
                 [os.fspath(f[1]) for f in todo], include_paths=True, num_cpus=0,
                 concurrency=-(-workers // 8),
-                override_num_blocks=max(1, min(len(todo), 4 * workers)))
+                override_num_blocks=-(-len(todo) // batch_size))
             ds = ds.map_batches(
                 DetectWorker, fn_constructor_kwargs={"out": os.fspath(out), "bundle": bundle,
                                                       "score_threshold": score_threshold},
