@@ -204,6 +204,10 @@ pub struct EvalArgs {
     /// Comma-separated classes to evaluate.
     #[arg(long, default_value = "Car,Pedestrian,Cyclist", value_delimiter = ',')]
     pub classes: Vec<String>,
+    /// Also evaluate at OpenPCDet's looser overlaps (bbox / bev / 3d: Car 0.7 / 0.5 / 0.5,
+    /// Pedestrian and Cyclist 0.5 / 0.25 / 0.25): a third block per class, "loose" in the JSON.
+    #[arg(long, conflicts_with_all = ["bootstrap", "compare", "compare_model"])]
+    pub loose: bool,
     /// Bootstrap resampling (--bootstrap, --groups, --seed).
     #[command(flatten)]
     pub boot: BootstrapArgs,

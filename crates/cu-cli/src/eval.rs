@@ -77,7 +77,10 @@ pub fn run(a: EvalArgs) -> Result<ExitCode> {
         out!("{r}");
         serde_json::to_vec_pretty(&r)?
     } else {
-        let report = evaluate(frames, &classes);
+        let mut report = evaluate(frames, &classes);
+        if a.loose {
+            report.add_loose(frames);
+        }
         out!("{report}");
         serde_json::to_vec_pretty(&report)?
     };

@@ -119,6 +119,21 @@ impl Class {
     pub fn spec(self) -> ClassSpec {
         ClassSpec::devkit(self.object_type(), [self.min_overlap(); 3])
     }
+
+    /// The looser minimum overlaps `[bbox, bev, 3d]` that OpenPCDet's KITTI evaluation reports
+    /// beside the official ones: `[0.7, 0.5, 0.5]` for Car, `[0.5, 0.25, 0.25]` otherwise
+    /// (its result-string block `Car AP@0.70, 0.50, 0.50`).
+    pub fn loose_overlaps(self) -> [f64; 3] {
+        match self {
+            Class::Car => [0.7, 0.5, 0.5],
+            Class::Pedestrian | Class::Cyclist => [0.5, 0.25, 0.25],
+        }
+    }
+
+    /// The class as a [`ClassSpec`] at its [`Class::loose_overlaps`].
+    pub fn loose_spec(self) -> ClassSpec {
+        ClassSpec::devkit(self.object_type(), self.loose_overlaps())
+    }
 }
 
 /// One evaluated class in general form: the objects it takes, the neighbour class whose GT

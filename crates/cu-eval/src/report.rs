@@ -1,7 +1,10 @@
 //! The typed evaluation report.
 
 use crate::bootstrap::IntervalMap;
-use crate::kitti_ap::{Class, ClassCurves, FrameData, Metric, ap_r11, ap_r40, evaluate_frames};
+use crate::kitti_ap::{
+    Class, ClassCurves, Curve, FrameData, Metric, ap_r11, ap_r40, devkit_computes_aos,
+    evaluate_frames, evaluate_specs,
+};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::fmt;
@@ -33,12 +36,111 @@ pub struct EvalReport {
     pub gt: BTreeMap<String, [usize; 3]>,
     /// Detections of each evaluated class over all frames.
     pub detections: BTreeMap<String, usize>,
+    /// AP at OpenPCDet's looser overlaps ([`Class::loose_overlaps`]), when asked for
+    /// ([`EvalReport::add_loose`]); absent from the JSON otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub loose: Option<LooseAp>,
     /// The classes in evaluation order (the devkit's: Car, Pedestrian, Cyclist).
     #[serde(skip)]
     pub classes: Vec<Class>,
     /// The 41-point precision curves, `[class][metric][difficulty]`.
     #[serde(skip)]
     pub curves: Vec<ClassCurves>,
+}
+
+/// AP at the looser minimum overlaps OpenPCDet reports beside the official ones. Serialises as
+/// `{"min_overlap": {"Car": [0.7, 0.5, 0.5]}, "ap": {"Car": {"bev": {"R11": [e, m, h], ...}}}}`
+/// (overlaps in bbox, bev, 3d order; the metrics as in [`EvalReport::ap`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LooseAp {
+    /// The minimum overlaps `[bbox, bev, 3d]` of each class.
+    pub min_overlap: BTreeMap<String, [f64; 3]>,
+    /// AP by class name and metric name at those overlaps.
+    pub ap: BTreeMap<String, BTreeMap<String, ApValues>>,
+}
+
+/// AP of every metric of one class's curves (`[metric][difficulty]`), `aos` beside `bbox`
+/// when the bbox curves carry it.
+fn ap_of_curves(cs: &[[Curve; 3]; 3]) -> BTreeMap<String, ApValues> {
+    let mut per_metric = BTreeMap::new();
+    for m in Metric::ALL {
+        let c = &cs[m as usize];
+        per_metric.insert(
+            m.name().to_string(),
+            ApValues {
+                r11: [0, 1, 2].map(|d| ap_r11(&c[d].precision)),
+                r40: [0, 1, 2].map(|d| ap_r40(&c[d].precision)),
+            },
+        );
+        if m == Metric::Bbox
+            && let [Some(e), Some(mo), Some(h)] = [0, 1, 2].map(|d| c[d].aos.as_ref())
+        {
+            per_metric.insert(
+                "aos".to_string(),
+                ApValues {
+                    r11: [ap_r11(e), ap_r11(mo), ap_r11(h)],
+                    r40: [ap_r40(e), ap_r40(mo), ap_r40(h)],
+                },
+            );
+        }
+    }
+    per_metric
+}
+
+impl EvalReport {
+    /// Adds AP at OpenPCDet's looser overlaps ([`Class::loose_overlaps`]) for the report's
+    /// classes, evaluated on `frames` (the frames the report was made from) by the same devkit
+    /// matching and AOS rule; the official values do not change. The table then prints a third
+    /// block per class (`Car AP R40 @0.70, 0.50, 0.50`).
+    ///
+    /// ```
+    /// use cu_core::Box3;
+    /// use cu_core::calib::Rect;
+    /// use cu_core::kitti::{Object, ObjectType};
+    /// use cu_eval::{Class, FrameData, evaluate};
+    ///
+    /// let car = |z: f64, x: f64, score: Option<f64>| Object {
+    ///     kind: ObjectType::Car,
+    ///     truncated: 0.0,
+    ///     occluded: 0,
+    ///     alpha: 0.0,
+    ///     bbox: Rect { x1: 500.0, y1: 150.0, x2: 600.0, y2: 200.0 },
+    ///     box3: Box3::from_kitti(1.5, 1.6, 3.9, x, 1.7, z, 0.0),
+    ///     score,
+    /// };
+    /// // Every 3D box 1 m off along its length: 3D IoU 2.9 / 4.9, under 0.7, over 0.5.
+    /// let frames: Vec<FrameData> = (0..41)
+    ///     .map(|i| {
+    ///         let z = 10.0 + i as f64;
+    ///         let mut det = car(z, 0.0, Some(0.5 + 0.01 * i as f64));
+    ///         det.box3 = Box3 { x: 1.0, ..det.box3 };
+    ///         FrameData { gt: vec![car(z, 0.0, None)], det: vec![det] }
+    ///     })
+    ///     .collect();
+    /// let mut report = evaluate(&frames, &[Class::Car]);
+    /// assert_eq!(report.ap["Car"]["3d"].r40, [0.0; 3]);
+    /// report.add_loose(&frames);
+    /// let loose = report.loose.as_ref().unwrap();
+    /// assert_eq!(loose.min_overlap["Car"], [0.7, 0.5, 0.5]);
+    /// assert_eq!(loose.ap["Car"]["3d"].r40, [100.0; 3]);
+    /// assert!(report.to_string().contains("Car AP R40 @0.70, 0.50, 0.50"));
+    /// ```
+    pub fn add_loose(&mut self, frames: &[FrameData]) {
+        let specs: Vec<_> = self.classes.iter().map(|c| c.loose_spec()).collect();
+        let curves = evaluate_specs(frames, &specs, devkit_computes_aos(frames));
+        let mut loose = LooseAp {
+            min_overlap: BTreeMap::new(),
+            ap: BTreeMap::new(),
+        };
+        for (class, cs) in self.classes.iter().zip(&curves) {
+            let name = class.name().to_string();
+            loose
+                .min_overlap
+                .insert(name.clone(), class.loose_overlaps());
+            loose.ap.insert(name, ap_of_curves(cs));
+        }
+        self.loose = Some(loose);
+    }
 }
 
 /// Evaluates `frames` for `classes` (see [`crate::kitti_ap`]) into a report.
@@ -98,28 +200,7 @@ pub fn evaluate(frames: &[FrameData], classes: &[Class]) -> EvalReport {
     let mut gt = BTreeMap::new();
     let mut detections = BTreeMap::new();
     for cc in &curves {
-        let mut per_metric = BTreeMap::new();
-        for m in Metric::ALL {
-            let cs = &cc.curves[m as usize];
-            per_metric.insert(
-                m.name().to_string(),
-                ApValues {
-                    r11: [0, 1, 2].map(|d| ap_r11(&cs[d].precision)),
-                    r40: [0, 1, 2].map(|d| ap_r40(&cs[d].precision)),
-                },
-            );
-            if m == Metric::Bbox
-                && let [Some(e), Some(mo), Some(h)] = [0, 1, 2].map(|d| cs[d].aos.as_ref())
-            {
-                per_metric.insert(
-                    "aos".to_string(),
-                    ApValues {
-                        r11: [ap_r11(e), ap_r11(mo), ap_r11(h)],
-                        r40: [ap_r40(e), ap_r40(mo), ap_r40(h)],
-                    },
-                );
-            }
-        }
+        let per_metric = ap_of_curves(&cc.curves);
         let name = cc.class.name().to_string();
         gt.insert(name.clone(), [0, 1, 2].map(|d| cc.curves[0][d].n_gt));
         let target = cu_core::kitti::ObjectType::parse(cc.class.name());
@@ -135,6 +216,7 @@ pub fn evaluate(frames: &[FrameData], classes: &[Class]) -> EvalReport {
         frames: frames.len(),
         gt,
         detections,
+        loose: None,
         classes,
         curves,
     }
@@ -202,6 +284,26 @@ pub(crate) fn write_table(
                             cell(2)
                         )?;
                     }
+                }
+            }
+        }
+        if let Some(loose) = &r.loose
+            && let (Some(per), Some(ov)) = (loose.ap.get(name), loose.min_overlap.get(name))
+        {
+            for (label, r40) in [("R40", true), ("R11", false)] {
+                writeln!(
+                    s,
+                    "  {name} AP {label} @{:.2}, {:.2}, {:.2}   {:>8} {:>9} {:>8}",
+                    ov[0], ov[1], ov[2], "easy", "moderate", "hard"
+                )?;
+                for metric in ["bbox", "bev", "3d", "aos"] {
+                    let Some(v) = per.get(metric) else { continue };
+                    let vals = if r40 { v.r40 } else { v.r11 };
+                    writeln!(
+                        s,
+                        "    {metric:<18} {:>8.4} {:>9.4} {:>8.4}",
+                        vals[0], vals[1], vals[2]
+                    )?;
                 }
             }
         }

@@ -31,12 +31,12 @@ def cu_binary() -> Path:
     return target / "debug" / "cu"
 
 
-def cu_eval(root: Path, pred: Path, out: Path, classes="Car,Pedestrian,Cyclist") -> dict:
+def cu_eval(root: Path, pred: Path, out: Path, classes="Car,Pedestrian,Cyclist", extra=()) -> dict:
     cu = cu_binary()
     assert cu.is_file(), f"cu binary not found at {cu}: build it (cargo build -p cu-cli) or set CU"
     subprocess.run(
         [str(cu), "eval", "--data", str(root), "--split", "val", "--pred", str(pred),
-         "--json", str(out), "--classes", classes, "--quiet"],
+         "--json", str(out), "--classes", classes, "--quiet", *extra],
         check=True, capture_output=True,
     )
     return json.loads(out.read_text())
@@ -91,6 +91,27 @@ def test_evaluate_equals_cu_eval_bit_for_bit(which, request, tmp_path):
         json.loads((DATA / "eval_fixture_1000_reference.json").read_text())
     assert got["frames"] == ref["frames"]
     assert abs(got["ap"]["Car"]["3d"]["R40"][1] - ref["ap"]["Car"]["3d"]["R40"][1]) < 0.01
+
+
+def test_cu_eval_loose_equals_the_openpcdet_looser_block(tmp_path):
+    """`cu eval --loose` evaluates OpenPCDet's looser overlaps exactly as cu_kitti's OpenPCDet
+    path does (which equals OpenPCDet's own output on this fixture, test_openpcdet_dropin),
+    and leaves the official values as they are."""
+    want = cu_eval(FIXTURE, FIXTURE / "pred", tmp_path / "official.json")
+    got = cu_eval(FIXTURE, FIXTURE / "pred", tmp_path / "loose.json", extra=["--loose"])
+    assert "loose" not in want
+    assert_bitwise_equal(got["ap"], want["ap"], "official ap")
+    gt, dt = annos_of(FIXTURE)
+    rows = {"Car": [[0.7, 0.7, 0.7], [0.7, 0.5, 0.5]], "Pedestrian": [[0.5, 0.5, 0.5], [0.5, 0.25, 0.25]],
+            "Cyclist": [[0.5, 0.5, 0.5], [0.5, 0.25, 0.25]]}
+    native = json.loads(cu_kitti._native.evaluate_openpcdet(gt, dt, list(rows.items())))
+    for c in native["classes"]:
+        name, (official, loose) = c["name"], c["rows"]
+        assert got["loose"]["min_overlap"][name] == loose["min_overlap"] == rows[name][1]
+        assert_bitwise_equal(got["loose"]["ap"][name], loose["ap"], f"loose {name}")
+        assert_bitwise_equal(got["ap"][name], official["ap"], f"official {name}")
+        # The looser 3D overlap finds at least what the official one does.
+        assert all(lo >= of for lo, of in zip(loose["ap"]["3d"]["R40"], official["ap"]["3d"]["R40"]))
 
 
 def test_one_class_and_a_split_list(tmp_path):

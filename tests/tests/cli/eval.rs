@@ -96,6 +96,47 @@ fn eval_table_snapshot() {
 }
 
 #[test]
+fn loose_adds_the_looser_overlaps_and_keeps_the_official_values() {
+    let tmp = TempDir::new("eval-loose");
+    let f = fixture();
+    let split: [&std::ffi::OsStr; 2] = ["--split".as_ref(), "val".as_ref()];
+    let (official, _) = eval_json(&tmp, &f, &f.join("pred"), &split);
+    let (loose, table) = eval_json(
+        &tmp,
+        &f,
+        &f.join("pred"),
+        &[split[0], split[1], "--loose".as_ref()],
+    );
+    assert!(official.get("loose").is_none());
+    assert_eq!(loose["ap"], official["ap"]);
+    assert!(table.contains("Car AP R40 @0.70, 0.50, 0.50"), "{table}");
+    assert!(
+        table.contains("Cyclist AP R11 @0.50, 0.25, 0.25"),
+        "{table}"
+    );
+    assert_eq!(loose["loose"]["min_overlap"]["Pedestrian"][2], 0.25);
+    for class in ["Car", "Pedestrian", "Cyclist"] {
+        for d in 0..3 {
+            let (lo, of) = (
+                loose["loose"]["ap"][class]["3d"]["R40"][d]
+                    .as_f64()
+                    .unwrap(),
+                official["ap"][class]["3d"]["R40"][d].as_f64().unwrap(),
+            );
+            assert!(lo >= of, "{class} {d}: loose {lo} < official {of}");
+        }
+    }
+    // Intervals and comparisons are of the official overlaps only.
+    let out = run(cu()
+        .args(["eval", "--loose", "--bootstrap", "10", "--data"])
+        .arg(&f)
+        .arg("--pred")
+        .arg(f.join("pred")));
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("cannot be used with"));
+}
+
+#[test]
 fn real_labels_against_themselves() {
     // The 15 real frames' labels as results (score 1): every hit is a true positive; AP is
     // 100 at every recall point the devkit's curve reaches.
