@@ -13,6 +13,9 @@ use std::path::PathBuf;
 #[derive(Debug, Parser)]
 #[command(name = "cu", version, about, propagate_version = true)]
 pub struct Cli {
+    /// Print no progress bar.
+    #[arg(long, short, global = true)]
+    pub quiet: bool,
     /// The subcommand.
     #[command(subcommand)]
     pub command: Command,
@@ -85,9 +88,6 @@ pub struct CalibrateArgs {
     /// How to name the dataset in model.json (default: --data as given).
     #[arg(long, value_name = "TEXT")]
     pub dataset: Option<String>,
-    /// Print no progress bar.
-    #[arg(long, short)]
-    pub quiet: bool,
 }
 
 /// `cu calibrate --method`. (Its values have no doc comments: clap would print them as a
@@ -147,9 +147,6 @@ pub struct SynthArgs {
     /// train<N>.txt.
     #[arg(long, value_name = "SPEC")]
     pub only: Option<String>,
-    /// Print no progress bar.
-    #[arg(long, short)]
-    pub quiet: bool,
 }
 
 /// Flags of `cu check`.
@@ -161,9 +158,6 @@ pub struct CheckArgs {
     /// Split name (ROOT/ImageSets/<SPLIT>.txt) or a path to an id list.
     #[arg(long, default_value = "val")]
     pub split: String,
-    /// Print no progress bar.
-    #[arg(long, short)]
-    pub quiet: bool,
 }
 
 /// Flags of `cu eval`.
@@ -224,9 +218,6 @@ pub struct EvalArgs {
     /// cache, as --model without --det-cache).
     #[arg(long, value_name = "DIR", conflicts_with = "compare")]
     pub compare_model: Option<PathBuf>,
-    /// Print no progress bar.
-    #[arg(long, short)]
-    pub quiet: bool,
 }
 
 /// Flags of `cu detect`.
@@ -259,9 +250,6 @@ pub struct DetectArgs {
     /// Print the time of each stage per frame.
     #[arg(long)]
     pub timing: bool,
-    /// Print no progress bar.
-    #[arg(long, short)]
-    pub quiet: bool,
 }
 
 /// Flags of `cu explain`.
@@ -316,9 +304,6 @@ pub struct ExplainArgs {
     /// Bootstrap resampling (--bootstrap, --groups, --seed).
     #[command(flatten)]
     pub boot: BootstrapArgs,
-    /// Print no progress bar.
-    #[arg(long, short)]
-    pub quiet: bool,
 }
 
 /// The bootstrap flags of `cu eval` and `cu explain`.

@@ -1,33 +1,21 @@
 //! `cu calibrate`: validate flags, detect the split when no sidecars are given, call
-//! `cu_eval::calibrate`, write and reload the calibrated bundle, print the report.
+//! `cu_eval::calibrate`, write and reload the calibrated bundle, print the report's summary.
 
 use crate::args::CalibrateArgs;
 use crate::detect::{bundle_ref, detect_split};
-use crate::output::{errln, outln};
+use crate::output::{errln, out, outln};
 use crate::progress::bar;
 use anyhow::{Context, Result, bail};
 use cu_core::kitti::ObjectType;
-use cu_core::uncertainty_maps::{CalibrationMethod, Scores};
+use cu_core::uncertainty_maps::CalibrationMethod;
 use cu_eval::calibrate::{CalibrateConfig, calibrate, refuse_val, write_bundle};
 use cu_eval::explain::origin::RequiredBundle;
 use cu_infer::Bundle;
 use cu_infer::run::{SplitDetection, cross_fit_note, fold_bundles};
 use std::process::ExitCode;
 
-fn cell(s: Option<&Scores>) -> String {
-    s.map_or_else(
-        || "-".to_string(),
-        |s| {
-            format!(
-                "ECE {:.3}  cov90 {:.3}  z2 {:.2}",
-                s.ece, s.coverage_50_90_95[1], s.mean_z2
-            )
-        },
-    )
-}
-
 /// Runs `cu calibrate`.
-pub fn run(a: CalibrateArgs) -> Result<ExitCode> {
+pub fn run(a: CalibrateArgs, quiet: bool) -> Result<ExitCode> {
     let split_file = cu_core::KittiRoot::open(&a.data)?.split_file(&a.split)?;
     let split = split_file
         .file_stem()
@@ -51,7 +39,7 @@ pub fn run(a: CalibrateArgs) -> Result<ExitCode> {
                 model: Some(&a.model),
                 cache: a.det_cache.as_deref(),
             },
-            a.quiet,
+            quiet,
         )?,
     };
     let folds = fold_bundles(&bundle, &a.model, &a.det_bundles)?;
@@ -78,52 +66,14 @@ pub fn run(a: CalibrateArgs) -> Result<ExitCode> {
         bundle: RequiredBundle::of(&bundle_ref(&bundle), cu_core::sidecar::DigestLevel::Raw)
             .or_any_of(&folds),
     };
-    let pb = bar(ids.len(), "calibrate", a.quiet);
+    let pb = bar(ids.len(), "calibrate", quiet);
     let report = calibrate(&cfg, &|| pb.inc(1))
         .with_context(|| format!("cu calibrate on {}", split_file.display()))?;
     pb.finish_and_clear();
     let files = write_bundle(&a.model, &a.out, &report.section)?;
     // The bundle written must load (and so validate) like any other.
     let back = Bundle::load(&a.out).context("the calibrated bundle does not load")?;
-    let s = &report.section;
-    outln!(
-        "fitted {} on {} matched boxes (3D IoU >= {}) of {} detections in {} of {} frames of split {split} ({})",
-        s.method.name(),
-        s.n_boxes,
-        s.matching.min_iou,
-        report.detections,
-        report.frames_with_sidecar,
-        report.frames,
-        det.display()
-    );
-    if let Some(sh) = &s.maps.share {
-        outln!(
-            "shares of the correlated recovery: translation {:.4}, size {:.4}, yaw {:.4}",
-            sh.translation,
-            sh.size,
-            sh.yaw
-        );
-    }
-    outln!("in-sample (a check of the fit; measure on val with `cu explain`):");
-    let all = &report.in_sample.all;
-    for (p, c) in all.params.iter().zip(s.maps.params.as_array()) {
-        outln!(
-            "  {:<9} k {:>8.4}  raw wls: {}  calibrated: {}",
-            p.name,
-            c.scaling.factor,
-            cell(p.raw.as_ref()),
-            cell(p.calibrated.as_ref())
-        );
-    }
-    for (ax, c) in all.corner_axes.iter().zip(s.maps.corner_axes.as_array()) {
-        outln!(
-            "  {:<9} k {:>8.4}  raw: {}  calibrated: {}",
-            ax.name,
-            c.scaling.factor,
-            cell(ax.raw.as_ref()),
-            cell(ax.calibrated.as_ref())
-        );
-    }
+    out!("{}", report.summary(&det));
     for f in &files {
         errln!("wrote {}", f.display());
     }

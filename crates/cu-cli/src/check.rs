@@ -10,14 +10,14 @@ use std::process::ExitCode;
 
 /// Runs `cu check`: all frames are read (in parallel); every bad file is reported, and the
 /// exit code is 2 if any was bad.
-pub fn run(args: CheckArgs) -> Result<ExitCode> {
+pub fn run(args: CheckArgs, quiet: bool) -> Result<ExitCode> {
     let split_file = cu_core::KittiRoot::open(&args.data)?.split_file(&args.split)?;
     let ids = read_split(&split_file)?;
     if ids.is_empty() {
         anyhow::bail!("the split lists no frame: {}", split_file.display());
     }
     let root = cu_core::KittiRoot::new(&args.data);
-    let pb = bar(ids.len(), "checking", args.quiet);
+    let pb = bar(ids.len(), "checking", quiet);
     let r = check_split(&root, &ids, crate::interrupt::flag(), &|| pb.inc(1));
     pb.finish_and_clear();
     for b in &r.bad {

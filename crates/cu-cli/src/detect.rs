@@ -86,8 +86,8 @@ pub fn detect_split(s: &SplitDetection<'_>, quiet: bool) -> Result<PathBuf> {
 }
 
 /// Runs `cu detect`.
-pub fn run(a: DetectArgs) -> Result<ExitCode> {
-    let shown = Shown::new(a.quiet);
+pub fn run(a: DetectArgs, quiet: bool) -> Result<ExitCode> {
+    let shown = Shown::new(quiet);
     let scans = ScanDetection {
         scans: &a.scans,
         calib: a.calib.as_deref(),

@@ -14,7 +14,7 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 /// Runs `cu eval`: every flag is checked before any detection runs.
-pub fn run(a: EvalArgs) -> Result<ExitCode> {
+pub fn run(a: EvalArgs, quiet: bool) -> Result<ExitCode> {
     let classes = Class::parse_list(&a.classes)?;
     let split_file = cu_core::KittiRoot::open(&a.data)?.split_file(&a.split)?;
     for pred in a.pred.iter().chain(&a.compare) {
@@ -32,10 +32,10 @@ pub fn run(a: EvalArgs) -> Result<ExitCode> {
     };
     let pred = match &a.pred {
         Some(p) => p.clone(),
-        None => detect_split(&detection, a.quiet)?,
+        None => detect_split(&detection, quiet)?,
     };
     let start = Instant::now();
-    let pb = bar(ids.len(), "loading", a.quiet);
+    let pb = bar(ids.len(), "loading", quiet);
     let split = load_split(&a.data, &split_file, &pred, &|| pb.inc(1))?;
     let (ids, frames) = (&split.ids, &split.frames);
     pb.finish_and_clear();
@@ -59,7 +59,7 @@ pub fn run(a: EvalArgs) -> Result<ExitCode> {
                 cache: None,
                 ..detection
             };
-            Some(detect_split(&b, a.quiet)?)
+            Some(detect_split(&b, quiet)?)
         }
     };
     let json = if let Some(b_dir) = &b_dir {

@@ -14,7 +14,7 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 /// Runs `cu explain`: the options are validated once, before any detection runs.
-pub fn run(args: ExplainArgs) -> Result<ExitCode> {
+pub fn run(args: ExplainArgs, quiet: bool) -> Result<ExitCode> {
     let split_file = cu_core::KittiRoot::open(&args.data)?.split_file(&args.split)?;
     let opts = ExplainOptions::new(
         &args.classes,
@@ -35,7 +35,7 @@ pub fn run(args: ExplainArgs) -> Result<ExitCode> {
                 model: args.model.as_deref(),
                 cache: args.det_cache.as_deref(),
             },
-            args.quiet,
+            quiet,
         )?,
     };
     let mut cfg = RenderConfig {
@@ -69,7 +69,7 @@ pub fn run(args: ExplainArgs) -> Result<ExitCode> {
         errln!("cu explain: {note}");
     }
     let start = Instant::now();
-    let pb = bar(ids.len(), "explaining", args.quiet);
+    let pb = bar(ids.len(), "explaining", quiet);
     let done = explain(&cfg, &|| pb.inc(1))
         .with_context(|| format!("cu explain over {}", cfg.analysis.split_file.display()))?;
     pb.finish_and_clear();

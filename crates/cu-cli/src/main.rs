@@ -34,12 +34,12 @@ fn main() -> ExitCode {
         return ExitCode::from(2);
     }
     let result = match cli.command {
-        args::Command::Eval(a) => eval::run(a),
-        args::Command::Check(a) => check::run(a),
-        args::Command::Synth(a) => synth::run(a),
-        args::Command::Detect(a) => detect::run(a),
-        args::Command::Explain(a) => explain::run(a),
-        args::Command::Calibrate(a) => calibrate::run(a),
+        args::Command::Eval(a) => eval::run(a, cli.quiet),
+        args::Command::Check(a) => check::run(a, cli.quiet),
+        args::Command::Synth(a) => synth::run(a, cli.quiet),
+        args::Command::Detect(a) => detect::run(a, cli.quiet),
+        args::Command::Explain(a) => explain::run(a, cli.quiet),
+        args::Command::Calibrate(a) => calibrate::run(a, cli.quiet),
     };
     let code = match result {
         Ok(code) => code,

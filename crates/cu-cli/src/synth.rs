@@ -10,7 +10,7 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 /// Runs `cu synth`.
-pub fn run(a: SynthArgs) -> Result<ExitCode> {
+pub fn run(a: SynthArgs, quiet: bool) -> Result<ExitCode> {
     let mut cfg = SynthConfig::new(&a.out);
     cfg.frames = a.frames;
     cfg.seed = a.seed;
@@ -23,7 +23,7 @@ pub fn run(a: SynthArgs) -> Result<ExitCode> {
     }
     cfg.validate()?;
     let start = Instant::now();
-    let pb = bar(cfg.selected_frames()?.len(), "synth", a.quiet);
+    let pb = bar(cfg.selected_frames()?.len(), "synth", quiet);
     let report = synthesize_until(&cfg, crate::interrupt::flag(), &|done, _| {
         pb.set_position(done as u64)
     })?;

@@ -72,6 +72,87 @@ pub struct CalibrateReport {
     pub in_sample: ThresholdScores,
 }
 
+impl CalibrateReport {
+    /// What `cu calibrate` prints: the fit (method, boxes, frames, the sidecars' directory
+    /// `det_dir`), the correlated recovery's shares, and per box parameter and corner axis
+    /// the map's factor `k` with the in-sample raw and calibrated scores (ECE, 90 % coverage,
+    /// mean z²).
+    pub fn summary<'a>(&'a self, det_dir: &'a Path) -> impl std::fmt::Display + 'a {
+        Summary {
+            report: self,
+            det_dir,
+        }
+    }
+}
+
+struct Summary<'a> {
+    report: &'a CalibrateReport,
+    det_dir: &'a Path,
+}
+
+/// One in-sample score cell: `ECE 0.012  cov90 0.903  z2 1.01`, or `-`.
+fn cell(s: Option<&cu_core::uncertainty_maps::Scores>) -> String {
+    s.map_or_else(
+        || "-".to_string(),
+        |s| {
+            format!(
+                "ECE {:.3}  cov90 {:.3}  z2 {:.2}",
+                s.ece, s.coverage_50_90_95[1], s.mean_z2
+            )
+        },
+    )
+}
+
+impl std::fmt::Display for Summary<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let (r, s) = (self.report, &self.report.section);
+        writeln!(
+            f,
+            "fitted {} on {} matched boxes (3D IoU >= {}) of {} detections in {} of {} frames \
+             of split {} ({})",
+            s.method.name(),
+            s.n_boxes,
+            s.matching.min_iou,
+            r.detections,
+            r.frames_with_sidecar,
+            r.frames,
+            s.split,
+            self.det_dir.display()
+        )?;
+        if let Some(sh) = &s.maps.share {
+            writeln!(
+                f,
+                "shares of the correlated recovery: translation {:.4}, size {:.4}, yaw {:.4}",
+                sh.translation, sh.size, sh.yaw
+            )?;
+        }
+        writeln!(
+            f,
+            "in-sample (a check of the fit; measure on val with `cu explain`):"
+        )?;
+        let all = &r.in_sample.all;
+        for (p, c) in all.params.iter().zip(s.maps.params.as_array()) {
+            let (raw, cal) = (cell(p.raw.as_ref()), cell(p.calibrated.as_ref()));
+            let k = c.scaling.factor;
+            writeln!(
+                f,
+                "  {:<9} k {k:>8.4}  raw wls: {raw}  calibrated: {cal}",
+                p.name
+            )?;
+        }
+        for (ax, c) in all.corner_axes.iter().zip(s.maps.corner_axes.as_array()) {
+            let (raw, cal) = (cell(ax.raw.as_ref()), cell(ax.calibrated.as_ref()));
+            let k = c.scaling.factor;
+            writeln!(
+                f,
+                "  {:<9} k {k:>8.4}  raw: {raw}  calibrated: {cal}",
+                ax.name
+            )?;
+        }
+        Ok(())
+    }
+}
+
 /// Refuses to calibrate on `split` of `root`: a split named `val`, or one that shares a
 /// frame id with `ROOT/ImageSets/val.txt` (when that file exists).
 ///
