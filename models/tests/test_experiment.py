@@ -167,7 +167,7 @@ a = sys.argv[1:]
 with open(os.environ["FAKE_CU_LOG"], "a") as f:
     f.write(json.dumps(a) + "\n")
 if a[:2] == ["eval", "--help"]:
-    print("  --bootstrap <N>  resamples\n  --groups <FILE>  by group")
+    print("  --bootstrap <N>  resamples\n  --groups <FILE>  by group\n  --compare <DIR>  paired")
 elif a[0] == "detect":
     out = Path(a[a.index("--out") + 1]); out.mkdir(parents=True, exist_ok=True)
     for s in a[1:a.index("--model")]:
@@ -178,6 +178,9 @@ elif a[0] == "eval":
            "detections": {"Car": 0}}
     if "--bootstrap" in a:
         rep["bootstrap"] = {"n": int(a[a.index("--bootstrap") + 1])}
+    if "--compare" in a:
+        rep["difference"] = {"Car": {"3d": {"R40": [{"diff": 0.5, "interval": [-1.0, 2.0]}] * 3}}}
+        print("B - A, paired bootstrap (fake)")
     Path(a[a.index("--json") + 1]).write_text(json.dumps(rep))
 elif a[0] == "synth":
     sys.path.insert(0, {src!r})
@@ -201,7 +204,7 @@ def _init_bundle(cfg, bundle: Path) -> Path:
     return bundle
 
 
-def test_cv_experiment_runs_resumes_by_steps_and_records_one_result(tmp_path, monkeypatch):
+def test_cv_experiment_runs_resumes_by_steps_and_records_one_result(tmp_path, monkeypatch, capsys):
     torch.manual_seed(0)
     cfg = tiny_cfg()
     data = toydata.write_dataset(tmp_path / "real", frames=6, seed=9)
@@ -249,6 +252,17 @@ def test_cv_experiment_runs_resumes_by_steps_and_records_one_result(tmp_path, mo
     rec = json.loads(lines[0])
     assert rec["experiment"] == "toy" and rec["frames"] == 6 and rec["bootstrap"] == 1000
     assert rec["ap"]["Car"]["3d"]["R40"] == [1.0, 2.0, 3.0] and len(rec["folds"]) == 2
+    # two finished experiments compared on the same frames: B's groups and bootstrap, nothing recorded
+    shutil.copytree(runs / "toy", runs / "toy-copy")
+    assert E.main(base + ["compare", "toy-copy", "toy"]) == 0
+    assert "B - A, paired bootstrap (fake)" in capsys.readouterr().out
+    cmp = json.loads((tmp_path / "cu.log").read_text().splitlines()[-1])
+    assert cmp[cmp.index("--pred") + 1] == str(runs / "toy-copy" / "oof")
+    assert cmp[cmp.index("--compare") + 1] == str(runs / "toy" / "oof")
+    assert cmp[cmp.index("--groups") + 1] == str(runs / "toy" / "splits" / "groups.tsv")
+    assert (runs / "toy" / "compare-toy-copy.json").exists() and len(results.read_text().splitlines()) == 1
+    assert E.main(base + ["compare", "never-run", "toy"]) == 1
+    assert "never-run has not finished" in capsys.readouterr().err
     # run again: nothing to do, no second result; a changed file is refused
     assert E.main(base + ["run", "toy"]) == 0
     assert len(results.read_text().splitlines()) == 1

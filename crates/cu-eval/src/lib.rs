@@ -24,4 +24,4 @@ pub mod report;
 
 pub use dataset::{EvalError, LabelWarning, LoadedSplit, load_frames, load_split};
 pub use kitti_ap::{Class, FrameData, Metric, evaluate_frames};
-pub use report::{ApValues, EvalReport, evaluate};
+pub use report::{ApValues, EvalReport, LooseAp, evaluate};

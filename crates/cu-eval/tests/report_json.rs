@@ -4,7 +4,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
 use cu_eval::kitti_ap::Class;
-use cu_eval::{ApValues, EvalReport, evaluate, load_frames};
+use cu_eval::{ApValues, EvalReport, LooseAp, evaluate, load_frames};
 use proptest::prelude::*;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -25,6 +25,32 @@ fn ap_values() -> impl Strategy<Value = ApValues> {
         .prop_map(|(r11, r40)| ApValues { r11, r40 })
 }
 
+fn ap_map() -> impl Strategy<Value = BTreeMap<String, BTreeMap<String, ApValues>>> {
+    let class = prop::sample::select(vec!["Car", "Pedestrian", "Cyclist"]);
+    let metric = prop::sample::select(vec!["bbox", "bev", "3d", "aos"]);
+    prop::collection::btree_map(
+        class.prop_map(str::to_string),
+        prop::collection::btree_map(metric.prop_map(str::to_string), ap_values(), 0..4),
+        0..3,
+    )
+}
+
+/// `--loose`'s block: every class of `ap` at its looser overlaps.
+fn loose() -> impl Strategy<Value = Option<LooseAp>> {
+    prop::option::of(ap_map().prop_map(|ap| {
+        LooseAp {
+            min_overlap: ap
+                .keys()
+                .map(|c| {
+                    let class = Class::parse_list(std::slice::from_ref(c)).unwrap()[0];
+                    (c.clone(), class.loose_overlaps())
+                })
+                .collect(),
+            ap,
+        }
+    }))
+}
+
 fn report() -> impl Strategy<Value = EvalReport> {
     let class = prop::sample::select(vec!["Car", "Pedestrian", "Cyclist"]);
     let metric = prop::sample::select(vec!["bbox", "bev", "3d", "aos"]);
@@ -41,12 +67,14 @@ fn report() -> impl Strategy<Value = EvalReport> {
             0..3,
         ),
         prop::collection::btree_map(class.prop_map(str::to_string), any::<usize>(), 0..3),
+        loose(),
     )
-        .prop_map(|(ap, frames, gt, detections)| EvalReport {
+        .prop_map(|(ap, frames, gt, detections, loose)| EvalReport {
             ap,
             frames,
             gt,
             detections,
+            loose,
             classes: Vec::new(),
             curves: Vec::new(),
         })
@@ -82,6 +110,11 @@ fn round_trip(r: &EvalReport) -> Result<(), TestCaseError> {
     prop_assert_eq!(back.frames, r.frames);
     prop_assert_eq!(&back.gt, &r.gt);
     prop_assert_eq!(&back.detections, &r.detections);
+    prop_assert_eq!(back.loose.is_some(), r.loose.is_some());
+    if let (Some(b), Some(a)) = (&back.loose, &r.loose) {
+        prop_assert_eq!(bits(&b.ap), bits(&a.ap), "{}", json);
+        prop_assert_eq!(&b.min_overlap, &a.min_overlap);
+    }
     prop_assert_eq!(serde_json::to_string_pretty(&back).unwrap(), json);
     Ok(())
 }
@@ -105,7 +138,10 @@ fn the_fixture_report_reads_back_equal() {
         &|| {},
     )
     .unwrap();
-    let r = evaluate(&frames, &Class::ALL);
+    let mut r = evaluate(&frames, &Class::ALL);
     assert_eq!(r.ap.len(), 3);
+    round_trip(&r).unwrap();
+    r.add_loose(&frames);
+    assert_eq!(r.loose.as_ref().unwrap().ap.len(), 3);
     round_trip(&r).unwrap();
 }

@@ -11,6 +11,7 @@
 //! draws, so that evaluation builds without plotters or rerun.
 #![cfg_attr(test, allow(clippy::float_cmp))]
 
+pub mod colour;
 pub mod error;
 pub mod markdown;
 pub mod plots;

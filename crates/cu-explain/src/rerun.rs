@@ -33,6 +33,7 @@
 //! cu-explain): it takes cu's types ([`FrameInput`], [`DetectionRecord`]) and converts at the
 //! boundary.
 
+use crate::colour::{BLUE_RED, VIRIDIS};
 use crate::error::{RenderError, Result};
 use cu_core::calib::NEAR_DEPTH;
 use cu_core::kitti::ObjectType;
@@ -186,35 +187,11 @@ fn to_f32(p: &Vec3) -> [f32; 3] {
     [p.x as f32, p.y as f32, p.z as f32]
 }
 
-/// Linear interpolation through equally spaced colour stops, `t` clamped to [0, 1].
+/// The colour at `t` of the scale through `stops` ([`crate::colour::ramp`]).
 fn ramp(stops: &[[u8; 3]], t: f64) -> Color {
-    let t = if t.is_finite() {
-        t.clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
-    let n = stops.len() - 1;
-    let x = t * n as f64;
-    let i = (x.floor() as usize).min(n.saturating_sub(1));
-    let f = x - i as f64;
-    let c: [u8; 3] = std::array::from_fn(|k| {
-        let (a, b) = (f64::from(stops[i][k]), f64::from(stops[(i + 1).min(n)][k]));
-        (a + (b - a) * f).round() as u8
-    });
-    Color::from_rgb(c[0], c[1], c[2])
+    let [r, g, b] = crate::colour::ramp(stops, t);
+    Color::from_rgb(r, g, b)
 }
-
-/// Viridis, low to high.
-const VIRIDIS: [[u8; 3]; 5] = [
-    [68, 1, 84],
-    [59, 82, 139],
-    [33, 145, 140],
-    [94, 201, 98],
-    [253, 231, 37],
-];
-
-/// Blue (low) to red (high), through pale yellow.
-const BLUE_RED: [[u8; 3]; 3] = [[49, 54, 149], [255, 255, 191], [215, 25, 28]];
 
 /// The height colour of a camera-rect point: `-y` from -1.9 m (0.25 m below KITTI's ground,
 /// the camera being 1.65 m above it) to 1.25 m.

@@ -149,10 +149,13 @@ def test_annos_as_openpcdet_holds_them():
     g2 = [dict(a, occluded=a["occluded"].astype(np.float64), difficulty=np.zeros(len(a["name"]))) for a in gt]
     r = cu_kitti.evaluate_annos(g2, dt32)
     assert r["frames"] == exact["frames"] and r["gt"] == exact["gt"]
-    for cls, metrics in exact["ap"].items():
-        for m, v in metrics.items():
-            for meth in ("R11", "R40"):
-                assert np.allclose(r["ap"][cls][m][meth], v[meth], atol=2.0), (cls, m, meth)
+    # float32 values are widened exactly: the report is, bit for bit, that of the same values
+    # held as contiguous float64 arrays (rounding the detections to float32 may move an AP,
+    # as it moves the boxes; that is the data's change, not the reader's).
+    dt64 = [{k: (np.ascontiguousarray(v, dtype=np.float64) if v.dtype.kind == "f" else v)
+             for k, v in a.items()} for a in dt32]
+    assert_bitwise_equal(r, cu_kitti.evaluate_annos(gt, dt64))
+    assert r["ap"].keys() == exact["ap"].keys()
 
 
 def _fmt(v):

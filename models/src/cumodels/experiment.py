@@ -1,4 +1,4 @@
-"""Experiments as data: ``python -m cumodels.experiment run|status|list|check [NAME]``, ``table [--write FILE]``.
+"""Experiments as data: ``python -m cumodels.experiment run|status|list|check [NAME]``, ``compare A B``, ``table [--write FILE]``.
 
 An experiment is a file ``models/experiments/NAME.json`` (or ``.toml``) of the keys of
 :class:`Experiment` (:mod:`cumodels.experiment_spec`: the schema, the sources of weights and
@@ -712,6 +712,9 @@ def main(argv: list[str] | None = None) -> int:
     sub.add_parser("list", help="the experiments and how far each is")
     c = sub.add_parser("check", help="parse and validate an experiment, print its plan and commands")
     c.add_argument("name")
+    p = sub.add_parser("compare", help="the paired drive bootstrap of two finished experiments (B - A)")
+    p.add_argument("a")
+    p.add_argument("name", metavar="b")
     t = sub.add_parser("table", help="the results (--results) as a Markdown table")
     t.add_argument("--write", type=Path, metavar="FILE",
                    help=f"replace the table between {TABLE_BEGIN} and {TABLE_END} in FILE instead of printing it")
@@ -757,6 +760,15 @@ def _command(a: argparse.Namespace, runs: Path) -> int:
             print(f"{exp.name}: {exp.description}\nrun dir {runner.dir}")
             for name, state, detail in runner.status():
                 print(f"  {name:28s} {state:8s} {detail}")
+            return 0
+        if a.cmd == "compare":  # B's frames, groups and bootstrap; RUN_B/compare-A.{json,out}
+            if not (runner.dir / "steps" / "eval.json").exists():
+                raise RuntimeError(f"{exp.name} has not finished: run it first")
+            root, ids = runner.eval_set(None)
+            got = runner.compare(a.a, root, ids, exp.cv.bootstrap if exp.cv else None)
+            if "skipped" in got:
+                raise RuntimeError(got["skipped"])
+            sys.stdout.write((runner.dir / f"compare-{a.a}.out").read_text())
             return 0
         runner.start(read_raw(experiment_file(a.name, a.experiments)))
         ok = runner.run(a.fold, wait=not a.no_wait)

@@ -1,7 +1,7 @@
 //! The KLD scatter plots of the paper's uncertainty analysis, coloured by IoU: KLD-UD
 //! against distance, KLD-R against KLD-UD.
 
-use super::{DrawResult, colour_bar, finish, font, iou_colour, register_font, upper};
+use super::{DrawResult, colour_bar, draw_axes, finish, font, iou_colour, register_font, upper};
 use crate::error::Result;
 use cu_eval::explain::stats::{DetectionRecord, KLD_UD_HIGH};
 use plotters::prelude::*;
@@ -31,13 +31,7 @@ fn iou_scatter(
         .x_label_area_size(60)
         .y_label_area_size(90)
         .build_cartesian_2d(0f64..xmax, 0f64..ymax)?;
-    c.configure_mesh()
-        .x_desc(x_desc)
-        .y_desc(y_desc)
-        .label_style(font(16))
-        .axis_desc_style(font(19))
-        .light_line_style(RGBColor(235, 235, 235))
-        .draw()?;
+    draw_axes(&mut c, [x_desc, y_desc], [16, 19], 235)?;
     // Low IoU drawn last (on top): the paper's point is where they are.
     let mut order: Vec<&(f64, f64, f64)> = pts.iter().collect();
     order.sort_by(|a, b| b.2.total_cmp(&a.2));

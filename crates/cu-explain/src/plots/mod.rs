@@ -27,6 +27,7 @@ pub use variance::{variance_vs_distance, variance_vs_iou};
 
 use crate::error::{RenderError, Result};
 use plotters::coord::Shift;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use plotters::style::FontStyle;
 use std::path::Path;
@@ -72,48 +73,37 @@ fn finish(path: &Path, r: DrawResult) -> Result<()> {
     })
 }
 
-fn lerp_stops(stops: &[(u8, u8, u8)], t: f64) -> RGBColor {
-    let t = if t.is_finite() {
-        t.clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
-    let n = stops.len() - 1;
-    let x = t * n as f64;
-    let i = (x.floor() as usize).min(n - 1);
-    let f = x - i as f64;
-    let (a, b) = (stops[i], stops[i + 1]);
-    let mix = |p: u8, q: u8| (f64::from(p) + (f64::from(q) - f64::from(p)) * f).round() as u8;
-    RGBColor(mix(a.0, b.0), mix(a.1, b.1), mix(a.2, b.2))
-}
-
-/// The IoU colour scale (viridis-like), `t` in [0, 1].
+/// The IoU colour scale (viridis), `t` in [0, 1].
 pub fn iou_colour(t: f64) -> RGBColor {
-    lerp_stops(
-        &[
-            (68, 1, 84),
-            (59, 82, 139),
-            (33, 145, 140),
-            (94, 201, 98),
-            (253, 231, 37),
-        ],
-        t,
-    )
+    let [r, g, b] = crate::colour::ramp(&crate::colour::VIRIDIS, t);
+    RGBColor(r, g, b)
 }
 
 /// The corner-uncertainty colour scale, dark blue (0) to dark red (1), `t` in [0, 1].
 pub fn uncertainty_colour(t: f64) -> RGBColor {
-    lerp_stops(
-        &[
-            (0, 0, 140),
-            (0, 70, 255),
-            (0, 200, 230),
-            (250, 200, 0),
-            (240, 40, 20),
-            (130, 0, 0),
-        ],
-        t,
-    )
+    let [r, g, b] = crate::colour::ramp(&crate::colour::UNCERTAINTY, t);
+    RGBColor(r, g, b)
+}
+
+/// Draws a chart's axes: the descriptions `x` and `y`, tick labels of `sizes[0]` and
+/// descriptions of `sizes[1]` pt, and a light grid of grey `grid`.
+fn draw_axes<DB: DrawingBackend>(
+    c: &mut ChartContext<'_, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+    [x, y]: [&str; 2],
+    sizes: [u32; 2],
+    grid: u8,
+) -> DrawResult
+where
+    DB::ErrorType: 'static,
+{
+    c.configure_mesh()
+        .x_desc(x)
+        .y_desc(y)
+        .label_style(font(sizes[0]))
+        .axis_desc_style(font(sizes[1]))
+        .light_line_style(RGBColor(grid, grid, grid))
+        .draw()?;
+    Ok(())
 }
 
 fn font(size: u32) -> TextStyle<'static> {

@@ -1,7 +1,7 @@
 //! The reliability diagram, raw against calibrated, from the one report of
 //! [`cu_eval::explain::recalibrated`].
 
-use super::{COMPONENT_COLOURS, DrawResult, finish, font, register_font};
+use super::{COMPONENT_COLOURS, DrawResult, draw_axes, finish, font, register_font};
 use crate::error::Result;
 use cu_core::uncertainty_maps::{LEVELS, Scores};
 use cu_eval::explain::recalibrated::{QuantityScores, RecalibratedReport};
@@ -114,13 +114,12 @@ fn draw_reliability(recal: &RecalibratedReport, path: &Path) -> DrawResult {
             .x_label_area_size(55)
             .y_label_area_size(65)
             .build_cartesian_2d(0f64..1f64, 0f64..1f64)?;
-        c.configure_mesh()
-            .x_desc("Expected coverage (interval level)")
-            .y_desc("Observed coverage")
-            .label_style(font(15))
-            .axis_desc_style(font(17))
-            .light_line_style(RGBColor(235, 235, 235))
-            .draw()?;
+        draw_axes(
+            &mut c,
+            ["Expected coverage (interval level)", "Observed coverage"],
+            [15, 17],
+            235,
+        )?;
         c.draw_series(LineSeries::new(
             [(0.0, 0.0), (1.0, 1.0)],
             RGBColor(120, 120, 120).stroke_width(1),

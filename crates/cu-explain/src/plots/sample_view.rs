@@ -1,7 +1,9 @@
 //! The sample views: one detection in a bird's-eye and an oblique view, its corners
 //! coloured by variance.
 
-use super::{DrawResult, colour_bar, finish, font, range_of, register_font, uncertainty_colour};
+use super::{
+    DrawResult, colour_bar, draw_axes, finish, font, range_of, register_font, uncertainty_colour,
+};
 use crate::error::Result;
 use cu_core::Vec3;
 use cu_eval::explain::SampleView;
@@ -126,13 +128,7 @@ fn draw_sample_view(view: &SampleView, path: &Path) -> DrawResult {
             .x_label_area_size(50)
             .y_label_area_size(65)
             .build_cartesian_2d(x0..x1, y0..y1)?;
-        c.configure_mesh()
-            .x_desc(xd)
-            .y_desc(yd)
-            .label_style(font(14))
-            .axis_desc_style(font(16))
-            .light_line_style(RGBColor(238, 238, 238))
-            .draw()?;
+        draw_axes(&mut c, [xd, yd], [14, 16], 238)?;
         c.draw_series(
             view.context
                 .iter()

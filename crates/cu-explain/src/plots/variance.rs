@@ -1,7 +1,7 @@
 //! The paper's Fig. 2: the overall corner variance per component against distance (2a) and
 //! the total variance against IoU (2b).
 
-use super::{COMPONENT_COLOURS, DrawResult, finish, font, register_font, upper};
+use super::{COMPONENT_COLOURS, DrawResult, draw_axes, finish, font, register_font, upper};
 use crate::error::Result;
 use cu_eval::explain::stats::{Correlation, DetectionRecord, DistanceBin};
 use plotters::prelude::*;
@@ -43,13 +43,15 @@ fn draw_variance_vs_distance(bins: &[DistanceBin], path: &Path) -> DrawResult {
         .x_label_area_size(60)
         .y_label_area_size(90)
         .build_cartesian_2d(0f64..xmax, 0f64..ymax)?;
-    c.configure_mesh()
-        .x_desc("Detection distance (ground range of the predicted box), m")
-        .y_desc("Sum of the 8 corners' variances 2b², m²")
-        .label_style(font(16))
-        .axis_desc_style(font(19))
-        .light_line_style(RGBColor(235, 235, 235))
-        .draw()?;
+    draw_axes(
+        &mut c,
+        [
+            "Detection distance (ground range of the predicted box), m",
+            "Sum of the 8 corners' variances 2b², m²",
+        ],
+        [16, 19],
+        235,
+    )?;
     for (j, name) in cu_eval::explain::stats::COMPONENTS.iter().enumerate() {
         let col = COMPONENT_COLOURS[j];
         let off = (j as f64 - 1.0) * 0.35;
@@ -131,13 +133,15 @@ fn draw_variance_vs_iou(
         .x_label_area_size(60)
         .y_label_area_size(90)
         .build_cartesian_2d(0f64..1f64, 0f64..ymax)?;
-    c.configure_mesh()
-        .x_desc("3D IoU with the best-overlapping ground-truth box")
-        .y_desc("Total variance (24 components), m²")
-        .label_style(font(16))
-        .axis_desc_style(font(19))
-        .light_line_style(RGBColor(235, 235, 235))
-        .draw()?;
+    draw_axes(
+        &mut c,
+        [
+            "3D IoU with the best-overlapping ground-truth box",
+            "Total variance (24 components), m²",
+        ],
+        [16, 19],
+        235,
+    )?;
     c.draw_series(records.iter().map(|r| {
         Circle::new(
             (r.iou, r.total_variance),
