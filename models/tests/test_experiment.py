@@ -62,6 +62,17 @@ def need_shared() -> None:
         pytest.skip("needs ../shared/kitti-real-train")
 
 
+def simulation_only(exp) -> bool:
+    """The weights ``exp`` starts from never saw a real frame: a bundle trained on simulation
+    only, or fold by fold the weights of a cross-validation that starts from one."""
+    if exp.init in ("models/lite8k-long", "git:lite"):
+        return True
+    if exp.init and exp.init.startswith("experiment:"):
+        other = E.load_experiment(exp.init.split(":", 1)[1])
+        return other.cv is not None and not other.cv.in_sample and simulation_only(other)
+    return False
+
+
 def test_the_committed_experiments_are_valid(tmp_path, capsys):
     """Every committed experiment parses and validates (with the experiments and removed bundles
     its weights come from, and its datasets), and `check` prints its plan; the recipes of the
@@ -78,8 +89,8 @@ def test_the_committed_experiments_are_valid(tmp_path, capsys):
         out = capsys.readouterr().out
         assert out.startswith(f"{n}: {exp.description}\n")
         assert [line.split()[0] for line in out.split("  steps:\n")[1].splitlines()] == plan
-        if exp.cv is not None:  # out-of-fold: the stages start from the simulation-only bundle
-            assert exp.cv.folds >= 4 and (exp.cv.in_sample or exp.init == "models/lite8k-long"), n
+        if exp.cv is not None:  # out-of-fold: the stages start from simulation-only weights
+            assert exp.cv.folds >= 4 and (exp.cv.in_sample or simulation_only(exp)), n
         else:
             assert exp.eval_sets, f"{n} evaluates nothing"
 
@@ -263,6 +274,18 @@ def test_cv_experiment_runs_resumes_by_steps_and_records_one_result(tmp_path, mo
     assert (runs / "toy" / "compare-toy-copy.json").exists() and len(results.read_text().splitlines()) == 1
     assert E.main(base + ["compare", "never-run", "toy"]) == 1
     assert "never-run has not finished" in capsys.readouterr().err
+    # fold-wise chaining: an experiment with the same folds starts fold k from toy's fold k
+    write(exps, "toy-next", {**spec, "init": "experiment:toy"})
+    nxt = E.Runner(E.load_experiment("toy-next", exps), runs, results, cu, experiments=exps)
+    for k in range(2):
+        argv = nxt.train_argv(k, 0, {})
+        assert argv[argv.index("--init") + 1] == str(runs / "toy" / f"fold{k}-export" / "src")
+        assert argv[argv.index("--rpn") + 1] == str(runs / "toy" / f"fold{k}-export" / "src" / "rpn.pt")
+    for name, other in [("toy-3folds", {**spec, "cv": {**spec["cv"], "folds": 3}}),
+                        ("toy-nocv", {k: v for k, v in spec.items() if k != "cv"} | {"eval": [{"root": str(data)}]})]:
+        write(exps, name, {**other, "init": "experiment:toy"})
+        with pytest.raises(E.ExperimentError, match="same cv"):
+            E.load_experiment(name, exps)
     # run again: nothing to do, no second result; a changed file is refused
     assert E.main(base + ["run", "toy"]) == 0
     assert len(results.read_text().splitlines()) == 1
@@ -511,3 +534,31 @@ def test_git_sources_without_the_history_validate_and_fail_clearly_when_run(monk
     monkeypatch.setattr(S, "RESTORED", tmp_path)
     with pytest.raises(RuntimeError, match="git:lite: needs the git history"):
         S.restore_bundle("lite")
+
+
+def test_a_partial_synthetic_root_is_refused_where_it_would_shrink_the_recipe(tmp_path, monkeypatch):
+    """A root of `dataset:NAME` written with `cu synth --only` lists fewer frames than the
+    dataset has: an experiment reading a whole split of it (or more of it than it lists) is
+    refused, naming the root and how to complete it; one reading its first N frames runs."""
+    cfg = tiny_cfg()
+    cfgp = tmp_path / "tiny.json"
+    cfgp.write_text(json.dumps(cfg.to_dict()))
+    bundle = _init_bundle(cfg, tmp_path / "init")
+    toy = toydata.write_dataset(tmp_path / "data" / "toy", frames=4, seed=3)
+    (toy / "ImageSets" / "trainval.txt").write_text("".join(f"{i:06d}\n" for i in range(4)))
+    ds = tmp_path / "datasets.json"
+    ds.write_text(json.dumps({"toy": {"description": "toy frames", "root": str(toy),
+                                      "synth": {"frames": 8, "seed": 3, "val_fraction": 0.5}}}))
+    monkeypatch.setattr(S, "DATASETS", ds)
+    exps = tmp_path / "exps"
+    for name, first in [("whole", None), ("first3", 3), ("first9", 9)]:
+        data = {"root": "dataset:toy", "split": "train", **({"first": first} if first else {})}
+        write(exps, name, {"description": name, "init": str(bundle), "config": str(cfgp), "seed": 1,
+                           "data": [data], "stages": [{"stage": "rcnn", "epochs": 1, "lr": 1e-4}],
+                           "eval": [{"root": str(toy), "split": "val"}], "train": {"threads": 1}})
+    runner = lambda n: E.Runner(E.load_experiment(n, exps), tmp_path / "runs", tmp_path / "r.jsonl",  # noqa: E731
+                                Path("/bin/true"), experiments=exps)
+    runner("first3").prepare_data()
+    for name in ("whole", "first9"):
+        with pytest.raises(RuntimeError, match=r"holds 4 of its 8 frames .*--overwrite"):
+            runner(name).prepare_data()

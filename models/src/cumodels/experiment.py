@@ -53,7 +53,6 @@ fold), and each evaluation waits for its detections. Each evaluation appends one
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import hashlib
 import json
@@ -104,7 +103,7 @@ from .layout import KittiRoot
 from .provenance import REPO, portable_meta, portable_path
 from .results import RESULTS, TABLE_BEGIN, TABLE_END, read_results, results_table, write_table  # noqa: F401
 from .runproc import StepLock, cu_eval_has, default_cu, git_head, make_dataset, need_cu, run_logged, runs_dir  # noqa: F401
-from .schema import SchemaError
+from .schema import SchemaError  # noqa: F401  (raised by the schema; the command line catches it)
 
 
 # ----------------------------------------------------------------------------- folds by drive
@@ -231,23 +230,24 @@ class Runner:
 
     # -- sources of weights and data
 
-    def weights(self, text: str) -> Path:
-        """The directory of ``rpn.pt`` and ``rcnn.pt`` that ``init`` / ``rpn`` names."""
+    def weights(self, text: str, k: int | None = None) -> Path:
+        """The directory of ``rpn.pt`` and ``rcnn.pt`` that ``init`` / ``rpn`` names (for fold
+        ``k``: an ``experiment:`` source with the same folds gives its fold ``k``'s weights)."""
         src = Source.of(text)
         if src.kind == "bundle":
             return repo_path(src.name) / "torch"
         if src.kind == "git":
             return restore_bundle(src.name) / "torch"
-        return self._other(src.name).final_weights()
+        return self._other(src.name).final_weights(k)
 
-    def source_bundle(self, text: str) -> Path:
-        """The bundle that ``init`` / ``rpn`` names."""
+    def source_bundle(self, text: str, k: int | None = None) -> Path:
+        """The bundle that ``init`` / ``rpn`` names (of fold ``k``, as :meth:`weights`)."""
         src = Source.of(text)
         if src.kind == "bundle":
             return repo_path(src.name)
         if src.kind == "git":
             return restore_bundle(src.name)
-        return self._other(src.name).final_bundle()
+        return self._other(src.name).final_bundle(k)
 
     def _other(self, name: str) -> "Runner":
         return Runner(load_experiment(name, self.experiments), self.dir.parent, self.results, self.cu, self.python,
@@ -264,18 +264,29 @@ class Runner:
         if json.loads((self.dir / "experiment.json").read_text()) != raw:
             raise RuntimeError(f"{self.dir} was run from another version of experiment {self.exp.name}")
 
-    def final_weights(self) -> Path:
-        """This (finished) experiment's final weights: its export step's source directory."""
-        if not self._made():
-            return self.weights(self.exp.init)  # type: ignore[arg-type]
-        self._need_done("export")
-        return self.step_dir("export") / "src"
+    def _export_of(self, k: int | None) -> str:
+        """The export step whose weights this experiment hands on: fold ``k``'s of a
+        cross-validation (fold-wise chaining: the folds are checked to be the same), else the one."""
+        if self.exp.cv is None:
+            return "export"
+        if k is None:
+            raise RuntimeError(f"experiment {self.exp.name} has folds: only an experiment with the same folds "
+                               "starts from its weights, fold by fold")
+        return f"{_fold_tag(k)}export"
 
-    def final_bundle(self) -> Path:
+    def final_weights(self, k: int | None = None) -> Path:
+        """This (finished) experiment's final weights: its export step's source directory (of
+        fold ``k``, for a cross-validation)."""
         if not self._made():
-            return self.source_bundle(self.exp.init)  # type: ignore[arg-type]
-        self._need_done("export")
-        return self.step_dir("export") / "bundle"
+            return self.weights(self.exp.init, k)  # type: ignore[arg-type]
+        self._need_done(self._export_of(k))
+        return self.step_dir(self._export_of(k)) / "src"
+
+    def final_bundle(self, k: int | None = None) -> Path:
+        if not self._made():
+            return self.source_bundle(self.exp.init, k)  # type: ignore[arg-type]
+        self._need_done(self._export_of(k))
+        return self.step_dir(self._export_of(k)) / "bundle"
 
     def datasets(self) -> list[tuple[str, Path, Dataset]]:
         """``(dataset:NAME, root, entry)`` of every named dataset this experiment reads."""
@@ -291,10 +302,29 @@ class Runner:
         return list(out.values())
 
     def prepare_data(self) -> None:
-        """Makes the synthetic datasets that are missing."""
+        """Makes the synthetic datasets that are missing, and refuses one that holds only part
+        of its frames (``cu synth --only``) where this experiment reads more of a split than the
+        root lists: it would train or evaluate on fewer frames than the recipe says."""
         for text, root, ds in self.datasets():
             if not root.is_dir() and ds.synth is not None:
                 make_dataset(text, root, ds.synth, self.cu)
+        for text, root, ds in self.datasets():
+            if ds.synth is None or not (root / "ImageSets" / "trainval.txt").is_file():
+                continue
+            held = len(KittiRoot(root).read_split("trainval"))
+            if held >= ds.synth.frames:
+                continue
+            uses = [(d.split, d.first) for d in self.exp.data if d.root == text]
+            uses += [(e.split, e.first) for e in self.exp.eval_sets if e.root == text]
+            for split, first in uses:
+                listed = len(KittiRoot(root).read_split(split_ref(split)))
+                if first is None or first > listed:
+                    made = " ".join(ds.synth.argv(Path("cu"), root)[1:])
+                    raise RuntimeError(
+                        f"{text} ({root}) holds {held} of its {ds.synth.frames} frames (made with `cu synth "
+                        f"--only`), and {self.exp.name} reads {'all' if first is None else f'the first {first}'} "
+                        f"of its split {split!r}, which lists {listed}: complete it (`cu {made} --overwrite`) "
+                        "or remove the root to have it made")
 
     # -- plan
 
@@ -376,14 +406,14 @@ class Runner:
                 "--ckpt-minutes", repr(float(t.ckpt_minutes)), "--resume", "--no-val"]
         for r, sp, rep in sets[1:]:
             argv += ["--mix", f"{r}:{sp}:{rep}"]
-        init = self.step_dir(last[s.stage]) if s.stage in last else (self.weights(exp.init) if exp.init else None)
+        init = self.step_dir(last[s.stage]) if s.stage in last else (self.weights(exp.init, k) if exp.init else None)
         if init is not None:
             argv += ["--init", str(init)]
         if s.stage == "rcnn":
             if "rpn" in last:
                 rpn = self.step_dir(last["rpn"]) / "rpn.pt"
             else:
-                rpn = self.weights(exp.rpn or exp.init) / "rpn.pt"  # type: ignore[arg-type]
+                rpn = self.weights(exp.rpn or exp.init, k) / "rpn.pt"  # type: ignore[arg-type]
             argv += ["--rpn", str(rpn)]
         if s.batch_size:
             argv += ["--batch-size", str(s.batch_size)]
@@ -458,9 +488,9 @@ class Runner:
             elif net == "rpn" and "rcnn" in last:
                 w = stage_dir("rcnn") / "rpn.pt"  # the RCNN stage copied its frozen RPN
             elif net == "rpn" and exp.rpn:
-                w = self.weights(exp.rpn) / "rpn.pt"
+                w = self.weights(exp.rpn, k) / "rpn.pt"
             else:
-                w = self.weights(exp.init) / f"{net}.pt"  # type: ignore[arg-type]
+                w = self.weights(exp.init, k) / f"{net}.pt"  # type: ignore[arg-type]
             shutil.copyfile(w, src / f"{net}.pt")
         if last_stage is not None:
             final = stage_dir(last_stage)
@@ -471,7 +501,7 @@ class Runner:
             (src / "config.json").write_text(json.dumps(cfg.to_dict(), indent=2))
             meta = {"config": cfg.name, "composed": {"rpn": exp.rpn, "rcnn": exp.init}}
         if "rcnn" not in last:  # the RCNN, and what its scales mean, are the init's
-            meta["loss"] = json.loads((self.source_bundle(exp.init) / "model.json").read_text()).get("loss")  # type: ignore[arg-type]
+            meta["loss"] = json.loads((self.source_bundle(exp.init, k) / "model.json").read_text()).get("loss")  # type: ignore[arg-type]
         if epoch is not None:
             meta["epoch"] = epoch
         (src / "meta.json").write_text(json.dumps(meta, indent=2))
@@ -484,7 +514,7 @@ class Runner:
     def bundle(self, k: int | None, tag: str = "") -> Path:
         if self._made():
             return self.step_dir(f"{_fold_tag(k)}export{_suffix(tag)}") / "bundle"
-        return self.source_bundle(self.exp.init)  # type: ignore[arg-type]
+        return self.source_bundle(self.exp.init, k)  # type: ignore[arg-type]
 
     # -- detection and evaluation
 
@@ -671,116 +701,11 @@ def _bind(fn: Callable[..., dict], *args: Any) -> Callable[[Runner], dict]:
 # ----------------------------------------------------------------------------- CLI
 
 
-def describe(r: Runner) -> str:
-    """What ``check NAME`` prints: the experiment, its sources of weights and data, its steps."""
-    exp = r.exp
-    out = [f"{exp.name}: {exp.description}", f"  config {config_name(exp, r.experiments)}, loss "
-           f"{','.join(exp.losses)}, seed {exp.seed}; run dir {r.dir}"]
-    for key in ("init", "rpn"):
-        text = getattr(exp, key)
-        if text is not None:
-            src = Source.of(text)
-            where = {"bundle": "a bundle", "git": "restored from the git history into ~/.cache/cu/models/",
-                     "experiment": "the final weights of that experiment (run it first)"}[src.kind]
-            out.append(f"  {key} {text}: {where}")
-    for text, root, ds in r.datasets():
-        state = "present" if root.is_dir() else (
-            f"missing: made first by `cu {' '.join(ds.synth.argv(Path('cu'), root)[1:])}`" if ds.synth else "MISSING")
-        out.append(f"  data {text} = {root} ({state})")
-    for d in exp.data:
-        out.append(f"  trains on {d.root}:{d.split}" + (f" (first {d.first})" if d.first else "")
-                   + f" x{d.repeat} per epoch")
-    out.append("  steps:")
-    out += [f"    {step.name} after {','.join(step.after) or '-'}" for step in r.plan()]
-    return "\n".join(out)
-
-
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m cumodels.experiment", description=__doc__.split("\n")[0])
-    ap.add_argument("--experiments", type=Path, default=EXPERIMENTS_DIR, help="where NAME.json files are")
-    ap.add_argument("--runs", type=Path, help="run directories' parent (default $CU_RUNS or ~/.cache/cu/runs)")
-    ap.add_argument("--results", type=Path, default=RESULTS, help="the JSON-lines file results are appended to")
-    ap.add_argument("--cu", type=Path, help="the cu binary (default $CU, or the release build)")
-    ap.add_argument("--datasets", type=Path, help=f"the named datasets (default {portable_path(DATASETS)})")
-    sub = ap.add_subparsers(dest="cmd", required=True)
-    r = sub.add_parser("run", help="run (or resume) an experiment")
-    r.add_argument("name")
-    r.add_argument("--fold", type=int, help="only this fold's steps (e.g. one process per fold)")
-    r.add_argument("--no-wait", action="store_true", help="return instead of waiting for steps another process holds")
-    s = sub.add_parser("status", help="each step of an experiment: done, running or pending")
-    s.add_argument("name")
-    sub.add_parser("list", help="the experiments and how far each is")
-    c = sub.add_parser("check", help="parse and validate an experiment, print its plan and commands")
-    c.add_argument("name")
-    p = sub.add_parser("compare", help="the paired drive bootstrap of two finished experiments (B - A)")
-    p.add_argument("a")
-    p.add_argument("name", metavar="b")
-    t = sub.add_parser("table", help="the results (--results) as a Markdown table")
-    t.add_argument("--write", type=Path, metavar="FILE",
-                   help=f"replace the table between {TABLE_BEGIN} and {TABLE_END} in FILE instead of printing it")
-    a = ap.parse_args(argv)
-    old = experiment_spec.DATASETS
-    experiment_spec.DATASETS = a.datasets or old
-    try:
-        return _command(a, a.runs or runs_dir())
-    finally:
-        experiment_spec.DATASETS = old
+    """``python -m cumodels.experiment`` (:func:`cumodels.experiment_cli.main`)."""
+    from .experiment_cli import main as cli_main
 
-
-def _command(a: argparse.Namespace, runs: Path) -> int:
-    try:
-        if a.cmd == "table":
-            table = results_table(read_results(a.results))
-            if a.write:
-                write_table(a.write, table)
-            else:
-                sys.stdout.write(table)
-            return 0
-        if a.cmd == "list":
-            files = sorted(list(a.experiments.glob("*.json")) + list(a.experiments.glob("*.toml")))
-            width = max((len(p.stem) for p in files), default=0)
-            for p in files:
-                try:
-                    exp = load_experiment(p.stem, a.experiments)
-                except ExperimentError as e:
-                    print(f"{p.stem:{width}s} INVALID: {e}")
-                    continue
-                r = Runner(exp, runs, a.results, a.cu, experiments=a.experiments)
-                st = r.status() if (runs / exp.name).exists() else []
-                n = len(r.plan())
-                ndone = sum(1 for x in st if x[1] == "done")
-                print(f"{p.stem:{width}s} {ndone:3d}/{n:<3d} steps  {exp.description}")
-            return 0
-        exp = load_experiment(a.name, a.experiments)
-        runner = Runner(exp, runs, a.results, a.cu, experiments=a.experiments)
-        if a.cmd == "check":
-            print(describe(runner))
-            return 0
-        if a.cmd == "status":
-            print(f"{exp.name}: {exp.description}\nrun dir {runner.dir}")
-            for name, state, detail in runner.status():
-                print(f"  {name:28s} {state:8s} {detail}")
-            return 0
-        if a.cmd == "compare":  # B's frames, groups and bootstrap; RUN_B/compare-A.{json,out}
-            if not (runner.dir / "steps" / "eval.json").exists():
-                raise RuntimeError(f"{exp.name} has not finished: run it first")
-            root, ids = runner.eval_set(None)
-            got = runner.compare(a.a, root, ids, exp.cv.bootstrap if exp.cv else None)
-            if "skipped" in got:
-                raise RuntimeError(got["skipped"])
-            sys.stdout.write((runner.dir / f"compare-{a.a}.out").read_text())
-            return 0
-        runner.start(read_raw(experiment_file(a.name, a.experiments)))
-        ok = runner.run(a.fold, wait=not a.no_wait)
-        print(f"experiment {exp.name}: {'done' if ok else 'not finished (steps held by another run)'}; {runner.dir}",
-              file=sys.stderr)
-        return 0 if ok else 3
-    except SchemaError as e:  # an experiment, dataset or config file that cannot run as written
-        print(f"experiment: {e}", file=sys.stderr)
-        return 2
-    except RuntimeError as e:  # a step failed; its log is named
-        print(f"experiment {getattr(a, 'name', a.cmd)}: {e}", file=sys.stderr)
-        return 1
+    return cli_main(argv)
 
 
 if __name__ == "__main__":

@@ -13,8 +13,10 @@ into a run (:func:`validate`, each error naming its key).
 * ``git:NAME``: the bundle once committed as ``models/NAME``, restored from the git history into
   ``~/.cache/cu/models/NAME`` (:func:`restore_bundle`; ``models/scripts/removed_bundle.sh``);
 * ``experiment:NAME``: the final weights of experiment ``NAME`` (its ``export`` step's
-  ``RUN/export/src``); it must have run (without ``cv``, one variant), and this one's config must
-  take its weights.
+  ``RUN/export/src``); it must have run (one variant), and this one's config must take its
+  weights. An experiment with ``cv`` hands on its weights fold by fold, to an experiment with the
+  same ``cv`` folds only (fold ``k`` starts from its ``RUN/foldK-export/src``): a recipe of two
+  chained trainings is two experiments, and no fold sees its test drives.
 
 **Data roots** (``data[].root``, ``eval[].root``, ``cv.root``, ``aug.gt_db``) are paths, or
 ``dataset:NAME`` for an entry of ``models/datasets.json`` (:class:`Dataset`): its root, and for a
@@ -380,6 +382,15 @@ def restore_bundle(name: str) -> Path:
     return out
 
 
+def same_folds(a: "CV | None", b: "CV | None") -> bool:
+    """Whether two cross-validations split the same frames into the same folds (fold ``k`` of
+    one then starts from fold ``k``'s weights of the other: no fold sees its test drives)."""
+    if a is None or b is None:
+        return False
+    key = lambda c: (c.folds, c.by, root_of(c.root).resolve(), c.split, c.groups)  # noqa: E731
+    return key(a) == key(b)
+
+
 def source_config(src: Source, where: str, directory: Path, seen: tuple[str, ...]) -> NetConfig | None:
     """The config the weights of ``src`` were trained with (checked against the run's; None: a
     ``git:`` source without the history, see :func:`history_available`)."""
@@ -421,8 +432,11 @@ def source_check(exp: Experiment, key: str, text: str, directory: Path, seen: tu
         if src.name == exp.name or src.name in seen:
             raise ExperimentError(f"{w}: experiment:{src.name} comes back to this experiment")
         other = load_experiment(src.name, directory, (*seen, exp.name))
-        if other.cv is not None or len(variants(other)) > 1:
-            raise ExperimentError(f"{w}: experiment:{src.name} has folds or several variants: no one final weights")
+        if len(variants(other)) > 1:
+            raise ExperimentError(f"{w}: experiment:{src.name} has several variants: no one final weights")
+        if other.cv is not None and not same_folds(other.cv, exp.cv):
+            raise ExperimentError(f"{w}: experiment:{src.name} has folds: only an experiment with the same cv "
+                                  "(folds, by, root, split, groups) starts from its weights, fold by fold")
         if not (other.stages or other.rpn or other.init):
             raise ExperimentError(f"{w}: experiment:{src.name} makes no weights")
     if exp.stages or exp.rpn:

@@ -1,0 +1,148 @@
+"""The command line of :mod:`cumodels.experiment` (``python -m cumodels.experiment``):
+``run``, ``status``, ``list``, ``check``, ``compare`` and ``table``; the module's doc says what
+each does."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from . import experiment as _experiment
+from . import experiment_spec
+from .experiment import (
+    DATASETS,
+    EXPERIMENTS_DIR,
+    RESULTS,
+    TABLE_BEGIN,
+    TABLE_END,
+    ExperimentError,
+    KittiRoot,
+    Runner,
+    SchemaError,
+    Source,
+    config_name,
+    experiment_file,
+    load_experiment,
+    portable_path,
+    read_raw,
+    read_results,
+    results_table,
+    runs_dir,
+    write_table,
+)
+
+
+def describe(r: Runner) -> str:
+    """What ``check NAME`` prints: the experiment, its sources of weights and data, its steps."""
+    exp = r.exp
+    out = [f"{exp.name}: {exp.description}", f"  config {config_name(exp, r.experiments)}, loss "
+           f"{','.join(exp.losses)}, seed {exp.seed}; run dir {r.dir}"]
+    for key in ("init", "rpn"):
+        text = getattr(exp, key)
+        if text is not None:
+            src = Source.of(text)
+            where = {"bundle": "a bundle", "git": "restored from the git history into ~/.cache/cu/models/",
+                     "experiment": "the final weights of that experiment, fold by fold if it has folds (run it first)"}[src.kind]
+            out.append(f"  {key} {text}: {where}")
+    for text, root, ds in r.datasets():
+        held = (len(KittiRoot(root).read_split("trainval")) if ds.synth and (root / "ImageSets" / "trainval.txt").is_file()
+                else None)
+        state = (f"present, PARTIAL: {held} of {ds.synth.frames} frames" if held is not None and ds.synth
+                 and held < ds.synth.frames else "present") if root.is_dir() else (
+            f"missing: made first by `cu {' '.join(ds.synth.argv(Path('cu'), root)[1:])}`" if ds.synth else "MISSING")
+        out.append(f"  data {text} = {root} ({state})")
+    for d in exp.data:
+        out.append(f"  trains on {d.root}:{d.split}" + (f" (first {d.first})" if d.first else "")
+                   + f" x{d.repeat} per epoch")
+    out.append("  steps:")
+    out += [f"    {step.name} after {','.join(step.after) or '-'}" for step in r.plan()]
+    return "\n".join(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m cumodels.experiment", description=(_experiment.__doc__ or "").split("\n")[0])
+    ap.add_argument("--experiments", type=Path, default=EXPERIMENTS_DIR, help="where NAME.json files are")
+    ap.add_argument("--runs", type=Path, help="run directories' parent (default $CU_RUNS or ~/.cache/cu/runs)")
+    ap.add_argument("--results", type=Path, default=RESULTS, help="the JSON-lines file results are appended to")
+    ap.add_argument("--cu", type=Path, help="the cu binary (default $CU, or the release build)")
+    ap.add_argument("--datasets", type=Path, help=f"the named datasets (default {portable_path(DATASETS)})")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("run", help="run (or resume) an experiment")
+    r.add_argument("name")
+    r.add_argument("--fold", type=int, help="only this fold's steps (e.g. one process per fold)")
+    r.add_argument("--no-wait", action="store_true", help="return instead of waiting for steps another process holds")
+    s = sub.add_parser("status", help="each step of an experiment: done, running or pending")
+    s.add_argument("name")
+    sub.add_parser("list", help="the experiments and how far each is")
+    c = sub.add_parser("check", help="parse and validate an experiment, print its plan and commands")
+    c.add_argument("name")
+    p = sub.add_parser("compare", help="the paired drive bootstrap of two finished experiments (B - A)")
+    p.add_argument("a")
+    p.add_argument("name", metavar="b")
+    t = sub.add_parser("table", help="the results (--results) as a Markdown table")
+    t.add_argument("--write", type=Path, metavar="FILE",
+                   help=f"replace the table between {TABLE_BEGIN} and {TABLE_END} in FILE instead of printing it")
+    a = ap.parse_args(argv)
+    old = experiment_spec.DATASETS
+    experiment_spec.DATASETS = a.datasets or old
+    try:
+        return _command(a, a.runs or runs_dir())
+    finally:
+        experiment_spec.DATASETS = old
+
+
+def _command(a: argparse.Namespace, runs: Path) -> int:
+    try:
+        if a.cmd == "table":
+            table = results_table(read_results(a.results))
+            if a.write:
+                write_table(a.write, table)
+            else:
+                sys.stdout.write(table)
+            return 0
+        if a.cmd == "list":
+            files = sorted(list(a.experiments.glob("*.json")) + list(a.experiments.glob("*.toml")))
+            width = max((len(p.stem) for p in files), default=0)
+            for p in files:
+                try:
+                    exp = load_experiment(p.stem, a.experiments)
+                except ExperimentError as e:
+                    print(f"{p.stem:{width}s} INVALID: {e}")
+                    continue
+                r = Runner(exp, runs, a.results, a.cu, experiments=a.experiments)
+                st = r.status() if (runs / exp.name).exists() else []
+                n = len(r.plan())
+                ndone = sum(1 for x in st if x[1] == "done")
+                print(f"{p.stem:{width}s} {ndone:3d}/{n:<3d} steps  {exp.description}")
+            return 0
+        exp = load_experiment(a.name, a.experiments)
+        runner = Runner(exp, runs, a.results, a.cu, experiments=a.experiments)
+        if a.cmd == "check":
+            print(describe(runner))
+            return 0
+        if a.cmd == "status":
+            print(f"{exp.name}: {exp.description}\nrun dir {runner.dir}")
+            for name, state, detail in runner.status():
+                print(f"  {name:28s} {state:8s} {detail}")
+            return 0
+        if a.cmd == "compare":  # B's frames, groups and bootstrap; RUN_B/compare-A.{json,out}
+            if not (runner.dir / "steps" / "eval.json").exists():
+                raise RuntimeError(f"{exp.name} has not finished: run it first")
+            root, ids = runner.eval_set(None)
+            got = runner.compare(a.a, root, ids, exp.cv.bootstrap if exp.cv else None)
+            if "skipped" in got:
+                raise RuntimeError(got["skipped"])
+            sys.stdout.write((runner.dir / f"compare-{a.a}.out").read_text())
+            return 0
+        runner.start(read_raw(experiment_file(a.name, a.experiments)))
+        ok = runner.run(a.fold, wait=not a.no_wait)
+        print(f"experiment {exp.name}: {'done' if ok else 'not finished (steps held by another run)'}; {runner.dir}",
+              file=sys.stderr)
+        return 0 if ok else 3
+    except SchemaError as e:  # an experiment, dataset or config file that cannot run as written
+        print(f"experiment: {e}", file=sys.stderr)
+        return 2
+    except RuntimeError as e:  # a step failed; its log is named
+        print(f"experiment {getattr(a, 'name', a.cmd)}: {e}", file=sys.stderr)
+        return 1
