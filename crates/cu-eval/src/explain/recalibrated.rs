@@ -378,9 +378,9 @@ pub fn thresholds_for(min_iou: f64) -> Vec<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::explain::stats::{Calibrated, gt_errors};
+    use crate::explain::stats::Calibrated;
+    use crate::explain::stats::tests::matched_record;
     use cu_core::Box3;
-    use cu_core::kld::KldValue;
 
     fn rec(iou: f64, cal: bool, shift: f64, d: f64) -> DetectionRecord {
         let truth = Box3::from_kitti(1.5, 1.6, 3.9, 1.0, 1.6, d, 0.3);
@@ -390,26 +390,6 @@ mod tests {
         };
         let scales = [[0.1; 3]; 8];
         DetectionRecord {
-            frame: "000000".into(),
-            index: 0,
-            class: "Car".into(),
-            score: 0.9,
-            box3: pred,
-            distance: pred.ground_range(),
-            iou,
-            matched_gt: Some(0),
-            difficulty: None,
-            scales,
-            corner_variances: [0.0; 8],
-            component_variance: [0.0; 3],
-            total_variance: 0.0,
-            n_points: 0,
-            kld_ud: KldValue::Value(0.0),
-            kld_ud_uniform: KldValue::Value(0.0),
-            kld_r: KldValue::Value(0.0),
-            nearest_corner: None,
-            least_uncertain_corner: 0,
-            gt: Some(gt_errors(&pred, &scales, &truth)),
             pairs_variances: Some([0.01; 7]),
             wls_variances: Some([0.01; 7]),
             calibrated: cal.then_some(Calibrated {
@@ -418,6 +398,7 @@ mod tests {
                 variances: [0.04; 7],
                 scales: [[0.2; 3]; 8],
             }),
+            ..matched_record(pred, scales, &truth, iou)
         }
     }
 

@@ -147,10 +147,10 @@ pub fn fit(
 mod tests {
     use super::*;
     use crate::explain::recalibrated::{in_sample, report};
-    use crate::explain::stats::{Calibrated, gt_errors};
+    use crate::explain::stats::Calibrated;
+    use crate::explain::stats::tests::matched_record;
     use approx::assert_relative_eq;
     use cu_core::Box3;
-    use cu_core::kld::KldValue;
     use cu_core::laplace::CornerScales;
     use cu_core::recovery::SharedShare;
     use cu_core::uncertainty_maps::{CalibrationMethod, CalibrationSection, MatchingRule};
@@ -166,29 +166,9 @@ mod tests {
             .ok()
             .map(|c| std::array::from_fn(|i| c[(i, i)]));
         DetectionRecord {
-            frame: "000000".into(),
-            index: 0,
-            class: "Car".into(),
-            score: 0.9,
-            box3: pred,
-            distance: pred.ground_range(),
-            iou,
-            matched_gt: Some(0),
-            difficulty: None,
-            scales,
-            corner_variances: [0.0; 8],
-            component_variance: [0.0; 3],
-            total_variance: 0.0,
-            n_points: 0,
-            kld_ud: KldValue::Value(0.0),
-            kld_ud_uniform: KldValue::Value(0.0),
-            kld_r: KldValue::Value(0.0),
-            nearest_corner: None,
-            least_uncertain_corner: 0,
-            gt: Some(gt_errors(&pred, &scales, truth)),
             pairs_variances: pairs,
             wls_variances: wls,
-            calibrated: None,
+            ..matched_record(pred, scales, truth, iou)
         }
     }
 

@@ -679,6 +679,41 @@ pub(crate) mod tests {
         Box3::from_kitti(1.5, 1.6, 4.0, 1.0, 1.7, z, 0.4)
     }
 
+    /// A matched detection of `pred` (scales `scales`) against `truth` at `iou`, without
+    /// variances, KLD or recoveries: the other modules' tests set what they need.
+    pub(crate) fn matched_record(
+        pred: Box3,
+        scales: CornerScales,
+        truth: &Box3,
+        iou: f64,
+    ) -> DetectionRecord {
+        DetectionRecord {
+            frame: "000000".into(),
+            index: 0,
+            class: "Car".into(),
+            score: 0.9,
+            box3: pred,
+            distance: pred.ground_range(),
+            iou,
+            matched_gt: Some(0),
+            difficulty: None,
+            scales,
+            corner_variances: [0.0; 8],
+            component_variance: [0.0; 3],
+            total_variance: 0.0,
+            n_points: 0,
+            kld_ud: KldValue::Value(0.0),
+            kld_ud_uniform: KldValue::Value(0.0),
+            kld_r: KldValue::Value(0.0),
+            nearest_corner: None,
+            least_uncertain_corner: 0,
+            gt: Some(gt_errors(&pred, &scales, truth)),
+            pairs_variances: None,
+            wls_variances: None,
+            calibrated: None,
+        }
+    }
+
     fn gt_obj(b: Box3, height: f64, occ: i32, trunc: f64) -> Object {
         Object {
             kind: ObjectType::Car,
