@@ -310,10 +310,11 @@ def test_the_3dop_val_fraction_has_one_value():
 
 
 def test_toml_experiment_files_read_like_json(tmp_path):
+    root = toydata.write_dataset(tmp_path / "toy", frames=2)
     (tmp_path / "t.toml").write_text('description = "baseline"\ninit = "models/lite8k-long"\n'
-                                     '[eval]\nroot = "../shared/kitti-real-train"\nsplit = "train"\n')
+                                     f'[eval]\nroot = "{root}"\nsplit = "train"\n')
     exp = E.load_experiment("t", tmp_path)
-    assert exp.eval == E.EvalSet(root="../shared/kitti-real-train", split="train") and exp.stages == ()
+    assert exp.eval == E.EvalSet(root=str(root), split="train") and exp.stages == ()
     assert [s.name for s in E.Runner(exp, tmp_path / "runs").plan()] == ["detect", "eval"]
 
 
@@ -527,13 +528,14 @@ def test_git_sources_without_the_history_validate_and_fail_clearly_when_run(monk
     from cumodels import experiment_spec as S
 
     monkeypatch.setattr(S, "history_available", lambda: False)
-    names = sorted(p.stem for p in S.EXPERIMENTS_DIR.glob("*.json"))
-    assert any('"git:' in (S.EXPERIMENTS_DIR / f"{n}.json").read_text() for n in names)
-    for n in names:
-        E.load_experiment(n)
     monkeypatch.setattr(S, "RESTORED", tmp_path)
     with pytest.raises(RuntimeError, match="git:lite: needs the git history"):
         S.restore_bundle("lite")
+    names = sorted(p.stem for p in S.EXPERIMENTS_DIR.glob("*.json"))
+    assert any('"git:' in (S.EXPERIMENTS_DIR / f"{n}.json").read_text() for n in names)
+    need_shared()  # the committed experiments read ../shared's real frames
+    for n in names:
+        E.load_experiment(n)
 
 
 def test_a_partial_synthetic_root_is_refused_where_it_would_shrink_the_recipe(tmp_path, monkeypatch):
