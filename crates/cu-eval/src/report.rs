@@ -120,7 +120,7 @@ impl EvalReport {
     /// let mut report = evaluate(&frames, &[Class::Car]);
     /// assert_eq!(report.ap["Car"]["3d"].r40, [0.0; 3]);
     /// report.add_loose(&frames);
-    /// let loose = report.loose.as_ref().unwrap();
+    /// let Some(loose) = &report.loose else { unreachable!("add_loose sets it") };
     /// assert_eq!(loose.min_overlap["Car"], [0.7, 0.5, 0.5]);
     /// assert_eq!(loose.ap["Car"]["3d"].r40, [100.0; 3]);
     /// assert!(report.to_string().contains("Car AP R40 @0.70, 0.50, 0.50"));
