@@ -309,10 +309,8 @@ class Runner:
             if not root.is_dir() and ds.synth is not None:
                 make_dataset(text, root, ds.synth, self.cu)
         for text, root, ds in self.datasets():
-            if ds.synth is None or not (root / "ImageSets" / "trainval.txt").is_file():
-                continue
-            held = len(KittiRoot(root).read_split("trainval"))
-            if held >= ds.synth.frames:
+            held = partial_frames(root, ds)
+            if held is None or ds.synth is None:
                 continue
             uses = [(d.split, d.first) for d in self.exp.data if d.root == text]
             uses += [(e.split, e.first) for e in self.exp.eval_sets if e.root == text]
@@ -684,6 +682,15 @@ class Runner:
                     detail = f"{last[-1].get('event', '')} epoch {last[-1].get('epoch', '')}"
             out.append((s.name, state, detail))
         return out
+
+
+def partial_frames(root: Path, ds: Dataset) -> int | None:
+    """The frames a synthetic dataset's root lists (``ImageSets/trainval.txt``) when fewer than
+    the dataset has (a ``cu synth --only`` root); None for a complete or missing root."""
+    if ds.synth is None or not (root / "ImageSets" / "trainval.txt").is_file():
+        return None
+    held = len(KittiRoot(root).read_split("trainval"))
+    return held if held < ds.synth.frames else None
 
 
 def _fold_tag(k: int | None) -> str:

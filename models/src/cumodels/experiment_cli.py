@@ -17,13 +17,13 @@ from .experiment import (
     TABLE_BEGIN,
     TABLE_END,
     ExperimentError,
-    KittiRoot,
     Runner,
     SchemaError,
     Source,
     config_name,
     experiment_file,
     load_experiment,
+    partial_frames,
     portable_path,
     read_raw,
     read_results,
@@ -46,10 +46,9 @@ def describe(r: Runner) -> str:
                      "experiment": "the final weights of that experiment, fold by fold if it has folds (run it first)"}[src.kind]
             out.append(f"  {key} {text}: {where}")
     for text, root, ds in r.datasets():
-        held = (len(KittiRoot(root).read_split("trainval")) if ds.synth and (root / "ImageSets" / "trainval.txt").is_file()
-                else None)
+        held = partial_frames(root, ds)
         state = (f"present, PARTIAL: {held} of {ds.synth.frames} frames" if held is not None and ds.synth
-                 and held < ds.synth.frames else "present") if root.is_dir() else (
+                 else "present") if root.is_dir() else (
             f"missing: made first by `cu {' '.join(ds.synth.argv(Path('cu'), root)[1:])}`" if ds.synth else "MISSING")
         out.append(f"  data {text} = {root} ({state})")
     for d in exp.data:

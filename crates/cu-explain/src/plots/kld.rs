@@ -1,7 +1,9 @@
 //! The KLD scatter plots of the paper's uncertainty analysis, coloured by IoU: KLD-UD
 //! against distance, KLD-R against KLD-UD.
 
-use super::{DrawResult, colour_bar, draw_axes, finish, font, iou_colour, register_font, upper};
+use super::{
+    DrawResult, colour_bar, draw_axes, draw_legend, finish, font, iou_colour, register_font, upper,
+};
 use crate::error::Result;
 use cu_eval::explain::stats::{DetectionRecord, KLD_UD_HIGH};
 use plotters::prelude::*;
@@ -55,13 +57,7 @@ fn iou_scatter(
             )
         });
     }
-    c.configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .margin(15)
-        .label_font(font(17))
-        .background_style(WHITE.mix(0.9))
-        .border_style(BLACK)
-        .draw()?;
+    draw_legend(&mut c, SeriesLabelPosition::UpperLeft, 15, 17, 0.9)?;
     colour_bar(&bar, 0.0, 1.0, "3D IoU", iou_colour)?;
     root.present()?;
     Ok(())

@@ -106,6 +106,28 @@ where
     Ok(())
 }
 
+/// Draws a chart's legend (its series' labels) at `position`: `margin` px inside the plot,
+/// labels of `size` pt, on white of opacity `opacity`, framed in black.
+fn draw_legend<'a, DB: DrawingBackend + 'a>(
+    c: &mut ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+    position: SeriesLabelPosition,
+    margin: u32,
+    size: u32,
+    opacity: f64,
+) -> DrawResult
+where
+    DB::ErrorType: 'static,
+{
+    c.configure_series_labels()
+        .position(position)
+        .margin(margin)
+        .label_font(font(size))
+        .background_style(WHITE.mix(opacity))
+        .border_style(BLACK)
+        .draw()?;
+    Ok(())
+}
+
 fn font(size: u32) -> TextStyle<'static> {
     (FAMILY, size).into_font().color(&BLACK)
 }

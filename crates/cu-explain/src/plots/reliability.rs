@@ -1,7 +1,7 @@
 //! The reliability diagram, raw against calibrated, from the one report of
 //! [`cu_eval::explain::recalibrated`].
 
-use super::{COMPONENT_COLOURS, DrawResult, draw_axes, finish, font, register_font};
+use super::{COMPONENT_COLOURS, DrawResult, draw_axes, draw_legend, finish, font, register_font};
 use crate::error::Result;
 use cu_core::uncertainty_maps::{LEVELS, Scores};
 use cu_eval::explain::recalibrated::{QuantityScores, RecalibratedReport};
@@ -148,13 +148,7 @@ fn draw_reliability(recal: &RecalibratedReport, path: &Path) -> DrawResult {
         if items.is_empty() {
             c.draw_series(std::iter::once(Text::new(none, (0.05, 0.5), font(18))))?;
         }
-        c.configure_series_labels()
-            .position(SeriesLabelPosition::UpperLeft)
-            .margin(12)
-            .label_font(font(14))
-            .background_style(WHITE.mix(0.9))
-            .border_style(BLACK)
-            .draw()?;
+        draw_legend(&mut c, SeriesLabelPosition::UpperLeft, 12, 14, 0.9)?;
     }
     root.present()?;
     Ok(())

@@ -2,7 +2,8 @@
 //! coloured by variance.
 
 use super::{
-    DrawResult, colour_bar, draw_axes, finish, font, range_of, register_font, uncertainty_colour,
+    DrawResult, colour_bar, draw_axes, draw_legend, finish, font, range_of, register_font,
+    uncertainty_colour,
 };
 use crate::error::Result;
 use cu_core::Vec3;
@@ -180,13 +181,7 @@ fn draw_sample_view(view: &SampleView, path: &Path) -> DrawResult {
                     + Text::new(k.to_string(), (dx, dy), font(16)),
             ))?;
         }
-        c.configure_series_labels()
-            .position(SeriesLabelPosition::LowerRight)
-            .margin(10)
-            .label_font(font(14))
-            .background_style(WHITE.mix(0.55))
-            .border_style(BLACK)
-            .draw()?;
+        draw_legend(&mut c, SeriesLabelPosition::LowerRight, 10, 14, 0.55)?;
     }
     colour_bar(&bar, vlo, vhi, "corner var, m²", uncertainty_colour)?;
     root.present()?;

@@ -1,7 +1,9 @@
 //! The paper's Fig. 2: the overall corner variance per component against distance (2a) and
 //! the total variance against IoU (2b).
 
-use super::{COMPONENT_COLOURS, DrawResult, draw_axes, finish, font, register_font, upper};
+use super::{
+    COMPONENT_COLOURS, DrawResult, draw_axes, draw_legend, finish, font, register_font, upper,
+};
 use crate::error::Result;
 use cu_eval::explain::stats::{Correlation, DetectionRecord, DistanceBin};
 use plotters::prelude::*;
@@ -89,13 +91,7 @@ fn draw_variance_vs_distance(bins: &[DistanceBin], path: &Path) -> DrawResult {
             font(13),
         )
     }))?;
-    c.configure_series_labels()
-        .position(SeriesLabelPosition::Coordinate(15, 40))
-        .margin(10)
-        .label_font(font(17))
-        .background_style(WHITE.mix(0.9))
-        .border_style(BLACK)
-        .draw()?;
+    draw_legend(&mut c, SeriesLabelPosition::Coordinate(15, 40), 10, 17, 0.9)?;
     root.present()?;
     Ok(())
 }
@@ -163,13 +159,7 @@ fn draw_variance_vs_iou(
         .label(format!("least squares, slope {slope:.3} m² per unit IoU"))
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 24, y)], BLACK.stroke_width(2)));
     }
-    c.configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .margin(15)
-        .label_font(font(17))
-        .background_style(WHITE.mix(0.9))
-        .border_style(BLACK)
-        .draw()?;
+    draw_legend(&mut c, SeriesLabelPosition::UpperRight, 15, 17, 0.9)?;
     root.present()?;
     Ok(())
 }
