@@ -286,9 +286,21 @@ def test_cv_experiment_runs_resumes_by_steps_and_records_one_result(tmp_path, mo
         write(exps, name, {**other, "init": "experiment:toy"})
         with pytest.raises(E.ExperimentError, match="same cv"):
             E.load_experiment(name, exps)
+    # --jobs: toy-next's two folds in two child processes at once, then its pooled steps
+    assert E.main(base + ["run", "toy-next", "--jobs", "2", "--fold", "0"]) == 2
+    assert "--jobs 2: needs" in capsys.readouterr().err
+    assert E.main(base + ["run", "toy-next", "--jobs", "2"]) == 0
+    err = capsys.readouterr().err
+    assert "fold 0 done" in err and "fold 1 done" in err
+    st = {n: s for n, s, _ in nxt.status()}
+    assert all(v == "done" for v in st.values()), st
+    for k in range(2):
+        log = (runs / "toy-next" / f"fold{k}-run.out").read_text()
+        assert f"fold{k}-train0-rcnn" in log and f"fold{1 - k}-" not in log  # each child ran its own fold
+    assert [json.loads(l)["experiment"] for l in results.read_text().splitlines()] == ["toy", "toy-next"]
     # run again: nothing to do, no second result; a changed file is refused
     assert E.main(base + ["run", "toy"]) == 0
-    assert len(results.read_text().splitlines()) == 1
+    assert len(results.read_text().splitlines()) == 2
     write(exps, "toy", {**spec, "seed": 2})
     assert E.main(base + ["run", "toy"]) == 2
 

@@ -5,7 +5,9 @@ each does."""
 from __future__ import annotations
 
 import argparse
+import subprocess
 import sys
+import time
 from pathlib import Path
 
 from . import experiment as _experiment
@@ -59,6 +61,33 @@ def describe(r: Runner) -> str:
     return "\n".join(out)
 
 
+def run_folds(a: argparse.Namespace, runner: Runner, folds: int) -> None:
+    """``run NAME --fold K`` for every fold, ``a.jobs`` child processes at a time (each fold's
+    steps are locked and resumable, so a fold another process holds is waited for, not run twice).
+    Raises when a fold fails, naming its log, after the others have finished."""
+    glob = ["--experiments", str(a.experiments), "--results", str(a.results), "--runs", str(runner.dir.parent)]
+    glob += [x for k in ("cu", "datasets") if getattr(a, k) for x in (f"--{k}", str(getattr(a, k)))]
+    pending, running, failed = list(range(folds)), {}, []
+    while pending or running:
+        while pending and len(running) < a.jobs:
+            k = pending.pop(0)
+            log = runner.dir / f"fold{k}-run.out"
+            cmd = [sys.executable, "-m", "cumodels.experiment", *glob, "run", a.name, "--fold", str(k)]
+            with open(log, "a") as f:
+                running[k] = (subprocess.Popen(cmd, stdout=f, stderr=subprocess.STDOUT), log)
+            print(f"experiment {a.name}: fold {k} started ({log})", file=sys.stderr, flush=True)
+        time.sleep(0.2)
+        for k, (proc, log) in list(running.items()):
+            if proc.poll() is not None:
+                del running[k]
+                print(f"experiment {a.name}: fold {k} " + ("done" if proc.returncode == 0 else
+                      f"FAILED (exit {proc.returncode}; {log})"), file=sys.stderr, flush=True)
+                if proc.returncode != 0:
+                    failed.append(f"fold {k} (exit {proc.returncode}; {log})")
+    if failed:
+        raise RuntimeError("failed: " + ", ".join(failed))
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m cumodels.experiment", description=(_experiment.__doc__ or "").split("\n")[0])
     ap.add_argument("--experiments", type=Path, default=EXPERIMENTS_DIR, help="where NAME.json files are")
@@ -71,6 +100,9 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("name")
     r.add_argument("--fold", type=int, help="only this fold's steps (e.g. one process per fold)")
     r.add_argument("--no-wait", action="store_true", help="return instead of waiting for steps another process holds")
+    r.add_argument("--jobs", type=int, default=1, metavar="N",
+                   help="a cross-validation's folds N at a time, one child process each (`run NAME --fold K`, "
+                   "its output in RUN/foldK-run.out), then the pooled steps (default 1: one step at a time)")
     s = sub.add_parser("status", help="each step of an experiment: done, running or pending")
     s.add_argument("name")
     sub.add_parser("list", help="the experiments and how far each is")
@@ -135,6 +167,10 @@ def _command(a: argparse.Namespace, runs: Path) -> int:
             sys.stdout.write((runner.dir / f"compare-{a.a}.out").read_text())
             return 0
         runner.start(read_raw(experiment_file(a.name, a.experiments)))
+        if a.jobs != 1:
+            if a.jobs < 1 or a.fold is not None or exp.cv is None:
+                raise SchemaError(f"--jobs {a.jobs}: needs N >= 1, an experiment with cv folds and no --fold")
+            run_folds(a, runner, exp.cv.folds)
         ok = runner.run(a.fold, wait=not a.no_wait)
         print(f"experiment {exp.name}: {'done' if ok else 'not finished (steps held by another run)'}; {runner.dir}",
               file=sys.stderr)
