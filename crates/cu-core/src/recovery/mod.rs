@@ -43,8 +43,8 @@ pub use pairwise::{
 };
 pub use share_fit::{ShareFit, ShareObjective, ShareSample, fit_share};
 pub use shared::{
-    CorrelatedRecovery, GROUP_NAMES, NNLS_RIDGE, PARAM_GROUPS, ShareBasis, SharedShare, correlated,
-    share_basis,
+    CorrelatedRecovery, GROUP_NAMES, NNLS_RIDGE, PARAM_GROUPS, SHARE_SUM_TOLERANCE, ShareBasis,
+    SharedShare, correlated, share_basis,
 };
 
 use crate::box3::Box3;

@@ -23,6 +23,10 @@ pub const GROUP_NAMES: [&str; 3] = ["translation", "size", "yaw"];
 /// well-conditioned solution by about `lambda`.
 pub const NNLS_RIDGE: f64 = 1e-2;
 
+/// How far the shares' sum may pass 1 ([`SharedShare::validate`]), and how small an
+/// independent share counts as none ([`SharedShare::independent`]): rounding, not a fit.
+pub const SHARE_SUM_TOLERANCE: f64 = 1e-12;
+
 /// The shares of every corner component's predicted variance `sigma_i^2 = 2 b_i^2` that
 /// [`correlated`](crate::recovery::correlated) attributes to a shared translation, size and yaw error; the rest,
 /// `1 - translation - size - yaw`, is independent per-component noise.
@@ -52,7 +56,7 @@ impl SharedShare {
     ///
     /// # Errors
     /// [`CoreError::InvalidShares`] unless every share is finite and in `[0, 1]` and their sum
-    /// is at most `1 + 1e-12`.
+    /// is at most `1 +` [`SHARE_SUM_TOLERANCE`].
     pub fn new(translation: f64, size: f64, yaw: f64) -> Result<Self> {
         let s = Self {
             translation,
@@ -70,7 +74,7 @@ impl SharedShare {
     pub fn validate(&self) -> Result<()> {
         let g = self.to_array();
         if g.iter().any(|v| !v.is_finite() || !(0.0..=1.0).contains(v))
-            || g.iter().sum::<f64>() > 1.0 + 1e-12
+            || g.iter().sum::<f64>() > 1.0 + SHARE_SUM_TOLERANCE
         {
             return Err(CoreError::InvalidShares {
                 translation: self.translation,
@@ -86,9 +90,16 @@ impl SharedShare {
         [self.translation, self.size, self.yaw]
     }
 
-    /// The independent share `beta = 1 - translation - size - yaw` (clamped at 0).
+    /// The independent share `beta = 1 - translation - size - yaw`; 0 when that is at most
+    /// [`SHARE_SUM_TOLERANCE`] (shares fitted to sum to 1 leave a rounding residue such as
+    /// `2.2e-16`, which would otherwise scale a parameter's variance down to nothing).
     pub fn independent(&self) -> f64 {
-        (1.0 - self.to_array().iter().sum::<f64>()).max(0.0)
+        let beta = 1.0 - self.to_array().iter().sum::<f64>();
+        if beta > SHARE_SUM_TOLERANCE {
+            beta
+        } else {
+            0.0
+        }
     }
 }
 
@@ -435,5 +446,70 @@ mod tests {
             assert!(c[(p, p)] > 0.0 && v[p] > 0.0, "{p}");
             assert_eq!(c[(p, p)], v[p]);
         }
+    }
+
+    /// Shares fitted to sum to 1 (those of a fold fitted on real frames) leave `beta =
+    /// 2.2e-16`. On this detected car the size group's shared error explains none of `l`'s
+    /// corner variance (`S_l = 0`), so `l` must keep its wls variance, not `2.2e-16 W_ll`
+    /// (which gave a mean z^2 of 3.7e13 over the 223 matched cars of its drives).
+    #[test]
+    fn a_rounding_residue_of_the_independent_share_counts_as_none() {
+        let b = Box3::from_kitti(
+            1.5365471839904785,
+            1.5963280200958252,
+            3.786428928375244,
+            9.53428840637207,
+            2.0483033657073975,
+            21.534412384033203,
+            -0.6893975734710693,
+        );
+        let s: CornerScales = [
+            [
+                0.19569978729420442,
+                0.06239925954366377,
+                0.26997431518711046,
+            ],
+            [0.20170324391632927, 0.06242708600334651, 0.2756884491960283],
+            [
+                0.11960562320229948,
+                0.06241945109259012,
+                0.14680116055668482,
+            ],
+            [
+                0.12179054700231824,
+                0.06251026726714083,
+                0.15122584981288484,
+            ],
+            [0.19564870294333522, 0.06792328623666012, 0.2698551661854488],
+            [0.2017660108704233, 0.06800689959306179, 0.27561057103857567],
+            [
+                0.11957269152260225,
+                0.06804489986173966,
+                0.14666124427984728,
+            ],
+            [
+                0.12184134353141686,
+                0.06801390444861041,
+                0.15116336129393246,
+            ],
+        ];
+        let share = SharedShare::new(0.34509091901521, 0.4458658980000714, 0.2090431829847184)
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert!(1.0 - share.to_array().iter().sum::<f64>() > 0.0); // the residue is there
+        assert_eq!(share.independent(), 0.0);
+        let Ok(basis) = share_basis(&b, &s) else {
+            panic!("basis failed");
+        };
+        assert_eq!(basis.full_share[5], 0.0);
+        let (v, c) = (basis.variances(&share), basis.covariance(&share));
+        assert_eq!(v[5], basis.wls[(5, 5)]);
+        assert_eq!(c[(5, 5)], basis.wls[(5, 5)]);
+        // a real independent share still scales it
+        let some = SharedShare::new(0.3, 0.4, 0.2).unwrap_or_else(|e| panic!("{e}"));
+        assert_relative_eq!(
+            basis.variances(&some)[5],
+            0.1 * basis.wls[(5, 5)],
+            max_relative = 1e-9
+        );
     }
 }
