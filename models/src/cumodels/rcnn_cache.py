@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from . import fast_ops, geometry, pipeline, realaug
+from . import fast_ops, geometry, realaug
 from .config import NetConfig
 from .data import augment
 from .schema import to_json
@@ -156,38 +156,21 @@ def assemble(cfg: NetConfig, views: list[View], rng: np.random.Generator, device
     """``train.rcnn_batch(train=True)`` on cached views: ROI sampling + jitter, pooling, indices,
     concatenated (indices into the concatenated stored points). The ``View`` list may be edited
     in place (a view whose ROIs left its stored points is replaced by ``recompute``)."""
-    from .train import sample_rois
+    from .train import RoiBatch, sample_rois
 
-    all_rois, all_gt, all_iou, pooled, sa_l, owner = [], [], [], [], [], []
+    batch = RoiBatch()
     off = 0
     for b, v in enumerate(views):
         rois, gt_of, iou = sample_rois(cfg, v.proposals, v.boxes, rng)
         if not rois_reachable(cfg, v, rois):
             raise _Unreachable(b, rois, gt_of, iou)
-        pi, empty, sa = pipeline.rcnn_inputs(cfg, v.points, rois)
-        keep = ~empty
-        rois, gt_of, iou, pi = rois[keep], gt_of[keep], iou[keep], pi[keep]
-        sa = [(c[keep], g[keep]) for c, g in sa]
-        pooled.append(pi + off)
+        batch.add(cfg, b, v.points, rois, gt_of, iou, off)
         off += len(v.points)
-        sa_l.append(sa)
-        all_rois.append(rois)
-        all_gt.append(gt_of)
-        all_iou.append(iou)
-        owner.append(np.full(len(rois), b))
-    cat = lambda xs, dt=torch.float32: torch.as_tensor(np.concatenate(xs), dtype=dt, device=device)  # noqa: E731
-    sa_idx = [(cat([s[l][0] for s in sa_l], torch.int64), cat([s[l][1] for s in sa_l], torch.int64))
-              for l in range(len(sa_l[0]))]
     return {
         "points": torch.as_tensor(np.concatenate([v.points for v in views]), device=device),
         "features": torch.as_tensor(np.concatenate([v.features for v in views]), device=device),
         "scores": torch.as_tensor(np.concatenate([v.scores for v in views]), device=device),
-        "rois": cat(all_rois),
-        "gt": cat(all_gt),
-        "iou": cat(all_iou),
-        "pooled": cat(pooled, torch.int64),
-        "sa": sa_idx,
-        "owner": np.concatenate(owner),
+        **batch.tensors(device),
     }
 
 

@@ -177,6 +177,45 @@ def sample_rois(cfg: NetConfig, props: np.ndarray, gt: np.ndarray, rng: np.rando
     return cand[pick], gt_of[pick], best[pick]
 
 
+class RoiBatch:
+    """Several frames' ROIs with their pooled-point and SA indices (``pipeline.rcnn_inputs``),
+    concatenated for the RCNN: what :func:`rcnn_batch` and ``rcnn_cache.assemble`` return
+    besides the points, features and scores. A ROI whose pooling found no point is dropped."""
+
+    def __init__(self) -> None:
+        self.rois: list = []
+        self.gt: list = []
+        self.iou: list = []
+        self.pooled: list = []
+        self.sa: list = []
+        self.owner: list = []
+
+    def add(self, cfg: NetConfig, b: int, points: np.ndarray, rois, gt_of, iou, offset: int) -> None:
+        """Frame ``b``'s ROIs over its ``points``, which start at ``offset`` in the batch."""
+        pi, empty, sa = pipeline.rcnn_inputs(cfg, points, rois)
+        keep = ~empty
+        self.rois.append(rois[keep])
+        self.gt.append(gt_of[keep])
+        self.iou.append(iou[keep])
+        self.pooled.append(pi[keep] + offset)
+        self.sa.append([(c[keep], g[keep]) for c, g in sa])
+        self.owner.append(np.full(int(keep.sum()), b))
+
+    def tensors(self, device) -> dict:
+        """``rois``, ``gt``, ``iou``, ``pooled``, ``sa`` (per SA layer: centre and group
+        indices) and ``owner`` (each ROI's frame)."""
+        cat = lambda xs, dt=torch.float32: torch.as_tensor(np.concatenate(xs), dtype=dt, device=device)  # noqa: E731
+        return {
+            "rois": cat(self.rois),
+            "gt": cat(self.gt),
+            "iou": cat(self.iou),
+            "pooled": cat(self.pooled, torch.int64),
+            "sa": [(cat([s[l][0] for s in self.sa], torch.int64), cat([s[l][1] for s in self.sa], torch.int64))
+                   for l in range(len(self.sa[0]))],
+            "owner": np.concatenate(self.owner),
+        }
+
+
 def rcnn_batch(cfg: NetConfig, rpn, frames: list[Frame], rng, device="cpu", train=True, rois_given=None, samples=None):
     """Frozen-RPN features + sampled ROIs of several frames, concatenated for the RCNN
     (``samples``: their ``rpn_sample``s when already computed, e.g. in a DataLoader worker)."""
@@ -184,7 +223,7 @@ def rcnn_batch(cfg: NetConfig, rpn, frames: list[Frame], rng, device="cpu", trai
         samples = [rpn_sample(cfg, f, rng if train else None) for f in frames]
     with torch.no_grad():
         pts, (feat, cls, reg) = rpn_forward(rpn, samples, device)
-    all_pts, all_feat, all_score, all_rois, all_gt, all_iou, pooled, sa_l, owner = [], [], [], [], [], [], [], [], []
+    batch = RoiBatch()
     n = pts.shape[1]
     for b, f in enumerate(frames):
         if rois_given is not None:
@@ -195,31 +234,12 @@ def rcnn_batch(cfg: NetConfig, rpn, frames: list[Frame], rng, device="cpu", trai
                 rois, gt_of, iou = sample_rois(cfg, props, f.boxes, rng)
             else:
                 rois, gt_of, iou = props, np.zeros((len(props), 7)), np.zeros(len(props))
-        p_np = samples[b]["points"]
-        pi, empty, sa = pipeline.rcnn_inputs(cfg, p_np, rois)
-        keep = ~empty
-        rois, gt_of, iou, pi = rois[keep], gt_of[keep], iou[keep], pi[keep]
-        sa = [(c[keep], g[keep]) for c, g in sa]
-        pooled.append(pi + b * n)
-        sa_l.append(sa)
-        all_rois.append(rois)
-        all_gt.append(gt_of)
-        all_iou.append(iou)
-        owner.append(np.full(len(rois), b))
-    cat = lambda xs, dt=torch.float32: torch.as_tensor(np.concatenate(xs), dtype=dt, device=device)  # noqa: E731
-    sa_idx = []
-    for l in range(len(sa_l[0])):
-        sa_idx.append((cat([s[l][0] for s in sa_l], torch.int64), cat([s[l][1] for s in sa_l], torch.int64)))
+        batch.add(cfg, b, samples[b]["points"], rois, gt_of, iou, b * n)
     return {
         "points": pts.reshape(-1, 3),
         "features": feat.reshape(-1, feat.shape[-1]),
         "scores": torch.sigmoid(cls).reshape(-1),
-        "rois": cat(all_rois),
-        "gt": cat(all_gt),
-        "iou": cat(all_iou),
-        "pooled": cat(pooled, torch.int64),
-        "sa": sa_idx,
-        "owner": np.concatenate(owner),
+        **batch.tensors(device),
     }
 
 
