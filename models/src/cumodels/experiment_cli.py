@@ -166,10 +166,10 @@ def _command(a: argparse.Namespace, runs: Path) -> int:
                 raise RuntimeError(got["skipped"])
             sys.stdout.write((runner.dir / f"compare-{a.a}.out").read_text())
             return 0
+        if a.jobs != 1 and (a.jobs < 1 or a.fold is not None or exp.cv is None):
+            raise SchemaError(f"--jobs {a.jobs}: needs N >= 1, an experiment with cv folds and no --fold")
         runner.start(read_raw(experiment_file(a.name, a.experiments)))
-        if a.jobs != 1:
-            if a.jobs < 1 or a.fold is not None or exp.cv is None:
-                raise SchemaError(f"--jobs {a.jobs}: needs N >= 1, an experiment with cv folds and no --fold")
+        if a.jobs != 1 and exp.cv is not None:
             run_folds(a, runner, exp.cv.folds)
         ok = runner.run(a.fold, wait=not a.no_wait)
         print(f"experiment {exp.name}: {'done' if ok else 'not finished (steps held by another run)'}; {runner.dir}",
