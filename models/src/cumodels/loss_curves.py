@@ -26,11 +26,12 @@ import argparse
 import json
 import os
 import shutil
-import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
+
+from .runproc import run_logged
 
 PATHS = ("baseline", "fast")
 STAGES = ("rpn", "rcnn")
@@ -62,11 +63,10 @@ def train(args: argparse.Namespace, path: str, seed: int) -> Path:
     d.mkdir(parents=True)
     (d / "cmd.json").write_text(stamp)
     print(f"loss_curves: {path} seed {seed} -> {d}", file=sys.stderr, flush=True)
-    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
-    with open(d / "train.out", "w") as log:
-        r = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
-    if r.returncode != 0:
-        raise SystemExit(f"loss_curves: the {path} run at seed {seed} failed (exit {r.returncode}); see {d / 'train.out'}")
+    try:  # signals passed on, so training checkpoints and stops
+        run_logged(cmd, d / "train.out", env={**os.environ, "OPENBLAS_NUM_THREADS": "1"})
+    except RuntimeError as e:
+        raise SystemExit(f"loss_curves: the {path} run at seed {seed} failed: {e}") from e
     return d
 
 
