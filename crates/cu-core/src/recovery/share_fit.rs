@@ -102,12 +102,13 @@ fn share_objective(samples: &[ShareSample], c: &[f64; 4], objective: ShareObject
 }
 
 /// Minimises `f` on `[0, hi]`: a 21-point grid, then 45 golden-section steps in the grid cell
-/// pair around the best point. Deterministic.
+/// pair around the best point. Deterministic. The point returned is in `[0, hi]`: the grid's
+/// last point `hi * 20 / 20` can round one ulp above `hi` (then `hi - x` is a negative share).
 fn minimise_1d(hi: f64, f: impl Fn(f64) -> f64) -> (f64, f64) {
     const GRID: usize = 20;
     let mut best = (0.0, f(0.0));
     for k in 1..=GRID {
-        let x = hi * k as f64 / GRID as f64;
+        let x = (hi * k as f64 / GRID as f64).min(hi);
         let v = f(x);
         if v < best.1 {
             best = (x, v);
@@ -133,7 +134,7 @@ fn minimise_1d(hi: f64, f: impl Fn(f64) -> f64) -> (f64, f64) {
     }
     for (x, v) in [(x1, f1), (x2, f2)] {
         if v < best.1 {
-            best = (x, v);
+            best = (x.clamp(0.0, hi), v);
         }
     }
     best
@@ -287,7 +288,7 @@ fn descend(samples: &[ShareSample], c: &mut [f64; 4], objective: ShareObjective)
                 if v < value {
                     moved = moved.max((x - c[i]).abs());
                     c[i] = x;
-                    c[j] = total - x;
+                    c[j] = (total - x).max(0.0);
                     value = v;
                 }
             }
@@ -307,6 +308,24 @@ mod tests {
     use crate::recovery::tests::{car, car_scales};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
+
+    /// A minimum at the interval's upper end: the point returned never passes `hi`, so the
+    /// pair split `(x, hi - x)` of the coordinate descent never makes a negative share (a fit
+    /// on real detections returned a size share of -1.1e-16 and `cu calibrate` refused it).
+    #[test]
+    fn a_minimum_at_the_upper_end_stays_inside_the_interval() {
+        // 0.8625923152527611 * 20 / 20 rounds one ulp above itself.
+        let his = [0.8625923152527611, 0.1, 0.3, 0.7, 1.0 / 3.0];
+        assert!(
+            his.iter().any(|&h| h * 20.0 / 20.0 > h),
+            "no rounding case is tested"
+        );
+        for hi in his {
+            let (x, _) = minimise_1d(hi, |x| -x);
+            assert!((0.0..=hi).contains(&x), "hi {hi}: x {x}");
+            assert!(hi - x >= 0.0, "hi {hi}: hi - x = {}", hi - x);
+        }
+    }
 
     /// Errors drawn with the variances of known shares: the fit recovers the shares and
     /// mean z^2 = 1 per group; deterministic.
