@@ -122,3 +122,33 @@ def test_grid_paths_on_small_inputs(monkeypatch):
         x = lidar_like(rng, n)
         check_ball(x, x[: max(1, n // 3)], 1.2, 6)
         check_3nn(x, x[fast_ops.fps(x, 3 if n < 10 else n // 4)])
+
+
+def test_index_ops_run_cu_infers_rust_code():
+    """FPS, ball query, three-NN and ROI pooling go to cu_kitti.index_ops (the code `cu detect`
+    runs) in the project's venv, where `make test` installs the wheel before these tests; with
+    `native(False)` the numpy code gives the same results."""
+    from unittest import mock
+
+    assert fast_ops.rust_available(), "cu_kitti is not installed: make wheel"
+    rng = np.random.default_rng(5)
+    xyz = np.round(rng.uniform([-20, -1, 0], [20, 2, 50], (3000, 3)) * 4).astype(np.float32) / 4
+    boxes = np.array([[0, 1, 10, 1.5, 1.6, 3.9, 0.3], [5, 1, 30, 1.5, 1.6, 3.9, -1.0]])
+    rust = fast_ops._load_rust()
+    calls = []
+    spy = {n: (lambda f, n=n: lambda *a: calls.append(n) or f(*a))(getattr(rust, n))
+           for n in ("fps", "ball_query", "three_nn", "roi_pool_many")}
+    with mock.patch.multiple(rust, **spy):
+        c = fast_ops.fps(xyz, 256)
+        g = fast_ops.ball_query(xyz, xyz[c], 1.6, 16)
+        i, w = fast_ops.three_nn(xyz, xyz[c])
+        pooled, empty = fast_ops.roi_pool_many(xyz, boxes, 1.0, 64)
+    assert calls == ["fps", "ball_query", "three_nn", "roi_pool_many"]
+    with fast_ops.native(False):
+        assert (fast_ops.fps(xyz, 256) == c).all()
+        assert (fast_ops.ball_query(xyz, xyz[c], 1.6, 16) == g).all()
+        i2, w2 = fast_ops.three_nn(xyz, xyz[c])
+        assert (i2 == i).all() and np.allclose(w2, w, atol=1e-6, rtol=0)
+        p2, e2 = fast_ops.roi_pool_many(xyz, boxes, 1.0, 64)
+        assert (p2 == pooled).all() and (e2 == empty).all()
+    assert (index_ops.fps(xyz, 256) == c).all()

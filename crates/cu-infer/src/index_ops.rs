@@ -41,36 +41,151 @@ pub fn fps(xyz: &[P3], m: usize) -> Vec<i64> {
     if n == 0 {
         return Vec::new();
     }
-    // The same f64 differences as `d2`, with the f32 -> f64 conversions done once.
-    let p64: Vec<[f64; 3]> = xyz
-        .iter()
-        .map(|p| [f64::from(p[0]), f64::from(p[1]), f64::from(p[2])])
-        .collect();
     let mut out = Vec::with_capacity(m);
-    let mut nearest = vec![f64::INFINITY; n];
-    let mut cur = 0usize;
-    for _ in 0..m {
-        out.push(cur as i64);
-        let c = p64[cur];
-        let mut best = 0usize;
-        let mut best_d = f64::NEG_INFINITY;
-        for (i, (p, nd)) in p64.iter().zip(nearest.iter_mut()).enumerate() {
-            let dx = p[0] - c[0];
-            let dy = p[1] - c[1];
-            let dz = p[2] - c[2];
-            let d = dx * dx + dy * dy + dz * dz;
-            if d < *nd {
-                *nd = d;
-            }
-            // Strictly greater: ties keep the lowest index.
-            if *nd > best_d {
-                best_d = *nd;
-                best = i;
-            }
-        }
-        cur = best;
+    if m == 0 {
+        return out;
+    }
+    out.push(0);
+    let mut s = FpsBlocks::new(xyz);
+    let mut last = 0usize;
+    for _ in 1..m {
+        last = s.step(last);
+        out.push(last as i64);
     }
     out
+}
+
+/// Whether `(v, i)` comes before `(best, arg)` in FPS's order: the larger distance, on an exact
+/// tie the lower original index (distances are never NaN: finite points, or infinity).
+fn beats(v: f64, i: usize, best: f64, arg: usize) -> bool {
+    match v.total_cmp(&best) {
+        std::cmp::Ordering::Greater => true,
+        std::cmp::Ordering::Equal => i < arg,
+        std::cmp::Ordering::Less => false,
+    }
+}
+
+/// Points per block of [`FpsBlocks`].
+const FPS_BLOCK: usize = 32;
+
+/// [`fps`]'s state: the points in spatial order (cells of a coarse grid with about
+/// [`FPS_BLOCK`] points each), cut into blocks of [`FPS_BLOCK`]; per point its squared distance
+/// to the nearest chosen point, per block its bounding box, its largest distance and the lowest
+/// original index reaching it.
+///
+/// A step skips a block whose bounding box is at least the block's largest distance away from
+/// the new centre: every squared distance there is at least that bound (computed with the same
+/// monotone `f64` rounding), so no distance of the block can fall. The argmax over the blocks'
+/// maxima, lowest original index on a tie, is the first maximum of the sequential rule.
+struct FpsBlocks {
+    /// Coordinates in spatial order, `f64`.
+    p: Vec<[f64; 3]>,
+    /// Original index of each sorted point.
+    orig: Vec<usize>,
+    /// Sorted position of each original index.
+    pos: Vec<usize>,
+    /// Squared distance to the nearest chosen point, per sorted point.
+    dist: Vec<f64>,
+    /// Per block: min corner, max corner, largest distance, its lowest original index.
+    blocks: Vec<([f64; 3], [f64; 3], f64, usize)>,
+}
+
+impl FpsBlocks {
+    fn new(xyz: &[P3]) -> Self {
+        let n = xyz.len();
+        let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+        for q in xyz {
+            for a in 0..3 {
+                lo[a] = lo[a].min(f64::from(q[a]));
+                hi[a] = hi[a].max(f64::from(q[a]));
+            }
+        }
+        let ext = std::array::from_fn::<f64, 3, _>(|a| (hi[a] - lo[a]).max(1e-6));
+        let cell = (ext.iter().product::<f64>() * FPS_BLOCK as f64 / n as f64).cbrt();
+        let dims = ext.map(|e| ((e / cell).floor() + 1.0).min(1024.0) as i64);
+        let mut key: Vec<(i64, usize)> = xyz
+            .iter()
+            .enumerate()
+            .map(|(j, q)| {
+                let c: [i64; 3] = std::array::from_fn(|a| {
+                    let f = ((f64::from(q[a]) - lo[a]) / cell).floor();
+                    (f.max(0.0) as i64).min(dims[a] - 1)
+                });
+                ((c[0] * dims[2] + c[2]) * dims[1] + c[1], j)
+            })
+            .collect();
+        key.sort_unstable();
+        let orig: Vec<usize> = key.iter().map(|&(_, j)| j).collect();
+        let mut pos = vec![0usize; n];
+        for (t, &j) in orig.iter().enumerate() {
+            pos[j] = t;
+        }
+        let p: Vec<[f64; 3]> = orig.iter().map(|&j| xyz[j].map(f64::from)).collect();
+        let blocks = p
+            .chunks(FPS_BLOCK)
+            .map(|b| {
+                let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+                for q in b {
+                    for a in 0..3 {
+                        lo[a] = lo[a].min(q[a]);
+                        hi[a] = hi[a].max(q[a]);
+                    }
+                }
+                (lo, hi, f64::INFINITY, 0)
+            })
+            .collect();
+        Self {
+            p,
+            orig,
+            pos,
+            dist: vec![f64::INFINITY; n],
+            blocks,
+        }
+    }
+
+    /// Lowers every distance by the distance to original point `last`; returns the next
+    /// centre's original index.
+    fn step(&mut self, last: usize) -> usize {
+        let c = self.p[self.pos[last]];
+        for (k, (lo, hi, bmax, barg)) in self.blocks.iter_mut().enumerate() {
+            let gap = |a: usize| {
+                if lo[a] - c[a] > 0.0 {
+                    lo[a] - c[a]
+                } else if c[a] - hi[a] > 0.0 {
+                    c[a] - hi[a]
+                } else {
+                    0.0
+                }
+            };
+            let (gx, gy, gz) = (gap(0), gap(1), gap(2));
+            if gx * gx + gy * gy + gz * gz >= *bmax {
+                continue;
+            }
+            let (mut best, mut arg) = (f64::NEG_INFINITY, usize::MAX);
+            let t0 = k * FPS_BLOCK;
+            let t1 = (t0 + FPS_BLOCK).min(self.p.len());
+            for t in t0..t1 {
+                let q = self.p[t];
+                let (dx, dy, dz) = (q[0] - c[0], q[1] - c[1], q[2] - c[2]);
+                let d = dx * dx + dy * dy + dz * dz;
+                if d < self.dist[t] {
+                    self.dist[t] = d;
+                }
+                let v = self.dist[t];
+                if beats(v, self.orig[t], best, arg) {
+                    (best, arg) = (v, self.orig[t]);
+                }
+            }
+            (*bmax, *barg) = (best, arg);
+        }
+        let (mut best, mut arg) = (f64::NEG_INFINITY, usize::MAX);
+        for &(_, _, v, i) in &self.blocks {
+            if beats(v, i, best, arg) {
+                (best, arg) = (v, i);
+            }
+        }
+        arg
+    }
 }
 
 /// Ball query: for each centre, the first `k` indices of `xyz` in increasing order whose
@@ -434,6 +549,52 @@ mod grid_tests {
             v[i] = v[i - 1];
         }
         v
+    }
+
+    /// The rule of [`fps`] as written: one sequential scan, strictly greater replaces.
+    fn fps_sequential(xyz: &[P3], m: usize) -> Vec<i64> {
+        if xyz.is_empty() {
+            return Vec::new();
+        }
+        let mut nearest = vec![f64::INFINITY; xyz.len()];
+        let (mut out, mut cur) = (Vec::new(), 0usize);
+        for _ in 0..m {
+            out.push(cur as i64);
+            let (mut best, mut best_d) = (0usize, f64::NEG_INFINITY);
+            for (i, p) in xyz.iter().enumerate() {
+                let d = d2(p, &xyz[cur]);
+                if d < nearest[i] {
+                    nearest[i] = d;
+                }
+                if nearest[i] > best_d {
+                    (best, best_d) = (i, nearest[i]);
+                }
+            }
+            cur = best;
+        }
+        out
+    }
+
+    /// Lane-wise [`fps`] equals the sequential scan, ties included: clouds with duplicates and
+    /// points on planes, sizes that are and are not a multiple of the lane count, `m > n` (once
+    /// every distance is 0 the rule repeats indices from 0).
+    #[test]
+    fn fps_equals_the_sequential_scan() {
+        for seed in 0..6 {
+            for n in [1usize, 5, 8, 9, 64, 1500, 1503] {
+                let xyz = cloud(n, seed);
+                for m in [1usize, 7, n.min(300), n + 3] {
+                    assert_eq!(
+                        fps(&xyz, m),
+                        fps_sequential(&xyz, m),
+                        "seed {seed} n {n} m {m}"
+                    );
+                }
+            }
+        }
+        // All points equal: every distance 0, the first index each time.
+        let same = vec![[1.0f32, 2.0, 3.0]; 20];
+        assert_eq!(fps(&same, 4), [0, 0, 0, 0]);
     }
 
     #[test]

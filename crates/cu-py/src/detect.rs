@@ -56,19 +56,21 @@ fn times_ms(t: &StageTimes) -> Vec<(&'static str, f64)> {
         .collect()
 }
 
+/// What an argument is, for an error: `a float64 array of shape (3, 4)`, or its type's name.
+pub(crate) fn describe(v: &Bound<'_, PyAny>) -> String {
+    match (v.getattr("dtype"), v.getattr("shape")) {
+        (Ok(d), Ok(s)) => format!("a {d} array of shape {s}"),
+        _ => format!(
+            "a {}",
+            v.get_type()
+                .name()
+                .map_or_else(|_| "?".into(), |n| n.to_string())
+        ),
+    }
+}
+
 /// The points of an `(N, 4)` float32 array (any strides), every value finite.
 fn points_of(points: &Bound<'_, PyAny>) -> PyResult<Vec<VeloPoint>> {
-    let describe = |v: &Bound<'_, PyAny>| -> String {
-        match (v.getattr("dtype"), v.getattr("shape")) {
-            (Ok(d), Ok(s)) => format!("a {d} array of shape {s}"),
-            _ => format!(
-                "a {}",
-                v.get_type()
-                    .name()
-                    .map_or_else(|_| "?".into(), |n| n.to_string())
-            ),
-        }
-    };
     let arr = points.cast::<PyArray2<f32>>().map_err(|_| {
         PyValueError::new_err(format!(
             "points: expected a float32 numpy array of shape (N, 4) (x, y, z, reflectance), got {}",

@@ -11,6 +11,9 @@
 //!   OpenPCDet's `get_official_eval_result` asks (any of its six classes, several rows of
 //!   minimum overlaps, its rule for computing AOS), with the 41-point precision curves.
 //!
+//! And cu-infer's index operations (module `index_ops`: `fps`, `ball_query`, `three_nn`,
+//! `roi_pool`, `roi_pool_many`, the implementation `cu detect` runs, for training to use).
+//!
 //! And cu-infer's detector (module `detect`): the class `Detector` (one frame at a time, the
 //! code path of `cu detect`, without the GIL), `split_frames` and `calib_beside` (where
 //! `cu` finds a split's scans and a scan's calib) and `bundle_info` (a bundle's name without
@@ -34,6 +37,7 @@ use pyo3::types::{PyMapping, PySequence, PyString};
 use std::path::PathBuf;
 
 mod detect;
+mod index_ops;
 
 fn value_error(msg: impl Into<String>) -> PyErr {
     PyValueError::new_err(msg.into())
@@ -475,5 +479,10 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(detect::split_frames, m)?)?;
     m.add_function(wrap_pyfunction!(detect::calib_beside, m)?)?;
     m.add_function(wrap_pyfunction!(detect::bundle_info, m)?)?;
+    m.add_function(wrap_pyfunction!(index_ops::fps, m)?)?;
+    m.add_function(wrap_pyfunction!(index_ops::ball_query, m)?)?;
+    m.add_function(wrap_pyfunction!(index_ops::three_nn, m)?)?;
+    m.add_function(wrap_pyfunction!(index_ops::roi_pool, m)?)?;
+    m.add_function(wrap_pyfunction!(index_ops::roi_pool_many, m)?)?;
     Ok(())
 }

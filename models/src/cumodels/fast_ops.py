@@ -19,16 +19,14 @@ numbers as the reference; only the *candidates* differ:
 Small problems (``N * M`` below ``SMALL``), batched inputs and non-finite coordinates go to the
 reference. ``tests/test_fast_ops.py`` checks equality on realistic clouds and the shared vectors.
 
-Native kernels: when a C compiler is there, the same rules are also compiled once into a
-small shared library (``_NATIVE_SRC`` below, built with ``-ffp-contract=off`` so that every
-``dx*dx + dy*dy + dz*dz`` is the float64 sum the reference computes, loaded with ctypes, cached in
-``$CUMODELS_NATIVE_DIR`` or ``~/.cache/cumodels``). ``fps``, ``ball_query``, ``three_nn`` (also
-batched), :func:`roi_pool_many` and :func:`points_in_boxes` use it for float32 inputs with finite
-coordinates; anything else, no compiler, or ``CUMODELS_NATIVE=0`` keeps the numpy code above.
-:func:`native` switches it off and on (the training benchmark's baseline path). The kernels use
-the voxel-block bound of the numpy code: ball query scans the 3x3x3 block of cells of edge
-``r(1+1e-6)``; three-NN grows the block (half-width ``h`` cells) until the third best ``d2`` is
-below ``(h * cell)^2 (1 - 1e-9)`` (``h >= 1``) or the block covers the grid, ties by lower index.
+Compiled code: FPS, ball query, three-NN and :func:`roi_pool_many` run cu-infer's Rust index
+ops, the implementation ``cu detect`` runs, through ``cu_kitti.index_ops`` (the project's wheel,
+``make wheel``), for float32 inputs with finite coordinates. :func:`points_in_boxes` (the labels'
+inside tests) and ``fast_train``'s BatchNorm + ReLU and group-max kernels are a small C library
+(``_NATIVE_SRC``, built once with ``-ffp-contract=off``, loaded with ctypes, cached in
+``$CUMODELS_NATIVE_DIR`` or ``~/.cache/cumodels``). Without ``cu_kitti`` or a C compiler, or
+with ``CUMODELS_NATIVE=0``, the numpy code above runs; :func:`native` switches both off and on
+(the training benchmark's baseline path).
 """
 
 from __future__ import annotations
@@ -58,259 +56,6 @@ _NATIVE_SRC = r"""
 #include <math.h>
 #include <stdint.h>
 #include <stdlib.h>
-
-/* Squared distance in float64, left to right, as index_ops (compiled with -ffp-contract=off). */
-static inline double d2f(const float *a, const float *b) {
-    double dx = (double)a[0] - (double)b[0];
-    double dy = (double)a[1] - (double)b[1];
-    double dz = (double)a[2] - (double)b[2];
-    return dx * dx + dy * dy + dz * dz;
-}
-
-/* FPS of B clouds [B, N, 3]: out [B, m]. The points are cut into blocks of up to FPS_BLOCK
-   points (spatially sorted); a block whose bounding box is at least its largest current
-   distance away from the new centre cannot change (every d2 there is >= that bound, computed
-   with the same monotone float64 rounding), so it is skipped. Each block keeps its largest
-   distance and the lowest original index reaching it, which gives the reference's argmax
-   (first maximum). */
-#define FPS_BLOCK 32
-static int cmp_key(const void *a, const void *b) {
-    const int64_t *x = (const int64_t *)a, *y = (const int64_t *)b;
-    return x[0] < y[0] ? -1 : x[0] > y[0] ? 1 : (x[1] < y[1] ? -1 : x[1] > y[1]);
-}
-
-void cu_fps(const float *xyz, int64_t B, int64_t N, int64_t m, int64_t *out) {
-    int64_t nb = (N + FPS_BLOCK - 1) / FPS_BLOCK;
-    double *px = malloc(sizeof(double) * N * 4), *py = px + N, *pz = py + N, *dist = pz + N;
-    int64_t *orig = malloc(sizeof(int64_t) * N * 2), *key = malloc(sizeof(int64_t) * N * 2);
-    double *bb = malloc(sizeof(double) * nb * 7);  /* min xyz, max xyz, max dist */
-    int64_t *barg = malloc(sizeof(int64_t) * nb);
-    int64_t *pos = malloc(sizeof(int64_t) * N);
-    for (int64_t b = 0; b < B; b++) {
-        const float *p = xyz + b * N * 3;
-        int64_t *o = out + b * m;
-        if (m > 0) o[0] = 0;
-        if (m <= 1) continue;
-        /* spatial order: cells of a coarse grid with about FPS_BLOCK points each (x, z major) */
-        double lo[3] = {INFINITY, INFINITY, INFINITY}, hi[3] = {-INFINITY, -INFINITY, -INFINITY};
-        for (int64_t j = 0; j < N; j++)
-            for (int a = 0; a < 3; a++) { double v = p[j * 3 + a]; if (v < lo[a]) lo[a] = v; if (v > hi[a]) hi[a] = v; }
-        double ext[3], vol = 1;
-        for (int a = 0; a < 3; a++) { ext[a] = hi[a] - lo[a] > 1e-6 ? hi[a] - lo[a] : 1e-6; vol *= ext[a]; }
-        double cell = cbrt(vol * FPS_BLOCK / (double)N);
-        int64_t dims[3];
-        for (int a = 0; a < 3; a++) { double d = floor(ext[a] / cell) + 1; dims[a] = d < 1024 ? (int64_t)d : 1024; }
-        for (int64_t j = 0; j < N; j++) {
-            int64_t c[3];
-            for (int a = 0; a < 3; a++) {
-                double f = floor(((double)p[j * 3 + a] - lo[a]) / cell);
-                c[a] = f < 0 ? 0 : f >= dims[a] ? dims[a] - 1 : (int64_t)f;
-            }
-            key[j * 2] = (c[0] * dims[2] + c[2]) * dims[1] + c[1];
-            key[j * 2 + 1] = j;
-        }
-        qsort(key, (size_t)N, sizeof(int64_t) * 2, cmp_key);
-        for (int64_t t = 0; t < N; t++) {
-            int64_t j = key[t * 2 + 1];
-            orig[t] = j; pos[j] = t;
-            px[t] = p[j * 3]; py[t] = p[j * 3 + 1]; pz[t] = p[j * 3 + 2];
-            dist[t] = INFINITY;
-        }
-        for (int64_t k = 0; k < nb; k++) {
-            double *q = bb + k * 7;
-            for (int a = 0; a < 3; a++) { q[a] = INFINITY; q[3 + a] = -INFINITY; }
-            for (int64_t t = k * FPS_BLOCK; t < N && t < (k + 1) * FPS_BLOCK; t++) {
-                double v[3] = {px[t], py[t], pz[t]};
-                for (int a = 0; a < 3; a++) { if (v[a] < q[a]) q[a] = v[a]; if (v[a] > q[3 + a]) q[3 + a] = v[a]; }
-            }
-            q[6] = INFINITY;
-            barg[k] = 0;
-        }
-        int64_t last = 0;
-        for (int64_t i = 1; i < m; i++) {
-            int64_t tl = pos[last];
-            double qx = px[tl], qy = py[tl], qz = pz[tl];
-            for (int64_t k = 0; k < nb; k++) {
-                double *q = bb + k * 7;
-                double gx = q[0] - qx > 0 ? q[0] - qx : (qx - q[3] > 0 ? qx - q[3] : 0);
-                double gy = q[1] - qy > 0 ? q[1] - qy : (qy - q[4] > 0 ? qy - q[4] : 0);
-                double gz = q[2] - qz > 0 ? q[2] - qz : (qz - q[5] > 0 ? qz - q[5] : 0);
-                if (gx * gx + gy * gy + gz * gz >= q[6]) continue;
-                double best = -INFINITY;
-                int64_t arg = INT64_MAX;
-                int64_t t1 = (k + 1) * FPS_BLOCK < N ? (k + 1) * FPS_BLOCK : N;
-                for (int64_t t = k * FPS_BLOCK; t < t1; t++) {
-                    double dx = px[t] - qx, dy = py[t] - qy, dz = pz[t] - qz;
-                    double d = dx * dx + dy * dy + dz * dz;
-                    if (d < dist[t]) dist[t] = d;
-                    if (dist[t] > best || (dist[t] == best && orig[t] < arg)) { best = dist[t]; arg = orig[t]; }
-                }
-                q[6] = best;
-                barg[k] = arg;
-            }
-            double best = -INFINITY;
-            int64_t arg = INT64_MAX;
-            for (int64_t k = 0; k < nb; k++) {
-                double v = bb[k * 7 + 6];
-                if (v > best || (v == best && barg[k] < arg)) { best = v; arg = barg[k]; }
-            }
-            o[i] = arg;
-            last = arg;
-        }
-    }
-    free(px); free(orig); free(key); free(bb); free(barg); free(pos);
-}
-
-/* Grid of cells of edge `cell` over points and queries: cell of each (x, y, z) as integer
-   coordinates + 1 (a one-cell margin), dims, and the points sorted by cell (stable, so
-   ascending index within a cell). Returns 0 when the grid would be too large. */
-typedef struct { double lo[3], cell; int64_t dims[3]; int64_t *start; int64_t *order; } Grid;
-
-static int64_t cell_of(const Grid *g, const float *p, int64_t c[3]) {
-    for (int a = 0; a < 3; a++) c[a] = (int64_t)floor(((double)p[a] - g->lo[a]) / g->cell) + 1;
-    return (c[0] * g->dims[1] + c[1]) * g->dims[2] + c[2];
-}
-
-static int grid_build(Grid *g, const float *pts, int64_t n, const float *q, int64_t nq, double cell) {
-    for (int a = 0; a < 3; a++) {
-        double lo = INFINITY, hi = -INFINITY;
-        for (int64_t j = 0; j < n; j++) { double v = pts[j * 3 + a]; if (v < lo) lo = v; if (v > hi) hi = v; }
-        for (int64_t j = 0; j < nq; j++) { double v = q[j * 3 + a]; if (v < lo) lo = v; if (v > hi) hi = v; }
-        g->lo[a] = lo;
-        double span = floor((hi - lo) / cell) + 3;
-        if (!(span < 1e7)) return 0;
-        g->dims[a] = (int64_t)span;
-    }
-    g->cell = cell;
-    double ncell = (double)g->dims[0] * (double)g->dims[1] * (double)g->dims[2];
-    if (ncell > 4.0 * 1024 * 1024 && ncell > 8.0 * (double)(n + nq)) return 0;
-    int64_t nc = g->dims[0] * g->dims[1] * g->dims[2];
-    g->start = (int64_t *)calloc((size_t)nc + 1, sizeof(int64_t));
-    g->order = (int64_t *)malloc((size_t)(n > 0 ? n : 1) * sizeof(int64_t));
-    int64_t *key = (int64_t *)malloc((size_t)(n > 0 ? n : 1) * sizeof(int64_t));
-    if (!g->start || !g->order || !key) { free(g->start); free(g->order); free(key); return 0; }
-    int64_t c[3];
-    for (int64_t j = 0; j < n; j++) { key[j] = cell_of(g, pts + j * 3, c); g->start[key[j] + 1]++; }
-    for (int64_t i = 0; i < nc; i++) g->start[i + 1] += g->start[i];
-    int64_t *fill = (int64_t *)malloc((size_t)nc * sizeof(int64_t));
-    if (!fill) { free(g->start); free(g->order); free(key); return 0; }
-    for (int64_t i = 0; i < nc; i++) fill[i] = g->start[i];
-    for (int64_t j = 0; j < n; j++) g->order[fill[key[j]]++] = j;
-    free(fill);
-    free(key);
-    return 1;
-}
-
-static void grid_free(Grid *g) { free(g->start); free(g->order); }
-
-/* Keeps the k smallest point indices seen, ascending. */
-static inline void keep_smallest(int64_t *buf, int64_t *cnt, int64_t k, int64_t j) {
-    int64_t n = *cnt;
-    if (n == k) { if (j >= buf[k - 1]) return; n = k - 1; }
-    int64_t t = n;
-    while (t > 0 && buf[t - 1] > j) { buf[t] = buf[t - 1]; t--; }
-    buf[t] = j;
-    *cnt = n + 1;
-}
-
-static void pad_row(int64_t *o, int64_t cnt, int64_t k) {
-    int64_t first = cnt > 0 ? o[0] : 0;
-    for (int64_t t = cnt; t < k; t++) o[t] = first;
-}
-
-/* Ball query of B problems: xyz [B, N, 3], centres [B, M, 3] -> out [B, M, k]. */
-void cu_ball_query(const float *xyz, const float *cen, int64_t B, int64_t N, int64_t M,
-                   double r2, double cell, int64_t k, int64_t grid_min, int64_t *out) {
-    for (int64_t b = 0; b < B; b++) {
-        const float *p = xyz + b * N * 3, *c = cen + b * M * 3;
-        int64_t *ob = out + b * M * k;
-        Grid g;
-        int grid = N * M > grid_min && cell > 0 && grid_build(&g, p, N, c, M, cell);
-        for (int64_t i = 0; i < M; i++) {
-            int64_t *o = ob + i * k, cnt = 0;
-            const float *q = c + i * 3;
-            if (!grid) {
-                for (int64_t j = 0; j < N && cnt < k; j++)
-                    if (d2f(q, p + j * 3) < r2) o[cnt++] = j;
-            } else {
-                int64_t cc[3];
-                cell_of(&g, q, cc);
-                for (int64_t a = -1; a <= 1; a++)
-                    for (int64_t bb = -1; bb <= 1; bb++)
-                        for (int64_t e = -1; e <= 1; e++) {
-                            int64_t key = ((cc[0] + a) * g.dims[1] + cc[1] + bb) * g.dims[2] + cc[2] + e;
-                            for (int64_t t = g.start[key]; t < g.start[key + 1]; t++) {
-                                int64_t j = g.order[t];
-                                if (d2f(q, p + j * 3) < r2) keep_smallest(o, &cnt, k, j);
-                            }
-                        }
-            }
-            pad_row(o, cnt, k);
-        }
-        if (grid) grid_free(&g);
-    }
-}
-
-/* (d2, j) lexicographic insertion into the 3 best: a stable sort's first three. */
-static inline void keep3(double d, int64_t j, double *bd, int64_t *bi) {
-    if (d > bd[2] || (d == bd[2] && j > bi[2])) return;
-    int t = 2;
-    while (t > 0 && (d < bd[t - 1] || (d == bd[t - 1] && j < bi[t - 1]))) { bd[t] = bd[t - 1]; bi[t] = bi[t - 1]; t--; }
-    bd[t] = d;
-    bi[t] = j;
-}
-
-/* Three-NN of B problems: unknown [B, n, 3], known [B, m, 3] (m >= 3) -> idx [B, n, 3],
-   d2 [B, n, 3] (the weights are computed by the caller from d2, as the reference). */
-void cu_three_nn(const float *unk, const float *kn, int64_t B, int64_t n, int64_t m, double cell,
-                 int64_t grid_min, int64_t *idx, double *d2) {
-    for (int64_t b = 0; b < B; b++) {
-        const float *u = unk + b * n * 3, *kb = kn + b * m * 3;
-        int64_t *ib = idx + b * n * 3;
-        double *db = d2 + b * n * 3;
-        Grid g;
-        int grid = n * m > grid_min && cell > 0 && grid_build(&g, kb, m, u, n, cell);
-        int64_t hmax = 0;
-        if (grid) for (int a = 0; a < 3; a++) if (g.dims[a] > hmax) hmax = g.dims[a];
-        for (int64_t i = 0; i < n; i++) {
-            const float *q = u + i * 3;
-            double bd[3] = {INFINITY, INFINITY, INFINITY};
-            int64_t bi[3] = {INT64_MAX, INT64_MAX, INT64_MAX};
-            if (!grid) {
-                for (int64_t j = 0; j < m; j++) keep3(d2f(q, kb + j * 3), j, bd, bi);
-            } else {
-                int64_t cc[3];
-                cell_of(&g, q, cc);
-                for (int64_t h = 0;; h++) {
-                    /* the shell of cells at Chebyshev distance h from the query's cell */
-                    for (int64_t a = cc[0] - h; a <= cc[0] + h; a++) {
-                        if (a < 0 || a >= g.dims[0]) continue;
-                        for (int64_t bb = cc[1] - h; bb <= cc[1] + h; bb++) {
-                            if (bb < 0 || bb >= g.dims[1]) continue;
-                            int64_t edge = (a == cc[0] - h || a == cc[0] + h || bb == cc[1] - h || bb == cc[1] + h);
-                            int64_t step = (edge || h == 0) ? 1 : 2 * h;
-                            for (int64_t e = cc[2] - h; e <= cc[2] + h; e += step) {
-                                if (e < 0 || e >= g.dims[2]) continue;
-                                int64_t key = (a * g.dims[1] + bb) * g.dims[2] + e;
-                                for (int64_t t = g.start[key]; t < g.start[key + 1]; t++) {
-                                    int64_t j = g.order[t];
-                                    keep3(d2f(q, kb + j * 3), j, bd, bi);
-                                }
-                            }
-                        }
-                    }
-                    /* every known point outside the block lies h + 1 cells away or more on
-                       some axis, so it differs by >= h * cell there (the query lies inside its
-                       own cell): strictly farther than bd[2] when bd[2] < (h * cell)^2 */
-                    double reach = (double)h * g.cell;
-                    if ((h > 0 && bd[2] < reach * reach * (1 - 1e-9)) || h > hmax) break;
-                }
-            }
-            for (int t = 0; t < 3; t++) { ib[i * 3 + t] = bi[t]; db[i * 3 + t] = bd[t]; }
-        }
-        if (grid) grid_free(&g);
-    }
-}
 
 /* Inside test of index_ops.roi_pool / geometry.points_in_box for the box enlarged by extra. */
 typedef struct { double x, y, z, h, hw, hl, c, s; } Box;
@@ -416,22 +161,10 @@ void cu_group_ext(const float *restrict y, int64_t G, int64_t K, int64_t C, cons
         for (int64_t c = 0; c < C; c++) if (neg[c]) e[c] = -e[c];
     }
 }
-
-/* index_ops.roi_pool_many: out [R, P], empty [R]; buf: N int64 of scratch. */
-void cu_roi_pool(const float *xyz, int64_t N, const double *boxes, int64_t R, double extra, int64_t P,
-                 int64_t *out, uint8_t *empty, int64_t *buf) {
-    for (int64_t r = 0; r < R; r++) {
-        Box o = box_of(boxes + r * 7, extra);
-        int64_t cnt = 0;
-        for (int64_t j = 0; j < N; j++) if (inside(&o, xyz + j * 3)) buf[cnt++] = j;
-        int64_t *q = out + r * P;
-        empty[r] = cnt == 0;
-        for (int64_t k = 0; k < P; k++) q[k] = cnt == 0 ? 0 : cnt >= P ? buf[(k * cnt) / P] : buf[k % cnt];
-    }
-}
 """
 
 _native_lib: "ctypes.CDLL | None | bool" = False  # False: not tried yet
+_rust_mod = False  # cu_kitti.index_ops, None without it; False: not tried yet
 _native_on = os.environ.get("CUMODELS_NATIVE", "1") != "0"
 
 
@@ -470,16 +203,11 @@ def _load_native() -> "ctypes.CDLL | None":
     if lib is None:
         return None
     i64, f64, ptr = ctypes.c_int64, ctypes.c_double, ctypes.c_void_p
-    lib.cu_fps.argtypes = [ptr, i64, i64, i64, ptr]
-    lib.cu_ball_query.argtypes = [ptr, ptr, i64, i64, i64, f64, f64, i64, i64, ptr]
-    lib.cu_three_nn.argtypes = [ptr, ptr, i64, i64, i64, f64, i64, ptr, ptr]
     lib.cu_points_in_boxes.argtypes = [ptr, i64, ptr, i64, f64, ptr]
-    lib.cu_roi_pool.argtypes = [ptr, i64, ptr, i64, f64, i64, ptr, ptr, ptr]
     lib.cu_bn_relu_fwd.argtypes = [ptr, i64, i64, ptr, ptr, ptr]
     lib.cu_bn_relu_bwd.argtypes = [ptr, ptr, ptr, i64, i64, ptr, ptr, ptr, ptr, ptr, ptr, ptr]
     lib.cu_group_ext.argtypes = [ptr, i64, i64, i64, ptr, ptr, ptr]
-    for f in (lib.cu_fps, lib.cu_ball_query, lib.cu_three_nn, lib.cu_points_in_boxes, lib.cu_roi_pool,
-              lib.cu_bn_relu_fwd, lib.cu_bn_relu_bwd, lib.cu_group_ext):
+    for f in (lib.cu_points_in_boxes, lib.cu_bn_relu_fwd, lib.cu_bn_relu_bwd, lib.cu_group_ext):
         f.restype = None
     _native_lib = lib
     return lib
@@ -524,53 +252,57 @@ def _p(a: np.ndarray) -> int:
     return a.ctypes.data
 
 
-def _native_fps(xyz: np.ndarray, m: int) -> "np.ndarray | None":
-    got = _f32(xyz)
-    if got is None or xyz.ndim < 2:
-        return None
-    (x,) = got
-    n = x.shape[-2]
-    b = int(np.prod(x.shape[:-2], dtype=np.int64))
-    out = np.zeros((b, m), np.int64)
-    if n == 0 or b == 0:
-        return None if m > 1 else out.reshape(*x.shape[:-2], m)
-    _load_native().cu_fps(_p(x), b, n, m, _p(out))  # type: ignore[union-attr]
-    return out.reshape(*x.shape[:-2], m)
+def _load_rust():
+    """cu-infer's index ops (``cu_kitti.index_ops``, the Rust code ``cu detect`` runs), or None
+    when the ``cu_kitti`` wheel is not installed (``make wheel``)."""
+    global _rust_mod
+    if _rust_mod is False:
+        try:
+            from cu_kitti import index_ops as mod
+        except ImportError:
+            mod = None
+        _rust_mod = mod
+    return _rust_mod
 
 
-def _native_ball_query(xyz: np.ndarray, centres: np.ndarray, radius: float, k: int) -> "np.ndarray | None":
-    got = _f32(xyz, centres)
-    if got is None or xyz.ndim != centres.ndim or xyz.shape[:-2] != centres.shape[:-2] or k < 1:
+def rust_available() -> bool:
+    """Whether cu-infer's index ops are importable (switched on or not)."""
+    return _load_rust() is not None
+
+
+def _rust_inputs(*arrays: np.ndarray) -> "list[np.ndarray] | None":
+    """C-contiguous float32 copies of finite float32 ``[..., N, 3]`` arrays for the Rust ops, or
+    None (then numpy): switched off, no ``cu_kitti``, another dtype or non-finite values."""
+    if not _native_on or _load_rust() is None:
         return None
-    x, c = got
-    n, m = x.shape[-2], c.shape[-2]
-    b = int(np.prod(x.shape[:-2], dtype=np.int64))
-    out = np.zeros((b, m, k), np.int64)
+    out = []
+    for a in arrays:
+        if a.dtype != np.float32 or a.ndim < 2 or a.shape[-1:] != (3,) or not np.isfinite(a).all():
+            return None
+        out.append(np.ascontiguousarray(a))
+    return out
+
+
+def _rust_fps(xyz: np.ndarray, m: int) -> "np.ndarray | None":
+    got = _rust_inputs(xyz)
+    if got is None or xyz.shape[-2] == 0:
+        return None
+    return _load_rust().fps(got[0], int(m))  # type: ignore[union-attr]
+
+
+def _rust_ball_query(xyz: np.ndarray, centres: np.ndarray, radius: float, k: int) -> "np.ndarray | None":
     r = float(radius)
-    cell = r * (1 + 1e-6) if r > 0 and math.isfinite(r) else 0.0
-    _load_native().cu_ball_query(_p(x), _p(c), b, n, m, r * r, cell, k, SMALL, _p(out))  # type: ignore[union-attr]
-    return out.reshape(*c.shape[:-1], k)
-
-
-def _native_three_nn(unknown: np.ndarray, known: np.ndarray):
-    got = _f32(unknown, known)
-    if got is None or unknown.ndim != known.ndim or unknown.shape[:-2] != known.shape[:-2] or known.shape[-2] < 3:
+    got = _rust_inputs(xyz, centres)
+    if got is None or xyz.shape[:-2] != centres.shape[:-2] or k < 1 or not (math.isfinite(r) and r >= 0):
         return None
-    u, kn = got
-    n, m = u.shape[-2], kn.shape[-2]
-    b = int(np.prod(u.shape[:-2], dtype=np.int64))
-    idx = np.zeros((b, n, 3), np.int64)
-    d2 = np.zeros((b, n, 3))
-    cell = 0.0
-    if n * m > SMALL:
-        k64 = kn.reshape(-1, 3).astype(np.float64)
-        ext = np.maximum(k64.max(0) - k64.min(0), 1e-3)
-        cell = float(np.prod(ext) / m) ** (1 / 3)
-    _load_native().cu_three_nn(_p(u), _p(kn), b, n, m, cell, SMALL, _p(idx), _p(d2))  # type: ignore[union-attr]
-    dist = np.sqrt(d2)  # the weights exactly as index_ops.three_nn
-    recip = 1.0 / (dist + index_ops.THREE_NN_EPS)
-    w = recip / recip.sum(-1, keepdims=True)
-    return idx.reshape(*u.shape[:-1], 3), w.astype(np.float32).reshape(*u.shape[:-1], 3)
+    return _load_rust().ball_query(got[0], got[1], r, int(k))  # type: ignore[union-attr]
+
+
+def _rust_three_nn(unknown: np.ndarray, known: np.ndarray):
+    got = _rust_inputs(unknown, known)
+    if got is None or unknown.shape[:-2] != known.shape[:-2] or known.shape[-2] < 3:
+        return None
+    return _load_rust().three_nn(got[0], got[1])  # type: ignore[union-attr]
 
 
 def points_in_boxes(points: np.ndarray, boxes: np.ndarray, extra: float = 0.0) -> np.ndarray:
@@ -589,22 +321,18 @@ def points_in_boxes(points: np.ndarray, boxes: np.ndarray, extra: float = 0.0) -
 
 def roi_pool_many(xyz: np.ndarray, boxes: np.ndarray, extra: float, p: int):
     """:func:`index_ops.roi_pool_many`, identical: ``(indices [R, p], empty [R])``."""
-    boxes = np.ascontiguousarray(np.asarray(boxes, dtype=np.float64).reshape(-1, 7))
-    got = _f32(np.asarray(xyz)) if len(boxes) and np.isfinite(boxes).all() else None
-    if got is None:
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 7)
+    xyz = np.asarray(xyz)
+    got = _rust_inputs(xyz) if xyz.ndim == 2 and len(boxes) and np.isfinite(boxes).all() else None
+    if got is None or not (math.isfinite(extra) and extra >= 0):
         return index_ops.roi_pool_many(xyz, boxes, extra, p)
-    (x,) = got
-    idx = np.zeros((len(boxes), p), np.int64)
-    empty = np.zeros(len(boxes), np.uint8)
-    buf = np.empty(max(len(x), 1), np.int64)
-    _load_native().cu_roi_pool(_p(x), len(x), _p(boxes), len(boxes), float(extra), p, _p(idx), _p(empty), _p(buf))  # type: ignore[union-attr]
-    return idx, empty.view(bool)
+    return _load_rust().roi_pool_many(got[0], boxes.tolist(), float(extra), int(p))  # type: ignore[union-attr]
 
 
 def fps(xyz: np.ndarray, m: int) -> np.ndarray:
     """Farthest point sampling, identical to :func:`index_ops.fps`."""
     xyz = np.asarray(xyz)
-    got = _native_fps(xyz, m)
+    got = _rust_fps(xyz, m)
     if got is not None:
         return got
     if xyz.ndim != 2:
@@ -682,7 +410,7 @@ def _exact_d2(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 def ball_query(xyz: np.ndarray, centres: np.ndarray, radius: float, k: int) -> np.ndarray:
     """Ball query, identical to :func:`index_ops.ball_query`."""
     xyz, centres = np.asarray(xyz), np.asarray(centres)
-    got = _native_ball_query(xyz, centres, radius, k)
+    got = _rust_ball_query(xyz, centres, radius, k)
     if got is not None:
         return got
     n, mq = xyz.shape[-2], centres.shape[-2]
@@ -736,7 +464,7 @@ def _three_nn_pass(u: np.ndarray, kn: np.ndarray, s: float):
 def three_nn(unknown: np.ndarray, known: np.ndarray):
     """Three nearest neighbours + weights, identical to :func:`index_ops.three_nn`."""
     unknown, known = np.asarray(unknown), np.asarray(known)
-    got = _native_three_nn(unknown, known)
+    got = _rust_three_nn(unknown, known)
     if got is not None:
         return got
     if unknown.ndim != 2 or known.ndim != 2 or len(unknown) * len(known) <= SMALL:
