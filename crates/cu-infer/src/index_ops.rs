@@ -12,6 +12,24 @@ use cu_core::points::BoxTest;
 /// A point as the network sees it: camera rect frame, metres, `f32`.
 pub type P3 = [f32; 3];
 
+/// The per-axis minimum and maximum of `pts` (infinite when there is none).
+fn bounds(pts: impl IntoIterator<Item = [f64; 3]>) -> ([f64; 3], [f64; 3]) {
+    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+    for q in pts {
+        for a in 0..3 {
+            lo[a] = lo[a].min(q[a]);
+            hi[a] = hi[a].max(q[a]);
+        }
+    }
+    (lo, hi)
+}
+
+/// The bounds of `pts` in the x-z (ground) plane.
+fn bounds_xz(pts: &[P3]) -> ([f64; 2], [f64; 2]) {
+    let (lo, hi) = bounds(pts.iter().map(|p| p.map(f64::from)));
+    ([lo[0], lo[2]], [hi[0], hi[2]])
+}
+
 #[inline]
 fn d2(p: &P3, q: &P3) -> f64 {
     let dx = p[0] as f64 - q[0] as f64;
@@ -93,13 +111,7 @@ struct FpsBlocks {
 impl FpsBlocks {
     fn new(xyz: &[P3]) -> Self {
         let n = xyz.len();
-        let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
-        for q in xyz {
-            for a in 0..3 {
-                lo[a] = lo[a].min(f64::from(q[a]));
-                hi[a] = hi[a].max(f64::from(q[a]));
-            }
-        }
+        let (lo, hi) = bounds(xyz.iter().map(|q| q.map(f64::from)));
         let ext = std::array::from_fn::<f64, 3, _>(|a| (hi[a] - lo[a]).max(1e-6));
         let cell = (ext.iter().product::<f64>() * FPS_BLOCK as f64 / n as f64).cbrt();
         let dims = ext.map(|e| ((e / cell).floor() + 1.0).min(1024.0) as i64);
@@ -124,13 +136,7 @@ impl FpsBlocks {
         let blocks = p
             .chunks(FPS_BLOCK)
             .map(|b| {
-                let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
-                for q in b {
-                    for a in 0..3 {
-                        lo[a] = lo[a].min(q[a]);
-                        hi[a] = hi[a].max(q[a]);
-                    }
-                }
+                let (lo, hi) = bounds(b.iter().copied());
                 (lo, hi, f64::INFINITY, 0)
             })
             .collect();
@@ -360,14 +366,7 @@ struct Grid2 {
 impl Grid2 {
     /// A grid of cells at least `cell` wide (wider if there would be too many cells).
     fn new(xyz: &[P3], cell: f64) -> Self {
-        let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
-        for p in xyz {
-            for (a, &ax) in [0usize, 2].iter().enumerate() {
-                let v = f64::from(p[ax]);
-                lo[a] = lo[a].min(v);
-                hi[a] = hi[a].max(v);
-            }
-        }
+        let (mut lo, mut hi) = bounds_xz(xyz);
         if xyz.is_empty() {
             lo = [0.0; 2];
             hi = [0.0; 2];
@@ -465,13 +464,7 @@ pub fn three_nn_grid(unknown: &[P3], known: &[P3]) -> Option<ThreeNn> {
     if known.len() < 3 {
         return None;
     }
-    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
-    for p in known {
-        for (a, &ax) in [0usize, 2].iter().enumerate() {
-            lo[a] = lo[a].min(f64::from(p[ax]));
-            hi[a] = hi[a].max(f64::from(p[ax]));
-        }
-    }
+    let (lo, hi) = bounds_xz(known);
     let area = ((hi[0] - lo[0]) * (hi[1] - lo[1])).max(1e-6);
     let g = Grid2::new(known, (2.0 * area / known.len() as f64).sqrt());
     let max_ring = g.n[0].max(g.n[1]) + 1;

@@ -236,16 +236,23 @@ def native(enabled: bool) -> Iterator[None]:
         _native_on = old
 
 
-def _f32(*arrays: np.ndarray) -> "list[np.ndarray] | None":
-    """C-contiguous float32 copies of finite float32 arrays, or None (then use numpy)."""
-    if not _native_on or _load_native() is None:
+def _contiguous_points(arrays, available: bool) -> "list[np.ndarray] | None":
+    """C-contiguous copies of finite float32 ``[..., N, 3]`` arrays for compiled code, or None
+    (then numpy): switched off (:func:`native`), the code not ``available``, another dtype or
+    shape, or non-finite values."""
+    if not _native_on or not available:
         return None
     out = []
     for a in arrays:
-        if a.dtype != np.float32 or a.shape[-1:] != (3,) or not np.isfinite(a).all():
+        if a.dtype != np.float32 or a.ndim < 1 or a.shape[-1:] != (3,) or not np.isfinite(a).all():
             return None
         out.append(np.ascontiguousarray(a))
     return out
+
+
+def _f32(*arrays: np.ndarray) -> "list[np.ndarray] | None":
+    """:func:`_contiguous_points` for the C kernels."""
+    return _contiguous_points(arrays, _native_on and _load_native() is not None)
 
 
 def _p(a: np.ndarray) -> int:
@@ -271,16 +278,10 @@ def rust_available() -> bool:
 
 
 def _rust_inputs(*arrays: np.ndarray) -> "list[np.ndarray] | None":
-    """C-contiguous float32 copies of finite float32 ``[..., N, 3]`` arrays for the Rust ops, or
-    None (then numpy): switched off, no ``cu_kitti``, another dtype or non-finite values."""
-    if not _native_on or _load_rust() is None:
+    """:func:`_contiguous_points` for the Rust ops (clouds ``[..., N, 3]``, at least 2-D)."""
+    if any(a.ndim < 2 for a in arrays):
         return None
-    out = []
-    for a in arrays:
-        if a.dtype != np.float32 or a.ndim < 2 or a.shape[-1:] != (3,) or not np.isfinite(a).all():
-            return None
-        out.append(np.ascontiguousarray(a))
-    return out
+    return _contiguous_points(arrays, _native_on and _load_rust() is not None)
 
 
 def _rust_fps(xyz: np.ndarray, m: int) -> "np.ndarray | None":
