@@ -236,11 +236,11 @@ def native(enabled: bool) -> Iterator[None]:
         _native_on = old
 
 
-def _contiguous_points(arrays, available: bool) -> "list[np.ndarray] | None":
+def _contiguous_points(arrays, load) -> "list[np.ndarray] | None":
     """C-contiguous copies of finite float32 ``[..., N, 3]`` arrays for compiled code, or None
-    (then numpy): switched off (:func:`native`), the code not ``available``, another dtype or
-    shape, or non-finite values."""
-    if not _native_on or not available:
+    (then numpy): switched off (:func:`native`), ``load()`` (the code's loader) gives None,
+    another dtype or shape, or non-finite values."""
+    if not _native_on or load() is None:
         return None
     out = []
     for a in arrays:
@@ -252,7 +252,7 @@ def _contiguous_points(arrays, available: bool) -> "list[np.ndarray] | None":
 
 def _f32(*arrays: np.ndarray) -> "list[np.ndarray] | None":
     """:func:`_contiguous_points` for the C kernels."""
-    return _contiguous_points(arrays, _native_on and _load_native() is not None)
+    return _contiguous_points(arrays, _load_native)
 
 
 def _p(a: np.ndarray) -> int:
@@ -281,7 +281,7 @@ def _rust_inputs(*arrays: np.ndarray) -> "list[np.ndarray] | None":
     """:func:`_contiguous_points` for the Rust ops (clouds ``[..., N, 3]``, at least 2-D)."""
     if any(a.ndim < 2 for a in arrays):
         return None
-    return _contiguous_points(arrays, _native_on and _load_rust() is not None)
+    return _contiguous_points(arrays, _load_rust)
 
 
 def _rust_fps(xyz: np.ndarray, m: int) -> "np.ndarray | None":

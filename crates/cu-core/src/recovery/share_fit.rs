@@ -288,7 +288,7 @@ fn descend(samples: &[ShareSample], c: &mut [f64; 4], objective: ShareObjective)
                 if v < value {
                     moved = moved.max((x - c[i]).abs());
                     c[i] = x;
-                    c[j] = (total - x).max(0.0);
+                    c[j] = total - x;
                     value = v;
                 }
             }
