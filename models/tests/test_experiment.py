@@ -301,6 +301,21 @@ def test_cv_experiment_runs_resumes_by_steps_and_records_one_result(tmp_path, mo
     # run again: nothing to do, no second result; a changed file is refused
     assert E.main(base + ["run", "toy"]) == 0
     assert len(results.read_text().splitlines()) == 2
+    # synval: fold 0's bundle on another set, one frame at a time, one result line with its ms/scan
+    sv = base + ["synval", "toy", "--root", str(data), "--split", "train", "--first", "4"]
+    assert E.main(sv) == 0
+    det = json.loads((tmp_path / "cu.log").read_text().splitlines()[-2])
+    assert det[0] == "detect" and len(det[1:det.index("--model")]) == 4
+    assert det[det.index("--model") + 1] == str(runs / "toy" / "fold0-export" / "bundle")
+    assert det[det.index("--jobs") + 1] == "1"
+    rec = json.loads(results.read_text().splitlines()[-1])
+    assert rec["role"] == "synthetic-val" and rec["frames"] == 4 and rec["bootstrap"] == 1000
+    assert rec["measure"].startswith("fold 0's bundle") and rec["ms_per_scan"] >= 0
+    assert E.main(sv) == 0 and len(results.read_text().splitlines()) == 3  # done: not again
+    assert "synthetic val 3D mod" in E.results_table(E.read_results(results))
+    write(exps, "toy-unrun", spec)
+    assert E.main(base + ["synval", "toy-unrun", "--root", str(data), "--split", "train"]) == 1
+    assert "has not finished its fold0-export step" in capsys.readouterr().err
     write(exps, "toy", {**spec, "seed": 2})
     assert E.main(base + ["run", "toy"]) == 2
 

@@ -31,9 +31,9 @@ def test_table_rows(tmp_path, capsys):
     assert E.main(["--results", str(res), "table"]) == 0
     out = capsys.readouterr().out.splitlines()
     assert out[0].startswith("| experiment | measure | Car 3D R40 mod")
-    assert out[2] == "| `sim-only` | out-of-fold, 4 folds by drive, 100 frames | 42.49 [21.0, 63.2] | 55.88 | - | 100 |"
-    assert out[3] == "| `old-recipe` | a\\|b | 10.00 | 20.00 | - | 15 |"  # no interval, the recipe key
-    assert out[4] == "| `no-ap` | x | - | - | - | - |"
+    assert out[2] == "| `sim-only` | out-of-fold, 4 folds by drive, 100 frames | 42.49 [21.0, 63.2] | 55.88 | - | 100 | - | - |"
+    assert out[3] == "| `old-recipe` | a\\|b | 10.00 | 20.00 | - | 15 | - | - |"  # no interval, the recipe key
+    assert out[4] == "| `no-ap` | x | - | - | - | - | - | - |"
     assert len(out) == 5
 
 
@@ -42,7 +42,25 @@ def test_a_rerun_replaces_its_row_in_place(tmp_path, capsys):
     res = _write(tmp_path / "results.jsonl", [*LINES, rerun])
     assert E.main(["--results", str(res), "table"]) == 0
     out = capsys.readouterr().out.splitlines()
-    assert len(out) == 5 and out[4] == "| `no-ap` | x | 11.00 | 22.00 | - | 7 |"
+    assert len(out) == 5 and out[4] == "| `no-ap` | x | 11.00 | 22.00 | - | 7 | - | - |"
+
+
+def test_synthetic_val_lines_are_columns_of_their_experiments_row(tmp_path, capsys):
+    sv = {"experiment": "sim-only", "role": "synthetic-val", "eval_set": "synthetic-val500", "measure": "fold 0",
+          "ap": _ap(75.931, 80.0), "frames": 500, "ms_per_scan": 81.44,
+          "report": {"interval": {"Car": {"3d": {"R40": [[1, 2], [72.04, 79.5], [3, 4]]}}}}}
+    alone = {**sv, "experiment": "only-synval", "ms_per_scan": None, "report": {}}
+    older = {**sv, "ap": _ap(1.0, 1.0), "ms_per_scan": 999.0}
+    res = _write(tmp_path / "results.jsonl", [older, *LINES, sv, alone])
+    assert E.main(["--results", str(res), "table"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert out[0].endswith("| frames | synthetic val 3D mod (fold 0) | ms/scan |")
+    # the last synthetic-val line of sim-only fills its row; no row of its own
+    assert out[2] == ("| `sim-only` | out-of-fold, 4 folds by drive, 100 frames | 42.49 [21.0, 63.2] | 55.88 | - | 100 "
+                      "| 75.93 [72.0, 79.5] | 81 |")
+    # an experiment with only a synthetic-val line is a row with that line's columns only
+    assert out[5] == "| `only-synval` on synthetic-val500 | fold 0 | - | - | - | - | 75.93 | - |"
+    assert len(out) == 6
 
 
 def test_table_write_between_markers(tmp_path):

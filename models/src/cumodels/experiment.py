@@ -1,4 +1,4 @@
-"""Experiments as data: ``python -m cumodels.experiment run|status|list|check [NAME]``, ``compare A B``, ``table [--write FILE]``.
+"""Experiments as data: ``python -m cumodels.experiment run|status|list|check|synval [NAME]``, ``compare A B``, ``table [--write FILE]``.
 
 An experiment is a file ``models/experiments/NAME.json`` (or ``.toml``) of the keys of
 :class:`Experiment` (:mod:`cumodels.experiment_spec`: the schema, the sources of weights and
@@ -49,6 +49,9 @@ makes the missing synthetic datasets, skips finished steps and resumes the unfin
 (training with ``--resume``, mid-epoch); two ``run NAME`` at once take different steps (another
 fold), and each evaluation waits for its detections. Each evaluation appends one JSON line to
 ``models/results.jsonl`` (:mod:`cumodels.results`, which renders the README's table).
+``synval NAME`` (:meth:`Runner.synval_plan`) detects the first 500 synthetic val frames with fold
+0's bundle of a finished run, one frame at a time, and appends their AP and ``cu detect``'s
+ms/scan: the table's synthetic-val and ms/scan columns.
 """
 
 from __future__ import annotations
@@ -159,6 +162,10 @@ class Step:
     name: str
     fn: Callable[["Runner"], dict]  # does the work, returns what the step's record keeps
     after: tuple[str, ...] = ()
+
+
+# ``synval NAME``'s default set: the first 500 synthetic val frames (``ImageSets/val500.txt``)
+SYNTHETIC_VAL = EvalSet(root="dataset:synth-kitti", split="val", first=500, name="synthetic-val500")
 
 
 class Runner:
@@ -617,6 +624,95 @@ class Runner:
         if folds.exists():
             line["folds"] = [{k: v for k, v in f.items() if k != "drives"} for f in json.loads(folds.read_text())]
         return portable_meta(line)
+
+    # -- synthetic val of a finished run
+
+    def synval_plan(self, e: EvalSet) -> list[Step]:
+        """The steps of ``synval``: fold 0's bundle (a cross-validation's; else the one bundle)
+        detected and evaluated on ``e`` (default :data:`SYNTHETIC_VAL`), one frame at a time.
+
+        It measures what a recipe keeps of simulation (the ship rule: the demo runs on synthetic
+        scans) and ``cu detect``'s wall time per scan. The result line has ``role``
+        ``synthetic-val``: the results table shows it as two columns of the experiment's row."""
+        k = 0 if self.exp.cv else None
+        tag = eval_set_name(e)
+        det = f"{_fold_tag(k)}detect-{tag}"
+        return [Step(det, _bind(Runner.synval_detect, k, e)),
+                Step(f"eval-{tag}", _bind(Runner.synval_eval, k, e), (det,))]
+
+    def _synval_bundle(self, k: int | None) -> Path:
+        vtag = variant_tag(self.exp, *variants(self.exp)[0])
+        if self._made():
+            self._need_done(f"{_fold_tag(k)}export{_suffix(vtag)}")
+        return self.bundle(k, vtag)
+
+    def _synval_ids(self, e: EvalSet) -> tuple[Path, Path]:
+        root = root_of(e.root)
+        return root, KittiRoot(root).resolve_split(self.split_of(root, root_label(e.root), e.split, e.first))
+
+    def synval_detect(self, k: int | None, e: EvalSet) -> dict:
+        root, split = self._synval_ids(e)
+        ids = KittiRoot(root).read_split(str(split))
+        bundle = self._synval_bundle(k)
+        need_cu(self.cu)
+        tag = eval_set_name(e)
+        out = self.dir / f"det-{tag}"
+        out.mkdir(parents=True, exist_ok=True)
+        load0, t0 = os.getloadavg()[0], time.time()
+        run_logged([str(self.cu), "detect", *[str(KittiRoot(root).velodyne(i)) for i in ids], "--model", str(bundle),
+                    "--out", str(out), "--jobs", "1", "-q"], self.dir / f"{_fold_tag(k)}detect-{tag}.out")
+        secs = time.time() - t0
+        missing = [i for i in ids if not (out / f"{i}.txt").exists()]
+        if missing:
+            raise RuntimeError(f"cu detect wrote no result for {len(missing)} frames, e.g. {missing[:3]}")
+        return {"frames": len(ids), "seconds": round(secs, 1), "ms_per_scan": round(1000 * secs / max(1, len(ids)), 1),
+                "load_average": [round(load0, 2), round(os.getloadavg()[0], 2)], "fold": k,
+                "bundle": portable_path(bundle)}
+
+    def synval_eval(self, k: int | None, e: EvalSet) -> dict:
+        root, split = self._synval_ids(e)
+        need_cu(self.cu)
+        tag = eval_set_name(e)
+        det = self.record(f"{_fold_tag(k)}detect-{tag}") or {}
+        report_p = self.dir / f"eval-{tag}.json"
+        boot = self.exp.cv.bootstrap if self.exp.cv else 0
+        argv = [str(self.cu), "eval", "--data", str(root), "--split", str(split), "--pred", str(self.dir / f"det-{tag}"),
+                "--classes", ",".join(self.exp.classes), "--json", str(report_p), "-q"]
+        if boot and cu_eval_has(self.cu, "--bootstrap"):
+            argv += ["--bootstrap", str(boot)]  # frames resampled: synthetic frames have no drives
+        else:
+            boot = 0
+        run_logged(argv, self.dir / f"eval-{tag}.out")
+        report = json.loads(report_p.read_text())
+        line = self.result_line(report, boot or None, e)
+        who = "fold 0's bundle (trained without fold 0's drives)" if k is not None else "the bundle"
+        line.update({"measure": f"{who} on {e.root}:{e.split}" + (f", its first {e.first}" if e.first else ""),
+                     "eval_set": tag, "role": "synthetic-val", "ms_per_scan": det.get("ms_per_scan"),
+                     "ms_per_scan_how": f"cu detect --jobs 1 over the {det.get('frames')} scans, wall time per "
+                                        f"scan (load average {det.get('load_average')})"})
+        with open(self.results, "a") as f:
+            f.write(json.dumps(line) + "\n")
+        return {"eval": portable_path(report_p), "results": portable_path(self.results)}
+
+    def run_synval(self, e: EvalSet) -> None:
+        """Runs the ``synval`` steps not yet done (the experiment's own steps must be); makes
+        the set's synthetic dataset when it is missing."""
+        root, ds = dataset_of(e.root, e.root)
+        if ds is not None and ds.synth is not None and not root.is_dir():
+            make_dataset(e.root, root, ds.synth, self.cu)
+        self.steps_dir.mkdir(parents=True, exist_ok=True)
+        for s in self.synval_plan(e):
+            if self.record(s.name):
+                continue
+            with StepLock(self.steps_dir / f"{s.name}.lock") as got:
+                if not got:
+                    raise RuntimeError(f"another process holds {s.name} of {self.exp.name}")
+                print(f"experiment {self.exp.name}: {s.name} ...", file=sys.stderr, flush=True)
+                t0 = time.time()
+                rec = s.fn(self)
+                self._write_json(self.steps_dir / f"{s.name}.json",
+                                 {"step": s.name, "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                                  "wall_seconds": round(time.time() - t0, 1), **rec})
 
     # -- running
 

@@ -1,5 +1,5 @@
 """The command line of :mod:`cumodels.experiment` (``python -m cumodels.experiment``):
-``run``, ``status``, ``list``, ``check``, ``compare`` and ``table``; the module's doc says what
+``run``, ``status``, ``list``, ``check``, ``compare``, ``synval`` and ``table``; the module's doc says what
 each does."""
 
 from __future__ import annotations
@@ -16,13 +16,16 @@ from .experiment import (
     DATASETS,
     EXPERIMENTS_DIR,
     RESULTS,
+    SYNTHETIC_VAL,
     TABLE_BEGIN,
     TABLE_END,
+    EvalSet,
     ExperimentError,
     Runner,
     SchemaError,
     Source,
     config_name,
+    eval_set_name,
     experiment_file,
     load_experiment,
     partial_frames,
@@ -111,6 +114,13 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("compare", help="the paired drive bootstrap of two finished experiments (B - A)")
     p.add_argument("a")
     p.add_argument("name", metavar="b")
+    v = sub.add_parser("synval", help="fold 0's bundle of a finished experiment on synthetic val (its AP and cu "
+                       "detect's ms/scan, one result line; the table shows both as columns of its row)")
+    v.add_argument("name")
+    v.add_argument("--root", default=SYNTHETIC_VAL.root, help=f"the set's root (default {SYNTHETIC_VAL.root})")
+    v.add_argument("--split", default=SYNTHETIC_VAL.split, help=f"its split (default {SYNTHETIC_VAL.split})")
+    v.add_argument("--first", type=int, default=SYNTHETIC_VAL.first,
+                   help=f"only the split's first N frames (default {SYNTHETIC_VAL.first})")
     t = sub.add_parser("table", help="the results (--results) as a Markdown table")
     t.add_argument("--write", type=Path, metavar="FILE",
                    help=f"replace the table between {TABLE_BEGIN} and {TABLE_END} in FILE instead of printing it")
@@ -156,6 +166,12 @@ def _command(a: argparse.Namespace, runs: Path) -> int:
             print(f"{exp.name}: {exp.description}\nrun dir {runner.dir}")
             for name, state, detail in runner.status():
                 print(f"  {name:28s} {state:8s} {detail}")
+            return 0
+        if a.cmd == "synval":
+            e = SYNTHETIC_VAL if (a.root, a.split, a.first) == (SYNTHETIC_VAL.root, SYNTHETIC_VAL.split,
+                                                                 SYNTHETIC_VAL.first) else EvalSet(a.root, a.split, a.first)
+            runner.run_synval(e)
+            print(f"experiment {exp.name}: {eval_set_name(e)} done; {runner.dir}", file=sys.stderr)
             return 0
         if a.cmd == "compare":  # B's frames, groups and bootstrap; RUN_B/compare-A.{json,out}
             if not (runner.dir / "steps" / "eval.json").exists():

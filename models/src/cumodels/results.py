@@ -60,28 +60,48 @@ def row_name(line: dict) -> str:
     return name
 
 
+def _ap_cell(line: dict | None, metric: str = "3d") -> str:
+    """Car R40 moderate with its interval where the line has one, or ``-``."""
+    ap = None if line is None else _ap_mod(line, metric)
+    if ap is None:
+        return "-"
+    iv = _interval_mod(line, metric)  # type: ignore[arg-type]
+    return f"{ap:.2f}" + ("" if iv is None else f" [{iv[0]:.1f}, {iv[1]:.1f}]")
+
+
 def results_table(lines: list[dict]) -> str:
     """A Markdown table of result lines (``results.jsonl``), one row per row name (its last
-    line: a rerun replaces the row, in the place of its first line): experiment, measure, pooled Car 3D R40 moderate with its 95 % interval (the line's
-    ``report.interval``, where the evaluation had ``--bootstrap``), BEV R40 moderate, the paired
-    differences of ``cv.compare`` (this minus the other, with the paired bootstrap's interval), frames."""
-    rows = ["| experiment | measure | Car 3D R40 mod [95 % interval] | BEV R40 mod | paired 3D difference | frames |",
-            "| --- | --- | --- | --- | --- | --- |"]
+    line: a rerun replaces the row, in the place of its first line): experiment, measure,
+    pooled Car 3D R40 moderate with its 95 % interval (the line's ``report.interval``, where the
+    evaluation had ``--bootstrap``), BEV R40 moderate, the paired differences of ``cv.compare``
+    (this minus the other, with the paired bootstrap's interval), frames, then the experiment's
+    ``synval`` line (``role`` ``synthetic-val``; its last): synthetic val Car 3D R40 moderate and
+    ``cu detect``'s ms/scan. A synthetic-val line of an experiment without a row of its own is a
+    row."""
+    rows = ["| experiment | measure | Car 3D R40 mod [95 % interval] | BEV R40 mod | paired 3D difference | frames "
+            "| synthetic val 3D mod (fold 0) | ms/scan |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     last: dict[str, dict] = {}
+    synval: dict[str, dict] = {}
     for line in lines:
-        last[row_name(line)] = line
+        if line.get("role") == "synthetic-val":
+            synval[f"`{line.get('experiment')}`"] = line
+        else:
+            last[row_name(line)] = line
+    for name, line in synval.items():
+        if name not in last:
+            last[row_name(line)] = line
     for name, line in last.items():
-        ap3 = _ap_mod(line, "3d")
-        iv = _interval_mod(line, "3d")
-        cell = "-" if ap3 is None else f"{ap3:.2f}"
-        if ap3 is not None and iv is not None:
-            cell += f" [{iv[0]:.1f}, {iv[1]:.1f}]"
-        bev = _ap_mod(line, "bev")
+        own = line.get("role") == "synthetic-val"
+        sv = line if own else synval.get(name)
         measure = str(line.get("measure", "")).replace("|", "\\|")
         frames = line.get("frames")
         paired = "; ".join(_paired_mod(line)) or "-"
-        rows.append(f"| {name} | {measure} | {cell} | {'-' if bev is None else f'{bev:.2f}'} | {paired} | "
-                    f"{'-' if frames is None else frames} |")
+        ms = None if sv is None else sv.get("ms_per_scan")
+        bev = None if own else _ap_mod(line, "bev")
+        rows.append(f"| {name} | {measure} | {'-' if own else _ap_cell(line)} | "
+                    f"{'-' if bev is None else f'{bev:.2f}'} | {paired} | "
+                    f"{'-' if frames is None or own else frames} | {_ap_cell(sv)} | {'-' if ms is None else f'{ms:.0f}'} |")
     return "\n".join(rows) + "\n"
 
 
