@@ -388,7 +388,7 @@ def test_fast_reaches_the_training_command_and_the_table_shows_paired_difference
                         {"against": "c", "skipped": "c has not finished"}]}
     old = {**line, "experiment": "b-old", "compare": {"against": "a", "difference": {"Car": {"3d": {"R40": [d, d, d]}}}}}
     t = E.results_table([line, old]).splitlines()
-    assert t[0].count("|") == 7 and "paired 3D difference" in t[0]
+    assert t[0].count("|") == 9 and "paired 3D difference" in t[0]
     assert "| 40.00 [30.0, 50.0] | 50.00 | +2.50 [-1.2, +6.0] vs `a` | 100 |" in t[2]
     assert "+2.50 [-1.2, +6.0] vs `a`" in t[3]  # the one-comparison form of older lines
 

@@ -95,5 +95,7 @@ def test_table_errors(tmp_path, capsys):
 def test_table_of_the_committed_results():
     lines = E.read_results(E.RESULTS)
     table = E.results_table(lines)
-    names = {R.row_name(x) for x in lines}
-    assert table.count("\n") == 2 + len(names)  # one row per experiment
+    names = {R.row_name(x) for x in lines if x.get("role") != "synthetic-val"}
+    assert table.count("\n") == 2 + len(names)  # one row per experiment: synval lines are columns
+    sv = [x for x in lines if x.get("role") == "synthetic-val"]
+    assert sv and all(f"`{x['experiment']}`" in names for x in sv)
