@@ -9,6 +9,10 @@
 //! detections, no writing) for (a) one frame at a time with 2 ONNX Runtime threads (latency)
 //! and (b) 2 frames in parallel with 1 thread each (throughput on 2 cores), the share of time
 //! outside the ONNX graphs, and the ratio to `models/scripts/bench_torch.py` (2 torch threads).
+//!
+//! With a second bundle OTHER (`... REPS BUNDLE OTHER`), both are timed alternately in this one
+//! process (BUNDLE, OTHER, BUNDLE, ... over 5 rounds, both modes) and the ratio OTHER / BUNDLE
+//! of the median ms/scan is printed, e.g. a variant of a bundle against it (PyTorch not run).
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
 use cu_infer::files::{self, FrameJob};
@@ -40,6 +44,9 @@ fn main() {
         .map(PathBuf::from)
         .unwrap_or_else(|| repo.join("models/lite8k-longreal2"));
     let bundle = Bundle::load(&bundle_dir).unwrap();
+    let other = args
+        .get(4)
+        .map(|d| (PathBuf::from(d), Bundle::load(Path::new(d)).unwrap()));
     let size = {
         let p = &bundle.model.config.points;
         (p.image_size[0], p.image_size[1])
@@ -70,28 +77,61 @@ fn main() {
         times.iter().for_each(|t| sum.add(t));
         (wall, sum, times.len())
     };
+    let detector = |b: &Bundle, sessions: usize, intra_threads: usize| {
+        Detector::new(
+            b.clone(),
+            DetectorOptions {
+                sessions,
+                intra_threads,
+                ..Default::default()
+            },
+        )
+        .unwrap()
+    };
+    if let Some((other_dir, other)) = other {
+        // (one at a time, 2 intra-op threads) and (2 in parallel, 1 thread), A and B each
+        let modes = [
+            (1, 2, "one frame at a time, 2 ORT threads"),
+            (2, 1, "2 frames in parallel, 1 ORT thread"),
+        ];
+        println!(
+            "cu-infer, {} full scans x {reps} of {}, 2 cores; A = {}, B = {}, alternately, 5 rounds:",
+            jobs.len(),
+            root.path().display(),
+            bundle_dir.display(),
+            other_dir.display()
+        );
+        for (sessions, intra, what) in modes {
+            let (a, b) = (
+                detector(&bundle, sessions, intra),
+                detector(&other, sessions, intra),
+            );
+            run(&a, sessions);
+            run(&b, sessions);
+            let (mut ta, mut tb) = (Vec::new(), Vec::new());
+            for _ in 0..5 {
+                ta.push(run(&a, sessions).0);
+                tb.push(run(&b, sessions).0);
+            }
+            let median = |v: &[f64]| {
+                let mut s = v.to_vec();
+                s.sort_by(f64::total_cmp);
+                s[s.len() / 2]
+            };
+            let (ma, mb) = (median(&ta), median(&tb));
+            println!(
+                "  {what}: A {ma:7.1} ms/scan (rounds {ta:.1?}), B {mb:7.1} ({tb:.1?}), B / A {:.3}",
+                mb / ma
+            );
+        }
+        return;
+    }
     // warm-up + latency: one frame at a time, 2 intra-op threads
-    let lat = Detector::new(
-        bundle.clone(),
-        DetectorOptions {
-            sessions: 1,
-            intra_threads: 2,
-            ..Default::default()
-        },
-    )
-    .unwrap();
+    let lat = detector(&bundle, 1, 2);
     run(&lat, 1);
     let (ms_lat, sum_lat, n) = run(&lat, 1);
     drop(lat);
-    let thr = Detector::new(
-        bundle,
-        DetectorOptions {
-            sessions: 2,
-            intra_threads: 1,
-            ..Default::default()
-        },
-    )
-    .unwrap();
+    let thr = detector(&bundle, 2, 1);
     run(&thr, 2);
     let (ms_thr, sum_thr, _) = run(&thr, 2);
     let outside =
