@@ -534,18 +534,23 @@ class Runner:
     def detect_step(self, k: int | None, tag: str = "", e: EvalSet | None = None) -> dict:
         root, all_ids = self.eval_set(e)
         ids = KittiRoot(root).read_split(str(self.fold_split(k, "test") if k is not None else all_ids))
+        secs = self._detect(root, ids, self.bundle(k, tag), self.det_dir(tag, e), max(1, self.exp.train.threads),
+                            self.dir / f"{_fold_tag(k)}detect{_suffix(tag, self._set_tag(e))}.out")
+        return {"frames": len(ids), "seconds": round(secs, 1), "bundle": portable_path(self.bundle(k, tag))}
+
+    def _detect(self, root: Path, ids: list[str], bundle: Path, out: Path, jobs: int, log: Path) -> float:
+        """``cu detect`` of ``ids``' scans of ``root`` into ``out`` (``jobs`` frames at a time);
+        its wall seconds. Fails when a frame has no result."""
         need_cu(self.cu)
-        out = self.det_dir(tag, e)
         out.mkdir(parents=True, exist_ok=True)
-        scans = [str(KittiRoot(root).velodyne(i)) for i in ids]
         t0 = time.time()
-        run_logged([str(self.cu), "detect", *scans, "--model", str(self.bundle(k, tag)), "--out", str(out),
-                    "--jobs", str(max(1, self.exp.train.threads)), "-q"],
-                   self.dir / f"{_fold_tag(k)}detect{_suffix(tag, self._set_tag(e))}.out")
+        run_logged([str(self.cu), "detect", *[str(KittiRoot(root).velodyne(i)) for i in ids], "--model", str(bundle),
+                    "--out", str(out), "--jobs", str(jobs), "-q"], log)
+        secs = time.time() - t0
         missing = [i for i in ids if not (out / f"{i}.txt").exists()]
         if missing:
             raise RuntimeError(f"cu detect wrote no result for {len(missing)} frames, e.g. {missing[:3]}")
-        return {"frames": len(ids), "seconds": round(time.time() - t0, 1), "bundle": portable_path(self.bundle(k, tag))}
+        return secs
 
     def eval_step(self, tag: str = "", e: EvalSet | None = None, loss: str | None = None,
                   epoch: int | None = None) -> dict:
@@ -654,17 +659,9 @@ class Runner:
         root, split = self._synval_ids(e)
         ids = KittiRoot(root).read_split(str(split))
         bundle = self._synval_bundle(k)
-        need_cu(self.cu)
         tag = eval_set_name(e)
-        out = self.dir / f"det-{tag}"
-        out.mkdir(parents=True, exist_ok=True)
-        load0, t0 = os.getloadavg()[0], time.time()
-        run_logged([str(self.cu), "detect", *[str(KittiRoot(root).velodyne(i)) for i in ids], "--model", str(bundle),
-                    "--out", str(out), "--jobs", "1", "-q"], self.dir / f"{_fold_tag(k)}detect-{tag}.out")
-        secs = time.time() - t0
-        missing = [i for i in ids if not (out / f"{i}.txt").exists()]
-        if missing:
-            raise RuntimeError(f"cu detect wrote no result for {len(missing)} frames, e.g. {missing[:3]}")
+        load0 = os.getloadavg()[0]
+        secs = self._detect(root, ids, bundle, self.dir / f"det-{tag}", 1, self.dir / f"{_fold_tag(k)}detect-{tag}.out")
         return {"frames": len(ids), "seconds": round(secs, 1), "ms_per_scan": round(1000 * secs / max(1, len(ids)), 1),
                 "load_average": [round(load0, 2), round(os.getloadavg()[0], 2)], "fold": k,
                 "bundle": portable_path(bundle)}
@@ -701,18 +698,8 @@ class Runner:
         if ds is not None and ds.synth is not None and not root.is_dir():
             make_dataset(e.root, root, ds.synth, self.cu)
         self.steps_dir.mkdir(parents=True, exist_ok=True)
-        for s in self.synval_plan(e):
-            if self.record(s.name):
-                continue
-            with StepLock(self.steps_dir / f"{s.name}.lock") as got:
-                if not got:
-                    raise RuntimeError(f"another process holds {s.name} of {self.exp.name}")
-                print(f"experiment {self.exp.name}: {s.name} ...", file=sys.stderr, flush=True)
-                t0 = time.time()
-                rec = s.fn(self)
-                self._write_json(self.steps_dir / f"{s.name}.json",
-                                 {"step": s.name, "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                                  "wall_seconds": round(time.time() - t0, 1), **rec})
+        if not self.run_steps(self.synval_plan(e), wait=False):
+            raise RuntimeError(f"another process holds a synval step of {self.exp.name}")
 
     # -- running
 
@@ -723,6 +710,11 @@ class Runner:
         if only_fold is not None:
             tag = _fold_tag(only_fold)
             steps = [s for s in steps if s.name == "folds" or s.name.startswith(tag)]
+        return self.run_steps(steps, wait)
+
+    def run_steps(self, steps: list[Step], wait: bool = True) -> bool:
+        """Runs each of ``steps`` not yet done once the steps it comes after are, each under its
+        lock (``wait``: while another process holds one, wait for it); True when all are done."""
         done = {s.name for s in steps if self.record(s.name)}
         while True:
             progressed, blocked = False, False
