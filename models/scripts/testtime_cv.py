@@ -15,6 +15,7 @@ N --groups RUN/splits/groups.tsv`` scores the pooled set, and ``cu eval --compar
 against the bundles as they are (B - A: the variant minus them, drive bootstrap).
 
     models/scripts/testtime_cv.py ~/.cache/cu/runs/default-recipe-cv OUT [--posts 48,32,24,16] [--int8]
+    models/scripts/testtime_cv.py --int8-bundle models/lite8k-longreal2 OUT   # one bundle's int8 variant only
 
 Writes OUT/<variant>/ (detections), OUT/<variant>.json (the evaluation), OUT/compare-<variant>.json,
 OUT/bundle-<variant>-foldK/ and prints one line per variant. CU: the cu binary (default the
@@ -93,10 +94,19 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=(__doc__ or "").split("\n\n")[0])
     ap.add_argument("run", type=Path, help="a finished cross-validation run directory (cumodels.experiment)")
     ap.add_argument("out", type=Path)
+    ap.add_argument("--int8-bundle", action="store_true",
+                    help="RUN is a bundle: write its int8-RCNN variant to OUT (with its torch/ linked, for the bench) "
+                    "and stop")
     ap.add_argument("--posts", default="48,32,24,16", help="proposal counts to try (comma-separated)")
     ap.add_argument("--int8", action="store_true", help="also the int8 RCNN (ONNX Runtime dynamic quantisation)")
     ap.add_argument("--bootstrap", type=int, default=1000)
     a = ap.parse_args()
+    if a.int8_bundle:
+        int8_variant(a.run, a.out)
+        if (a.run / "torch").is_dir() and not (a.out / "torch").exists():
+            (a.out / "torch").symlink_to((a.run / "torch").resolve())
+        print(f"wrote {a.out} (the RCNN of {a.run} quantised to int8)")
+        return 0
     cu = cu_binary()
     if not cu.is_file():
         sys.exit(f"testtime_cv.py: no cu binary at {cu} (make build, or set CU)")
