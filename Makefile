@@ -45,6 +45,7 @@ lint: setup
 	cargo clippy $(TEST_PROFILE) --workspace --all-targets --locked -- -D warnings
 	RUSTDOCFLAGS="-D warnings" cargo doc $(TEST_PROFILE) --workspace --no-deps --locked
 	scripts/check_deps.sh
+	scripts/check_features.sh
 
 test: shared-check lint test-scripts test-models test-py test-rust
 

@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # Tests of the shell side of `make` (run by `make test`, a few seconds, no network):
 #   - scripts/check_deps.sh fails when `cargo tree` fails, and catches clap in cu-infer;
+#   - scripts/check_features.sh fails when `cargo tree` fails, and names a crate that make
+#     test's build would compile with more features than make demo's;
 #   - scripts/venv.sh names the package to install where `python3 -m venv` cannot work
 #     (Debian without python3-venv), and leaves no half-made environment;
 #   - `make demo` sets up its venv (ONNX Runtime only) before the release build, and the two
@@ -46,6 +48,29 @@ set -e
 expect "check_deps.sh fails when cu-infer pulls in clap (rc $rc)" test "$rc" -eq 1
 expect "check_deps.sh names clap in cu-infer" \
   grep -q 'cu-infer must not depend on: clap' <<<"$out"
+
+# --- check_features.sh with a failing cargo tree, and with a crate whose features differ ---
+mkdir -p "$tmp/feat"
+cat > "$tmp/feat/cargo" <<'SH'
+#!/bin/sh
+case " $* " in
+  *" --workspace "*) printf 'serde v1.0.230|alloc,default,std\nclap v4.6.10|std (*)\n' ;;
+  *) printf 'cu-cli v0.1.0 (/x)|\nserde v1.0.230|default,std\nclap v4.6.10|std\n' ;;
+esac
+SH
+chmod +x "$tmp/feat/cargo"
+set +e
+out=$(PATH="$tmp/broken:$PATH" scripts/check_features.sh 2>&1); rc=$?
+set -e
+expect "check_features.sh fails when cargo tree fails (rc $rc)" test "$rc" -ne 0
+expect "check_features.sh says cargo tree failed" grep -q 'cargo tree -p cu-cli failed' <<<"$out"
+set +e
+out=$(PATH="$tmp/feat:$PATH" scripts/check_features.sh 2>&1); rc=$?
+set -e
+expect "check_features.sh fails on a feature make test adds (rc $rc)" test "$rc" -eq 1
+expect "check_features.sh names the crate and the feature" grep -q 'serde v1.0.230: alloc$' <<<"$out"
+expect "check_features.sh does not name a crate whose features agree" \
+  bash -c '! grep -q "clap" <<<"$0"' "$out"
 
 # --- venv.sh with a Python whose venv module is missing (Debian without python3-venv) ---
 cat > "$tmp/python3.11" <<'SH'
