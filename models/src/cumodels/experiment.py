@@ -524,8 +524,9 @@ class Runner:
     # -- detection and evaluation
 
     def eval_set(self, e: EvalSet | None = None) -> tuple[Path, Path]:
-        """The evaluated root and its id list (all the cv frames, or an ``eval`` set's split)."""
-        if self.exp.cv:
+        """The evaluated root and its id list: all the cv frames, or set ``e``'s split (default
+        the first ``eval`` set; ``synval`` gives its own set to a cv experiment too)."""
+        if self.exp.cv and e is None:
             return root_of(self.exp.cv.root), self.dir / "splits" / "all.txt"
         e = e or self.exp.eval_sets[0]
         root = root_of(e.root)
@@ -651,12 +652,8 @@ class Runner:
             self._need_done(f"{_fold_tag(k)}export{_suffix(vtag)}")
         return self.bundle(k, vtag)
 
-    def _synval_ids(self, e: EvalSet) -> tuple[Path, Path]:
-        root = root_of(e.root)
-        return root, KittiRoot(root).resolve_split(self.split_of(root, root_label(e.root), e.split, e.first))
-
     def synval_detect(self, k: int | None, e: EvalSet) -> dict:
-        root, split = self._synval_ids(e)
+        root, split = self.eval_set(e)
         ids = KittiRoot(root).read_split(str(split))
         bundle = self._synval_bundle(k)
         tag = eval_set_name(e)
@@ -667,7 +664,7 @@ class Runner:
                 "bundle": portable_path(bundle)}
 
     def synval_eval(self, k: int | None, e: EvalSet) -> dict:
-        root, split = self._synval_ids(e)
+        root, split = self.eval_set(e)
         need_cu(self.cu)
         tag = eval_set_name(e)
         det = self.record(f"{_fold_tag(k)}detect-{tag}") or {}
