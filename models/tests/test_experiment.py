@@ -406,6 +406,15 @@ def test_realcal_table_reads_the_recalibrated_report():
     assert "| y | 0.300 / 1.04 / 0.90 | 0.012 / 1.04 / 0.90 |" in t  # raw: the recovery before the map
     assert "| corner y | 0.200 / 1.04 / 0.90 | - |" in t
     assert "no recalibrated report" in realcal.table({})
+    # --unmapped auto: a map no better than no map (y here is better; corner y has no calibrated
+    # score, so it stays mapped; a tie counts as no better).
+    assert realcal.no_better_than_raw(summary) == []
+    al = summary["recalibrated"]["thresholds"][0]["all"]
+    al["params"].append({"name": "ry", "recovered": s, "calibrated": {**s, "ece": 0.05}})
+    al["params"].append({"name": "x", "recovered": s, "calibrated": s})
+    al["corner_axes"].append({"name": "corner x", "raw": s, "calibrated": {**s, "ece": 0.02}})
+    assert realcal.no_better_than_raw(summary) == ["ry", "x", "corner-x"]
+    assert realcal.no_better_than_raw({}) == []
 
 
 # ----------------------------------------------------------------------------- sources, variants, datasets

@@ -5,7 +5,7 @@
 #![allow(rustdoc::invalid_html_tags)]
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
-use cu_core::uncertainty_maps::CalibrationMethod;
+use cu_core::uncertainty_maps::{CalibrationMethod, Quantity};
 use std::path::PathBuf;
 
 /// cu: LiDAR 3D object detection with per-corner uncertainty, and an exact, fast KITTI
@@ -85,6 +85,11 @@ pub struct CalibrateArgs {
     /// A detection counts when it is matched to a GT box at this 3D IoU.
     #[arg(long, default_value_t = 0.5, value_name = "IOU")]
     pub min_iou: f64,
+    /// Leave these quantities unmapped (comma-separated: x y z h w l ry corner-x corner-y
+    /// corner-z): their calibrated values are the raw ones. For the quantities whose maps,
+    /// fitted on other drives, score worse than no map on held-out ones.
+    #[arg(long, value_name = "Q,...", value_delimiter = ',', value_parser = Quantity::parse)]
+    pub unmapped: Vec<Quantity>,
     /// How to name the dataset in model.json (default: --data as given).
     #[arg(long, value_name = "TEXT")]
     pub dataset: Option<String>,

@@ -65,6 +65,7 @@ pub fn run(a: CalibrateArgs, quiet: bool) -> Result<ExitCode> {
             .collect(),
         bundle: RequiredBundle::of(&bundle_ref(&bundle), cu_core::sidecar::DigestLevel::Raw)
             .or_any_of(&folds),
+        unmapped: a.unmapped.clone(),
     };
     let pb = bar(ids.len(), "calibrate", quiet);
     let report = calibrate(&cfg, &|| pb.inc(1))

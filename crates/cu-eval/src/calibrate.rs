@@ -19,7 +19,7 @@ use crate::explain::recalibrated::{self, ThresholdScores};
 use crate::explain::recalibration::{self, FitConfig};
 use crate::explain::{ExplainConfig, ExplainError, Progress, Result, analyse};
 use cu_core::kitti::{ObjectType, read_split, write_atomic};
-use cu_core::uncertainty_maps::{CalibrationMethod, CalibrationSection, MatchingRule};
+use cu_core::uncertainty_maps::{CalibrationMethod, CalibrationSection, MatchingRule, Quantity};
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
@@ -53,6 +53,10 @@ pub struct CalibrateConfig {
     /// ([`cu_core::sidecar::DigestLevel::Raw`], so an already calibrated bundle refits on its
     /// own detections), or maps fitted on another bundle's outputs would be written into it.
     pub bundle: crate::explain::origin::RequiredBundle,
+    /// Quantities left unmapped
+    /// ([`cu_core::uncertainty_maps::BoxCalibration::unmap`]): their calibrated values are
+    /// their raw ones.
+    pub unmapped: Vec<Quantity>,
 }
 
 /// What [`calibrate`] fitted.
@@ -213,8 +217,11 @@ pub fn calibrate(cfg: &CalibrateConfig, on_frame: &(dyn Fn() + Sync)) -> Result<
         min_iou: cfg.min_iou,
         ..FitConfig::default()
     };
-    let maps = recalibration::fit(&analysis.records, &cfg.split, &fit_cfg)
+    let mut maps = recalibration::fit(&analysis.records, &cfg.split, &fit_cfg)
         .map_err(|e| ExplainError::Config(format!("{e} (split {})", cfg.split_file.display())))?;
+    for &q in &cfg.unmapped {
+        maps.unmap(q);
+    }
     let section = CalibrationSection {
         method: cfg.method,
         dataset: cfg.dataset.clone(),

@@ -17,7 +17,11 @@ what a bundle calibrated on the frames it was trained on gets, measured on held-
 
 With ``--final BUNDLE --out DIR``: the maps of ``BUNDLE`` (the recipe retrained on every frame)
 are fitted on all the out-of-fold sidecars (``--det-bundles`` every fold's bundle) and written
-to ``DIR``: what the shipped bundle applies.
+to ``DIR``: what the shipped bundle applies. ``--unmapped auto`` (the default) leaves unmapped
+(``cu calibrate --unmapped``) each quantity whose maps scored no better than no map on the held-out
+drives (calibrated ECE >= raw ECE in the nested table): a choice made on that table, so its
+"calibrated" figures for the quantities left unmapped are their raw ones. ``--unmapped none``
+maps every quantity; a comma-separated list names them.
 
 Each step is skipped when its output exists (rerun to resume); ``--force`` redoes them.
 """
@@ -35,13 +39,15 @@ from .provenance import portable_path
 
 
 def _calibrate(r: Runner, model: Path, split: Path, det: Path, det_bundles: list[Path], out: Path,
-               method: str, log: Path) -> None:
+               method: str, log: Path, unmapped: list[str] | None = None) -> None:
     root = r.eval_set()[0]
     argv = [str(r.cu), "calibrate", "--data", str(root), "--split", str(split), "--model", str(model),
             "--det", str(det), "--out", str(out), "--method", method, "--dataset", r.exp.cv.root, "-q"]
     others = [b for b in det_bundles if b.resolve() != model.resolve()]
     if others:
         argv += ["--det-bundles", ",".join(str(b) for b in others)]
+    if unmapped:
+        argv += ["--unmapped", ",".join(unmapped)]
     run_logged(argv, log)
 
 
@@ -122,6 +128,22 @@ def table(summary: dict) -> str:
     return "\n".join(rows) + "\n"
 
 
+def no_better_than_raw(summary: dict) -> list[str]:
+    """The quantities (``cu calibrate --unmapped`` names) whose calibrated ECE at the first
+    matching threshold is no lower than their raw ECE (for a box parameter, the recovery's
+    before the map), in the order of the table."""
+    levels = (summary.get("recalibrated") or {}).get("thresholds") or []
+    if not levels:
+        return []
+    al = levels[0]["all"]
+    out = []
+    for q in al.get("params", []) + al.get("corner_axes", []):
+        raw, cal = q.get("recovered") or q.get("raw"), q.get("calibrated")
+        if raw and cal and cal["ece"] >= raw["ece"]:
+            out.append(q["name"].replace(" ", "-"))
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m cumodels.realcal", description=__doc__.split("\n")[0])
     ap.add_argument("name", help="a finished cross-validated experiment (models/experiments/NAME.json)")
@@ -129,6 +151,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--bootstrap", type=int, default=1000, help="cu explain --bootstrap N (0: none)")
     ap.add_argument("--final", type=Path, help="the recipe retrained on every frame: fit its maps on all folds")
     ap.add_argument("--out", type=Path, help="with --final: where the calibrated bundle is written")
+    ap.add_argument("--unmapped", default="auto", metavar="auto|none|Q,...",
+                    help="with --final: the quantities left unmapped (default auto: those whose maps scored no "
+                    "better than no map on the held-out drives)")
     ap.add_argument("--runs", type=Path, help="run directories' parent (default $CU_RUNS or ~/.cache/cu/runs)")
     ap.add_argument("--cu", type=Path, help="the cu binary (default $CU, or the release build)")
     ap.add_argument("--fit", default="out-of-fold", choices=["out-of-fold", "in-sample"],
@@ -149,9 +174,12 @@ def main(argv: list[str] | None = None) -> int:
         if a.final is not None:
             assert r.exp.cv is not None
             bundles = [r.bundle(k) for k in range(r.exp.cv.folds)]
+            unmapped = {"auto": no_better_than_raw(summary), "none": []}.get(
+                a.unmapped, [q for q in a.unmapped.split(",") if q])
             _calibrate(r, a.final, r.dir / "splits" / "all.txt", r.pooled, bundles, a.out, a.method,
-                       r.dir / f"realcal-{a.method}" / "final-calibrate.out")
-            sys.stdout.write(f"calibrated {a.final} on every out-of-fold sidecar: {a.out}\n")
+                       r.dir / f"realcal-{a.method}" / "final-calibrate.out", unmapped)
+            sys.stdout.write(f"calibrated {a.final} on every out-of-fold sidecar: {a.out}"
+                             f" (unmapped: {', '.join(unmapped) or 'none'})\n")
     except (ExperimentError, RuntimeError) as e:
         print(f"cumodels.realcal: {e}", file=sys.stderr)
         return 1

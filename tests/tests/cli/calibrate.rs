@@ -142,6 +142,52 @@ fn calibrate_fits_deterministically_detect_applies_it_and_val_is_refused() {
         }
     }
     assert!(n > 0, "no detection to compare");
+
+    // --unmapped: ry and the corner y axis keep their raw values, the rest is the same fit;
+    // an unknown name is refused before anything runs.
+    let un = tmp.path().join("cal-unmapped");
+    let args = ["--det", det_s, "--unmapped", "ry,corner-y"];
+    let o = calibrate(&root, "train", &plain, &un, &args);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let u: Value = serde_json::from_slice(&std::fs::read(un.join("model.json")).unwrap()).unwrap();
+    let (mu, mj) = (&u["calibration"]["maps"], &j["calibration"]["maps"]);
+    assert_eq!(mu["params"]["ry"]["n"], 0);
+    assert_eq!(mu["corner_axes"]["y"]["n"], 0);
+    assert_eq!(mu["params"]["ry"]["isotonic"]["second_moment_factor"], 1.0);
+    assert!(mj["params"]["ry"]["n"].as_u64().unwrap() > 0);
+    for p in ["x", "y", "z", "h", "w", "l"] {
+        assert_eq!(mu["params"][p], mj["params"][p], "{p}");
+    }
+    assert_eq!(mu["corner_axes"]["x"], mj["corner_axes"]["x"]);
+    let out_un = tmp.path().join("out-unmapped");
+    let o = detect(&un, &root, &out_un);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let mut n = 0;
+    for id in ["000000", "000001"] {
+        let c = Sidecar::read(&out_un.join(format!("{id}.json"))).unwrap();
+        for d in &c.detections {
+            let k = d.calibrated.as_ref().expect("calibrated values");
+            assert_eq!(k.variances.ry, k.recovered_variances.ry);
+            assert_ne!(k.variances.x, k.recovered_variances.x);
+            n += 1;
+        }
+    }
+    assert!(n > 0, "no detection to compare");
+    let bad = tmp.path().join("cal-bad");
+    let o = calibrate(
+        &root,
+        "train",
+        &plain,
+        &bad,
+        &["--det", det_s, "--unmapped", "yaw"],
+    );
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        stderr(&o).contains("unknown calibrated quantity `yaw`"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!bad.exists());
 }
 
 /// Cross-fitting: the sidecars of one bundle (a fold's) fit the maps of another (the recipe

@@ -169,6 +169,89 @@ impl BoxCalibration {
     }
 }
 
+/// One quantity a [`BoxCalibration`] maps: a box parameter (index into
+/// [`crate::recovery::PARAM_NAMES`]) or a corner axis (0, 1, 2 for x, y, z).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Quantity {
+    /// A box parameter: `x y z h w l ry`.
+    Param(usize),
+    /// A corner axis: the x, y or z components of the 8 corners.
+    CornerAxis(usize),
+}
+
+impl Quantity {
+    /// The 10 quantities: the 7 box parameters, then the 3 corner axes.
+    pub const ALL: [Self; 10] = [
+        Self::Param(0),
+        Self::Param(1),
+        Self::Param(2),
+        Self::Param(3),
+        Self::Param(4),
+        Self::Param(5),
+        Self::Param(6),
+        Self::CornerAxis(0),
+        Self::CornerAxis(1),
+        Self::CornerAxis(2),
+    ];
+
+    /// Its name: `x` ... `ry`, `corner-x`, `corner-y`, `corner-z`.
+    pub fn name(self) -> String {
+        match self {
+            Self::Param(p) => crate::recovery::PARAM_NAMES[p % 7].to_string(),
+            Self::CornerAxis(a) => format!("corner-{}", ["x", "y", "z"][a % 3]),
+        }
+    }
+
+    /// Parses [`Quantity::name`] (also `corner_x` and `corner x`).
+    ///
+    /// # Errors
+    /// [`CoreError::Invalid`] for any other text, listing the names.
+    pub fn parse(text: &str) -> Result<Self> {
+        let t = text.trim().replace(['_', ' '], "-");
+        Self::ALL
+            .into_iter()
+            .find(|q| q.name() == t)
+            .ok_or_else(|| {
+                let names: Vec<String> = Self::ALL.iter().map(|q| q.name()).collect();
+                CoreError::Invalid(format!(
+                    "unknown calibrated quantity `{text}` (one of {})",
+                    names.join(", ")
+                ))
+            })
+    }
+}
+
+impl BoxCalibration {
+    /// The calibrator of `q`.
+    pub fn calibrator(&self, q: Quantity) -> &Calibrator {
+        match q {
+            Quantity::Param(p) => self.params.as_array()[p % 7],
+            Quantity::CornerAxis(a) => self.corner_axes.as_array()[a % 3],
+        }
+    }
+
+    /// Leaves `q` unmapped: its maps become [`Calibrator::identity`] (`n` 0), so its
+    /// calibrated values are its raw ones (for a box parameter, the recovery's). For a
+    /// quantity whose maps, fitted on other drives, score worse on held-out ones than no map.
+    pub fn unmap(&mut self, q: Quantity) {
+        match q {
+            Quantity::Param(p) => {
+                let mut a = self.params.as_array().map(Clone::clone);
+                a[p % 7] = Calibrator::identity(Family::Gaussian);
+                self.params = ParamCalibrators::from_array(a);
+            }
+            Quantity::CornerAxis(a) => {
+                let id = Calibrator::identity(Family::Laplace);
+                match a % 3 {
+                    0 => self.corner_axes.x = id,
+                    1 => self.corner_axes.y = id,
+                    _ => self.corner_axes.z = id,
+                }
+            }
+        }
+    }
+}
+
 /// Which map of a [`BoxCalibration`] a detector applies
 /// ([`super::CalibrationSection::method`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -263,8 +346,37 @@ mod tests {
         let mut bad = cal.clone();
         bad.params.h.family = Family::Laplace;
         assert!(bad.validate().is_err());
-        let mut bad = cal;
+        let mut bad = cal.clone();
         bad.corner_axes.y.isotonic.raw.swap(1, 2);
         assert!(bad.validate().is_err());
+        // Unmapping a quantity gives it the identity maps and leaves the others as they were.
+        let mut un = cal.clone();
+        for name in ["ry", "corner_y"] {
+            let Ok(q) = Quantity::parse(name) else {
+                panic!("{name} does not parse");
+            };
+            un.unmap(q);
+        }
+        assert!(un.validate().is_ok());
+        assert_eq!(un.params.ry, Calibrator::identity(Family::Gaussian));
+        assert_eq!(un.corner_axes.y, Calibrator::identity(Family::Laplace));
+        assert_eq!(
+            (&un.params.x, &un.corner_axes.x),
+            (&cal.params.x, &cal.corner_axes.x)
+        );
+        for q in Quantity::ALL {
+            let changed = un.calibrator(q) != cal.calibrator(q);
+            assert_eq!(
+                changed,
+                ["ry", "corner-y"].contains(&q.name().as_str()),
+                "{}",
+                q.name()
+            );
+            assert_eq!(Quantity::parse(&q.name()).ok(), Some(q));
+        }
+        let Err(e) = Quantity::parse("yaw") else {
+            panic!("yaw parsed");
+        };
+        assert!(e.to_string().contains("corner-z"), "{e}");
     }
 }

@@ -68,7 +68,9 @@ pub mod section;
 
 pub use family::{Family, Sample};
 pub use isotonic::{IsotonicCdf, MAX_KNOTS, pav};
-pub use maps::{AxisCalibrators, BoxCalibration, CalibrationMethod, Calibrator, ParamCalibrators};
+pub use maps::{
+    AxisCalibrators, BoxCalibration, CalibrationMethod, Calibrator, ParamCalibrators, Quantity,
+};
 pub use scaling::{ScalingObjective, VarianceScaling};
 pub use scores::{Applied, LEVELS, Scores, score};
 pub use section::{CalibratedBox, CalibrationSection, MatchingRule};

@@ -1,0 +1,55 @@
+"""Screening: would one corner-axis map per corner row (0-3, 4-7) help on held-out drives?
+
+    .venv/bin/python models/scripts/corner_rows.py ~/.cache/cu/runs/default-recipe-cv
+
+Reads a finished ``python -m cumodels.realcal NAME`` run (``RUN/realcal-isotonic/explain/
+detections.json``: each matched box's 8 x 3 corner errors and raw Laplace scales) and the run's
+folds (``RUN/splits/foldK-test.txt``). Per corner axis, each corner's error is mapped through its
+Laplace CDF (the PIT value); for each fold an isotonic map (the empirical CDF of those values) is
+fitted on the other folds' boxes, once for all 8 corners and once per row of 4, and the fold's own
+values go through it. Printed: the ECE over 19 central-interval levels of the raw values and of
+each cross-fitted map, and the mean corner error per corner.
+"""
+import json
+import sys
+
+import numpy as np
+
+if len(sys.argv) != 2:
+    sys.exit("usage: corner_rows.py RUN (a finished cumodels.realcal run directory)")
+run = sys.argv[1]
+d = json.load(open(f"{run}/realcal-isotonic/explain/detections.json"))
+fold = {}
+for k in range(4):
+    for i in open(f"{run}/splits/fold{k}-test.txt").read().split():
+        fold[i] = k
+m = [r for r in d if r["matched_gt"] is not None]
+E = np.array([r["gt"]["corner_errors"] for r in m])  # boxes x 8 corners x 3 axes
+S = np.array([r["scales"] for r in m])
+F = np.array([fold[r["frame"]] for r in m])
+U = np.where(E < 0, 0.5 * np.exp(E / S), 1 - 0.5 * np.exp(-E / S))
+levels = np.linspace(0.05, 0.95, 19)
+
+
+def ece(u):
+    return float(np.mean([abs(np.mean(np.abs(u - 0.5) * 2 <= p) - p) for p in levels]))
+
+
+def fit_apply(train, test):
+    s = np.sort(train.ravel())
+    return np.searchsorted(s, test, side="right") / len(s)
+
+
+print(f"{len(m)} matched boxes; mean corner error per corner (GT - predicted):")
+for a, name in enumerate("xyz"):
+    print(f"  {name}: {E[:, :, a].mean(0).round(3).tolist()}")
+print("axis | raw ECE | one map, cross-fitted by fold | one map per row (rows 0-3 / 4-7)")
+for a, name in enumerate("xyz"):
+    one, rows = np.zeros(U.shape[:2]), np.zeros(U.shape[:2])
+    for k in range(4):
+        tr, te = F != k, F == k
+        one[te] = fit_apply(U[tr, :, a], U[te, :, a])
+        for r in (slice(0, 4), slice(4, 8)):
+            rows[te, r] = fit_apply(U[tr, r, a], U[te, r, a])
+    print(f"corner {name} | {ece(U[:, :, a]):.3f} | {ece(one):.3f} | {ece(rows):.3f} "
+          f"({ece(rows[:, :4]):.3f} / {ece(rows[:, 4:]):.3f})")
