@@ -149,6 +149,11 @@ fn calibrate_fits_deterministically_detect_applies_it_and_val_is_refused() {
     let args = ["--det", det_s, "--unmapped", "ry,corner-y"];
     let o = calibrate(&root, "train", &plain, &un, &args);
     assert!(o.status.success(), "{}", stderr(&o));
+    let said = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        said.contains("left unmapped (raw values): ry, corner-y"),
+        "{said}"
+    );
     let u: Value = serde_json::from_slice(&std::fs::read(un.join("model.json")).unwrap()).unwrap();
     let (mu, mj) = (&u["calibration"]["maps"], &j["calibration"]["maps"]);
     assert_eq!(mu["params"]["ry"]["n"], 0);

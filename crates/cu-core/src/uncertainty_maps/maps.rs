@@ -230,6 +230,18 @@ impl BoxCalibration {
         }
     }
 
+    /// The quantities left unmapped ([`BoxCalibration::unmap`]): those whose maps are
+    /// [`Calibrator::identity`], in the order of [`Quantity::ALL`].
+    pub fn unmapped(&self) -> Vec<Quantity> {
+        Quantity::ALL
+            .into_iter()
+            .filter(|&q| {
+                let c = self.calibrator(q);
+                *c == Calibrator::identity(c.family)
+            })
+            .collect()
+    }
+
     /// Leaves `q` unmapped: its maps become [`Calibrator::identity`] (`n` 0), so its
     /// calibrated values are its raw ones (for a box parameter, the recovery's). For a
     /// quantity whose maps, fitted on other drives, score worse on held-out ones than no map.
@@ -364,6 +376,9 @@ mod tests {
             (&un.params.x, &un.corner_axes.x),
             (&cal.params.x, &cal.corner_axes.x)
         );
+        let names: Vec<String> = un.unmapped().iter().map(|q| q.name()).collect();
+        assert_eq!(names, ["ry", "corner-y"]);
+        assert!(cal.unmapped().is_empty());
         for q in Quantity::ALL {
             let changed = un.calibrator(q) != cal.calibrator(q);
             assert_eq!(

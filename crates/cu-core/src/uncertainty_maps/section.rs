@@ -146,10 +146,17 @@ impl CalibrationSection {
         Ok(())
     }
 
-    /// A short description: method, dataset, split and box count.
+    /// A short description: method, dataset, split and box count, and the quantities left
+    /// unmapped ([`BoxCalibration::unmapped`]) if any.
     pub fn describe(&self) -> String {
+        let unmapped: Vec<String> = self.maps.unmapped().iter().map(|q| q.name()).collect();
+        let unmapped = if unmapped.is_empty() {
+            String::new()
+        } else {
+            format!("; left unmapped (raw values): {}", unmapped.join(", "))
+        };
         format!(
-            "{} fitted on split {} of {} ({} boxes matched at 3D IoU >= {})",
+            "{} fitted on split {} of {} ({} boxes matched at 3D IoU >= {}){unmapped}",
             self.method.name(),
             self.split,
             self.dataset,
