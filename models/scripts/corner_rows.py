@@ -10,31 +10,15 @@ fitted on the other folds' boxes, once for all 8 corners and once per row of 4, 
 values go through it. Printed: the ECE over 19 central-interval levels of the raw values and of
 each cross-fitted map, and the mean corner error per corner.
 """
-import json
-import sys
-
 import numpy as np
 
-if len(sys.argv) != 2:
-    sys.exit("usage: corner_rows.py RUN (a finished cumodels.realcal run directory)")
-run = sys.argv[1]
-d = json.load(open(f"{run}/realcal-isotonic/explain/detections.json"))
-fold = {}
-for k in range(4):
-    for i in open(f"{run}/splits/fold{k}-test.txt").read().split():
-        fold[i] = k
-m = [r for r in d if r["matched_gt"] is not None]
+from screen_common import central_ece as ece
+from screen_common import matched_boxes
+
+m, F = matched_boxes("corner_rows.py")
 E = np.array([r["gt"]["corner_errors"] for r in m])  # boxes x 8 corners x 3 axes
 S = np.array([r["scales"] for r in m])
-F = np.array([fold[r["frame"]] for r in m])
 U = np.where(E < 0, 0.5 * np.exp(E / S), 1 - 0.5 * np.exp(-E / S))
-levels = np.linspace(0.05, 0.95, 19)
-
-
-def ece(u):
-    return float(np.mean([abs(np.mean(np.abs(u - 0.5) * 2 <= p) - p) for p in levels]))
-
-
 def fit_apply(train, test):
     s = np.sort(train.ravel())
     return np.searchsorted(s, test, side="right") / len(s)

@@ -11,32 +11,22 @@ and scores the fold's own boxes: ECE over 19 central-interval levels (Gaussian),
 overall and per bin. Variance scaling only (not the isotonic maps `cu calibrate` fits): it
 asks whether the error's growth with range differs from the predicted variance's.
 """
-import json
-import sys
 from math import erf, sqrt
 
 import numpy as np
 
-if len(sys.argv) != 2:
-    sys.exit("usage: distance_bins.py RUN (a finished cumodels.realcal run directory)")
-run = sys.argv[1]
-d = json.load(open(f"{run}/realcal-isotonic/explain/detections.json"))
-fold = {}
-for k in range(4):
-    for i in open(f"{run}/splits/fold{k}-test.txt").read().split():
-        fold[i] = k
-m = [r for r in d if r["matched_gt"] is not None and r["calibrated"]]
+from screen_common import central_ece, matched_boxes
+
+m, F = matched_boxes("distance_bins.py", calibrated=True)
 E = np.array([r["gt"]["param_errors"] for r in m])
 V = np.array([r["calibrated"]["recovered"] for r in m])
-D = np.array([r["distance"] for r in m]); F = np.array([fold[r["frame"]] for r in m])
+D = np.array([r["distance"] for r in m])
 P = ["x", "y", "z", "h", "w", "l", "ry"]
 edges = [0, 20, 40, 1e9]
 B = np.digitize(D, edges[1:-1])
 ncdf = np.vectorize(lambda z: 0.5 * (1 + erf(z / sqrt(2))))
-levels = np.linspace(0.05, 0.95, 19)
 def ece(z):
-    u = ncdf(z)
-    return float(np.mean([abs(np.mean(np.abs(u - 0.5) * 2 <= p) - p) for p in levels]))
+    return central_ece(ncdf(z))
 def fit_factor(e2v, prior=None, n0=20):
     # mean of e^2/v, shrunk toward prior with n0 pseudo-samples
     if prior is None: return float(np.mean(e2v))

@@ -1,0 +1,30 @@
+"""What the calibration screens (``distance_bins.py``, ``corner_rows.py``) share: a finished
+``python -m cumodels.realcal NAME`` run's matched boxes with their folds, and the ECE over 19
+central-interval levels of PIT values."""
+import json
+import sys
+
+import numpy as np
+
+LEVELS = np.linspace(0.05, 0.95, 19)
+
+
+def matched_boxes(script: str, calibrated: bool = False):
+    """The run named by ``sys.argv[1]``: its matched boxes (``RUN/realcal-isotonic/explain/
+    detections.json``; with ``calibrated``, only those with calibrated values) and each box's
+    fold (``RUN/splits/foldK-test.txt``) as an array."""
+    if len(sys.argv) != 2:
+        sys.exit(f"usage: {script} RUN (a finished cumodels.realcal run directory)")
+    run = sys.argv[1]
+    d = json.load(open(f"{run}/realcal-isotonic/explain/detections.json"))
+    fold = {}
+    for k in range(4):
+        for i in open(f"{run}/splits/fold{k}-test.txt").read().split():
+            fold[i] = k
+    m = [r for r in d if r["matched_gt"] is not None and (r["calibrated"] or not calibrated)]
+    return m, np.array([fold[r["frame"]] for r in m])
+
+
+def central_ece(u) -> float:
+    """Mean over ``LEVELS`` of |share of PIT values ``u`` inside the central interval - level|."""
+    return float(np.mean([abs(np.mean(np.abs(u - 0.5) * 2 <= p) - p) for p in LEVELS]))
