@@ -16,6 +16,8 @@ import os
 
 import numpy as np
 
+from screen_common import folds_of
+
 ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
 ap.add_argument("run")
 ap.add_argument("out")
@@ -24,10 +26,7 @@ ap.add_argument("--labels", default="../shared/kitti-real-train/training/label_2
 a = ap.parse_args()
 col = {"y": 12, "h": 8, "w": 9, "l": 10}
 fields = [f for f in "yhwl" if f in a.fields]
-fold = {}
-for k in range(4):
-    for i in open(f"{a.run}/splits/fold{k}-test.txt").read().split():
-        fold[i] = k
+fold = folds_of(a.run)
 
 
 def cars(path):

@@ -1,12 +1,21 @@
-"""What the calibration screens (``distance_bins.py``, ``corner_rows.py``) share: a finished
-``python -m cumodels.realcal NAME`` run's matched boxes with their folds, and the ECE over 19
-central-interval levels of PIT values."""
+"""What the screens (``distance_bins.py``, ``corner_rows.py``, ``box_offsets.py``) share: a
+cross-validation run's folds, a finished ``python -m cumodels.realcal NAME`` run's matched boxes
+with their folds, and the ECE over 19 central-interval levels of PIT values."""
 import json
 import sys
 
 import numpy as np
 
 LEVELS = np.linspace(0.05, 0.95, 19)
+
+
+def folds_of(run: str) -> dict:
+    """Frame id -> fold of a cross-validation run (``RUN/splits/foldK-test.txt``, 4 folds)."""
+    fold = {}
+    for k in range(4):
+        for i in open(f"{run}/splits/fold{k}-test.txt").read().split():
+            fold[i] = k
+    return fold
 
 
 def matched_boxes(script: str, calibrated: bool = False):
@@ -17,10 +26,7 @@ def matched_boxes(script: str, calibrated: bool = False):
         sys.exit(f"usage: {script} RUN (a finished cumodels.realcal run directory)")
     run = sys.argv[1]
     d = json.load(open(f"{run}/realcal-isotonic/explain/detections.json"))
-    fold = {}
-    for k in range(4):
-        for i in open(f"{run}/splits/fold{k}-test.txt").read().split():
-            fold[i] = k
+    fold = folds_of(run)
     m = [r for r in d if r["matched_gt"] is not None and (r["calibrated"] or not calibrated)]
     return m, np.array([fold[r["frame"]] for r in m])
 

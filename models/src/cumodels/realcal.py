@@ -104,14 +104,26 @@ def nested(r: Runner, method: str, bootstrap: int, force: bool, fit: str = "out-
     return out
 
 
+def _first_threshold(summary: dict) -> tuple[dict | None, list[tuple[str, dict | None, dict | None]]]:
+    """The recalibrated report's first matching threshold (3D IoU 0.5) and its rows: (name, raw,
+    calibrated) per box parameter (raw: the correlation-aware recovery before the map), then per
+    corner axis; ``(None, [])`` without a report."""
+    levels = (summary.get("recalibrated") or {}).get("thresholds") or []
+    if not levels:
+        return None, []
+    al = levels[0]["all"]
+    rows = [(q["name"], q.get("recovered") or q.get("raw"), q.get("calibrated"))
+            for q in al.get("params", []) + al.get("corner_axes", [])]
+    return levels[0], rows
+
+
 def table(summary: dict) -> str:
     """Raw against calibrated at the first matching threshold (3D IoU 0.5): ECE / mean z^2 /
     90 % coverage per box parameter (raw: the correlation-aware recovery before the map) and
     per corner axis."""
-    levels = (summary.get("recalibrated") or {}).get("thresholds") or []
-    if not levels:
+    lv, quantities = _first_threshold(summary)
+    if lv is None:
         return "(no recalibrated report in summary.json)\n"
-    lv = levels[0]
     al = lv["all"]
     rows = [f"matched at 3D IoU >= {lv['min_iou']}: {al['n_boxes']} boxes ({al['n_calibrated']} calibrated); "
             "ECE / mean z² / 90 % coverage", "", "| quantity | raw | calibrated |", "|---|---|---|"]
@@ -121,27 +133,15 @@ def table(summary: dict) -> str:
             return "-"
         return f"{s['ece']:.3f} / {s['mean_z2']:.2f} / {s['coverage_50_90_95'][1]:.2f}"
 
-    for q in al.get("params", []):
-        rows.append(f"| {q['name']} | {cell(q.get('recovered') or q.get('raw'))} | {cell(q.get('calibrated'))} |")
-    for q in al.get("corner_axes", []):
-        rows.append(f"| {q['name']} | {cell(q.get('raw'))} | {cell(q.get('calibrated'))} |")
+    rows += [f"| {name} | {cell(raw)} | {cell(cal)} |" for name, raw, cal in quantities]
     return "\n".join(rows) + "\n"
 
 
 def no_better_than_raw(summary: dict) -> list[str]:
     """The quantities (``cu calibrate --unmapped`` names) whose calibrated ECE at the first
-    matching threshold is no lower than their raw ECE (for a box parameter, the recovery's
-    before the map), in the order of the table."""
-    levels = (summary.get("recalibrated") or {}).get("thresholds") or []
-    if not levels:
-        return []
-    al = levels[0]["all"]
-    out = []
-    for q in al.get("params", []) + al.get("corner_axes", []):
-        raw, cal = q.get("recovered") or q.get("raw"), q.get("calibrated")
-        if raw and cal and cal["ece"] >= raw["ece"]:
-            out.append(q["name"].replace(" ", "-"))
-    return out
+    matching threshold is no lower than their raw ECE, in the order of :func:`table`."""
+    return [name.replace(" ", "-") for name, raw, cal in _first_threshold(summary)[1]
+            if raw and cal and cal["ece"] >= raw["ece"]]
 
 
 def main(argv: list[str] | None = None) -> int:

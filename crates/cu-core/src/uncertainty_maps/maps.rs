@@ -242,25 +242,33 @@ impl BoxCalibration {
             .collect()
     }
 
+    /// The calibrator of `q`, to change.
+    fn calibrator_mut(&mut self, q: Quantity) -> &mut Calibrator {
+        let (p, a) = (&mut self.params, &mut self.corner_axes);
+        match q {
+            Quantity::Param(i) => match i % 7 {
+                0 => &mut p.x,
+                1 => &mut p.y,
+                2 => &mut p.z,
+                3 => &mut p.h,
+                4 => &mut p.w,
+                5 => &mut p.l,
+                _ => &mut p.ry,
+            },
+            Quantity::CornerAxis(i) => match i % 3 {
+                0 => &mut a.x,
+                1 => &mut a.y,
+                _ => &mut a.z,
+            },
+        }
+    }
+
     /// Leaves `q` unmapped: its maps become [`Calibrator::identity`] (`n` 0), so its
     /// calibrated values are its raw ones (for a box parameter, the recovery's). For a
     /// quantity whose maps, fitted on other drives, score worse on held-out ones than no map.
     pub fn unmap(&mut self, q: Quantity) {
-        match q {
-            Quantity::Param(p) => {
-                let mut a = self.params.as_array().map(Clone::clone);
-                a[p % 7] = Calibrator::identity(Family::Gaussian);
-                self.params = ParamCalibrators::from_array(a);
-            }
-            Quantity::CornerAxis(a) => {
-                let id = Calibrator::identity(Family::Laplace);
-                match a % 3 {
-                    0 => self.corner_axes.x = id,
-                    1 => self.corner_axes.y = id,
-                    _ => self.corner_axes.z = id,
-                }
-            }
-        }
+        let c = self.calibrator_mut(q);
+        *c = Calibrator::identity(c.family);
     }
 }
 
