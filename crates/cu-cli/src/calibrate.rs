@@ -1,11 +1,11 @@
 //! `cu calibrate`: validate flags, detect the split when no sidecars are given, call
 //! `cu_eval::calibrate`, write and reload the calibrated bundle, print the report's summary.
 
-use crate::args::CalibrateArgs;
 use crate::detect::{bundle_ref, detect_split};
 use crate::output::{errln, out, outln};
 use crate::progress::bar;
 use anyhow::{Context, Result, bail};
+use cu_args::CalibrateArgs;
 use cu_core::kitti::ObjectType;
 use cu_core::uncertainty_maps::CalibrationMethod;
 use cu_eval::calibrate::{CalibrateConfig, calibrate, refuse_val, write_bundle};

@@ -1,9 +1,9 @@
 //! `cu check`: flags -> `cu_eval::check::check_split` -> printed summary.
 
-use crate::args::CheckArgs;
 use crate::output::{errln, out};
 use crate::progress::bar;
 use anyhow::Result;
+use cu_args::CheckArgs;
 use cu_core::kitti::read_split;
 use cu_eval::check::check_split;
 use std::process::ExitCode;

@@ -2,10 +2,10 @@
 //! detection that `cu eval`, `cu explain` and `cu calibrate` run first
 //! (`cu_infer::run::detect_split`).
 
-use crate::args::DetectArgs;
 use crate::output::{errln, out, outln};
 use crate::progress::bar;
 use anyhow::Result;
+use cu_args::DetectArgs;
 use cu_infer::run::{self, FramesRun, ScanDetection, SplitDetection};
 use cu_infer::{Bundle, FrameReport};
 use indicatif::ProgressBar;

@@ -1,11 +1,11 @@
 //! `cu eval`: validate flags, load the split (detecting it first without `--pred`),
 //! evaluate (or bootstrap, or compare), print cu-eval's reports.
 
-use crate::args::EvalArgs;
 use crate::detect::detect_split;
 use crate::output::{errln, out};
 use crate::progress::bar;
 use anyhow::{Context, Result, bail};
+use cu_args::EvalArgs;
 use cu_eval::bootstrap::{BootstrapConfig, PredSet, Units, bootstrap, compare};
 use cu_eval::diagnose::{Diagnosis, diagnose};
 use cu_eval::{Class, evaluate, load_split};

@@ -1,11 +1,11 @@
 //! `cu explain`: flags -> `ExplainOptions` (validated once) -> detection when needed ->
 //! `cu_explain::explain` -> what it found and wrote (`cu_explain::text::Outcome`).
 
-use crate::args::ExplainArgs;
 use crate::detect::{bundle_ref, detect_split};
 use crate::output::{errln, out};
 use crate::progress::bar;
 use anyhow::{Context, Result, bail};
+use cu_args::ExplainArgs;
 use cu_eval::explain::{ClaimsBootstrap, ExplainConfig, ExplainOptions};
 use cu_explain::text::Outcome;
 use cu_explain::{RenderConfig, explain};

@@ -1,9 +1,8 @@
-//! The `cu` command: flags are parsed into [`args::Cli`], validated into a per-command
+//! The `cu` command: flags are parsed into [`cu_args::Cli`], validated into a per-command
 //! config, handed to one library call, and the result rendered. Every error is printed once,
 //! here, and mapped to an exit code: 0 success, 2 bad input or failure, 130 interrupted
 //! (SIGINT / SIGTERM, [`interrupt`]), 141 stdout closed by its reader ([`output`]).
 
-mod args;
 mod calibrate;
 mod check;
 mod detect;
@@ -15,31 +14,32 @@ mod progress;
 mod synth;
 
 use clap::Parser;
+use cu_args::{Cli, Command};
 use output::errln;
 use std::process::ExitCode;
 
 fn main() -> ExitCode {
-    let cli = args::Cli::parse();
+    let cli = Cli::parse();
     // The commands whose long loops stop cleanly on a signal (the others keep the default:
     // they write their few files at the end, atomically).
     let graceful = match &cli.command {
-        args::Command::Detect(_) | args::Command::Synth(_) => true,
-        args::Command::Eval(a) => a.pred.is_none(),
-        args::Command::Explain(a) => a.det.is_none(),
-        args::Command::Calibrate(a) => a.det.is_none(),
-        args::Command::Check(_) => false,
+        Command::Detect(_) | Command::Synth(_) => true,
+        Command::Eval(a) => a.pred.is_none(),
+        Command::Explain(a) => a.det.is_none(),
+        Command::Calibrate(a) => a.det.is_none(),
+        Command::Check(_) => false,
     };
     if graceful && let Err(e) = interrupt::install() {
         errln!("cu: error: cannot install the SIGINT / SIGTERM handlers: {e}");
         return ExitCode::from(2);
     }
     let result = match cli.command {
-        args::Command::Eval(a) => eval::run(a, cli.quiet),
-        args::Command::Check(a) => check::run(a, cli.quiet),
-        args::Command::Synth(a) => synth::run(a, cli.quiet),
-        args::Command::Detect(a) => detect::run(a, cli.quiet),
-        args::Command::Explain(a) => explain::run(a, cli.quiet),
-        args::Command::Calibrate(a) => calibrate::run(a, cli.quiet),
+        Command::Eval(a) => eval::run(a, cli.quiet),
+        Command::Check(a) => check::run(a, cli.quiet),
+        Command::Synth(a) => synth::run(a, cli.quiet),
+        Command::Detect(a) => detect::run(a, cli.quiet),
+        Command::Explain(a) => explain::run(a, cli.quiet),
+        Command::Calibrate(a) => calibrate::run(a, cli.quiet),
     };
     let code = match result {
         Ok(code) => code,

@@ -1,9 +1,9 @@
 //! `cu synth`: flags -> `cu_sim::SynthConfig` -> `cu_sim::synthesize_until` -> `cu_sim::Summary`.
 
-use crate::args::SynthArgs;
 use crate::output::out;
 use crate::progress::bar;
 use anyhow::Result;
+use cu_args::SynthArgs;
 use cu_sim::layout::load_layouts;
 use cu_sim::{FrameSelection, Summary, SynthConfig, default_calib, synthesize_until};
 use std::process::ExitCode;

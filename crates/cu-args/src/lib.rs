@@ -1,4 +1,18 @@
-//! Command-line flags, as parsed by clap (the low-level form; each command validates them).
+//! The flags of the `cu` command line, as clap parses them: declarations and their `--help`
+//! text, no behaviour (the low-level form; each command of cu-cli hands them to a library's
+//! validating constructor). Apart from the binary, so that the binary is the dispatch and the
+//! printing alone, and so that anything that needs the command line's shape (a test, a man
+//! page or shell completions, `clap::CommandFactory`) has it without the binary.
+//!
+//! ```
+//! use clap::Parser;
+//! use cu_args::{Cli, Command};
+//!
+//! let cli = Cli::try_parse_from(["cu", "eval", "--data", "kitti", "--bootstrap", "1000", "-q"])?;
+//! let Command::Eval(a) = cli.command else { unreachable!() };
+//! assert_eq!((a.split.as_str(), a.boot.bootstrap, cli.quiet), ("val", Some(1000), true));
+//! # Ok::<(), clap::Error>(())
+//! ```
 //!
 //! The doc comments here are also the `--help` text, which names placeholders the way
 //! command-line help does (`<SPLIT>`, `<id>.txt`); rustdoc would read those as HTML tags.
@@ -330,4 +344,135 @@ pub struct BootstrapArgs {
     /// Seed of the --bootstrap resamples.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::CommandFactory;
+    use clap::error::ErrorKind;
+
+    fn parse(args: &[&str]) -> Result<Cli, clap::Error> {
+        Cli::try_parse_from(std::iter::once("cu").chain(args.iter().copied()))
+    }
+
+    #[test]
+    fn the_command_line_is_consistent() {
+        // clap's own checks: no two flags of one name or short, every `conflicts_with` and
+        // `requires` names an existing flag, every default parses.
+        Cli::command().debug_assert();
+    }
+
+    #[test]
+    fn typed_values_are_parsed_and_bad_ones_refused() {
+        let cli = parse(&[
+            "calibrate",
+            "--data",
+            "d",
+            "--split",
+            "train",
+            "--model",
+            "m",
+            "--out",
+            "o",
+            "--det",
+            "s",
+            "--method",
+            "scaling",
+            "--unmapped",
+            "x,corner-y",
+        ])
+        .unwrap();
+        let Command::Calibrate(a) = cli.command else {
+            panic!("not calibrate")
+        };
+        assert_eq!(a.method, Method::Scaling);
+        assert_eq!(
+            CalibrationMethod::from(a.method),
+            CalibrationMethod::Scaling
+        );
+        assert_eq!(
+            a.unmapped,
+            vec![
+                Quantity::parse("x").unwrap(),
+                Quantity::parse("corner-y").unwrap()
+            ]
+        );
+        let base = [
+            "calibrate",
+            "--data",
+            "d",
+            "--split",
+            "t",
+            "--model",
+            "m",
+            "--out",
+            "o",
+        ];
+        let bad = |extra: &[&str]| {
+            let v: Vec<&str> = base.iter().chain(extra).copied().collect();
+            parse(&v).unwrap_err().kind()
+        };
+        assert_eq!(bad(&["--unmapped", "yaw"]), ErrorKind::ValueValidation);
+        assert_eq!(bad(&["--method", "platt"]), ErrorKind::InvalidValue);
+        // --det-bundles needs --det; --det-cache conflicts with it.
+        assert_eq!(
+            bad(&["--det-bundles", "a,b"]),
+            ErrorKind::MissingRequiredArgument
+        );
+        assert_eq!(
+            bad(&["--det", "s", "--det-cache", "c"]),
+            ErrorKind::ArgumentConflict
+        );
+    }
+
+    #[test]
+    fn flags_that_exclude_each_other_are_refused() {
+        let kind = |args: &[&str]| parse(args).unwrap_err().kind();
+        let eval = ["eval", "--data", "d"];
+        let with = |extra: &[&'static str]| eval.iter().chain(extra).copied().collect::<Vec<_>>();
+        assert_eq!(
+            kind(&with(&["--loose", "--bootstrap", "10"])),
+            ErrorKind::ArgumentConflict
+        );
+        assert_eq!(
+            kind(&with(&["--pred", "p", "--model", "m"])),
+            ErrorKind::ArgumentConflict
+        );
+        assert_eq!(
+            kind(&with(&["--groups", "g"])),
+            ErrorKind::MissingRequiredArgument
+        );
+        assert_eq!(
+            kind(&with(&["--compare", "b", "--compare-model", "m"])),
+            ErrorKind::ArgumentConflict
+        );
+        assert_eq!(kind(&["detect"]), ErrorKind::MissingRequiredArgument);
+        assert_eq!(
+            kind(&["synth", "--out", "o", "--label-noise", "loud"]),
+            ErrorKind::ValueValidation
+        );
+    }
+
+    #[test]
+    #[allow(clippy::float_cmp)] // values parsed from text, compared exactly
+    fn defaults_and_the_global_quiet_flag() {
+        let cli = parse(&["explain", "--data", "d", "--bin-width", "-1", "--quiet"]).unwrap();
+        assert!(cli.quiet);
+        let Command::Explain(a) = cli.command else {
+            panic!("not explain")
+        };
+        // A negative bin width reaches the library's validation (which names the flag)
+        // instead of being read as a flag by clap.
+        assert_eq!(a.bin_width, -1.0);
+        assert_eq!(
+            (a.split.as_str(), a.min_iou, a.classes.as_slice()),
+            ("val", 0.5, &["Car".to_string()][..])
+        );
+        let Command::Detect(d) = parse(&["-q", "detect", "a.bin", "b.bin"]).unwrap().command else {
+            panic!("not detect")
+        };
+        assert_eq!(d.scans.len(), 2);
+        assert_eq!(d.out, PathBuf::from("detections"));
+    }
 }
