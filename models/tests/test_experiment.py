@@ -1,6 +1,7 @@
 """Experiments as data and cross-validation by drive: the file schema and
 its errors, the fold assignment, --init's config check, and a whole 2-fold experiment on toy
 frames (real training and export, a stand-in `cu` for detect and eval) that resumes by steps."""
+import dataclasses
 import json
 import os
 import shutil
@@ -600,3 +601,16 @@ def test_a_partial_synthetic_root_is_refused_where_it_would_shrink_the_recipe(tm
     for name in ("whole", "first9"):
         with pytest.raises(RuntimeError, match=r"holds 4 of its 8 frames .*--overwrite"):
             runner(name).prepare_data()
+
+
+def test_a_run_goes_on_after_its_description_changes_but_not_after_its_recipe_does(tmp_path):
+    """The run directory keeps the experiment as started: a new description (documentation) is
+    the same experiment; any other changed key is refused, naming it."""
+    raw = {"description": "a first description of the toy run", "init": "models/lite8k-long", "seed": 1}
+    exp = dataclasses.replace(E.from_dict(E.Experiment, raw, "toy"), name="toy")
+    E.Runner(exp, tmp_path).start(raw)
+    E.Runner(exp, tmp_path).start({**raw, "description": "the same run, described better"})
+    assert E.same_experiment(raw, {**raw, "description": "other"})
+    assert not E.same_experiment(raw, {**raw, "seed": 2})
+    with pytest.raises(E.ExperimentError, match=r"keys seed differ"):
+        E.Runner(exp, tmp_path).start({**raw, "seed": 2})

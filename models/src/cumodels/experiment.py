@@ -43,7 +43,7 @@ Without ``cv``, ``eval`` (one set or a list: ``root``, ``split``, ``first``, ``n
 and evaluates each set the same way (several sets: steps suffixed with the set's name).
 
 The run directory is ``$CU_RUNS/NAME`` (default ``~/.cache/cu/runs/NAME``): ``experiment.json``
-(the experiment as it was started; a changed file is refused), ``steps/<step>.json`` (a finished
+(the experiment as it was started; a file changed but for its description is refused), ``steps/<step>.json`` (a finished
 step), ``steps/<step>.lock`` (a step being run), each step's work under its name. ``run NAME``
 makes the missing synthetic datasets, skips finished steps and resumes the unfinished one
 (training with ``--resume``, mid-epoch); two ``run NAME`` at once take different steps (another
@@ -113,6 +113,12 @@ from .schema import SchemaError  # noqa: F401  (raised by the schema; the comman
 # ----------------------------------------------------------------------------- steps
 
 
+def same_experiment(a: dict, b: dict) -> bool:
+    """Whether two versions of an experiment file run the same: equal but for the
+    ``description``, which documents the run and changes nothing it computes."""
+    return {k: v for k, v in a.items() if k != "description"} == {k: v for k, v in b.items() if k != "description"}
+
+
 @dataclass
 class Step:
     """One resumable unit of a run: done when ``steps/<name>.json`` exists."""
@@ -153,7 +159,7 @@ class Runner:
         p = self.dir / "experiment.json"
         if p.exists():
             old = json.loads(p.read_text())
-            if old != raw:
+            if not same_experiment(old, raw):
                 keys = sorted(k for k in set(old) | set(raw) if old.get(k) != raw.get(k))
                 raise ExperimentError(
                     f"{self.dir} was started with another version of experiment {self.exp.name!r} (keys "
@@ -226,7 +232,7 @@ class Runner:
             raise RuntimeError(f"experiment {self.exp.name} has not finished its {step} step (no "
                                f"{self.steps_dir}/{step}.json): python -m cumodels.experiment run {self.exp.name}")
         raw = read_raw(experiment_file(self.exp.name, self.experiments))
-        if json.loads((self.dir / "experiment.json").read_text()) != raw:
+        if not same_experiment(json.loads((self.dir / "experiment.json").read_text()), raw):
             raise RuntimeError(f"{self.dir} was run from another version of experiment {self.exp.name}")
 
     def _export_of(self, k: int | None) -> str:

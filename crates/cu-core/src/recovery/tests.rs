@@ -345,7 +345,7 @@ fn check_monte_carlo_shared(r: &[[f64; 5]; 7], tol: f64) {
             row[4]
         );
     }
-    // The shortfall is large where the issue measured it: both are over-confident by more
+    // The shortfall is large on the translation: both are over-confident there by more
     // than 2x on the translation (the expected factors, analytic, seed-independent).
     for i in 0..3 {
         let row = &r[i];
