@@ -298,7 +298,8 @@ mod tests {
 
     #[test]
     fn label_dir_frames_equal_the_root_frames() {
-        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/eval_fixture");
+        let root = Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap())
+            .join("tests/data/eval_fixture");
         let labels = root.join("training/label_2");
         let ids = label_ids(&labels).unwrap();
         assert_eq!(ids.len(), 200);

@@ -21,7 +21,8 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 fn fixture() -> (Vec<String>, Vec<FrameData>) {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/eval_fixture");
+    let root =
+        Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap()).join("tests/data/eval_fixture");
     load_frames(
         &root,
         &root.join("ImageSets/val.txt"),

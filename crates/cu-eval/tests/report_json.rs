@@ -130,7 +130,8 @@ proptest! {
 
 #[test]
 fn the_fixture_report_reads_back_equal() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/eval_fixture");
+    let root =
+        Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap()).join("tests/data/eval_fixture");
     let (_, frames) = load_frames(
         &root,
         &cu_core::KittiRoot::new(&root).split_list("val"),

@@ -22,7 +22,10 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 fn main() {
-    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+    // At run time (cargo sets it for `cargo run`), else the directory it was built from.
+    let repo = std::env::var_os("CARGO_MANIFEST_DIR")
+        .map_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")), PathBuf::from)
+        .join("../..");
     let args: Vec<String> = std::env::args().skip(1).collect();
     let root = args
         .first()

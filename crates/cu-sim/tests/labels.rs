@@ -77,7 +77,8 @@ fn every_labelled_objects_returns_lie_in_its_box() {
 /// P2 of the calibration cu-sim writes (`data/kitti_calib_000001.txt`), read from the file
 /// by hand: the 12 numbers after `P2:`, row-major.
 fn p2_from_calib_file() -> [[f64; 4]; 3] {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/kitti_calib_000001.txt");
+    let path = Path::new(&std::env::var_os("CARGO_MANIFEST_DIR").unwrap())
+        .join("data/kitti_calib_000001.txt");
     let text = std::fs::read_to_string(&path).unwrap();
     let line = text.lines().find(|l| l.starts_with("P2:")).unwrap();
     let v: Vec<f64> = line[3..]

@@ -8,6 +8,7 @@
 
 mod calibrate;
 mod check;
+mod conventions;
 mod detect;
 mod eval;
 mod explain;
