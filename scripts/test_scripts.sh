@@ -6,7 +6,8 @@
 #   - scripts/venv.sh names the package to install where `python3 -m venv` cannot work
 #     (Debian without python3-venv), and leaves no half-made environment;
 #   - `make demo` sets up its venv (ONNX Runtime only) before the release build, and the two
-#     venv stamps let `make demo` and `make test` run in either order.
+#     venv stamps let `make demo` and `make test` run in either order;
+#   - scripts/cold_start.sh refuses a missing or existing WORKDIR before any work.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 tmp=$(mktemp -d)
@@ -113,6 +114,13 @@ expect "after make demo, make test still installs models[dev]" \
   bash -c 'make -n venv VENV="$0" | grep -q "pip install --quiet -e .models\[dev\]."' "$tmp/v2"
 expect "after make demo, make demo installs nothing more" \
   bash -c '! make -n venv-runtime VENV="$0" | grep -q "pip install"' "$tmp/v2"
+
+# --- cold_start.sh refuses before any work: no argument, or a directory that exists ---
+expect "cold_start.sh without WORKDIR prints its usage and exits 2" \
+  bash -c 'out=$(scripts/cold_start.sh 2>&1); [ $? -eq 2 ] && grep -q "usage: scripts/cold_start.sh WORKDIR" <<<"$out"'
+mkdir -p "$tmp/cold-exists"
+expect "cold_start.sh refuses an existing WORKDIR and leaves it empty" \
+  bash -c 'out=$(scripts/cold_start.sh "$0" 2>&1); [ $? -eq 2 ] && grep -q "exists" <<<"$out" && [ -z "$(ls -A "$0")" ]' "$tmp/cold-exists"
 
 if [ "$failures" -ne 0 ]; then
   echo "test_scripts.sh: $failures failed"

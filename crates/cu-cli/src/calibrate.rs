@@ -9,7 +9,7 @@ use cu_args::CalibrateArgs;
 use cu_core::kitti::ObjectType;
 use cu_core::uncertainty_maps::CalibrationMethod;
 use cu_eval::calibrate::{CalibrateConfig, calibrate, refuse_val, write_bundle};
-use cu_eval::explain::origin::RequiredBundle;
+use cu_eval::uncertainty::origin::RequiredBundle;
 use cu_infer::Bundle;
 use cu_infer::run::{SplitDetection, cross_fit_note, fold_bundles};
 use std::process::ExitCode;

@@ -63,8 +63,8 @@ fn print_run(r: &FramesRun, timing: bool) {
 }
 
 /// The bundle as the analysis of `cu explain` and `cu calibrate` knows it.
-pub fn bundle_ref(b: &Bundle) -> cu_eval::explain::origin::BundleRef {
-    cu_eval::explain::origin::BundleRef {
+pub fn bundle_ref(b: &Bundle) -> cu_eval::uncertainty::origin::BundleRef {
+    cu_eval::uncertainty::origin::BundleRef {
         source: b.source.display().to_string(),
         digest: b.digest.clone(),
         calibration: b.model.calibration.clone(),

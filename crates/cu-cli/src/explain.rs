@@ -6,7 +6,7 @@ use crate::output::{errln, out};
 use crate::progress::bar;
 use anyhow::{Context, Result, bail};
 use cu_args::ExplainArgs;
-use cu_eval::explain::{ClaimsBootstrap, ExplainConfig, ExplainOptions};
+use cu_eval::uncertainty::{ClaimsBootstrap, ExplainConfig, ExplainOptions};
 use cu_explain::text::Outcome;
 use cu_explain::{RenderConfig, explain};
 use cu_infer::run::{SplitDetection, load_bundle};

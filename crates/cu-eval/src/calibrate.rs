@@ -2,22 +2,22 @@
 //! not val, and write the bundle's `model.json` with it.
 //!
 //! [`calibrate`] reads the split's detection sidecars (of the bundle being calibrated) with
-//! `cu explain`'s analysis ([`crate::explain::analyse`]: greedy matching by score, per
+//! `cu explain`'s analysis ([`crate::uncertainty::analyse`]: greedy matching by score, per
 //! class, at [`CalibrateConfig::min_iou`]; errors against the GT box or the GT box turned by
 //! pi, whichever has the closer corners), fits the correlation-aware recovery's shares and
-//! the per-parameter and per-corner-axis maps ([`crate::explain::recalibration::fit`], from
+//! the per-parameter and per-corner-axis maps ([`crate::uncertainty::recalibration::fit`], from
 //! the *raw* corner scales, so an already calibrated bundle refits the same way), and
 //! returns the [`CalibrationSection`] with the in-sample scores
-//! ([`crate::explain::recalibrated::in_sample`]). [`refuse_val`] refuses a
+//! ([`crate::uncertainty::recalibrated::in_sample`]). [`refuse_val`] refuses a
 //! split named `val` or one sharing a frame id with the dataset's `ImageSets/val.txt`.
 //! [`model_json_with`] and [`write_bundle`] put the section into a copy of the bundle.
 //!
 //! Everything is deterministic: the frames are read in split order, the fits sort with
 //! `total_cmp` and draw no random numbers.
 
-use crate::explain::recalibrated::{self, ThresholdScores};
-use crate::explain::recalibration::{self, FitConfig};
-use crate::explain::{ExplainConfig, ExplainError, Progress, Result, analyse};
+use crate::uncertainty::recalibrated::{self, ThresholdScores};
+use crate::uncertainty::recalibration::{self, FitConfig};
+use crate::uncertainty::{ExplainConfig, ExplainError, Progress, Result, analyse};
 use cu_core::kitti::{ObjectType, read_split, write_atomic};
 use cu_core::uncertainty_maps::{CalibrationMethod, CalibrationSection, MatchingRule, Quantity};
 use std::collections::BTreeSet;
@@ -52,7 +52,7 @@ pub struct CalibrateConfig {
     /// The bundle being calibrated: every sidecar must carry its raw digest
     /// ([`cu_core::sidecar::DigestLevel::Raw`], so an already calibrated bundle refits on its
     /// own detections), or maps fitted on another bundle's outputs would be written into it.
-    pub bundle: crate::explain::origin::RequiredBundle,
+    pub bundle: crate::uncertainty::origin::RequiredBundle,
     /// Quantities left unmapped
     /// ([`cu_core::uncertainty_maps::BoxCalibration::unmap`]): their calibrated values are
     /// their raw ones.

@@ -10,6 +10,9 @@
 //! - [`report`]: the typed report ([`EvalReport`]) that the CLI renders as a table or JSON.
 //! - [`bootstrap`]: bootstrap intervals of every AP (resampling frames or groups of frames)
 //!   and the paired comparison of two prediction sets ([`bootstrap::compare`]).
+//! - [`uncertainty`]: the uncertainty analysis behind `cu explain` and `cu calibrate`
+//!   (matching, the paper's statistics, calibration scores), as typed reports that the
+//!   `cu-explain` crate renders.
 #![cfg_attr(test, allow(clippy::float_cmp))]
 
 pub mod bootstrap;
@@ -17,10 +20,10 @@ pub mod calibrate;
 pub mod check;
 pub mod dataset;
 pub mod diagnose;
-pub mod explain;
 pub mod frames;
 pub mod kitti_ap;
 pub mod report;
+pub mod uncertainty;
 
 pub use dataset::{EvalError, LabelWarning, LoadedSplit, load_frames, load_split};
 pub use kitti_ap::{Class, FrameData, Metric, evaluate_frames};

@@ -1,6 +1,6 @@
 //! The error type of the rendering.
 
-use cu_eval::explain::ExplainError;
+use cu_eval::uncertainty::ExplainError;
 use std::path::PathBuf;
 
 /// Errors of `cu explain`: of the analysis (cu-eval) or of drawing and writing its outputs.

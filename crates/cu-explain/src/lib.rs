@@ -1,5 +1,5 @@
 //! `cu-explain`: the rendering of `cu explain`, from the typed reports of
-//! [`cu_eval::explain`].
+//! [`cu_eval::uncertainty`].
 //!
 //! - [`plots`]: the PNG figures (plotters, with an embedded font);
 //! - [`markdown`]: the Markdown summary, `summary.md`;
@@ -21,9 +21,9 @@ pub mod text;
 
 pub use error::{RenderError, Result};
 
-use cu_eval::explain::input::FrameInput;
-use cu_eval::explain::stats::DetectionRecord;
-use cu_eval::explain::{Analysis, ExplainConfig, ExplainError, FrameVisitor, analyse};
+use cu_eval::uncertainty::input::FrameInput;
+use cu_eval::uncertainty::stats::DetectionRecord;
+use cu_eval::uncertainty::{Analysis, ExplainConfig, ExplainError, FrameVisitor, analyse};
 use std::path::PathBuf;
 
 /// The error of `--rrd` in a build without the `rerun` feature.
@@ -109,7 +109,7 @@ impl FrameVisitor for Visitor<'_> {
 ///
 /// # Errors
 /// `rrd` set in a build without the `rerun` feature ([`NO_RERUN`]), any error of
-/// [`cu_eval::explain::analyse`], or a failure to draw or write an output.
+/// [`cu_eval::uncertainty::analyse`], or a failure to draw or write an output.
 pub fn explain(cfg: &RenderConfig, progress: &(dyn Fn() + Sync)) -> Result<ExplainOutput> {
     check_rrd(cfg.rrd.as_deref(), HAS_RERUN)?;
     let a = &cfg.analysis;

@@ -2,10 +2,10 @@
 //! cu-eval writes as `summary.json`).
 
 use cu_core::uncertainty_maps::Scores;
-use cu_eval::explain::calibration::ParamCalibration;
-use cu_eval::explain::recalibrated::{RecalibratedReport, ScoreSet, ThresholdScores};
-use cu_eval::explain::stats::{COMPONENTS, KLD_UD_HIGH, MeanStd};
-use cu_eval::explain::summary::ExplainSummary;
+use cu_eval::uncertainty::calibration::ParamCalibration;
+use cu_eval::uncertainty::recalibrated::{RecalibratedReport, ScoreSet, ThresholdScores};
+use cu_eval::uncertainty::stats::{COMPONENTS, KLD_UD_HIGH, MeanStd};
+use cu_eval::uncertainty::summary::ExplainSummary;
 use std::fmt::Write as _;
 
 fn f(v: Option<f64>, prec: usize) -> String {
@@ -173,7 +173,7 @@ fn recalibrated(o: &mut String, r: &RecalibratedReport) {
 /// to the output directory).
 ///
 /// ```
-/// use cu_eval::explain::ExplainSummary;
+/// use cu_eval::uncertainty::ExplainSummary;
 ///
 /// let json = include_str!(concat!(env!("CARGO_MANIFEST_DIR"), "/tests/data/summary.json"));
 /// let summary: ExplainSummary = serde_json::from_str(json)?;

@@ -39,9 +39,9 @@ use cu_core::calib::NEAR_DEPTH;
 use cu_core::kitti::ObjectType;
 use cu_core::layout::KittiRoot;
 use cu_core::{Box3, Calib, Vec3};
-use cu_eval::explain::ExplainError;
-use cu_eval::explain::input::FrameInput;
-use cu_eval::explain::stats::{self, DetectionRecord};
+use cu_eval::uncertainty::ExplainError;
+use cu_eval::uncertainty::input::FrameInput;
+use cu_eval::uncertainty::stats::{self, DetectionRecord};
 use rerun::blueprint::components::PanelState;
 use rerun::blueprint::{
     Blueprint, BlueprintActivation, BlueprintPanel, Horizontal, SelectionPanel, Spatial2DView,

@@ -8,7 +8,7 @@ use std::fmt;
 /// A finished run as `cu explain` prints it on stdout (its `Display`, one line each).
 ///
 /// ```
-/// use cu_eval::explain::{Analysis, ExplainConfig, ExplainSummary};
+/// use cu_eval::uncertainty::{Analysis, ExplainConfig, ExplainSummary};
 /// use cu_explain::text::Outcome;
 /// use cu_explain::{ExplainOutput, RenderConfig};
 ///

@@ -5,7 +5,7 @@
 //! (or rerun with `INSTA_UPDATE=always` and read the diff).
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use cu_eval::explain::ExplainSummary;
+use cu_eval::uncertainty::ExplainSummary;
 
 #[test]
 fn summary_md() {

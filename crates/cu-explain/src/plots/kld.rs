@@ -5,7 +5,7 @@ use super::{
     DrawResult, colour_bar, draw_axes, draw_legend, finish, font, iou_colour, register_font, upper,
 };
 use crate::error::Result;
-use cu_eval::explain::stats::{DetectionRecord, KLD_UD_HIGH};
+use cu_eval::uncertainty::stats::{DetectionRecord, KLD_UD_HIGH};
 use plotters::prelude::*;
 use std::path::Path;
 

@@ -1,10 +1,10 @@
 //! The reliability diagram, raw against calibrated, from the one report of
-//! [`cu_eval::explain::recalibrated`].
+//! [`cu_eval::uncertainty::recalibrated`].
 
 use super::{COMPONENT_COLOURS, DrawResult, draw_axes, draw_legend, finish, font, register_font};
 use crate::error::Result;
 use cu_core::uncertainty_maps::{LEVELS, Scores};
-use cu_eval::explain::recalibrated::{QuantityScores, RecalibratedReport};
+use cu_eval::uncertainty::recalibrated::{QuantityScores, RecalibratedReport};
 use plotters::prelude::*;
 use std::path::Path;
 

@@ -7,7 +7,7 @@ use super::{
 };
 use crate::error::Result;
 use cu_core::Vec3;
-use cu_eval::explain::SampleView;
+use cu_eval::uncertainty::SampleView;
 use plotters::prelude::*;
 use std::path::Path;
 

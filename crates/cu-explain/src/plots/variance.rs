@@ -5,7 +5,7 @@ use super::{
     COMPONENT_COLOURS, DrawResult, draw_axes, draw_legend, finish, font, register_font, upper,
 };
 use crate::error::Result;
-use cu_eval::explain::stats::{Correlation, DetectionRecord, DistanceBin};
+use cu_eval::uncertainty::stats::{Correlation, DetectionRecord, DistanceBin};
 use plotters::prelude::*;
 use std::path::Path;
 
@@ -54,7 +54,7 @@ fn draw_variance_vs_distance(bins: &[DistanceBin], path: &Path) -> DrawResult {
         [16, 19],
         235,
     )?;
-    for (j, name) in cu_eval::explain::stats::COMPONENTS.iter().enumerate() {
+    for (j, name) in cu_eval::uncertainty::stats::COMPONENTS.iter().enumerate() {
         let col = COMPONENT_COLOURS[j];
         let off = (j as f64 - 1.0) * 0.35;
         let pts: Vec<(f64, f64, f64)> = used

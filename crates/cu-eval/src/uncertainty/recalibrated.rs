@@ -378,8 +378,8 @@ pub fn thresholds_for(min_iou: f64) -> Vec<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::explain::stats::Calibrated;
-    use crate::explain::stats::tests::matched_record;
+    use crate::uncertainty::stats::Calibrated;
+    use crate::uncertainty::stats::tests::matched_record;
     use cu_core::Box3;
 
     fn rec(iou: f64, cal: bool, shift: f64, d: f64) -> DetectionRecord {

@@ -669,7 +669,7 @@ pub fn claims_of(records: &[&DetectionRecord]) -> Claims {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use crate::explain::matching::Match;
+    use crate::uncertainty::matching::Match;
     use approx::assert_relative_eq;
     use cu_core::calib::Rect;
     use cu_core::kitti::ObjectType;

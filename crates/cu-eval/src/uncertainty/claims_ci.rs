@@ -231,7 +231,7 @@ pub fn claims_with_intervals(
 #[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
-    use crate::explain::stats::tests::synthetic_records;
+    use crate::uncertainty::stats::tests::synthetic_records;
 
     /// The synthetic records, one frame each.
     fn records() -> (Vec<DetectionRecord>, Vec<String>) {

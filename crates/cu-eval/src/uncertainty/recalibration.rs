@@ -146,9 +146,9 @@ pub fn fit(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::explain::recalibrated::{in_sample, report};
-    use crate::explain::stats::Calibrated;
-    use crate::explain::stats::tests::matched_record;
+    use crate::uncertainty::recalibrated::{in_sample, report};
+    use crate::uncertainty::stats::Calibrated;
+    use crate::uncertainty::stats::tests::matched_record;
     use approx::assert_relative_eq;
     use cu_core::Box3;
     use cu_core::laplace::CornerScales;
