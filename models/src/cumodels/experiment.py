@@ -116,7 +116,9 @@ from .schema import SchemaError  # noqa: F401  (raised by the schema; the comman
 def same_experiment(a: dict, b: dict) -> bool:
     """Whether two versions of an experiment file run the same: equal but for the
     ``description``, which documents the run and changes nothing it computes."""
-    return {k: v for k, v in a.items() if k != "description"} == {k: v for k, v in b.items() if k != "description"}
+    def recipe(d: dict) -> dict:
+        return {k: v for k, v in d.items() if k != "description"}
+    return recipe(a) == recipe(b)
 
 
 @dataclass

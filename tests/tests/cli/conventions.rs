@@ -1,22 +1,7 @@
 //! Conventions of the sources that a reviewer would otherwise check by hand.
 
-use cu_tests::workspace;
-use std::path::{Path, PathBuf};
-
-/// The `.rs` files under `dir`, recursively.
-fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
-    let Ok(rd) = std::fs::read_dir(dir) else {
-        return;
-    };
-    for e in rd {
-        let p = e.unwrap().path();
-        if p.is_dir() {
-            rust_files(&p, out);
-        } else if p.extension().is_some_and(|x| x == "rs") {
-            out.push(p);
-        }
-    }
-}
+use cu_tests::{files_under, workspace};
+use std::path::Path;
 
 /// The test code's lines that read `CARGO_MANIFEST_DIR` at compile time (`env!`): a target
 /// directory shared by two checkouts (`$HOME/.cache/cu/target`) can hold a test binary built
@@ -25,13 +10,18 @@ fn rust_files(dir: &Path, out: &mut Vec<PathBuf>) {
 /// `#[cfg(test)]` in a source file. Doc comments (doctests' `include_str!`) are compiled
 /// where they run.
 fn compile_time_manifest_dirs(root: &Path) -> Vec<String> {
-    let mut files = Vec::new();
-    rust_files(&root.join("crates"), &mut files);
-    rust_files(&root.join("tests"), &mut files);
     let mut bad = Vec::new();
-    for f in files {
-        let text = std::fs::read_to_string(&f).unwrap();
-        let rel = f.strip_prefix(root).unwrap_or(&f);
+    let files = [
+        files_under(&root.join("crates")),
+        files_under(&root.join("tests")),
+    ]
+    .concat();
+    for f in files
+        .iter()
+        .filter(|f| f.extension().is_some_and(|x| x == "rs"))
+    {
+        let text = std::fs::read_to_string(f).unwrap();
+        let rel = f.strip_prefix(root).unwrap_or(f);
         let in_tests_dir = rel.components().any(|c| c.as_os_str() == "tests");
         let mut in_test = in_tests_dir;
         for (n, line) in text.lines().enumerate() {

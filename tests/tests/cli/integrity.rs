@@ -2,34 +2,13 @@
 //! `cu synth` / `cu detect` (SIGINT, SIGTERM) leaves only whole files and no temporary one,
 //! and exits 130; a closed stdout (`cu eval ... | head -1`) ends `cu` quietly.
 
-use cu_tests::{TempDir, cu, cu_bin, run, workspace};
-use std::path::{Path, PathBuf};
+use cu_tests::{TempDir, cu, cu_bin, files_under as files, run, workspace};
+use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 fn stderr(o: &std::process::Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
-}
-
-/// Every file under `root`, recursively.
-fn files(root: &Path) -> Vec<PathBuf> {
-    let mut out = Vec::new();
-    let mut stack = vec![root.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        let Ok(rd) = std::fs::read_dir(&d) else {
-            continue;
-        };
-        for e in rd {
-            let p = e.unwrap().path();
-            if p.is_dir() {
-                stack.push(p);
-            } else {
-                out.push(p);
-            }
-        }
-    }
-    out.sort();
-    out
 }
 
 fn count_with_ext(dir: &Path, ext: &str) -> usize {
