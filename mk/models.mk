@@ -7,7 +7,8 @@
 #   make test-models   run the Python test suite (models/README.md gives its time)
 #   make testvectors   regenerate models/testdata/index_ops.json (committed)
 #   make random-lite   re-export the untrained test bundle of cu-infer
-#                      (crates/cu-infer/tests/data/random-lite/, committed)
+#                      (crates/cu-infer/tests/data/random-lite/, committed; unfused graphs,
+#                      the training modules as they are, so the parity test covers both kinds)
 PYTHON ?= python3
 VENV := .venv
 VPY := $(VENV)/bin/python
@@ -44,4 +45,4 @@ testvectors: venv
 	$(VPY) -m cumodels.testvectors --out models/testdata/index_ops.json
 
 random-lite: venv
-	OMP_NUM_THREADS=2 $(VPY) -m cumodels.export --random --config lite --seed 0 --out crates/cu-infer/tests/data/random-lite
+	OMP_NUM_THREADS=2 $(VPY) -m cumodels.export --random --no-fuse --config lite --seed 0 --out crates/cu-infer/tests/data/random-lite

@@ -64,6 +64,10 @@ pub fn fps(xyz: &[P3], m: usize) -> Vec<i64> {
         return out;
     }
     out.push(0);
+    if n <= FPS_SCAN_MAX {
+        fps_scan(xyz, m, &mut out);
+        return out;
+    }
     let mut s = FpsBlocks::new(xyz);
     let mut last = 0usize;
     for _ in 1..m {
@@ -71,6 +75,35 @@ pub fn fps(xyz: &[P3], m: usize) -> Vec<i64> {
         out.push(last as i64);
     }
     out
+}
+
+/// Up to this many points [`fps`] scans every point at each step: the blocks' set-up (a sort
+/// and the bounding boxes) costs more than it saves on an ROI's 128 points.
+const FPS_SCAN_MAX: usize = 512;
+
+/// [`fps`]'s rule by the plain scan of every point at each step, after the first index
+/// (already in `out`).
+fn fps_scan(xyz: &[P3], m: usize, out: &mut Vec<i64>) {
+    let p: Vec<[f64; 3]> = xyz.iter().map(|q| q.map(f64::from)).collect();
+    let mut dist = vec![f64::INFINITY; p.len()];
+    let mut last = 0usize;
+    for _ in 1..m {
+        let c = p[last];
+        let (mut best, mut arg) = (f64::NEG_INFINITY, 0usize);
+        for (i, (q, d_old)) in p.iter().zip(dist.iter_mut()).enumerate() {
+            let (dx, dy, dz) = (q[0] - c[0], q[1] - c[1], q[2] - c[2]);
+            let d = dx * dx + dy * dy + dz * dz;
+            if d < *d_old {
+                *d_old = d;
+            }
+            // strictly greater: the lowest index on a tie
+            if *d_old > best {
+                (best, arg) = (*d_old, i);
+            }
+        }
+        last = arg;
+        out.push(last as i64);
+    }
 }
 
 /// Whether `(v, i)` comes before `(best, arg)` in FPS's order: the larger distance, on an exact
@@ -275,15 +308,7 @@ pub fn three_nn(unknown: &[P3], known: &[P3]) -> Option<ThreeNn> {
 /// `inside[(k * cnt) / p]`, `0 < cnt < p` takes `inside[k % cnt]`, and `cnt == 0` gives all
 /// zeros and `empty = true`.
 pub fn roi_pool(xyz: &[P3], bbox: &[f64; 7], extra: f64, p: usize) -> (Vec<i64>, bool) {
-    let b = Box3 {
-        x: bbox[0],
-        y: bbox[1],
-        z: bbox[2],
-        h: bbox[3],
-        w: bbox[4],
-        l: bbox[5],
-        ry: bbox[6],
-    };
+    let b = as_box3(bbox);
     let t = BoxTest::new(&b, extra);
     let inside: Vec<usize> = xyz
         .iter()
@@ -291,6 +316,23 @@ pub fn roi_pool(xyz: &[P3], bbox: &[f64; 7], extra: f64, p: usize) -> (Vec<i64>,
         .filter(|(_, q)| t.contains_xyz(f64::from(q[0]), f64::from(q[1]), f64::from(q[2])))
         .map(|(i, _)| i)
         .collect();
+    pooled(&inside, p)
+}
+
+fn as_box3(bbox: &[f64; 7]) -> Box3 {
+    Box3 {
+        x: bbox[0],
+        y: bbox[1],
+        z: bbox[2],
+        h: bbox[3],
+        w: bbox[4],
+        l: bbox[5],
+        ry: bbox[6],
+    }
+}
+
+/// `p` indices of the ascending `inside` ([`roi_pool`]'s rule) and whether it is empty.
+fn pooled(inside: &[usize], p: usize) -> (Vec<i64>, bool) {
     let cnt = inside.len();
     if cnt == 0 {
         return (vec![0; p], true);
@@ -302,6 +344,66 @@ pub fn roi_pool(xyz: &[P3], bbox: &[f64; 7], extra: f64, p: usize) -> (Vec<i64>,
         })
         .collect();
     (idx, false)
+}
+
+/// [`roi_pool`] of many ROIs over one point set, with a grid over the x-z plane built once:
+/// the same result (the same [`BoxTest`] of the same points, in index order), testing only
+/// the points of the cells that the enlarged box's bird's-eye bounding square touches
+/// instead of every point. A box with a non-finite centre, size or heading is tested against
+/// every point, as [`roi_pool`] does.
+#[derive(Debug)]
+pub struct RoiPool<'a> {
+    xyz: &'a [P3],
+    grid: Grid2,
+    found: Vec<usize>,
+}
+
+impl<'a> RoiPool<'a> {
+    /// The grid over `xyz` (cells of 1 m).
+    pub fn new(xyz: &'a [P3]) -> Self {
+        Self {
+            xyz,
+            grid: Grid2::new(xyz, 1.0),
+            found: Vec::new(),
+        }
+    }
+
+    /// [`roi_pool`]`(xyz, bbox, extra, p)`.
+    pub fn pool(&mut self, bbox: &[f64; 7], extra: f64, p: usize) -> (Vec<i64>, bool) {
+        let b = as_box3(bbox);
+        let t = BoxTest::new(&b, extra);
+        let e = b.enlarged(extra);
+        // An inside point has |local x| <= l/2 and |local z| <= w/2, so it lies within
+        // hypot(l/2, w/2) of the centre in x-z; the slack covers the rounding of the rotation.
+        let reach = (e.l / 2.0).hypot(e.w / 2.0) * (1.0 + 1e-9) + 1e-6;
+        let (cx, cz) = (b.x, b.z);
+        if !(reach.is_finite() && cx.is_finite() && cz.is_finite() && b.ry.is_finite()) {
+            return roi_pool(self.xyz, bbox, extra, p);
+        }
+        let g = &self.grid;
+        let cell = |v: f64, min: f64, n: i64| (((v - min) * g.inv).floor() as i64).clamp(0, n - 1);
+        let (x0, x1) = (
+            cell(cx - reach, g.min[0], g.n[0]),
+            cell(cx + reach, g.min[0], g.n[0]),
+        );
+        let (z0, z1) = (
+            cell(cz - reach, g.min[1], g.n[1]),
+            cell(cz + reach, g.min[1], g.n[1]),
+        );
+        self.found.clear();
+        for x in x0..=x1 {
+            for z in z0..=z1 {
+                for &i in &g.cells[(x * g.n[1] + z) as usize] {
+                    let q = &self.xyz[i as usize];
+                    if t.contains_xyz(f64::from(q[0]), f64::from(q[1]), f64::from(q[2])) {
+                        self.found.push(i as usize);
+                    }
+                }
+            }
+        }
+        self.found.sort_unstable();
+        pooled(&self.found, p)
+    }
 }
 
 /// The deterministic point budget of inference: `n` indices of `n_in` points,
@@ -355,6 +457,7 @@ pub fn subsample_points_range(depth: &[f64], n: usize, keep_beyond: f64) -> Vec<
 
 /// A uniform grid over the x-z plane (camera rect: the ground plane) of a point set, for
 /// the fast forms of [`ball_query`] and [`three_nn`]. Cells hold point indices ascending.
+#[derive(Debug)]
 struct Grid2 {
     min: [f64; 2],
     inv: f64,
@@ -574,20 +677,70 @@ mod grid_tests {
     #[test]
     fn fps_equals_the_sequential_scan() {
         for seed in 0..6 {
-            for n in [1usize, 5, 8, 9, 64, 1500, 1503] {
+            for n in [1usize, 5, 8, 9, 64, 128, 512, 513, 1500, 1503] {
                 let xyz = cloud(n, seed);
                 for m in [1usize, 7, n.min(300), n + 3] {
-                    assert_eq!(
-                        fps(&xyz, m),
-                        fps_sequential(&xyz, m),
-                        "seed {seed} n {n} m {m}"
-                    );
+                    let want = fps_sequential(&xyz, m);
+                    assert_eq!(fps(&xyz, m), want, "seed {seed} n {n} m {m}");
+                    // both of fps's paths, whatever the size
+                    let mut scan = vec![0];
+                    fps_scan(&xyz, m, &mut scan);
+                    scan.truncate(m);
+                    assert_eq!(scan, want, "scan: seed {seed} n {n} m {m}");
+                    let mut s = FpsBlocks::new(&xyz);
+                    let mut blocks = vec![0i64];
+                    for _ in 1..m {
+                        let last = blocks[blocks.len() - 1] as usize;
+                        blocks.push(s.step(last) as i64);
+                    }
+                    assert_eq!(blocks, want, "blocks: seed {seed} n {n} m {m}");
                 }
             }
         }
         // All points equal: every distance 0, the first index each time.
         let same = vec![[1.0f32, 2.0, 3.0]; 20];
         assert_eq!(fps(&same, 4), [0, 0, 0, 0]);
+    }
+
+    #[test]
+    fn roi_pool_with_a_grid_equals_the_scan_of_every_point() {
+        for seed in 0..6 {
+            let xyz = cloud(3000, seed);
+            let mut pool = RoiPool::new(&xyz);
+            let mut boxes: Vec<[f64; 7]> = Vec::new();
+            for (n, &c) in fps(&xyz, 40).iter().enumerate() {
+                let q = xyz[c as usize];
+                let t = n as f64;
+                // bottom centre at a point, every heading, sizes from small to large
+                boxes.push([
+                    f64::from(q[0]),
+                    f64::from(q[1]) + 0.8,
+                    f64::from(q[2]),
+                    1.5,
+                    0.3 + 0.1 * t,
+                    0.5 + 0.25 * t,
+                    t * 0.7 - 3.0,
+                ]);
+            }
+            // on a cell boundary and a point's own coordinate, outside the cloud, not finite
+            boxes.push([0.0, 1.5, 10.0, 2.0, 2.0, 2.0, 0.0]);
+            boxes.push([500.0, 0.0, -300.0, 1.5, 1.6, 3.9, 1.0]);
+            boxes.push([f64::NAN, 0.0, 10.0, 1.5, 1.6, 3.9, 0.0]);
+            boxes.push([3.0, 0.0, 10.0, 1.5, 1.6, 3.9, f64::INFINITY]);
+            for b in &boxes {
+                for (extra, p) in [(1.0, 128), (0.0, 16), (0.2, 5)] {
+                    assert_eq!(
+                        pool.pool(b, extra, p),
+                        roi_pool(&xyz, b, extra, p),
+                        "seed {seed} box {b:?} extra {extra}"
+                    );
+                }
+            }
+            assert!(boxes[..40].iter().any(|b| !roi_pool(&xyz, b, 1.0, 8).1));
+        }
+        let empty: Vec<P3> = Vec::new();
+        let b = [0.0, 1.0, 5.0, 1.5, 1.6, 3.9, 0.0];
+        assert_eq!(RoiPool::new(&empty).pool(&b, 1.0, 4), (vec![0; 4], true));
     }
 
     #[test]

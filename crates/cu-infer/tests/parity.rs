@@ -81,15 +81,17 @@ const RANDOM_LITE_TOL: Diffs = Diffs {
     rpn_cls: 1e-7,
 };
 
-/// The committed trained bundles, measured on the three frames (`--nocapture` prints them):
-/// boxes 1.7e-5 (models/lite8k-long; 7.6e-6 models/lite8k-longreal2, 3.8e-6 models/lite-realft:
-/// a few float32 ulps of the metres), scores 1.6e-6, log scales 1.4e-6, RPN logits 3.6e-6 at
-/// most; asserted at about twice that.
+/// The committed trained bundles (graphs of `cumodels.fuse`: BatchNorm folded in, sums in
+/// another order than PyTorch's), measured on the three frames (`--nocapture` prints them):
+/// boxes 3.8e-6 (a few float32 ulps of the metres), scores 1.0e-6, log scales 1.2e-6, RPN
+/// logits 4.8e-6 at most; on the 15 real full scans of ../shared/kitti-sample
+/// (`CU_PARITY_DIR`, the default) 7.6e-6, 4.5e-6, 1.8e-6 and 6.2e-6. Asserted at about twice
+/// the larger.
 const TRAINED_TOL: Diffs = Diffs {
-    boxes: 3.5e-5,
-    scores: 3e-6,
-    log_scales: 3e-6,
-    rpn_cls: 7e-6,
+    boxes: 1.6e-5,
+    scores: 1e-5,
+    log_scales: 4e-6,
+    rpn_cls: 1.3e-5,
 };
 
 fn data(rel: &str) -> PathBuf {
@@ -264,7 +266,7 @@ fn check(fixture: &Path, root: &Path, tol: &Diffs) -> Diffs {
 
 /// The untrained `tests/data/random-lite` on the three fixture frames (README: boxes within
 /// 2.4e-7, scores 6e-8, log scales 1.7e-10). `CU_PARITY_DIR` / `CU_PARITY_ROOT` point it at
-/// another fixture.
+/// another fixture; one of a trained bundle is held to the trained tolerance.
 #[test]
 fn rust_pipeline_matches_pytorch() {
     let fixture = std::env::var_os("CU_PARITY_DIR")
@@ -273,7 +275,15 @@ fn rust_pipeline_matches_pytorch() {
     let root = std::env::var_os("CU_PARITY_ROOT")
         .map(PathBuf::from)
         .unwrap_or_else(|| fixture.clone());
-    check(&fixture, &root, &RANDOM_LITE_TOL);
+    let exp: Value =
+        serde_json::from_str(&std::fs::read_to_string(fixture.join("expected.json")).unwrap())
+            .unwrap();
+    let tol = if exp["bundle"] == "crates/cu-infer/tests/data/random-lite" {
+        &RANDOM_LITE_TOL
+    } else {
+        &TRAINED_TOL
+    };
+    check(&fixture, &root, tol);
 }
 
 /// Every bundle committed under models/ with PyTorch weights (`<bundle>/torch/`) on the same

@@ -4,7 +4,12 @@ Writes ``rpn.onnx``, ``rcnn.onnx`` (standard operators only, opset 17, IR versio
 ``model.json`` (the contract with cu-infer), then runs both graphs in ONNX Runtime on sample
 inputs built from a toy frame with the reference index ops and prints the max abs difference
 to PyTorch. ``--random --config lite --seed 0`` exports an untrained model instead of a run;
-``--migrate --out models/<name>/`` upgrades an older bundle's ``model.json`` in place.
+``--migrate --out models/<name>/`` upgrades an older bundle's ``model.json`` in place;
+``--rebuild --out models/<name>/`` exports its graphs again from its ``torch/`` weights.
+
+The graphs are those of ``cumodels.fuse`` (BatchNorm folded in, each set abstraction's bias and
+ReLU after its max, its first layer per point): the same function with less work, measured
+against the unfused PyTorch modules. ``--no-fuse`` exports the training modules as they are.
 """
 
 from __future__ import annotations
@@ -24,6 +29,8 @@ from . import geometry, pipeline, toydata
 from .config import NetConfig, load_config, reg_channels
 from .schema import to_json
 from .losses import STAGE2_LOSSES, bin_layout
+from .fuse import DESCRIPTION as FUSE_DESCRIPTION
+from .fuse import fuse
 from .provenance import portable_meta
 from .train import build_models, rpn_sample, sample_rois
 
@@ -177,7 +184,11 @@ def sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
-def export_bundle(cfg: NetConfig, rpn, rcnn, out: Path, meta: dict, seed: int = 0) -> dict:
+def export_graphs(cfg: NetConfig, rpn, rcnn, out: Path, seed: int = 0, fused: bool = True) -> dict:
+    """Writes ``out/rpn.onnx`` and ``out/rcnn.onnx``; returns model.json's graph-dependent keys
+    (``tensors``, ``onnx``, ``parity_max_abs_diff``, ``sha256``). ``fused``: the graphs of
+    ``cumodels.fuse`` (the same function, less work); the parity is always measured against the
+    unfused eval-mode PyTorch modules."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     rpn.eval()
@@ -189,20 +200,39 @@ def export_bundle(cfg: NetConfig, rpn, rcnn, out: Path, meta: dict, seed: int = 
     assert [n for n, _, _ in rcnn_in] == list(r_feeds)
     n_sa = sum(1 for sa in cfg.rcnn.sa if sa.npoint != -1)
     rpn_m, rcnn_m = RPNExport(rpn, cfg).eval(), RCNNExport(rcnn, n_sa).eval()
-    ops_rpn = _export(rpn_m, feeds, rpn_out, out / "rpn.onnx", None)
+    if fused:
+        rpn_g, rcnn_g = RPNExport(fuse(rpn), cfg).eval(), RCNNExport(fuse(rcnn), n_sa).eval()
+    else:
+        rpn_g, rcnn_g = rpn_m, rcnn_m
+    ops_rpn = _export(rpn_g, feeds, rpn_out, out / "rpn.onnx", None)
     dyn = {n: {0: "R"} for n, _, shape in rcnn_in + rcnn_out if shape and shape[0] == "R"}
-    ops_rcnn = _export(rcnn_m, r_feeds, rcnn_out, out / "rcnn.onnx", dyn)
+    ops_rcnn = _export(rcnn_g, r_feeds, rcnn_out, out / "rcnn.onnx", dyn)
     diff_rpn = parity(rpn_m, feeds, out / "rpn.onnx", [o[0] for o in rpn_out])
     diff_rcnn = parity(rcnn_m, r_feeds, out / "rcnn.onnx", [o[0] for o in rcnn_out])
     # a different ROI count than the one traced, to prove the dynamic axis
     sub = {k: (v[:2] if k in {n for n, _, s in rcnn_in if s[0] == "R"} else v) for k, v in r_feeds.items()}
     diff_rcnn_r2 = parity(rcnn_m, sub, out / "rcnn.onnx", [o[0] for o in rcnn_out])
+    tensors = lambda io: [{"name": n, "dtype": d, "shape": s} for n, d, s in io]  # noqa: E731
+    onnx_meta = {"opset": OPSET, "ir_version": IR_VERSION, "ops": {"rpn": ops_rpn, "rcnn": ops_rcnn}}
+    if fused:
+        onnx_meta["rewrites"] = FUSE_DESCRIPTION
+    return {
+        "tensors": {"rpn": {"inputs": tensors(rpn_in), "outputs": tensors(rpn_out)},
+                    "rcnn": {"inputs": tensors(rcnn_in), "outputs": tensors(rcnn_out)}},
+        "onnx": onnx_meta,
+        "parity_max_abs_diff": {"rpn": diff_rpn, "rcnn": diff_rcnn, "rcnn_R2": diff_rcnn_r2},
+        "sha256": {"rpn.onnx": sha256(out / "rpn.onnx"), "rcnn.onnx": sha256(out / "rcnn.onnx")},
+    }
+
+
+def export_bundle(cfg: NetConfig, rpn, rcnn, out: Path, meta: dict, seed: int = 0, fused: bool = True) -> dict:
+    out = Path(out)
+    graphs = export_graphs(cfg, rpn, rcnn, out, seed, fused)
     r, p = cfg.rcnn, cfg.points
     lay = bin_layout(cfg)
     if meta.get("loss") not in LOG_SCALES:
         raise ValueError(f"unknown stage-2 loss {meta.get('loss')!r}: one of {sorted(STAGE2_LOSSES)} or None")
     log_scales = LOG_SCALES[meta.get("loss")]
-    tensors = lambda io: [{"name": n, "dtype": d, "shape": s} for n, d, s in io]  # noqa: E731
     model = {
         "format_version": FORMAT_VERSION,
         "config_name": cfg.name,
@@ -246,18 +276,45 @@ def export_bundle(cfg: NetConfig, rpn, rcnn, out: Path, meta: dict, seed: int = 
         "nms": {"rpn": to_json(cfg.rpn.nms_test), "final_bev_iou": r.nms_thresh, "final_max_boxes": r.final_max_boxes},
         "corner_order": {"signs_x_top_z": [list(s) for s in geometry.CORNER_SIGNS],
                          "doc": "crates/cu-core/src/box3.rs: local (x*l/2, -top*h, z*w/2), camera = R(ry) local + location"},
-        "tensors": {"rpn": {"inputs": tensors(rpn_in), "outputs": tensors(rpn_out)},
-                    "rcnn": {"inputs": tensors(rcnn_in), "outputs": tensors(rcnn_out)}},
-        "onnx": {"opset": OPSET, "ir_version": IR_VERSION, "ops": {"rpn": ops_rpn, "rcnn": ops_rcnn}},
+        "tensors": graphs["tensors"],
+        "onnx": graphs["onnx"],
         "loss": meta.get("loss"),
         "training": portable_meta({k: v for k, v in meta.items() if k not in ("loss", "metrics")}),
         "metrics": meta.get("metrics", {}),
-        "parity_max_abs_diff": {"rpn": diff_rpn, "rcnn": diff_rcnn, "rcnn_R2": diff_rcnn_r2},
-        "sha256": {"rpn.onnx": sha256(out / "rpn.onnx"), "rcnn.onnx": sha256(out / "rcnn.onnx")},
+        "parity_max_abs_diff": graphs["parity_max_abs_diff"],
+        "sha256": graphs["sha256"],
     }
+    _write_model(out, model)
+    return model
+
+
+def _write_model(out: Path, model: dict) -> None:
     tmp = out / "model.json.tmp"
     tmp.write_text(json.dumps(model, indent=2) + "\n")
     tmp.replace(out / "model.json")
+
+
+GRAPH_KEYS = ("tensors", "onnx", "parity_max_abs_diff", "sha256")
+
+
+def rebuild(bundle: Path, fused: bool = True, seed: int = 0) -> dict:
+    """Exports a bundle's graphs again from its PyTorch weights (``bundle/torch/{rpn,rcnn}.pt``)
+    with today's exporter, in place: model.json keeps every key but the graph-dependent ones
+    (``GRAPH_KEYS``), so its config, training record and calibration maps stay. The graphs
+    compute the same function (``parity_max_abs_diff`` says how closely), so maps fitted on the
+    old graphs' outputs still apply."""
+    bundle = Path(bundle)
+    old = json.loads((bundle / "model.json").read_text())
+    cfg = load_config(old["config"], str(bundle / "model.json"))
+    rpn, rcnn = build_models(cfg)
+    rpn.load_state_dict(torch.load(bundle / "torch" / "rpn.pt", map_location="cpu", weights_only=True))
+    rcnn.load_state_dict(torch.load(bundle / "torch" / "rcnn.pt", map_location="cpu", weights_only=True))
+    with tempfile.TemporaryDirectory(dir=bundle) as d:
+        graphs = export_graphs(cfg, rpn, rcnn, Path(d), seed, fused)
+        model = {k: graphs[k] if k in GRAPH_KEYS else v for k, v in old.items()}
+        for name in ("rpn.onnx", "rcnn.onnx"):
+            (Path(d) / name).replace(bundle / name)
+    _write_model(bundle, model)
     return model
 
 
@@ -293,7 +350,18 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--migrate", action="store_true",
                     help="upgrade the model.json of the bundle --out to the current format (graphs untouched)")
+    ap.add_argument("--rebuild", action="store_true",
+                    help="export the graphs of the bundle --out again from its torch/ weights, keeping the rest of its model.json")
+    ap.add_argument("--no-fuse", action="store_true",
+                    help="the graphs of the training modules as they are (BatchNorm, grouped first layers), not cumodels.fuse's")
     a = ap.parse_args(argv)
+    if a.rebuild:
+        torch.set_num_threads(2)
+        m = rebuild(a.out, fused=not a.no_fuse, seed=a.seed)
+        for g, d in m["parity_max_abs_diff"].items():
+            print(f"ORT vs PyTorch max abs diff, {g}: " + ", ".join(f"{k} {v:.3g}" for k, v in d.items()))
+        print(f"rebuilt {a.out}/rpn.onnx, rcnn.onnx; model.json's {', '.join(GRAPH_KEYS)}")
+        return
     if a.migrate:
         p = a.out / "model.json"
         m = migrate(json.loads(p.read_text()))
@@ -319,7 +387,7 @@ def main(argv=None):
         ev = a.run / "val" / "eval.json"
         if ev.exists():
             meta["metrics"] = json.loads(ev.read_text())
-    m = export_bundle(cfg, rpn, rcnn, a.out, meta, a.seed)
+    m = export_bundle(cfg, rpn, rcnn, a.out, meta, a.seed, fused=not a.no_fuse)
     for g, d in m["parity_max_abs_diff"].items():
         print(f"ORT vs PyTorch max abs diff, {g}: " + ", ".join(f"{k} {v:.3g}" for k, v in d.items()))
     print(f"wrote {a.out}/rpn.onnx, rcnn.onnx, model.json")

@@ -55,6 +55,18 @@ class MLP(nn.Module):
     def forward(self, x):
         return self.net(x)
 
+    def pool(self, x, dim: int):
+        """The MLP on ``x``, then the max over axis ``dim`` (a set abstraction's pooling)."""
+        return self(x).amax(dim)
+
+    def grouped_pool(self, xyz, feat, new_xyz, group):
+        """One set abstraction scale: the groups ``group [B, M, K]`` of ``xyz [B, N, 3]`` (relative
+        to their centres ``new_xyz [B, M, 3]``) and of ``feat [B, N, C]`` (or None) through the
+        MLP, max over each group: ``[B, M, C_out]``. ``cumodels.fuse`` computes the same faster."""
+        gx = batched_gather(xyz, group) - new_xyz.unsqueeze(2)
+        x = gx if feat is None else torch.cat([gx, batched_gather(feat, group)], -1)
+        return self.pool(x, 2)
+
 
 class _BN(nn.BatchNorm1d):
     """BatchNorm over every axis but the last."""
@@ -73,12 +85,8 @@ class SetAbstraction(nn.Module):
     def forward(self, xyz, feat, centers, groups):
         """xyz [B,N,3], feat [B,N,C] or None, centers [B,M], groups list of [B,M,K]."""
         new_xyz = batched_gather(xyz, centers)
-        outs = []
-        for mlp, g in zip(self.mlps, groups):
-            gx = batched_gather(xyz, g) - new_xyz.unsqueeze(2)
-            x = gx if feat is None else torch.cat([gx, batched_gather(feat, g)], -1)
-            outs.append(mlp(x).amax(2))
-        return new_xyz, torch.cat(outs, -1)
+        outs = [mlp.grouped_pool(xyz, feat, new_xyz, g) for mlp, g in zip(self.mlps, groups)]
+        return new_xyz, outs[0] if len(outs) == 1 else torch.cat(outs, -1)
 
 
 class FeaturePropagation(nn.Module):
@@ -249,11 +257,10 @@ class RCNN(nn.Module):
             if i < len(sa_idx):
                 c, g = sa_idx[i]
                 new_xyz = batched_gather(xyz, c)
-                gx = batched_gather(xyz, g) - new_xyz.unsqueeze(2)
-                x = m(torch.cat([gx, batched_gather(x, g)], -1)).amax(2)
+                x = m.grouped_pool(xyz, x, new_xyz, g)
                 xyz = new_xyz
             else:  # global: group all around the origin of the canonical frame
-                x = m(torch.cat([xyz, x], -1)).amax(1)
+                x = m.pool(torch.cat([xyz, x], -1), 1)
         ry = rois[:, 6]
         rng = torch.sqrt(rois[:, 0] * rois[:, 0] + rois[:, 2] * rois[:, 2]) / self.range_norm
         info = torch.stack([torch.cos(ry), torch.sin(ry), rng], -1)
