@@ -78,6 +78,18 @@ pub struct RpnInput {
 /// The point budget and the RPN index inputs of a frame's FOV points (`cumodels.train.
 /// rpn_sample` with no RNG, then `pipeline.rpn_indices`). `None` when there is no point.
 pub fn rpn_input(cfg: &NetConfig, fov: &[P3], intensity: &[f32]) -> Option<RpnInput> {
+    rpn_input_threads(cfg, fov, intensity, 1)
+}
+
+/// [`rpn_input`] on up to `threads` threads (1 or 2 are used): with 2, the first FP step's
+/// three-NN (the input points against the first level's centres, the largest index op after
+/// the first FPS) runs beside the rest of the levels. The result is the same.
+pub fn rpn_input_threads(
+    cfg: &NetConfig,
+    fov: &[P3],
+    intensity: &[f32],
+    threads: usize,
+) -> Option<RpnInput> {
     if fov.is_empty() {
         return None;
     }
@@ -93,12 +105,71 @@ pub fn rpn_input(cfg: &NetConfig, fov: &[P3], intensity: &[f32]) -> Option<RpnIn
         .iter()
         .map(|&i| intensity.get(i as usize).copied().unwrap_or(0.0))
         .collect();
-    let mut levels: Vec<Vec<P3>> = vec![points.clone()];
+    let Some(first) = cfg.rpn.sa.first() else {
+        // no SA level: nothing to index (and no level for an FP step)
+        return cfg.rpn.fp.is_empty().then(|| RpnInput {
+            points,
+            intensity,
+            sa: Vec::new(),
+            fp: Vec::new(),
+        });
+    };
+    let centers0 = index_ops::fps(&points, first.npoint);
+    let level1: Vec<P3> = centers0.iter().map(|&c| points[c as usize]).collect();
+    let (rest, fp0) = if threads >= 2 && !cfg.rpn.fp.is_empty() {
+        std::thread::scope(|s| {
+            let fp0 = s.spawn(|| index_ops::three_nn_grid(&points, &level1));
+            let rest = levels_after_first(cfg, &points, centers0, &level1);
+            let fp0 = fp0.join().unwrap_or_else(|e| std::panic::resume_unwind(e));
+            (rest, fp0)
+        })
+    } else {
+        let rest = levels_after_first(cfg, &points, centers0, &level1);
+        let fp0 = (!cfg.rpn.fp.is_empty())
+            .then(|| index_ops::three_nn_grid(&points, &level1))
+            .flatten();
+        (rest, fp0)
+    };
+    let (sa, levels) = rest?;
+    let mut fp0 = fp0;
+    let mut fp = Vec::with_capacity(cfg.rpn.fp.len());
+    for k in 0..cfg.rpn.fp.len() {
+        let (idx, weight) = if k == 0 {
+            fp0.take()?
+        } else {
+            index_ops::three_nn_grid(levels.get(k)?, levels.get(k + 1)?)?
+        };
+        fp.push(FpIndices { idx, weight });
+    }
+    Some(RpnInput {
+        points,
+        intensity,
+        sa,
+        fp,
+    })
+}
+
+/// The SA indices of every level given the first level's centres, and the points of every
+/// level (level 0 = `points`).
+fn levels_after_first(
+    cfg: &NetConfig,
+    points: &[P3],
+    centers0: Vec<i64>,
+    level1: &[P3],
+) -> Option<(Vec<SaIndices>, Vec<Vec<P3>>)> {
+    let mut levels: Vec<Vec<P3>> = vec![points.to_vec()];
     let mut sa = Vec::with_capacity(cfg.rpn.sa.len());
+    let mut centers0 = Some(centers0);
     for l in &cfg.rpn.sa {
         let cur = levels.last()?;
-        let centers = index_ops::fps(cur, l.npoint);
-        let new: Vec<P3> = centers.iter().map(|&c| cur[c as usize]).collect();
+        let (centers, new) = match centers0.take() {
+            Some(c) => (c, level1.to_vec()),
+            None => {
+                let c = index_ops::fps(cur, l.npoint);
+                let new: Vec<P3> = c.iter().map(|&i| cur[i as usize]).collect();
+                (c, new)
+            }
+        };
         let groups = l
             .radius
             .iter()
@@ -108,17 +179,7 @@ pub fn rpn_input(cfg: &NetConfig, fov: &[P3], intensity: &[f32]) -> Option<RpnIn
         sa.push(SaIndices { centers, groups });
         levels.push(new);
     }
-    let mut fp = Vec::with_capacity(cfg.rpn.fp.len());
-    for k in 0..cfg.rpn.fp.len() {
-        let (idx, weight) = index_ops::three_nn_grid(levels.get(k)?, levels.get(k + 1)?)?;
-        fp.push(FpIndices { idx, weight });
-    }
-    Some(RpnInput {
-        points,
-        intensity,
-        sa,
-        fp,
-    })
+    Some((sa, levels))
 }
 
 /// Width and height of a PNG from its header (`None` if not a PNG).

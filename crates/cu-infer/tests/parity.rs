@@ -315,3 +315,41 @@ fn every_committed_bundle_matches_pytorch() {
         println!("models/{name}: {got:?}");
     }
 }
+
+/// The RPN index inputs on two threads (what a detector with 2 intra-op threads computes, the
+/// detector of the tests above) equal those on one (a detector of 1 thread, `cu detect`'s
+/// default with frames in parallel), on the three fixture frames with every bundle's config.
+#[test]
+fn rpn_index_inputs_are_the_same_on_one_or_two_threads() {
+    let root = data("parity");
+    let ids = cu_core::KittiRoot::new(&root).read_split("parity").unwrap();
+    let mut bundles = vec![data("random-lite")];
+    bundles.extend(
+        std::fs::read_dir(repo().join("models"))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.join("model.json").is_file()),
+    );
+    let mut frames = 0;
+    for b in bundles {
+        let bundle = Bundle::load(&b).unwrap();
+        let cfg = &bundle.model.config;
+        for id in &ids {
+            let files = cu_core::KittiRoot::new(&root).frame(id);
+            let job = FrameJob {
+                velodyne: files.velodyne,
+                calib: files.calib,
+            };
+            let p = &cfg.points;
+            let scan = files::read_scan(&job, (p.image_size[0], p.image_size[1])).unwrap();
+            let (fov, inten) =
+                cu_infer::pre::fov_points(p, &scan.calib, &scan.points, scan.image_size);
+            let one = cu_infer::pre::rpn_input(cfg, &fov, &inten).unwrap();
+            let two = cu_infer::pre::rpn_input_threads(cfg, &fov, &inten, 2).unwrap();
+            assert_eq!(one, two, "{}: frame {id}", b.display());
+            assert_eq!(one.fp.len(), cfg.rpn.fp.len());
+            frames += 1;
+        }
+    }
+    assert!(frames >= 3 * 4, "{frames} frames");
+}
