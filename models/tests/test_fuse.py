@@ -27,12 +27,13 @@ def _scramble_bn(*modules):
                     m.bias.uniform_(-0.3, 0.3, generator=g)
 
 
+@pytest.mark.parametrize("last_act", [True, False], ids=["last-relu", "last-linear"])
 @pytest.mark.parametrize("widths", [[8], [8, 8, 16]], ids=["one-layer", "three-layers"])
 @pytest.mark.parametrize("with_feat", [False, True], ids=["xyz", "xyz+features"])
-def test_fused_mlp_equals_the_mlp(widths, with_feat):
+def test_fused_mlp_equals_the_mlp(widths, with_feat, last_act):
     torch.manual_seed(0)
     c = 5
-    mlp = MLP(3 + (c if with_feat else 0), widths)
+    mlp = MLP(3 + (c if with_feat else 0), widths, last_act=last_act)
     _scramble_bn(mlp)
     mlp.eval()
     f = fuse.FusedMLP(mlp)
@@ -118,6 +119,9 @@ def test_rebuild_keeps_the_bundle_but_its_graphs(tmp_path):
     for f in ("rpn.onnx", "rcnn.onnx"):
         assert new["sha256"][f] == export.sha256(b / f)
     assert sorted(p.name for p in b.iterdir()) == ["model.json", "rcnn.onnx", "rpn.onnx", "torch"]
+    (b / "torch" / "rcnn.pt").unlink()
+    with pytest.raises(FileNotFoundError, match="torch/rcnn.pt"):
+        export.rebuild(b)
 
 
 MODELS = Path(__file__).resolve().parents[1]

@@ -157,28 +157,31 @@ fn levels_after_first(
     centers0: Vec<i64>,
     level1: &[P3],
 ) -> Option<(Vec<SaIndices>, Vec<Vec<P3>>)> {
-    let mut levels: Vec<Vec<P3>> = vec![points.to_vec()];
-    let mut sa = Vec::with_capacity(cfg.rpn.sa.len());
-    let mut centers0 = Some(centers0);
-    for l in &cfg.rpn.sa {
+    let mut levels: Vec<Vec<P3>> = vec![points.to_vec(), level1.to_vec()];
+    let mut centers = vec![centers0];
+    for l in cfg.rpn.sa.iter().skip(1) {
         let cur = levels.last()?;
-        let (centers, new) = match centers0.take() {
-            Some(c) => (c, level1.to_vec()),
-            None => {
-                let c = index_ops::fps(cur, l.npoint);
-                let new: Vec<P3> = c.iter().map(|&i| cur[i as usize]).collect();
-                (c, new)
-            }
-        };
-        let groups = l
-            .radius
-            .iter()
-            .zip(&l.nsample)
-            .map(|(&r, &k)| index_ops::ball_query_grid(cur, &new, r, k))
-            .collect();
-        sa.push(SaIndices { centers, groups });
+        let c = index_ops::fps(cur, l.npoint);
+        let new: Vec<P3> = c.iter().map(|&i| cur[i as usize]).collect();
+        centers.push(c);
         levels.push(new);
     }
+    let sa = cfg
+        .rpn
+        .sa
+        .iter()
+        .zip(centers)
+        .zip(levels.windows(2))
+        .map(|((l, centers), w)| SaIndices {
+            centers,
+            groups: l
+                .radius
+                .iter()
+                .zip(&l.nsample)
+                .map(|(&r, &k)| index_ops::ball_query_grid(&w[0], &w[1], r, k))
+                .collect(),
+        })
+        .collect();
     Some((sa, levels))
 }
 

@@ -304,6 +304,10 @@ def rebuild(bundle: Path, fused: bool = True, seed: int = 0) -> dict:
     compute the same function (``parity_max_abs_diff`` says how closely), so maps fitted on the
     old graphs' outputs still apply."""
     bundle = Path(bundle)
+    missing = [f"torch/{n}" for n in ("rpn.pt", "rcnn.pt") if not (bundle / "torch" / n).is_file()]
+    if missing or not (bundle / "model.json").is_file():
+        raise FileNotFoundError(f"{bundle}: --rebuild needs model.json and the PyTorch weights torch/rpn.pt and "
+                                f"torch/rcnn.pt; missing: {', '.join(missing) or 'model.json'}")
     old = json.loads((bundle / "model.json").read_text())
     cfg = load_config(old["config"], str(bundle / "model.json"))
     rpn, rcnn = build_models(cfg)
@@ -357,7 +361,10 @@ def main(argv=None):
     a = ap.parse_args(argv)
     if a.rebuild:
         torch.set_num_threads(2)
-        m = rebuild(a.out, fused=not a.no_fuse, seed=a.seed)
+        try:
+            m = rebuild(a.out, fused=not a.no_fuse, seed=a.seed)
+        except FileNotFoundError as e:
+            ap.exit(2, f"python -m cumodels.export: {e}\n")
         for g, d in m["parity_max_abs_diff"].items():
             print(f"ORT vs PyTorch max abs diff, {g}: " + ", ".join(f"{k} {v:.3g}" for k, v in d.items()))
         print(f"rebuilt {a.out}/rpn.onnx, rcnn.onnx; model.json's {', '.join(GRAPH_KEYS)}")
