@@ -78,6 +78,7 @@ def test_fused_networks_equal_the_training_networks_and_leave_them_alone():
     assert any(isinstance(m, torch.nn.BatchNorm1d) for m in rpn.modules())
     assert not any(isinstance(m, torch.nn.BatchNorm1d) for m in fuse.fuse(rpn).modules())
     assert not any(isinstance(m, MLP) for m in fuse.fuse(rcnn).modules())
+    assert sum(isinstance(m, fuse.FusedFP) for m in fuse.fuse(rpn).modules()) == len(cfg.rpn.fp)
 
 
 def test_fused_graphs_have_no_batchnorm_and_say_so(tmp_path):

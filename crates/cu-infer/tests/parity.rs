@@ -83,15 +83,15 @@ const RANDOM_LITE_TOL: Diffs = Diffs {
 
 /// The committed trained bundles (graphs of `cumodels.fuse`: BatchNorm folded in, sums in
 /// another order than PyTorch's), measured on the three frames (`--nocapture` prints them):
-/// boxes 3.8e-6 (a few float32 ulps of the metres), scores 1.0e-6, log scales 1.2e-6, RPN
-/// logits 4.8e-6 at most; on the 15 real full scans of ../shared/kitti-sample
-/// (`CU_PARITY_DIR`, the default) 7.6e-6, 4.5e-6, 1.8e-6 and 6.2e-6. Asserted at about twice
-/// the larger.
+/// boxes 3.8e-6 (one float32 ulp of 40 m), scores 1.2e-6, log scales 1.4e-6, RPN logits 3.6e-6
+/// at most; on the 15 real full scans of ../shared/kitti-sample (`CU_PARITY_DIR`, the
+/// default) 3.8e-6, 2.5e-6, 1.4e-6 and 6.7e-6. Asserted at about twice the larger (boxes: two
+/// ulps of 70 m, the far end of the area).
 const TRAINED_TOL: Diffs = Diffs {
     boxes: 1.6e-5,
-    scores: 1e-5,
-    log_scales: 4e-6,
-    rpn_cls: 1.3e-5,
+    scores: 5e-6,
+    log_scales: 3e-6,
+    rpn_cls: 1.4e-5,
 };
 
 fn data(rel: &str) -> PathBuf {

@@ -1,7 +1,7 @@
 """Inference-only rewrites of a trained network that compute the same function with less work.
 
 ``fuse(module)`` returns a copy of an RPN or RCNN (or any module holding ``network.MLP``s) in
-which every ``MLP`` is a ``FusedMLP``:
+which every ``MLP`` is a ``FusedMLP`` and every ``FeaturePropagation`` a ``FusedFP``:
 
 * **BatchNorm folded into the Linear before it** (eval mode: ``s = gamma / sqrt(var + eps)``,
   ``W' = s W``, ``b' = beta - s mean``, in float64, then float32). The graph loses every
@@ -14,6 +14,9 @@ which every ``MLP`` is a ``FusedMLP``:
   c) + (W_f f)_g``: the features of ``N`` points are multiplied instead of ``M * K`` grouped
   copies, and the Concat goes. (The offsets ``x_g - c`` are still formed first: camera
   coordinates reach 70 m, and ``W_x x_g - W_x c`` would cancel.)
+* **The first layer of a feature propagation step applied to the coarse level before the
+  interpolation**: ``W_i (sum_j w_j f_(i_j)) = sum_j w_j (W_i f)_(i_j)``, ``M`` coarse points
+  multiplied instead of ``N`` fine ones, the three neighbours gathered one at a time.
 * **2-D matrix products**, so that ONNX Runtime fuses MatMul + Add + Relu into one Gemm.
 
 The rewrites change the rounding only (float32 sums in another order); ``cumodels.export``
@@ -29,12 +32,13 @@ import copy
 import torch
 from torch import nn
 
-from .network import MLP, _BN, batched_gather
+from .network import MLP, FeaturePropagation, _BN, batched_gather
 
 # What model.json's onnx.rewrites says the exported graphs are (cu-infer keeps it as text).
 DESCRIPTION = (
     "cumodels.fuse: BatchNorm folded into the Linear layers; each set abstraction's last bias and "
-    "ReLU after its max over the group (exact); its first layer applied per point before grouping"
+    "ReLU after its max over the group (exact); its first layer applied per point before grouping; each "
+    "feature propagation's first layer applied to the coarse level before the interpolation"
 )
 
 
@@ -124,11 +128,38 @@ def _linear(x: torch.Tensor, w: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return (x.reshape(-1, shape[-1]) @ w + b).reshape(*shape[:-1], w.shape[-1])
 
 
+class FusedFP(nn.Module):
+    """An eval-mode ``FeaturePropagation`` whose first layer is applied to the coarse level's
+    features before the three-NN interpolation: ``W_i (sum_j w_j f_(i_j)) = sum_j w_j (W_i
+    f)_(i_j)``, so ``M`` coarse points are multiplied instead of ``N`` fine ones, and the three
+    neighbours are gathered and weighted one at a time (no ``[N, 3, C]`` tensor)."""
+
+    def __init__(self, fp: FeaturePropagation):
+        super().__init__()
+        self.mlp = FusedMLP(fp.mlp)
+        self.cout = fp.cout
+
+    def forward(self, skip, src_feat, idx, weight):
+        m = self.mlp
+        w0, b0 = m._w(0), m._b(0)
+        cs = 0 if skip is None else skip.shape[-1]
+        proj = src_feat @ w0[cs:]  # [B, M, C0]
+        y = None
+        for j in range(3):
+            t = batched_gather(proj, idx[..., j]) * weight[..., j : j + 1]
+            y = t if y is None else y + t
+        y = y + b0 if skip is None else y + _linear(skip, w0[:cs], b0)
+        return m._rest(m._act(0, y), 1, m.n)
+
+
 def fuse(module: nn.Module) -> nn.Module:
-    """An eval-mode copy of ``module`` with every ``MLP`` a ``FusedMLP``; ``module`` is untouched."""
+    """An eval-mode copy of ``module`` with every ``MLP`` a ``FusedMLP`` and every
+    ``FeaturePropagation`` a ``FusedFP``; ``module`` is untouched."""
     out = copy.deepcopy(module).eval()
-    for name, child in list(out.named_modules()):
+    for _, child in list(out.named_modules()):
         for attr, sub in list(child.named_children()):
-            if isinstance(sub, MLP):
+            if isinstance(sub, FeaturePropagation):
+                setattr(child, attr, FusedFP(sub))
+            elif isinstance(sub, MLP):
                 setattr(child, attr, FusedMLP(sub))
     return out
