@@ -144,3 +144,17 @@ def test_the_embedded_default_is_its_weights_rebuilt(tmp_path):
     for g, d in committed["parity_max_abs_diff"].items():
         for k, v in d.items():
             assert new["parity_max_abs_diff"][g][k] == pytest.approx(v, rel=0.5, abs=1e-6), (g, k)
+
+
+def test_bench_graphs_times_both_graphs_of_two_bundles(capsys):
+    """models/scripts/bench_graphs.py on the untrained test bundle against itself:
+    every index feed inside its range (ONNX Runtime refuses one outside), a ratio per graph."""
+    import importlib.util
+
+    random_lite = MODELS.parent / "crates" / "cu-infer" / "tests" / "data" / "random-lite"
+    spec = importlib.util.spec_from_file_location("bench_graphs", MODELS / "scripts" / "bench_graphs.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    bench.main([str(random_lite), str(random_lite), "--runs", "2"])
+    out = capsys.readouterr().out
+    assert out.count("B / A") == 2 and "rpn:" in out and "rcnn:" in out
