@@ -138,8 +138,9 @@ pub fn load_bundle(dir: Option<&Path>) -> Result<Bundle, InferError> {
 }
 
 /// Starts the detector of `model` (or the embedded bundle) with the user's score threshold
-/// and parallel frames ([`DetectorOptions::new`]), running at most `frames` frames at a time;
-/// tells `obs` which model it is. Returns it with the number of frames it runs at a time.
+/// and parallel frames ([`DetectorOptions::new`]), running at most `frames` frames at a time,
+/// each with [`intra_threads`] threads; tells `obs` which model it is. Returns it with the
+/// number of frames it runs at a time.
 ///
 /// # Errors
 /// An invalid option, a bundle that does not load, or sessions that do not start
@@ -155,11 +156,30 @@ pub fn start_detector(
     let bundle = load_bundle(model)?;
     let threads = opts.sessions.min(frames.max(1));
     opts.sessions = threads;
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    opts.intra_threads = intra_threads(cores, threads);
     let describe = bundle.describe();
     let note = bundle.uncertainty_note();
     let det = Detector::new(bundle, opts).map_err(RunError::Start)?;
     obs.started(&describe, note.as_deref());
     Ok((det, threads))
+}
+
+/// ONNX Runtime intra-op threads per session when `sessions` frames run at a time on `cores`
+/// cores: the cores the frames leave free go to each frame's graphs (and its RPN index inputs),
+/// so one scan, or `--jobs 1`, runs with every core (the bench's one-at-a-time mode) and a
+/// directory of scans with one frame per core and one thread each.
+///
+/// ```
+/// use cu_infer::run::intra_threads;
+///
+/// assert_eq!(intra_threads(2, 1), 2);
+/// assert_eq!(intra_threads(2, 2), 1);
+/// assert_eq!(intra_threads(16, 3), 5);
+/// assert_eq!(intra_threads(1, 4), 1);
+/// ```
+pub fn intra_threads(cores: usize, sessions: usize) -> usize {
+    (cores / sessions.max(1)).max(1)
 }
 
 /// What a run over frames gave. Its `Display` is the summary line (frames, boxes, time per

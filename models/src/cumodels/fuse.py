@@ -97,11 +97,10 @@ class FusedMLP(nn.Module):
         return self._rest(x, 0, self.n)
 
     def _pool_tail(self, x: torch.Tensor, dim: int) -> torch.Tensor:
-        """Layers 1.. of ``x`` (layer 0's output), the last one's bias and ReLU after the max."""
+        """Layers 1.. (``n >= 2``) of ``x`` (layer 0's output), the last one's bias and ReLU
+        after the max."""
         last = self.n - 1
-        x = self._rest(x, 1, last)
-        if last > 0:
-            x = x @ self._w(last)
+        x = self._rest(x, 1, last) @ self._w(last)
         return self._act(last, x.amax(dim) + self._b(last))
 
     def pool(self, x, dim: int):
