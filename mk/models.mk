@@ -22,6 +22,8 @@ ORT_VERSION := $(shell sed -n 's/^ *"onnxruntime==\([^"]*\)".*/\1/p' models/pypr
 # (or says which package the system lacks for it).
 $(VENV)/.installed: models/pyproject.toml
 	@PYTHON=$(PYTHON) scripts/venv.sh $(VENV)
+	@ls -d $(VENV)/lib/python*/site-packages/torch >/dev/null 2>&1 || \
+	  scripts/need_space.sh $(VENV) 8000 "installing models[dev] (torch and its nvidia packages)"
 	$(VPY) -m pip install --quiet --upgrade pip
 	$(VPY) -m pip install --quiet -e 'models[dev]'
 	@touch $@

@@ -3,6 +3,8 @@
 #   - scripts/check_deps.sh fails when `cargo tree` fails, and catches clap in cu-infer;
 #   - scripts/check_features.sh fails when `cargo tree` fails, and names a crate that make
 #     test's build would compile with more features than make demo's;
+#   - scripts/need_space.sh stops an install on a filesystem without the space, and make venv
+#     runs it before pip installs models[dev];
 #   - scripts/venv.sh names the package to install where `python3 -m venv` cannot work
 #     (Debian without python3-venv), and leaves no half-made environment;
 #   - `make demo` sets up its venv (ONNX Runtime only) before the release build, and the two
@@ -72,6 +74,21 @@ expect "check_features.sh fails on a feature make test adds (rc $rc)" test "$rc"
 expect "check_features.sh names the crate and the feature" grep -q 'serde v1.0.230: alloc$' <<<"$out"
 expect "check_features.sh does not name a crate whose features agree" \
   bash -c '! grep -q "clap" <<<"$0"' "$out"
+
+# --- need_space.sh: a full disk stops the install before it starts ---
+set +e
+out=$(scripts/need_space.sh "$tmp/not/yet/venv" 999999999 "installing models[dev]" 2>&1); rc=$?
+set -e
+expect "need_space.sh refuses when the filesystem lacks the space (rc $rc)" test "$rc" -eq 2
+expect "need_space.sh names what needs it and both sizes" \
+  bash -c 'grep -q "installing models\[dev\] needs about 999999999 MiB free" <<<"$0" && grep -q "has [0-9]* MiB" <<<"$0"' "$out"
+expect "need_space.sh passes with the space there" scripts/need_space.sh "$tmp/not/yet/venv" 1 "x"
+set +e
+scripts/need_space.sh "$tmp" lots "x" 2>/dev/null; rc=$?
+set -e
+expect "need_space.sh refuses a size that is not a number (rc $rc)" test "$rc" -eq 2
+expect "make venv checks the space before pip installs models[dev]" \
+  bash -c 'make -n venv VENV="$0/v0" | grep -q "need_space.sh"' "$tmp"
 
 # --- venv.sh with a Python whose venv module is missing (Debian without python3-venv) ---
 cat > "$tmp/python3.11" <<'SH'
