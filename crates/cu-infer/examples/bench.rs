@@ -118,11 +118,6 @@ fn main() {
                 ta.push(run(&a, sessions).0);
                 tb.push(run(&b, sessions).0);
             }
-            let median = |v: &[f64]| {
-                let mut s = v.to_vec();
-                s.sort_by(f64::total_cmp);
-                s[s.len() / 2]
-            };
             let (ma, mb) = (median(&ta), median(&tb));
             println!(
                 "  {what}: A {ma:7.1} ms/scan (rounds {ta:.1?}), B {mb:7.1} ({tb:.1?}), B / A {:.3}",
@@ -200,11 +195,6 @@ fn main() {
             "  round {r}: one frame at a time (2 ORT threads) {ms_lat:6.1} ms/scan, 2 frames in parallel (1 ORT thread each) {ms_thr:6.1}{t}"
         );
     }
-    let median = |v: &[f64]| {
-        let mut s = v.to_vec();
-        s.sort_by(f64::total_cmp);
-        s[s.len() / 2]
-    };
     let ratios = |a: &[f64]| -> Vec<f64> { torch_ms.iter().zip(a).map(|(t, x)| t / x).collect() };
     println!(
         "  median: one at a time {:.1} ms/scan (outside the ONNX graphs {:.1}%), 2 in parallel {:.1} ({:.1}%)",
@@ -225,4 +215,11 @@ fn main() {
     for (name, d) in sum_lat.stages() {
         println!("    {name:<14} {:7.2}", d.as_secs_f64() * 1e3 / n as f64);
     }
+}
+
+/// The middle value of `v` (the upper one of an even count).
+fn median(v: &[f64]) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    s[s.len() / 2]
 }

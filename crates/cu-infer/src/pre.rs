@@ -116,22 +116,25 @@ pub fn rpn_input_threads(
     };
     let centers0 = index_ops::fps(&points, first.npoint);
     let level1: Vec<P3> = centers0.iter().map(|&c| points[c as usize]).collect();
-    let (rest, fp0) = if threads >= 2 && !cfg.rpn.fp.is_empty() {
+    let first_fp = || {
+        (!cfg.rpn.fp.is_empty())
+            .then(|| index_ops::three_nn_grid(&points, &level1))
+            .flatten()
+    };
+    let rest = || levels_after_first(cfg, &points, centers0, &level1);
+    let (rest, mut fp0) = if threads >= 2 {
         std::thread::scope(|s| {
-            let fp0 = s.spawn(|| index_ops::three_nn_grid(&points, &level1));
-            let rest = levels_after_first(cfg, &points, centers0, &level1);
-            let fp0 = fp0.join().unwrap_or_else(|e| std::panic::resume_unwind(e));
-            (rest, fp0)
+            let fp0 = s.spawn(first_fp);
+            let rest = rest();
+            (
+                rest,
+                fp0.join().unwrap_or_else(|e| std::panic::resume_unwind(e)),
+            )
         })
     } else {
-        let rest = levels_after_first(cfg, &points, centers0, &level1);
-        let fp0 = (!cfg.rpn.fp.is_empty())
-            .then(|| index_ops::three_nn_grid(&points, &level1))
-            .flatten();
-        (rest, fp0)
+        (rest(), first_fp())
     };
     let (sa, levels) = rest?;
-    let mut fp0 = fp0;
     let mut fp = Vec::with_capacity(cfg.rpn.fp.len());
     for k in 0..cfg.rpn.fp.len() {
         let (idx, weight) = if k == 0 {

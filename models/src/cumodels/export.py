@@ -294,6 +294,15 @@ def _write_model(out: Path, model: dict) -> None:
     tmp.replace(out / "model.json")
 
 
+def trained_models(cfg: NetConfig, weights: Path):
+    """The RPN and RCNN of ``cfg`` with the weights ``weights/{rpn,rcnn}.pt`` (a run's directory
+    or a bundle's ``torch/``)."""
+    rpn, rcnn = build_models(cfg)
+    rpn.load_state_dict(torch.load(weights / "rpn.pt", map_location="cpu", weights_only=True))
+    rcnn.load_state_dict(torch.load(weights / "rcnn.pt", map_location="cpu", weights_only=True))
+    return rpn, rcnn
+
+
 GRAPH_KEYS = ("tensors", "onnx", "parity_max_abs_diff", "sha256")
 
 
@@ -310,9 +319,7 @@ def rebuild(bundle: Path, fused: bool = True, seed: int = 0) -> dict:
                                 f"torch/rcnn.pt; missing: {', '.join(missing) or 'model.json'}")
     old = json.loads((bundle / "model.json").read_text())
     cfg = load_config(old["config"], str(bundle / "model.json"))
-    rpn, rcnn = build_models(cfg)
-    rpn.load_state_dict(torch.load(bundle / "torch" / "rpn.pt", map_location="cpu", weights_only=True))
-    rcnn.load_state_dict(torch.load(bundle / "torch" / "rcnn.pt", map_location="cpu", weights_only=True))
+    rpn, rcnn = trained_models(cfg, bundle / "torch")
     with tempfile.TemporaryDirectory(dir=bundle) as d:
         graphs = export_graphs(cfg, rpn, rcnn, Path(d), seed, fused)
         model = {k: graphs[k] if k in GRAPH_KEYS else v for k, v in old.items()}
@@ -387,9 +394,7 @@ def main(argv=None):
         if a.run is None:
             ap.error("give RUN_DIR or --random")
         cfg = load_config(json.loads((a.run / "config.json").read_text()), str(a.run / "config.json"))
-        rpn, rcnn = build_models(cfg)
-        rpn.load_state_dict(torch.load(a.run / "rpn.pt", map_location="cpu", weights_only=True))
-        rcnn.load_state_dict(torch.load(a.run / "rcnn.pt", map_location="cpu", weights_only=True))
+        rpn, rcnn = trained_models(cfg, a.run)
         meta = json.loads((a.run / "meta.json").read_text()) if (a.run / "meta.json").exists() else {}
         ev = a.run / "val" / "eval.json"
         if ev.exists():
