@@ -5,6 +5,10 @@ with the weights fixed: what ``cu detect`` could drop to run faster, and what it
 * ``post<P>``: ``P`` RPN proposals scored by the RCNN (``nms.rpn.post``, 64 in every shipped
   bundle; model.json's three copies of the proposal NMS changed). The RCNN graph's time grows
   with its ROIs (``[R, 7]``, ``R`` = the proposals that survive NMS).
+* ``sa0-<M>x<K>`` (``--rcnn-sa0 MxK,...``): the RCNN's first set abstraction with ``M`` centres
+  per ROI and ``K`` neighbours per centre (32 x 16 in every shipped bundle), the same weights: the
+  graphs exported again from the fold's weights (``RUN/foldK-export/src``) with that config. Its
+  second and third layers run on ``R x M x K`` grouped rows, the RCNN graph's largest products.
 * ``int8`` (``--int8``): the RCNN graph quantised by ONNX Runtime's dynamic quantisation
   (``quantize_dynamic``, int8 weights, MatMul -> MatMulInteger; model.json's sha256 and op list
   updated); it needs the ``quant`` extra (``.venv/bin/pip install -e 'models[quant]'``: ml_dtypes).
@@ -15,6 +19,7 @@ N --groups RUN/splits/groups.tsv`` scores the pooled set, and ``cu eval --compar
 against the bundles as they are (B - A: the variant minus them, drive bootstrap).
 
     models/scripts/testtime_cv.py ~/.cache/cu/runs/default-recipe-cv OUT [--posts 48,32,24,16] [--int8]
+    models/scripts/testtime_cv.py ~/.cache/cu/runs/default-recipe-cv OUT --posts '' --rcnn-sa0 32x8,16x16
     models/scripts/testtime_cv.py --int8-bundle models/lite8k-longreal2 OUT   # one bundle's int8 variant only
 
 Writes OUT/<variant>/ (detections), OUT/<variant>.json (the evaluation), OUT/compare-<variant>.json,
@@ -52,6 +57,30 @@ def variant(src: Path, dst: Path, post: int) -> Path:
     n = dict(m["nms"]["rpn"], post=post)
     m["config"]["rpn"]["nms_test"], m["rpn"]["nms_test"], m["nms"]["rpn"] = dict(n), dict(n), dict(n)
     (dst / "model.json").write_text(json.dumps(m, indent=1))
+    return dst
+
+
+def sa0_variant(src_run: Path, dst: Path, npoint: int, nsample: int) -> Path:
+    """The fold's weights (``src_run``: config.json, rpn.pt, rcnn.pt) exported with the RCNN's first
+    set abstraction at ``npoint`` centres and ``nsample`` neighbours."""
+    if (dst / "model.json").is_file():
+        return dst
+    run_dir = dst.parent / (dst.name + "-src")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    for f in src_run.iterdir():
+        if f.name != "config.json":
+            link = run_dir / f.name
+            if link.is_symlink() or link.exists():
+                link.unlink()
+            link.symlink_to(f.resolve())
+    cfg = json.loads((src_run / "config.json").read_text())
+    cfg["rcnn"]["sa"][0] = dict(cfg["rcnn"]["sa"][0], npoint=npoint, nsample=nsample)
+    (run_dir / "config.json").write_text(json.dumps(cfg, indent=1))
+    python = Path(sys.executable)
+    r = subprocess.run([str(python), "-m", "cumodels.export", str(run_dir), "--out", str(dst)],
+                       cwd=Path(__file__).resolve().parents[1], capture_output=True, text=True)
+    if r.returncode != 0:
+        sys.exit(f"testtime_cv.py: the export of {run_dir} failed (exit {r.returncode}):\n{r.stderr[-2000:]}")
     return dst
 
 
@@ -98,6 +127,8 @@ def main() -> int:
                     help="RUN is a bundle: write its int8-RCNN variant to OUT (with its torch/ linked, for the bench) "
                     "and stop")
     ap.add_argument("--posts", default="48,32,24,16", help="proposal counts to try (comma-separated)")
+    ap.add_argument("--rcnn-sa0", default="", help="the RCNN's first set abstraction, centres x neighbours "
+                    "per ROI, to try (comma-separated MxK; the same weights)")
     ap.add_argument("--int8", action="store_true", help="also the int8 RCNN (ONNX Runtime dynamic quantisation)")
     ap.add_argument("--bootstrap", type=int, default=1000)
     a = ap.parse_args()
@@ -121,6 +152,16 @@ def main() -> int:
     log = a.out / "testtime_cv.log"
     base = f"post{own}"
     variants = [(f"post{p}", p) for p in [own] + [int(p) for p in a.posts.split(",") if p and int(p) != own]]
+    sa0 = {}
+    for v in [v for v in a.rcnn_sa0.split(",") if v]:
+        try:
+            m, k = (int(x) for x in v.lower().split("x"))
+        except ValueError:
+            sys.exit(f"testtime_cv.py: --rcnn-sa0 {v!r} is not MxK (two integers, e.g. 32x8)")
+        if m < 1 or k < 1:
+            sys.exit(f"testtime_cv.py: --rcnn-sa0 {v!r}: centres and neighbours must be >= 1")
+        sa0[f"sa0-{m}x{k}"] = (m, k)
+        variants.append((f"sa0-{m}x{k}", own))
     if a.int8:
         variants.append(("int8", own))
     common = ["--data", str(root), "--split", str(splits / "all.txt"), "--classes", "Car",
@@ -129,7 +170,12 @@ def main() -> int:
         det = a.out / name
         for k in range(folds):
             src, dst = a.run / f"fold{k}-export" / "bundle", a.out / f"bundle-{name}-fold{k}"
-            b = int8_variant(src, dst) if name == "int8" else variant(src, dst, post)
+            if name == "int8":
+                b = int8_variant(src, dst)
+            elif name in sa0:
+                b = sa0_variant(a.run / f"fold{k}-export" / "src", dst, *sa0[name])
+            else:
+                b = variant(src, dst, post)
             ids = (splits / f"fold{k}-test.txt").read_text().split()
             scans = [str(root / "training" / "velodyne" / f"{i}.bin") for i in ids]
             run([str(cu), "detect", *scans, "--model", str(b), "--out", str(det), "--jobs", "1", "-q"], log)
