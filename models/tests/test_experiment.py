@@ -614,3 +614,16 @@ def test_a_run_goes_on_after_its_description_changes_but_not_after_its_recipe_do
     assert not E.same_experiment(raw, {**raw, "seed": 2})
     with pytest.raises(E.ExperimentError, match=r"keys seed differ"):
         E.Runner(exp, tmp_path).start({**raw, "seed": 2})
+
+
+def test_a_synthetic_set_with_a_car_roof_gap_passes_it_to_cu_synth():
+    """``synth.car_roof_gap`` of datasets.json becomes ``cu synth --car-roof-gap``; without it
+    the command is the one every existing set was made with."""
+    plain = S.Synth(frames=10, seed=1)
+    roof = S.Synth(frames=10, seed=1, car_roof_gap=0.05)
+    a, b = plain.argv(Path("cu"), Path("out")), roof.argv(Path("cu"), Path("out"))
+    assert "--car-roof-gap" not in a
+    assert b[b.index("--car-roof-gap") + 1] == "0.05" and [x for x in b if x not in ("--car-roof-gap", "0.05")] == a
+    ds = S.datasets()
+    assert ds["synth-kitti-roof5"].synth.car_roof_gap == 0.05
+    assert dataclasses.replace(ds["synth-kitti-roof5"].synth, car_roof_gap=0.0) == ds["synth-kitti"].synth

@@ -148,6 +148,11 @@ pub struct SynthArgs {
     /// or `kitti:K` (its magnitudes times K).
     #[arg(long, default_value = "none", value_name = "MODEL", value_parser = cu_sim::LabelNoise::parse)]
     pub label_noise: cu_sim::LabelNoise,
+    /// How far a Car's label box reaches above its roof, metres, in [0, 0.3]: each car's mesh
+    /// is built this much lower than its label, as KITTI's boxes reach above a real car's
+    /// highest return (crates/cu-sim/README.md). 0 writes the same frames as before.
+    #[arg(long, default_value_t = 0.0, value_name = "M")]
+    pub car_roof_gap: f64,
     /// Share of frames listed in ImageSets/val.txt (the rest in train.txt).
     #[arg(long, default_value_t = 0.5, value_name = "F")]
     pub val_fraction: f64,

@@ -17,6 +17,7 @@ pub fn run(a: SynthArgs, quiet: bool) -> Result<ExitCode> {
     cfg.val_fraction = a.val_fraction;
     cfg.overwrite = a.overwrite;
     cfg.labels.noise = a.label_noise;
+    cfg.labels.car_roof_gap = a.car_roof_gap;
     cfg.only = a.only.as_deref().map(FrameSelection::parse).transpose()?;
     if let Some(dir) = &a.layouts {
         cfg.layouts = load_layouts(dir, &default_calib()?)?;

@@ -1,13 +1,14 @@
 //! Realism table: the real KITTI frames of a KITTI-layout root side by side with synthetic
 //! frames.
 //!
-//!     cargo run --release -p cu-sim --example realism -- ROOT [FRAMES] [SEED] [LAYOUTS]
+//!     cargo run --release -p cu-sim --example realism -- ROOT [FRAMES] [SEED] [LAYOUTS] [ROOF_GAP]
 //!
 //! Reads `ROOT/ImageSets/val.txt` (else `train.txt`, else every `training/label_2/*.txt`)
 //! and the matching velodyne, label and calib files; generates FRAMES (default 100)
 //! synthetic frames with the default configuration and SEED (default 0), with the layouts
 //! of the KITTI root LAYOUTS when given (`cu synth --layouts`; pass ROOT itself to
-//! simulate the real frames' own objects); prints two Markdown tables: the dataset
+//! simulate the real frames' own objects) and a car roof gap of ROOF_GAP metres (`cu synth
+//! --car-roof-gap`, default 0); prints two Markdown tables: the dataset
 //! statistics, and the sensor statistics in the camera-FOV crop (points per car, the share
 //! of a car's rays that return, windows and roof, dark returns, ground, clutter).
 
@@ -254,13 +255,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let root = PathBuf::from(
         args.first()
-            .ok_or("usage: realism KITTI_ROOT [FRAMES] [SEED]")?,
+            .ok_or("usage: realism KITTI_ROOT [FRAMES] [SEED] [LAYOUTS] [ROOF_GAP]")?,
     );
     let frames: usize = args.get(1).map_or(Ok(100), |s| s.parse())?;
     let seed: u64 = args.get(2).map_or(Ok(0), |s| s.parse())?;
     let real = summarize(&real_stats(&root)?);
     let mut cfg = SynthConfig::new("unused");
     cfg.seed = seed;
+    cfg.labels.car_roof_gap = args.get(4).map_or(Ok(0.0), |s| s.parse())?;
+    cfg.validate()?;
     let calib = default_calib()?;
     if let Some(dir) = args.get(3) {
         cfg.layouts = cu_sim::layout::load_layouts(Path::new(dir), &calib)?;

@@ -129,10 +129,16 @@ pub fn sample_dims<R: Rng>(kind: ActorKind, rng: &mut R) -> [f64; 3] {
     out
 }
 
-/// Builds the mesh of an object of class `kind` with dimensions `[h, w, l]`.
-pub fn build_mesh<R: Rng>(kind: ActorKind, dims: [f64; 3], rng: &mut R) -> MeshBuilder {
+/// Builds the mesh of an object of class `kind` with dimensions `[h, w, l]`; a Car's roof is
+/// `car_roof_gap` metres below `h` (the rest of its body keeps the proportions of `h`).
+pub fn build_mesh<R: Rng>(
+    kind: ActorKind,
+    dims: [f64; 3],
+    car_roof_gap: f64,
+    rng: &mut R,
+) -> MeshBuilder {
     match kind {
-        ActorKind::Car => car(dims, rng.random_range(0..3u8), rng),
+        ActorKind::Car => car(dims, rng.random_range(0..3u8), car_roof_gap, rng),
         ActorKind::Van => van(dims, rng),
         ActorKind::Pedestrian => pedestrian(dims, rng),
         ActorKind::Cyclist => cyclist(dims, rng),
@@ -155,8 +161,9 @@ fn wheels(m: &mut MeshBuilder, l: f64, w: f64, r: f64, front: f64, rear: f64) {
     let _ = l;
 }
 
-/// A car of body style 0 (sedan: long hood, trunk), 1 (hatchback) or 2 (wagon / SUV).
-fn car<R: Rng>(dims: [f64; 3], style: u8, rng: &mut R) -> MeshBuilder {
+/// A car of body style 0 (sedan: long hood, trunk), 1 (hatchback) or 2 (wagon / SUV), its roof
+/// `roof_gap` below `h`.
+fn car<R: Rng>(dims: [f64; 3], style: u8, roof_gap: f64, rng: &mut R) -> MeshBuilder {
     let [h, w, l] = dims;
     let hl = l / 2.0;
     let mut m = MeshBuilder::new();
@@ -188,8 +195,8 @@ fn car<R: Rng>(dims: [f64; 3], style: u8, rng: &mut R) -> MeshBuilder {
     let cabin = [
         [back_base, belt],
         [wind_base, belt],
-        [roof_front, h],
-        [roof_rear, h],
+        [roof_front, h - roof_gap],
+        [roof_rear, h - roof_gap],
     ];
     let yc = 0.42 * w;
     m.add_profile_y(
@@ -546,7 +553,7 @@ mod tests {
         ] {
             for _ in 0..20 {
                 let d = sample_dims(kind, &mut rng);
-                let m = build_mesh(kind, d, &mut rng);
+                let m = build_mesh(kind, d, 0.0, &mut rng);
                 let (lo, hi) = m.bounds().unwrap();
                 let [h, w, l] = d;
                 let tol = 0.12;

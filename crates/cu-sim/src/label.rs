@@ -196,6 +196,14 @@ pub struct LabelConfig {
     pub occlusion_grid: (usize, usize),
     /// Annotation noise.
     pub noise: LabelNoise,
+    /// How far a Car's label box reaches above its roof, metres (0: the box is the mesh's
+    /// tight box). KITTI's annotators draw a car's box above its highest surface: on the 100
+    /// real train frames the highest return of a car at 0-30 m lies a median 0.05-0.085 m
+    /// below its box's top (crates/cu-sim/README.md, "Vertical extent of a car's returns").
+    /// The car's mesh is built this much lower than the label's height, so the label sizes
+    /// keep KITTI's statistics ([`crate::actors::sample_dims`]).
+    #[serde(default)]
+    pub car_roof_gap: f64,
 }
 
 impl Default for LabelConfig {
@@ -210,6 +218,7 @@ impl Default for LabelConfig {
             visible_partly: 0.4,
             occlusion_grid: (24, 12),
             noise: LabelNoise::default(),
+            car_roof_gap: 0.0,
         }
     }
 }

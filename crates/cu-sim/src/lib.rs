@@ -69,6 +69,10 @@ pub fn default_calib() -> Result<Calib, SimError> {
     )?)
 }
 
+/// The largest [`label::LabelConfig::car_roof_gap`], metres: about a quarter of the lowest car
+/// height the sampling allows (1.526 - 2.5 x 0.14 = 1.18 m).
+pub const MAX_CAR_ROOF_GAP: f64 = 0.3;
+
 /// Everything that determines a synthetic dataset.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SynthConfig {
@@ -133,6 +137,12 @@ impl SynthConfig {
             )));
         }
         n.validate().map_err(SimError::Config)?;
+        if !(0.0..=MAX_CAR_ROOF_GAP).contains(&self.labels.car_roof_gap) {
+            return Err(SimError::Config(format!(
+                "car roof gap must be in [0, {MAX_CAR_ROOF_GAP}] m, got {}",
+                self.labels.car_roof_gap
+            )));
+        }
         if !(self.scene_extent.is_finite() && self.scene_extent >= 20.0) {
             return Err(SimError::Config(format!(
                 "scene extent must be at least 20 m, got {}",
@@ -234,7 +244,13 @@ fn generate_frame_with(cfg: &SynthConfig, calib: &Calib, index: usize) -> Result
         0 => None,
         n => cfg.layouts.get(index % n).map(|l| l.objects.as_slice()),
     };
-    let scene = scene::build_scene_with(&mut rng, cfg.sensor.height, cfg.scene_extent, layout);
+    let scene = scene::build_scene_with(
+        &mut rng,
+        cfg.sensor.height,
+        cfg.scene_extent,
+        layout,
+        cfg.labels.car_roof_gap,
+    );
     let caster = sensor::SceneCaster::new(&scene)?;
     let scan = sensor::scan(&cfg.sensor, &scene, &caster, seed);
     let mut returns = vec![0usize; scene.actors.len()];

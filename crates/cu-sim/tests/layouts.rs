@@ -126,7 +126,7 @@ fn static_structures_keep_out_of_layout_footprints() {
     for seed in 0..12u64 {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let objects = &cfg.layouts[0].objects;
-        let scene = build_scene_with(&mut rng, 1.73, 100.0, Some(objects));
+        let scene = build_scene_with(&mut rng, 1.73, 100.0, Some(objects), 0.0);
         let caster = RayCaster::new(&scene.mesh).unwrap();
         for (k, a) in scene.actors.iter().enumerate() {
             let [h, w, l] = a.dims;

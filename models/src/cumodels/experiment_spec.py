@@ -185,13 +185,15 @@ class Experiment:
 class Synth:
     """``cu synth`` flags of a synthetic set (``val_fraction`` ``"3dop"``: 3712 train / 3769 val
     of 7481 frames, ``config.SYNTH_VAL_FRACTION_3DOP``; ``layouts``: a KITTI root whose label
-    files lay out the frames, ``cu synth --layouts``)."""
+    files lay out the frames, ``cu synth --layouts``; ``car_roof_gap``: ``cu synth
+    --car-roof-gap``, metres, 0 for the frames without it)."""
 
     frames: int
     seed: int
     val_fraction: float | str = 0.5
     label_noise: str = "none"
     layouts: str | None = None
+    car_roof_gap: float = 0.0
 
     def fraction(self) -> float:
         if isinstance(self.val_fraction, str):
@@ -202,6 +204,7 @@ class Synth:
         """The ``cu synth`` command that writes this set into ``out``."""
         a = [str(cu), "synth", "-q", "--out", str(out), "--frames", str(self.frames), "--seed", str(self.seed),
              "--val-fraction", repr(self.fraction()), "--label-noise", self.label_noise]
+        a += ["--car-roof-gap", repr(float(self.car_roof_gap))] if self.car_roof_gap else []
         return a + (["--layouts", str(repo_path(self.layouts))] if self.layouts else [])
 
 

@@ -77,6 +77,48 @@ fn synth_refuses_a_non_empty_directory_and_bad_flags() {
     let out = synth(&tmp.path().join("new"), &["--val-fraction", "1.5"]);
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("val fraction"));
+    let out = synth(&tmp.path().join("new"), &["--car-roof-gap", "0.5"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("car roof gap"));
+    assert!(!tmp.path().join("new").exists());
+}
+
+#[test]
+fn synth_with_a_car_roof_gap_writes_the_same_labels_over_other_points() {
+    let tmp = TempDir::new("synth-roof");
+    let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+    assert!(synth(&a, &[]).status.success());
+    let out = synth(&b, &["--car-roof-gap", "0.05"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let (ta, tb) = (tree_bytes(&a), tree_bytes(&b));
+    assert_eq!(ta.len(), tb.len());
+    let mut cars = 0;
+    for ((name, x), (_, y)) in ta.iter().zip(&tb) {
+        if name.contains("label_2") {
+            let (x, y) = (String::from_utf8_lossy(x), String::from_utf8_lossy(y));
+            // Every box is the same; a DontCare region's 2D box may follow a lower roof.
+            let boxes = |t: &str| -> Vec<String> {
+                t.lines()
+                    .filter(|l| !l.starts_with("DontCare"))
+                    .map(String::from)
+                    .collect()
+            };
+            assert_eq!(boxes(&x), boxes(&y), "{name}");
+            cars += boxes(&x).iter().filter(|l| l.starts_with("Car ")).count();
+        }
+    }
+    assert!(cars > 0, "no car in the 4 frames");
+    let scans = |t: &[(String, Vec<u8>)]| -> Vec<Vec<u8>> {
+        t.iter()
+            .filter(|(n, _)| n.contains("velodyne"))
+            .map(|(_, v)| v.clone())
+            .collect()
+    };
+    assert_ne!(scans(&ta), scans(&tb));
 }
 
 #[test]

@@ -75,6 +75,8 @@ pub(super) struct Builder<'a, R: Rng> {
     pub(super) keep_out: Vec<Footprint>,
     pub(super) ground: Ground,
     pub(super) road: RoadLayout,
+    /// How much lower than its box a Car's mesh is built (metres).
+    pub(super) car_roof_gap: f64,
 }
 
 /// The footprint of an axis-aligned ground rectangle `[x0, x1] x [y0, y1]`.

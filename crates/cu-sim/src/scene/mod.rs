@@ -212,19 +212,22 @@ impl Scene {
 /// assert_eq!(again.mesh.verts, scene.mesh.verts);
 /// ```
 pub fn build_scene<R: Rng>(rng: &mut R, sensor_height: f64, extent: f64) -> Scene {
-    build_scene_with(rng, sensor_height, extent, None)
+    build_scene_with(rng, sensor_height, extent, None, 0.0)
 }
 
 /// Like [`build_scene`]; with `layout`, the labelled objects are exactly those of the layout
 /// (LiDAR frame) and the street, its ground, buildings, walls, vegetation and poles are
 /// built around them: the street follows the vehicles' heading, the ground their bottoms,
 /// and no static structure touches an object's footprint. No procedural object of a
-/// labelled class is added then.
+/// labelled class is added then. `car_roof_gap` (metres, >= 0): every Car's mesh is built
+/// that much lower than its box, whose height stays the sampled (or the layout's) one
+/// ([`crate::label::LabelConfig::car_roof_gap`]); 0 draws the same scene as before it existed.
 pub fn build_scene_with<R: Rng>(
     rng: &mut R,
     sensor_height: f64,
     extent: f64,
     layout: Option<&[LayoutObject]>,
+    car_roof_gap: f64,
 ) -> Scene {
     let lanes = if rng.random::<f64>() < 0.55 { 1 } else { 2 };
     let lane_width = rng.random_range(3.0..3.6);
@@ -323,6 +326,7 @@ pub fn build_scene_with<R: Rng>(
         ground,
         road,
         keep_out: placed.iter().map(layout_footprint).collect(),
+        car_roof_gap,
     };
     let sidewalk_w: [f64; 2] = [b.rng.random_range(1.8..5.0), b.rng.random_range(1.8..5.0)];
     b.add_ground(extent, sidewalk_w[0].max(sidewalk_w[1]));

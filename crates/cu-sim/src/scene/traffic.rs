@@ -19,6 +19,17 @@ const PAINT_SPAN: f64 = 0.7;
 /// Exponent of the paint distribution `PAINT_MIN + PAINT_SPAN * u^PAINT_EXP`, u uniform.
 const PAINT_EXP: f64 = 3.0;
 
+/// The label box of an actor ([`Builder::add_actor`]).
+pub(super) enum LabelBox {
+    /// This box: bottom centre, `[h, w, l]`.
+    Exact([f64; 3], [f64; 3]),
+    /// The tight box of the posed mesh, its top raised by `top_margin` metres.
+    Tight {
+        /// How far the box reaches above the mesh.
+        top_margin: f64,
+    },
+}
+
 impl<R: Rng> Builder<'_, R> {
     /// Places an actor at footprint centre `(x, y)` with heading `yaw` unless it overlaps
     /// another; returns true if placed.
@@ -31,7 +42,8 @@ impl<R: Rng> Builder<'_, R> {
         moving: bool,
     ) -> bool {
         let dims = actors::sample_dims(kind, self.rng);
-        let local = actors::build_mesh(kind, dims, self.rng);
+        let gap = self.roof_gap(kind);
+        let local = actors::build_mesh(kind, dims, gap, self.rng);
         let Some((lo, hi)) = local.bounds() else {
             return false;
         };
@@ -45,14 +57,30 @@ impl<R: Rng> Builder<'_, R> {
         }
         // Local mesh origin sits on the ground at (x, y); the tight box follows the bounds.
         let z = self.ground_z(x, y);
-        self.add_actor(kind, local, [x, y, z], yaw, moving, None);
+        self.add_actor(
+            kind,
+            local,
+            [x, y, z],
+            yaw,
+            moving,
+            LabelBox::Tight { top_margin: gap },
+        );
         self.taken.push(fp);
         true
     }
 
+    /// How much lower than its box an actor of `kind` is built: the scene's car roof gap for
+    /// a Car, else 0.
+    fn roof_gap(&self, kind: ActorKind) -> f64 {
+        if kind == ActorKind::Car {
+            self.car_roof_gap
+        } else {
+            0.0
+        }
+    }
+
     /// Poses the local mesh of an actor at `pos` (footprint centre on the ground) with
-    /// heading `yaw` and records the actor: its box is `exact` (bottom centre, `[h, w, l]`)
-    /// when given, else the tight box of the mesh.
+    /// heading `yaw` and records the actor with the box `label`.
     pub(super) fn add_actor(
         &mut self,
         kind: ActorKind,
@@ -60,7 +88,7 @@ impl<R: Rng> Builder<'_, R> {
         pos: [f64; 3],
         yaw: f64,
         moving: bool,
-        exact: Option<([f64; 3], [f64; 3])>,
+        label: LabelBox,
     ) {
         let Some((lo, hi)) = local.bounds() else {
             return;
@@ -90,10 +118,13 @@ impl<R: Rng> Builder<'_, R> {
         self.owner.resize(self.mesh.len(), idx);
         let (s, c) = m::sin_cos(yaw);
         let (cx, cy) = ((lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0);
-        let (bottom_center, dims) = exact.unwrap_or((
-            [x + c * cx - s * cy, y + s * cx + c * cy, z + lo[2]],
-            [hi[2] - lo[2], hi[1] - lo[1], hi[0] - lo[0]],
-        ));
+        let (bottom_center, dims) = match label {
+            LabelBox::Exact(bottom_center, dims) => (bottom_center, dims),
+            LabelBox::Tight { top_margin } => (
+                [x + c * cx - s * cy, y + s * cx + c * cy, z + lo[2]],
+                [hi[2] - lo[2] + top_margin, hi[1] - lo[1], hi[0] - lo[0]],
+            ),
+        };
         self.actors.push(Actor {
             kind,
             bottom_center,
@@ -109,7 +140,8 @@ impl<R: Rng> Builder<'_, R> {
     /// keeps every static structure out of their footprints.
     pub(super) fn place_layout(&mut self, objects: &[LayoutObject]) {
         for o in objects {
-            let local = actors::build_mesh(o.kind, o.dims, self.rng);
+            let gap = self.roof_gap(o.kind);
+            let local = actors::build_mesh(o.kind, o.dims, gap, self.rng);
             let fp = layout_footprint(o);
             self.add_actor(
                 o.kind,
@@ -117,7 +149,7 @@ impl<R: Rng> Builder<'_, R> {
                 o.bottom_center,
                 o.yaw,
                 false,
-                Some((o.bottom_center, o.dims)),
+                LabelBox::Exact(o.bottom_center, o.dims),
             );
             self.taken.push(fp);
         }
