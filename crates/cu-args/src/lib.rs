@@ -150,7 +150,7 @@ pub struct SynthArgs {
     pub label_noise: cu_sim::LabelNoise,
     /// How far a Car's label box reaches above its roof, metres, in [0, 0.3]: each car's mesh
     /// is built this much lower than its label, as KITTI's boxes reach above a real car's
-    /// highest return (crates/cu-sim/README.md). 0 writes the same frames as before.
+    /// highest return (crates/cu-sim/README.md). At 0 the roof is the label's top.
     #[arg(long, default_value_t = 0.0, value_name = "M")]
     pub car_roof_gap: f64,
     /// Share of frames listed in ImageSets/val.txt (the rest in train.txt).

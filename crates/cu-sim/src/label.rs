@@ -197,11 +197,11 @@ pub struct LabelConfig {
     /// Annotation noise.
     pub noise: LabelNoise,
     /// How far a Car's label box reaches above its roof, metres (0: the box is the mesh's
-    /// tight box). KITTI's annotators draw a car's box above its highest surface: on the 100
-    /// real train frames the highest return of a car at 0-30 m lies a median 0.05-0.085 m
-    /// below its box's top (crates/cu-sim/README.md, "Vertical extent of a car's returns").
-    /// The car's mesh is built this much lower than the label's height, so the label sizes
-    /// keep KITTI's statistics ([`crate::actors::sample_dims`]).
+    /// tight box). KITTI's boxes reach above a car's highest return: on the 100 real train
+    /// frames that return lies a median 0.05-0.085 m below the box's top at 0-30 m
+    /// (crates/cu-sim/README.md, "Vertical extent of a car's returns"). The car's roof is
+    /// built this much below the label's top and the rest of the body keeps its proportions,
+    /// so the label sizes keep KITTI's statistics ([`crate::actors::sample_dims`]).
     #[serde(default)]
     pub car_roof_gap: f64,
 }

@@ -69,8 +69,9 @@ pub fn default_calib() -> Result<Calib, SimError> {
     )?)
 }
 
-/// The largest [`label::LabelConfig::car_roof_gap`], metres: about a quarter of the lowest car
-/// height the sampling allows (1.526 - 2.5 x 0.14 = 1.18 m).
+/// The largest [`label::LabelConfig::car_roof_gap`], metres: the roof stays above the belt
+/// line (at most 0.59 h) for every car height the sampling allows (at least 1.526 - 2.5 x
+/// 0.14 = 1.18 m).
 pub const MAX_CAR_ROOF_GAP: f64 = 0.3;
 
 /// Everything that determines a synthetic dataset.

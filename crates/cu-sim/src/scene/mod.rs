@@ -219,9 +219,9 @@ pub fn build_scene<R: Rng>(rng: &mut R, sensor_height: f64, extent: f64) -> Scen
 /// (LiDAR frame) and the street, its ground, buildings, walls, vegetation and poles are
 /// built around them: the street follows the vehicles' heading, the ground their bottoms,
 /// and no static structure touches an object's footprint. No procedural object of a
-/// labelled class is added then. `car_roof_gap` (metres, >= 0): every Car's mesh is built
-/// that much lower than its box, whose height stays the sampled (or the layout's) one
-/// ([`crate::label::LabelConfig::car_roof_gap`]); 0 draws the same scene as before it existed.
+/// labelled class is added then. `car_roof_gap` (metres, >= 0): every Car's roof is built
+/// that much below its box's top, whose height stays the sampled (or the layout's) one
+/// ([`crate::label::LabelConfig::car_roof_gap`]); at 0 the roof is the box's top.
 pub fn build_scene_with<R: Rng>(
     rng: &mut R,
     sensor_height: f64,
