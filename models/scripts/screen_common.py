@@ -24,7 +24,11 @@ def matched_boxes(script: str, calibrated: bool = False):
     fold (``RUN/splits/foldK-test.txt``) as an array."""
     if len(sys.argv) != 2:
         sys.exit(f"usage: {script} RUN (a finished cumodels.realcal run directory)")
-    run = sys.argv[1]
+    return matched_boxes_of(sys.argv[1], calibrated)
+
+
+def matched_boxes_of(run: str, calibrated: bool = False):
+    """``matched_boxes`` of the run directory ``run``."""
     d = json.load(open(f"{run}/realcal-isotonic/explain/detections.json"))
     fold = folds_of(run)
     m = [r for r in d if r["matched_gt"] is not None and (r["calibrated"] or not calibrated)]

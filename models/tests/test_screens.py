@@ -10,8 +10,9 @@ import numpy as np
 SCRIPTS = Path(__file__).resolve().parents[1] / "scripts"
 
 
-def fake_run(root: Path) -> Path:
-    """4 folds; fold 0 is drive A (40 boxes, h error +0.1), folds 1-3 are drives B-G (10 boxes each)."""
+def fake_run(root: Path, h_shift: float = 0.0) -> Path:
+    """4 folds; fold 0 is drive A (40 boxes, h error +0.1), folds 1-3 are drives B-G (10 boxes each);
+    ``h_shift`` is added to every h error (the same frames, another recipe)."""
     rng = np.random.default_rng(1)
     (root / "splits").mkdir(parents=True)
     (root / "realcal-isotonic" / "explain").mkdir(parents=True)
@@ -25,7 +26,7 @@ def fake_run(root: Path) -> Path:
             folds[fold].append(frame)
             groups.append(f"{frame}\t{drive}")
             err = rng.normal(0.0, 0.05, 7)
-            err[3] = (0.1 if drive == "A" else 0.0) + rng.normal(0.0, 0.01)
+            err[3] = (0.1 if drive == "A" else 0.0) + rng.normal(0.0, 0.01) + h_shift
             jitter = rng.normal(0.0, 0.05, 3)
             box = {"x": 1.0, "y": 1.7 + jitter[0], "z": 20.0, "h": 1.5 + jitter[1], "w": 1.6 + jitter[2],
                    "l": 3.9, "ry": 0.0}
@@ -71,3 +72,18 @@ def test_drive_weights_scores_every_parameter_and_fit(tmp_path):
     assert float(fits[("x", "box")][4]) < 1.6
     # h: drive A's bias is unseen when fold 0 is held out, so no fit calibrates it there.
     assert float(fits[("h", "box")][4]) > 2
+
+
+def test_fold_sizes_pairs_two_runs_on_the_same_drives(tmp_path):
+    a, b = fake_run(tmp_path / "a"), fake_run(tmp_path / "b", h_shift=-0.05)
+    r = subprocess.run([sys.executable, str(SCRIPTS / "fold_sizes.py"), str(b), "--against", str(a),
+                        "--bootstrap", "200"], capture_output=True, text=True, cwd=SCRIPTS, check=True)
+    paired = r.stdout.split("paired:")[1]
+    rows = {c[0]: c for c in ([x.strip() for x in line.split("|")] for line in paired.splitlines()) if len(c) == 5}
+    # The same boxes with h 0.05 m less error: the difference is -0.05 in every resample.
+    diff, lo, hi = (float(v) for v in rows["h"][3].replace("[", "").replace("]", "").replace(",", "").split())
+    assert abs(diff + 0.05) < 1e-3 and abs(lo + 0.05) < 1e-3 and abs(hi + 0.05) < 1e-3
+    # y did not change: no difference at all.
+    assert rows["y"][3].startswith("+0.000") or rows["y"][3].startswith("-0.000")
+    # The top (y - h) moves up by the same 0.05 m.
+    assert rows["top y"][3].startswith("+0.050")
