@@ -11,11 +11,9 @@ and scores the fold's own boxes: ECE over 19 central-interval levels (Gaussian),
 overall and per bin. Variance scaling only (not the isotonic maps `cu calibrate` fits): it
 asks whether the error's growth with range differs from the predicted variance's.
 """
-from math import erf, sqrt
-
 import numpy as np
 
-from screen_common import central_ece, matched_boxes
+from screen_common import central_ece, matched_boxes, normal_cdf
 
 m, F = matched_boxes("distance_bins.py", calibrated=True)
 E = np.array([r["gt"]["param_errors"] for r in m])
@@ -24,9 +22,8 @@ D = np.array([r["distance"] for r in m])
 P = ["x", "y", "z", "h", "w", "l", "ry"]
 edges = [0, 20, 40, 1e9]
 B = np.digitize(D, edges[1:-1])
-ncdf = np.vectorize(lambda z: 0.5 * (1 + erf(z / sqrt(2))))
 def ece(z):
-    return central_ece(ncdf(z))
+    return central_ece(normal_cdf(z))
 def fit_factor(e2v, prior=None, n0=20):
     # mean of e^2/v, shrunk toward prior with n0 pseudo-samples
     if prior is None: return float(np.mean(e2v))

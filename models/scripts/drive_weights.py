@@ -13,11 +13,10 @@ the same with every drive weighing 1, and mean z^2. Variance scaling only, like
 ``distance_bins.py``.
 """
 import sys
-from math import erf, sqrt
 
 import numpy as np
 
-from screen_common import LEVELS, central_ece, matched_boxes
+from screen_common import LEVELS, central_ece, matched_boxes, normal_cdf
 
 m, F = matched_boxes("drive_weights.py", calibrated=True)
 groups = dict(line.split("\t")[:2] for line in open(f"{sys.argv[1]}/splits/groups.tsv").read().splitlines()
@@ -27,12 +26,11 @@ E = np.array([r["gt"]["param_errors"] for r in m])
 V = np.array([r["calibrated"]["recovered"] for r in m])
 count = {d: int((G == d).sum()) for d in set(G)}
 per_drive = np.array([1.0 / count[g] for g in G])
-ncdf = np.vectorize(lambda z: 0.5 * (1 + erf(z / sqrt(2))))
 
 
 def drive_ece(z) -> float:
     """``central_ece`` with each drive's boxes sharing one unit of weight."""
-    u = np.abs(ncdf(z) - 0.5) * 2
+    u = np.abs(normal_cdf(z) - 0.5) * 2
     return float(np.mean([abs(np.sum(per_drive * (u <= p)) / np.sum(per_drive) - p) for p in LEVELS]))
 
 
@@ -47,4 +45,4 @@ for p, name in enumerate(["x", "y", "z", "h", "w", "l", "ry"]):
             mu = float(np.sum(w * E[tr, p]) / np.sum(w)) if fit.endswith("shift") else 0.0
             f = float(np.sum(w * (E[tr, p] - mu) ** 2 / V[tr, p]) / np.sum(w))
             z[te] = (E[te, p] - mu) / np.sqrt(f * V[te, p])
-        print(f"{name} | {fit} | {central_ece(ncdf(z)):.3f} | {drive_ece(z):.3f} | {np.mean(z ** 2):.2f}")
+        print(f"{name} | {fit} | {central_ece(normal_cdf(z)):.3f} | {drive_ece(z):.3f} | {np.mean(z ** 2):.2f}")

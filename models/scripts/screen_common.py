@@ -1,8 +1,10 @@
 """What the screens (``distance_bins.py``, ``corner_rows.py``, ``box_offsets.py``) share: a
 cross-validation run's folds, a finished ``python -m cumodels.realcal NAME`` run's matched boxes
-with their folds, and the ECE over 19 central-interval levels of PIT values."""
+with their folds, the standard normal CDF, and the ECE over 19 central-interval levels of PIT
+values."""
 import json
 import sys
+from math import erf, sqrt
 
 import numpy as np
 
@@ -33,6 +35,11 @@ def matched_boxes_of(run: str, calibrated: bool = False):
     fold = folds_of(run)
     m = [r for r in d if r["matched_gt"] is not None and (r["calibrated"] or not calibrated)]
     return m, np.array([fold[r["frame"]] for r in m])
+
+
+def normal_cdf(z):
+    """The standard normal CDF of ``z`` (an array), elementwise: a z-score's PIT value."""
+    return 0.5 * (1 + np.vectorize(erf)(np.asarray(z, dtype=float) / sqrt(2)))
 
 
 def central_ece(u) -> float:
