@@ -16,12 +16,10 @@ import sys
 
 import numpy as np
 
-from screen_common import LEVELS, central_ece, matched_boxes, normal_cdf
+from screen_common import LEVELS, central_ece, drives_of, matched_boxes, normal_cdf
 
 m, F = matched_boxes("drive_weights.py", calibrated=True)
-groups = dict(line.split("\t")[:2] for line in open(f"{sys.argv[1]}/splits/groups.tsv").read().splitlines()
-              if "\t" in line)
-G = np.array([groups[r["frame"]] for r in m])
+G = drives_of(sys.argv[1], m)
 E = np.array([r["gt"]["param_errors"] for r in m])
 V = np.array([r["calibrated"]["recovered"] for r in m])
 count = {d: int((G == d).sum()) for d in set(G)}

@@ -20,7 +20,7 @@ import sys
 
 import numpy as np
 
-from screen_common import matched_boxes_of
+from screen_common import drives_of, matched_boxes_of
 
 
 def option(name: str, default):
@@ -42,9 +42,7 @@ QUANTITIES = ("y", "h", "w", "top y", "centre height")
 def errors(run: str):
     """A run's matched boxes: their folds, drives, and per quantity (predicted, GT, predicted std)."""
     m, F = matched_boxes_of(run, calibrated=True)
-    groups = dict(line.split("\t")[:2] for line in open(f"{run}/splits/groups.tsv").read().splitlines()
-                  if "\t" in line)
-    drive = np.array([groups[r["frame"]] for r in m])
+    drive = drives_of(run, m)
     E = np.array([r["gt"]["param_errors"] for r in m])
     V = np.array([r["calibrated"]["recovered"] for r in m])
     box = {q: np.array([r["box3"][q] for r in m]) for q in ("y", "h", "w")}

@@ -20,6 +20,13 @@ def folds_of(run: str) -> dict:
     return fold
 
 
+def drives_of(run: str, boxes) -> np.ndarray:
+    """The drive of each of ``boxes`` (their ``frame``), from ``RUN/splits/groups.tsv``."""
+    groups = dict(line.split("\t")[:2] for line in open(f"{run}/splits/groups.tsv").read().splitlines()
+                  if "\t" in line)
+    return np.array([groups[r["frame"]] for r in boxes])
+
+
 def matched_boxes(script: str, calibrated: bool = False):
     """The run named by ``sys.argv[1]``: its matched boxes (``RUN/realcal-isotonic/explain/
     detections.json``; with ``calibrated``, only those with calibrated values) and each box's
