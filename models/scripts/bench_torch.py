@@ -1,5 +1,5 @@
 """Time of the PyTorch eager pipeline (``cumodels.train.detect``: reference numpy index ops +
-torch modules) per frame, with the weights of a bundle (default models/lite8k-longreal2, the embedded default, from models/lite8k-longreal2/torch/), on N threads.
+torch modules) per frame, with the weights of a bundle (default models/lite8k-roof5, the embedded default, from models/lite8k-roof5/torch/), on N threads.
 Prints one JSON line; ``cargo run --release -p cu-infer --example bench`` runs it to compare.
 
     .venv/bin/python models/scripts/bench_torch.py --kitti ../shared/kitti-sample --split val
@@ -25,7 +25,7 @@ def main():
     ap.add_argument("--split", default="val")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--reps", type=int, default=1)
-    ap.add_argument("--model", type=Path, default=REPO / "models" / "lite8k-longreal2",
+    ap.add_argument("--model", type=Path, default=REPO / "models" / "lite8k-roof5",
                     help="bundle dir: weights from DIR/torch/{rpn,rcnn}.pt; crates/cu-infer/tests/data/random-lite: seed-0 random")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)

@@ -6,8 +6,8 @@ checks that ORT on the bundle's graphs agrees).
     .venv/bin/python models/scripts/parity_fixture.py --out crates/cu-infer/tests/data/parity
     .venv/bin/python models/scripts/parity_fixture.py --out /tmp/parity-real \
         --kitti ../shared/kitti-sample --split val          # the 15 real frames, full scans
-    .venv/bin/python models/scripts/parity_fixture.py --bundle models/lite8k-longreal2 \
-        --out crates/cu-infer/tests/data/parity-lite8k-longreal2 \
+    .venv/bin/python models/scripts/parity_fixture.py --bundle models/lite8k-roof5 \
+        --out crates/cu-infer/tests/data/parity-lite8k-roof5 \
         --kitti crates/cu-infer/tests/data/parity --split parity   # a committed bundle (each has one)
 
 A bundle with PyTorch weights beside it (``<bundle>/torch/{rpn,rcnn}.pt``, as every bundle

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # A bundle that is no longer committed under models/ (the default and at most two
-# references stay; lite, lite8k, lite8k-real and lite8k-longreal were removed), restored from
+# references stay; lite, lite8k, lite8k-real, lite8k-longreal and lite8k-longreal2 were removed), restored from
 # the git history for the scripts that reproduce the runs which started from it:
 #
 #   models/scripts/removed_bundle.sh lite    # prints the directory, e.g. ~/.cache/cu/models/lite

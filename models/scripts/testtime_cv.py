@@ -20,7 +20,7 @@ against the bundles as they are (B - A: the variant minus them, drive bootstrap)
 
     models/scripts/testtime_cv.py ~/.cache/cu/runs/default-recipe-cv OUT [--posts 48,32,24,16] [--int8]
     models/scripts/testtime_cv.py ~/.cache/cu/runs/default-recipe-cv OUT --posts '' --rcnn-sa0 32x8,16x16
-    models/scripts/testtime_cv.py --int8-bundle models/lite8k-longreal2 OUT   # one bundle's int8 variant only
+    models/scripts/testtime_cv.py --int8-bundle models/lite8k-roof5 OUT   # one bundle's int8 variant only
 
 Writes OUT/<variant>/ (detections), OUT/<variant>.json (the evaluation), OUT/compare-<variant>.json,
 OUT/bundle-<variant>-foldK/ and prints one line per variant. CU: the cu binary (default the

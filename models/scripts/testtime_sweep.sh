@@ -9,7 +9,7 @@
 #
 #   models/scripts/testtime_sweep.sh BUNDLE ROOT SPLIT OUT
 #
-# e.g. models/scripts/testtime_sweep.sh models/lite8k-longreal2 ../shared/kitti-sample val /tmp/sweep
+# e.g. models/scripts/testtime_sweep.sh models/lite8k-roof5 ../shared/kitti-sample val /tmp/sweep
 # ROOT: a KITTI object root (training/velodyne, label_2, calib); SPLIT: a name in ROOT/ImageSets
 # or an id file. Writes OUT/<variant>/ (detections), OUT/<variant>.txt (`cu eval --diagnose`'s
 # tables), OUT/<variant>.json (--json), OUT/<variant>.diag.json and OUT/<variant>.err (cu's

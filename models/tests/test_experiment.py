@@ -91,7 +91,10 @@ def test_the_committed_experiments_are_valid(tmp_path, capsys):
         assert out.startswith(f"{n}: {exp.description}\n")
         assert [line.split()[0] for line in out.split("  steps:\n")[1].splitlines()] == plan
         if exp.cv is not None:  # out-of-fold: the stages start from simulation-only weights
-            assert exp.cv.folds >= 4 and (exp.cv.in_sample or simulation_only(exp)), n
+            # 4 folds or more where recipes are compared; the default's calibration folds
+            # (roof-calib-cv*) are 2, so that its three runs fit one session
+            assert exp.cv.folds >= (2 if n.startswith("roof-calib-cv") else 4), n
+            assert exp.cv.in_sample or simulation_only(exp), n
         else:
             assert exp.eval_sets, f"{n} evaluates nothing"
 
@@ -100,13 +103,13 @@ def test_the_committed_experiments_are_valid(tmp_path, capsys):
 
 
 def test_init_with_another_network_config_fails_naming_both(tmp_path):
-    """models/lite8k-longreal2 was trained with lite8k-roisize (3 more RCNN inputs): --config
+    """models/lite8k-roof5 was trained with lite8k-roisize (3 more RCNN inputs): --config
     lite8k would fail deep in PyTorch ("size mismatch for reg_head.0.net.0.weight")."""
     data = toydata.write_dataset(tmp_path / "data", frames=1, seed=1)
     rpn, _ = train.build_models(load_config("lite8k"))
     torch.save(rpn.state_dict(), tmp_path / "rpn.pt")  # a frozen RPN of the run's network
     argv = ["--data", str(data), "--config", "lite8k", "--out", str(tmp_path / "run"), "--stage", "rcnn",
-            "--rpn", str(tmp_path / "rpn.pt"), "--init", str(REPO / "models/lite8k-longreal2/torch"),
+            "--rpn", str(tmp_path / "rpn.pt"), "--init", str(REPO / "models/lite8k-roof5/torch"),
             "--epochs", "1", "--workers", "0", "--no-val"]
     with pytest.raises(InitConfigError, match=r"config 'lite8k-roisize'.*this run's config is 'lite8k'.*reg_roi_size"):
         train.main(argv)
@@ -122,7 +125,7 @@ def test_the_train_cli_reports_an_init_of_another_config_in_one_line(tmp_path, c
     One line naming both configs, exit 2, and no run directory written; a frozen RPN of another
     network (--rpn) likewise."""
     out = tmp_path / "run"
-    rc = train.cli(["--data", str(tmp_path), "--init", str(REPO / "models/lite8k-longreal2/torch"),
+    rc = train.cli(["--data", str(tmp_path), "--init", str(REPO / "models/lite8k-roof5/torch"),
                     "--config", "lite8k", "--out", str(out)])
     err = capsys.readouterr().err
     assert rc == 2 and len(err.strip().splitlines()) == 1 and not out.exists()
@@ -458,7 +461,7 @@ def test_sources_variants_and_datasets_are_checked(tmp_path, monkeypatch):
     write(tmp_path, "linked", {**base, "init": "git:lite8k", "config": "lite8k"})
     assert E.load_experiment("linked", tmp_path).init == "git:lite8k"
     # an experiment's weights: the config must take them (lite8k-roisize's RCNN under lite8k)
-    write(tmp_path, "roisize", {**base, "config": "lite8k-roisize", "init": "models/lite8k-longreal2"})
+    write(tmp_path, "roisize", {**base, "config": "lite8k-roisize", "init": "models/lite8k-roof5"})
     write(tmp_path, "fromit", {**base, "config": "lite8k", "init": "experiment:roisize"})
     with pytest.raises(E.ExperimentError, match=r"fromit\.init: experiment:roisize's weights .* 'lite8k-roisize'"):
         E.load_experiment("fromit", tmp_path)

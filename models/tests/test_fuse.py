@@ -126,7 +126,7 @@ def test_rebuild_keeps_the_bundle_but_its_graphs(tmp_path):
 
 
 MODELS = Path(__file__).resolve().parents[1]
-DEFAULT = MODELS / "lite8k-longreal2"
+DEFAULT = MODELS / "lite8k-roof5"
 
 
 def test_the_embedded_default_is_its_weights_rebuilt(tmp_path):

@@ -343,7 +343,7 @@ def test_format_version_is_the_one_rust_reads():
 
 
 def test_migrate_upgrades_a_format_1_bundle_and_keeps_its_graphs():
-    b = MODELS / "lite8k-longreal2"  # the embedded default
+    b = MODELS / "lite8k-roof5"  # the embedded default
     m = json.loads((b / "model.json").read_text())
     old = json.loads(json.dumps(m))
     old["format_version"] = 1

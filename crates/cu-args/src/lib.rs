@@ -251,9 +251,10 @@ pub struct DetectArgs {
     #[arg(required = true, value_name = "SCAN")]
     pub scans: Vec<PathBuf>,
     /// Model bundle directory (model.json, rpn.onnx, rcnn.onnx). Default: the bundle embedded
-    /// in this binary, models/lite8k-longreal2: the `lite` network trained with the
+    /// in this binary, models/lite8k-roof5: the `lite` network trained with the
     /// corner-Laplace loss on synthetic KITTI-layout scans and fine-tuned with 100 real KITTI
-    /// train scans, sampling 8192 points of the camera's view
+    /// train scans, sampling 8192 points of the camera's view, its uncertainty calibrated on
+    /// real frames
     /// (models/README.md has its AP and how it was trained).
     #[arg(long, value_name = "DIR")]
     pub model: Option<PathBuf>,

@@ -85,7 +85,7 @@ pub struct GraphHashes {
 /// The model bundle that produced a sidecar.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct SidecarModel {
-    /// Where the bundle came from (a directory, or `<embedded models/lite8k-longreal2>`).
+    /// Where the bundle came from (a directory, or `<embedded models/lite8k-roof5>`).
     pub source: PathBuf,
     /// Its configuration name (`lite`, `full`).
     pub config: String,
@@ -536,7 +536,7 @@ mod tests {
             calib: "training/calib/000001.txt".into(),
             image_size: [1242.0, 375.0],
             model: SidecarModel {
-                source: "<embedded models/lite8k-longreal2>".into(),
+                source: "<embedded models/lite8k-roof5>".into(),
                 config: "lite8k-roisize".into(),
                 loss: Some("corner-laplace".into()),
                 sha256: GraphHashes {

@@ -1,6 +1,6 @@
 //! End-to-end speed of `cu-infer` on full KITTI scans against the PyTorch eager pipeline of
-//! the same weights (default models/lite8k-longreal2, the embedded default; its PyTorch weights
-//! are in models/lite8k-longreal2/torch/; give models/lite-realft as BUNDLE for a 4096-point
+//! the same weights (default models/lite8k-roof5, the embedded default; its PyTorch weights
+//! are in models/lite8k-roof5/torch/; give models/lite-realft as BUNDLE for a 4096-point
 //! bundle), measured in one run:
 //!
 //!     cargo run --release -p cu-infer --example bench [-- KITTI_ROOT [SPLIT [REPS [BUNDLE]]]]
@@ -47,7 +47,7 @@ fn main() {
     let bundle_dir = args
         .get(3)
         .map(PathBuf::from)
-        .unwrap_or_else(|| repo.join("models/lite8k-longreal2"));
+        .unwrap_or_else(|| repo.join("models/lite8k-roof5"));
     let bundle = Bundle::load(&bundle_dir).unwrap();
     let other = args
         .get(4)

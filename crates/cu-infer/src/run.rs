@@ -21,14 +21,15 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
-/// The source of the bundle shipped inside the binary: models/lite8k-longreal2, the trained
+/// The source of the bundle shipped inside the binary: models/lite8k-roof5, the trained
 /// `lite` network (corner-laplace on synthetic KITTI-layout data, its stage 2 fine-tuned 6 more
-/// epochs on today's simulator mixed with the 100 real KITTI train frames) with an 8192-point
-/// budget (models/README.md).
-pub const EMBEDDED_NAME: &str = "<embedded models/lite8k-longreal2>";
-const EMBEDDED_JSON: &[u8] = include_bytes!("../../../models/lite8k-longreal2/model.json");
-const EMBEDDED_RPN: &[u8] = include_bytes!("../../../models/lite8k-longreal2/rpn.onnx");
-const EMBEDDED_RCNN: &[u8] = include_bytes!("../../../models/lite8k-longreal2/rcnn.onnx");
+/// epochs on the simulator mixed with the 100 real KITTI train frames, the last 2 on frames whose
+/// cars' roofs lie 0.05 m below the label's top) with an 8192-point budget, its uncertainty
+/// calibrated on real frames (models/README.md, models/REAL-SCANS.md).
+pub const EMBEDDED_NAME: &str = "<embedded models/lite8k-roof5>";
+const EMBEDDED_JSON: &[u8] = include_bytes!("../../../models/lite8k-roof5/model.json");
+const EMBEDDED_RPN: &[u8] = include_bytes!("../../../models/lite8k-roof5/rpn.onnx");
+const EMBEDDED_RCNN: &[u8] = include_bytes!("../../../models/lite8k-roof5/rcnn.onnx");
 
 /// Errors of a detection run.
 #[derive(Debug, thiserror::Error)]

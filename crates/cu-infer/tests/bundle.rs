@@ -38,7 +38,7 @@ struct Parts {
 }
 
 /// The embedded default of `cu detect` (crates/cu-infer/src/run.rs), committed under models/.
-const DEFAULT: &str = "models/lite8k-longreal2";
+const DEFAULT: &str = "models/lite8k-roof5";
 
 /// The untrained test bundle (`make random-lite`), not one of the committed models.
 fn random_lite() -> Parts {

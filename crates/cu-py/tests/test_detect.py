@@ -132,7 +132,7 @@ def test_the_library_comes_from_the_onnxruntime_wheel(det):
     assert lib is not None and lib.name.startswith("libonnxruntime.so")
     assert Path(importlib.util.find_spec("onnxruntime").origin).parent in lib.parents
     assert os.environ["ORT_DYLIB_PATH"]
-    assert "lite8k-longreal2" in det.model and det.score_threshold > 0
+    assert "lite8k-roof5" in det.model and det.score_threshold > 0
     assert len(det.digest) == 64
 
 

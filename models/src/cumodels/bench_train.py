@@ -265,7 +265,7 @@ def main(argv=None) -> None:
     cfg = load_config(a.config)
     torch.manual_seed(0)
     rpn0, rcnn0 = T.build_models(cfg)
-    rpn_pt = Path(a.rpn) if a.rpn else Path(__file__).resolve().parents[2] / "lite8k-longreal2/torch/rpn.pt"
+    rpn_pt = Path(a.rpn) if a.rpn else Path(__file__).resolve().parents[2] / "lite8k-roof5/torch/rpn.pt"
     if rpn_pt.exists():
         rpn0.load_state_dict(torch.load(rpn_pt, map_location="cpu", weights_only=True))
         rpn_note = str(rpn_pt)

@@ -1,7 +1,7 @@
 """Loss curves of the baseline and the fast training paths, against seed noise.
 
     python -m cumodels.loss_curves --data ../shared/kitti-real-train [--config lite8k-roisize] \\
-        [--init ../models/lite8k-longreal2/torch] [--repeat 4] [--seeds 0,1] [--out DIR] [--json FILE]
+        [--init ../models/lite8k-roof5/torch] [--repeat 4] [--seeds 0,1] [--out DIR] [--json FILE]
 
 Trains both stages for one epoch (``--repeat`` passes over ``--split``'s frames) with
 ``python -m cumodels.train``, once per path and seed: ``baseline`` (the reference code path) and

@@ -1,5 +1,5 @@
 //! `cu calibrate` as a user runs it: on a few `cu synth` frames with the shipped default
-//! bundle (models/lite8k-longreal2, its calibration removed first), then `cu detect` with the
+//! bundle (models/lite8k-roof5, its calibration removed first), then `cu detect` with the
 //! calibrated and the uncalibrated bundle; val (by name or by a shared frame) is refused.
 
 use cu_core::sidecar::Sidecar;
@@ -12,9 +12,9 @@ fn stderr(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
 }
 
-/// The default bundle, models/lite8k-longreal2, without its `calibration` section.
+/// The default bundle, models/lite8k-roof5, without its `calibration` section.
 fn plain_default(dir: &Path) {
-    copy_tree(&workspace().join("models/lite8k-longreal2"), dir);
+    copy_tree(&workspace().join("models/lite8k-roof5"), dir);
     let p = dir.join("model.json");
     let mut j: Value = serde_json::from_slice(&std::fs::read(&p).unwrap()).unwrap();
     j.as_object_mut().unwrap().remove("calibration");

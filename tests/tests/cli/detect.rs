@@ -41,7 +41,7 @@ fn detect_writes_kitti_results_and_sidecars() {
         "{stdout}"
     );
     assert!(
-        stderr(&o).contains("<embedded models/lite8k-longreal2>"),
+        stderr(&o).contains("<embedded models/lite8k-roof5>"),
         "{}",
         stderr(&o)
     );
@@ -369,7 +369,7 @@ fn eval_without_pred_detects_the_split_first_into_a_real_cache() {
 
     // Another model.json (the same graphs, other bytes): every frame, and the reason.
     let model = tmp.path().join("model");
-    copy_tree(&workspace().join("models/lite8k-longreal2"), &model);
+    copy_tree(&workspace().join("models/lite8k-roof5"), &model);
     let _ = std::fs::remove_dir_all(model.join("torch"));
     let json = std::fs::read_to_string(model.join("model.json")).unwrap();
     std::fs::write(model.join("model.json"), json.replace('\n', "\r\n")).unwrap();

@@ -645,7 +645,7 @@ fn detect_keeps_the_other_frames_and_refuses_broken_model_json() {
         tally.record(parser, &c);
     }
     // model.json of a copied bundle (deeper bundle checks: cu-infer's own tests).
-    let bundle = workspace().join("models/lite8k-longreal2");
+    let bundle = workspace().join("models/lite8k-roof5");
     let good: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(bundle.join("model.json")).unwrap()).unwrap();
     let good_text = serde_json::to_string_pretty(&good).unwrap();
