@@ -202,5 +202,8 @@ def test_detection_releases_the_gil(det, synth):
         time.sleep(0)
     t.join()
     elapsed = time.perf_counter() - t0
-    # With the GIL held the main thread would run only between the three calls.
-    assert ticks > 2000, (ticks, elapsed)
+    # With the GIL held the main thread would run only between the three calls: a few ticks
+    # each. Released, it ticks all through them; how many depends on the cores ORT leaves it
+    # (1860 in 0.17 s with a build beside it, far more on a quiet machine), so the bound sits
+    # far from both.
+    assert ticks > 200, (ticks, elapsed)
