@@ -219,7 +219,9 @@ def _init_bundle(cfg, bundle: Path) -> Path:
     return bundle
 
 
-def test_cv_experiment_runs_resumes_by_steps_and_records_one_result(tmp_path, monkeypatch, capsys):
+def _toy_cv(tmp_path, monkeypatch) -> tuple[dict, list[str], Path, Path, Path, Path, Path]:
+    """A 2-fold experiment ``toy`` on 6 toy frames of 3 drives (an untrained tiny init, the
+    stand-in `cu`): ``(spec, base argv, exps, runs, results, cu, data)``."""
     torch.manual_seed(0)
     cfg = tiny_cfg()
     data = toydata.write_dataset(tmp_path / "real", frames=6, seed=9)
@@ -238,7 +240,13 @@ def test_cv_experiment_runs_resumes_by_steps_and_records_one_result(tmp_path, mo
             "cv": {"folds": 2, "root": str(data), "bootstrap": 1000},
             "train": {"threads": 1, "workers": 0, "log_every": 1}}
     write(exps, "toy", spec)
-    base = ["--experiments", str(exps), "--runs", str(runs), "--results", str(results), "--cu", str(cu)]
+    base = ["--experiments", str(exps), "--runs", str(runs), "--results", str(results), "--cu", str(cu),
+            "--state", str(tmp_path / "state")]
+    return spec, base, exps, runs, results, cu, data
+
+
+def test_cv_experiment_runs_resumes_by_steps_and_records_one_result(tmp_path, monkeypatch, capsys):
+    spec, base, exps, runs, results, cu, data = _toy_cv(tmp_path, monkeypatch)
     assert E.main(base + ["run", "toy", "--fold", "0"]) == 0
     r = E.Runner(E.load_experiment("toy", exps), runs, results, cu)
     st = {n: s for n, s, _ in r.status()}
@@ -322,6 +330,102 @@ def test_cv_experiment_runs_resumes_by_steps_and_records_one_result(tmp_path, mo
     assert "has not finished its fold0-export step" in capsys.readouterr().err
     write(exps, "toy", {**spec, "seed": 2})
     assert E.main(base + ["run", "toy"]) == 2
+
+
+def test_a_packed_run_is_restored_by_run_by_a_chained_init_and_by_restore(tmp_path, monkeypatch, capsys):
+    """``pack`` keeps a finished run's weights, records and out-of-fold detections (not its
+    bundles or checkpoints); a missing run directory comes back from it with its bundles exported
+    again to the same bytes, so nothing runs again; a pack of another recipe, one whose bundle
+    would export to other bytes and an unfinished run are refused by name."""
+    import tarfile
+
+    from cumodels import runpack
+
+    spec, base, exps, runs, results, cu, data = _toy_cv(tmp_path, monkeypatch)
+    state = tmp_path / "state"
+    assert E.main(base + ["pack", "toy"]) == 1  # never run
+    assert "no run directory" in capsys.readouterr().err
+    assert E.main(base + ["run", "toy", "--fold", "0"]) == 0
+    assert E.main(base + ["pack", "toy"]) == 1  # fold 1 and the eval are missing
+    assert "no finished eval step" in capsys.readouterr().err
+    assert E.main(base + ["run", "toy"]) == 0
+    run = runs / "toy"
+    assert E.main(base + ["pack", "toy"]) == 0
+    assert "2 bundles to export again" in capsys.readouterr().out
+    pk = state / "toy.tar.gz"
+    with tarfile.open(pk) as tar:
+        members = {m.name: m for m in tar.getmembers()}
+    names = set(members)
+    assert {"experiment.json", "folds.json", "state.json", "steps/eval.json", "steps/fold1-export.json",
+            "fold0-export/src/rcnn.pt", "fold1-export/src/rpn.pt", "splits/groups.tsv",
+            "fold0-train0-rcnn/log.jsonl"} <= names
+    assert {f"oof/{i:06d}.txt" for i in range(6)} <= names
+    assert not [n for n in names if "/bundle" in n or n.endswith(".lock") or "ckpt" in n
+                or n.startswith("fold0-train0-rcnn/") and n.endswith(".pt")]
+    assert members["fold1-export/src/rpn.pt"].islnk()  # the frozen RPN of both folds, stored once
+    bundles = {f"fold{k}": {p.name: p.read_bytes() for p in (run / f"fold{k}-export" / "bundle").iterdir()}
+               for k in range(2)}
+    oof = {p.name: p.read_bytes() for p in (run / "oof").iterdir()}
+    shutil.move(run, tmp_path / "toy-ran")
+    n_calls, n_results = len((tmp_path / "cu.log").read_text().splitlines()), len(results.read_text().splitlines())
+    # `run` restores it: every step done, the bundles the same bytes, nothing run again
+    assert E.main(base + ["run", "toy"]) == 0
+    assert "restoring" in capsys.readouterr().err
+    for k in range(2):
+        assert {p.name: p.read_bytes() for p in (run / f"fold{k}-export" / "bundle").iterdir()} == bundles[f"fold{k}"]
+    assert {p.name: p.read_bytes() for p in (run / "oof").iterdir()} == oof
+    assert len((tmp_path / "cu.log").read_text().splitlines()) == n_calls
+    assert len(results.read_text().splitlines()) == n_results
+    r = E.Runner(E.load_experiment("toy", exps), runs, results, cu, state=state)
+    assert all(st == "done" for _, st, _ in r.status())
+    assert not list(run.glob(".toy.restore-*")) and not list(runs.glob(".toy.restore-*"))
+    # an experiment starting from experiment:toy restores toy by itself
+    shutil.rmtree(run)
+    write(exps, "toy-next", {**spec, "init": "experiment:toy"})
+    nxt = E.Runner(E.load_experiment("toy-next", exps), runs, results, cu, experiments=exps, state=state)
+    argv = nxt.train_argv(1, 0, {})
+    assert argv[argv.index("--init") + 1] == str(run / "fold1-export" / "src") and (run / "fold1-export" / "src" / "rcnn.pt").exists()
+    # `restore` refuses a present run directory, and a pack missing
+    assert E.main(base + ["restore", "toy"]) == 1
+    assert "exists" in capsys.readouterr().err
+    assert E.main(base + ["restore", "toy-next"]) == 1
+    assert "no pack of toy-next" in capsys.readouterr().err
+    # a pack whose bundle would export to other bytes: refused, and no run directory is left
+    shutil.rmtree(run)
+    with tarfile.open(pk) as tar:
+        tar.extractall(tmp_path / "unpacked", filter="data")
+    man = json.loads((tmp_path / "unpacked" / "state.json").read_text())
+    man["bundles"]["fold0-export/bundle"]["rcnn.onnx"] = "0" * 64
+    (tmp_path / "unpacked" / "state.json").write_text(json.dumps(man))
+    bad = tmp_path / "bad" / "toy.tar.gz"
+    bad.parent.mkdir()
+    with tarfile.open(bad, "w:gz") as tar:
+        for name in ["state.json"] + sorted(n for n in names if n != "state.json"):
+            tar.add(tmp_path / "unpacked" / name, arcname=name, recursive=False)
+    with pytest.raises(runpack.StateError, match=r"fold0-export/bundle exported again differs .* rcnn\.onnx"):
+        runpack.restore(bad, run, sys.executable)
+    assert not run.exists()
+    # a pack of another version of the recipe is refused, naming the keys
+    write(exps, "toy", {**spec, "seed": 2})
+    assert E.main(base + ["run", "toy"]) == 2
+    assert "another version of experiment 'toy' (keys seed differ)" in capsys.readouterr().err
+    assert not run.exists()
+
+
+def test_the_committed_packs_are_of_the_committed_experiments():
+    """Every ``models/state/NAME.tar.gz`` is a finished run of ``experiments/NAME`` as it is
+    now (a restore would refuse it otherwise), with its bundles' digests to check against."""
+    from cumodels import runpack
+
+    packs = sorted(runpack.STATE_DIR.glob("*.tar.gz"))
+    assert packs, "models/state has no pack"
+    for p in packs:
+        name = p.name[: -len(".tar.gz")]
+        man, raw = runpack.read_manifest(p)
+        assert man["experiment"] == name
+        assert E.same_experiment(raw, S.read_raw(S.experiment_file(name, S.EXPERIMENTS_DIR))), name
+        assert man["bundles"] and all(set(b) == {"model.json", "rpn.onnx", "rcnn.onnx"} for b in man["bundles"].values())
+        assert p.stat().st_size <= runpack.MAX_BYTES
 
 
 def test_the_3dop_val_fraction_has_one_value():

@@ -105,6 +105,7 @@ from .experiment_spec import (  # noqa: F401  (the schema is part of this module
 from .folds import assign_folds, count_cars, read_groups  # noqa: F401  (part of this module's interface)
 from .layout import KittiRoot
 from .provenance import REPO, portable_meta, portable_path
+from .runpack import STATE_DIR, StateError, pack, pack_path, read_manifest, restore  # noqa: F401
 from .results import RESULTS, TABLE_BEGIN, TABLE_END, read_results, results_table, write_table  # noqa: F401
 from .runproc import StepLock, cu_eval_has, default_cu, git_head, make_dataset, need_cu, run_logged, runs_dir  # noqa: F401
 from .schema import SchemaError  # noqa: F401  (raised by the schema; the command line catches it)
@@ -138,10 +139,11 @@ class Runner:
     """The run directory of one experiment and its steps."""
 
     def __init__(self, exp: Experiment, runs: Path, results: Path = RESULTS, cu: Path | None = None,
-                 python: str = sys.executable, experiments: Path = EXPERIMENTS_DIR):
+                 python: str = sys.executable, experiments: Path = EXPERIMENTS_DIR, state: Path = STATE_DIR):
         self.exp, self.dir, self.results, self.python = exp, runs / exp.name, results, python
         self.cu = cu or default_cu()
         self.experiments = experiments
+        self.state = state
         self.steps_dir = self.dir / "steps"
 
     # -- state
@@ -168,6 +170,29 @@ class Runner:
                     f"{', '.join(keys)} differ): give the new version a new name, or remove {self.dir} to start over")
         else:
             self._write_json(p, raw)
+
+    def restore_if_packed(self) -> bool:
+        """Restores the committed pack (:mod:`cumodels.runpack`, ``STATE/NAME.tar.gz``) when the
+        run directory is missing; True when it did. A pack of another version of the
+        experiment is refused, naming both files."""
+        src = pack_path(self.exp.name, self.state)
+        if self.dir.exists() or not src.is_file():
+            return False
+        _, raw = read_manifest(src)
+        now = read_raw(experiment_file(self.exp.name, self.experiments))
+        if not same_experiment(raw, now):
+            keys = sorted(k for k in set(raw) | set(now) if raw.get(k) != now.get(k))
+            raise ExperimentError(f"{src} is a run of another version of experiment {self.exp.name!r} (keys "
+                                  f"{', '.join(keys)} differ): run the experiment instead, or pack it again")
+        print(f"experiment {self.exp.name}: restoring {portable_path(src)} into {self.dir} (its bundles exported "
+              "again from the packed weights)", file=sys.stderr, flush=True)
+        env = {**self._env(), "OPENBLAS_NUM_THREADS": os.environ.get("OPENBLAS_NUM_THREADS", "1")}
+        restore(src, self.dir, self.python, env)
+        return True
+
+    def pack(self, out: Path | None = None) -> dict:
+        """Writes this finished run's pack (default ``STATE/NAME.tar.gz``); its manifest."""
+        return pack(self.dir, out or pack_path(self.exp.name, self.state), self.exp.name, git_head())
 
     # -- paths
 
@@ -223,8 +248,10 @@ class Runner:
         return self._other(src.name).final_bundle(k)
 
     def _other(self, name: str) -> "Runner":
-        return Runner(load_experiment(name, self.experiments), self.dir.parent, self.results, self.cu, self.python,
-                      self.experiments)
+        other = Runner(load_experiment(name, self.experiments), self.dir.parent, self.results, self.cu, self.python,
+                       self.experiments, self.state)
+        other.restore_if_packed()
+        return other
 
     def _made(self) -> bool:
         return bool(self.exp.stages or self.exp.rpn)

@@ -1,6 +1,6 @@
 """The command line of :mod:`cumodels.experiment` (``python -m cumodels.experiment``):
-``run``, ``status``, ``list``, ``check``, ``compare``, ``synval`` and ``table``; the module's doc says what
-each does."""
+``run``, ``status``, ``list``, ``check``, ``compare``, ``synval``, ``table``, ``pack`` and ``restore``;
+the module's doc (and :mod:`cumodels.runpack`'s, for the last two) says what each does."""
 
 from __future__ import annotations
 
@@ -16,6 +16,7 @@ from .experiment import (
     DATASETS,
     EXPERIMENTS_DIR,
     RESULTS,
+    STATE_DIR,
     SYNTHETIC_VAL,
     TABLE_BEGIN,
     TABLE_END,
@@ -28,6 +29,7 @@ from .experiment import (
     eval_set_name,
     experiment_file,
     load_experiment,
+    pack_path,
     partial_frames,
     portable_path,
     read_raw,
@@ -68,7 +70,8 @@ def run_folds(a: argparse.Namespace, runner: Runner, folds: int) -> None:
     """``run NAME --fold K`` for every fold, ``a.jobs`` child processes at a time (each fold's
     steps are locked and resumable, so a fold another process holds is waited for, not run twice).
     Raises when a fold fails, naming its log, after the others have finished."""
-    glob = ["--experiments", str(a.experiments), "--results", str(a.results), "--runs", str(runner.dir.parent)]
+    glob = ["--experiments", str(a.experiments), "--results", str(a.results), "--runs", str(runner.dir.parent),
+            "--state", str(a.state)]
     glob += [x for k in ("cu", "datasets") if getattr(a, k) for x in (f"--{k}", str(getattr(a, k)))]
     pending, running, failed = list(range(folds)), {}, []
     while pending or running:
@@ -98,6 +101,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--results", type=Path, default=RESULTS, help="the JSON-lines file results are appended to")
     ap.add_argument("--cu", type=Path, help="the cu binary (default $CU, or the release build)")
     ap.add_argument("--datasets", type=Path, help=f"the named datasets (default {portable_path(DATASETS)})")
+    ap.add_argument("--state", type=Path, default=STATE_DIR,
+                    help=f"where committed run packs NAME.tar.gz are (default {portable_path(STATE_DIR)})")
     sub = ap.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="run (or resume) an experiment")
     r.add_argument("name")
@@ -121,6 +126,13 @@ def main(argv: list[str] | None = None) -> int:
     v.add_argument("--split", default=SYNTHETIC_VAL.split, help=f"its split (default {SYNTHETIC_VAL.split})")
     v.add_argument("--first", type=int, default=SYNTHETIC_VAL.first,
                    help=f"only the split's first N frames (default {SYNTHETIC_VAL.first})")
+    k = sub.add_parser("pack", help="write a finished run's small state (weights, out-of-fold detections, records) "
+                       "to STATE/NAME.tar.gz, to commit")
+    k.add_argument("name")
+    k.add_argument("--out", type=Path, help="another file to write (default STATE/NAME.tar.gz)")
+    o = sub.add_parser("restore", help="put a packed run back into the missing run directory (run, realcal and an "
+                       "experiment:NAME init do it by themselves)")
+    o.add_argument("name")
     t = sub.add_parser("table", help="the results (--results) as a Markdown table")
     t.add_argument("--write", type=Path, metavar="FILE",
                    help=f"replace the table between {TABLE_BEGIN} and {TABLE_END} in FILE instead of printing it")
@@ -158,7 +170,22 @@ def _command(a: argparse.Namespace, runs: Path) -> int:
                 print(f"{p.stem:{width}s} {ndone:3d}/{n:<3d} steps  {exp.description}")
             return 0
         exp = load_experiment(a.name, a.experiments)
-        runner = Runner(exp, runs, a.results, a.cu, experiments=a.experiments)
+        runner = Runner(exp, runs, a.results, a.cu, experiments=a.experiments, state=a.state)
+        if a.cmd == "pack":
+            if not runner.dir.is_dir():
+                raise RuntimeError(f"{runner.dir}: no run directory: run {exp.name} first")
+            man = runner.pack(a.out)
+            out = a.out or pack_path(exp.name, a.state)
+            print(f"experiment {exp.name}: packed {man['files']} files ({man['bytes'] / 2**20:.1f} MB, "
+                  f"{len(man['bundles'])} bundles to export again on restore) into {portable_path(out)}")
+            return 0
+        if a.cmd == "restore":
+            if runner.dir.exists():
+                raise RuntimeError(f"{runner.dir} exists: remove it to restore the pack instead")
+            if not runner.restore_if_packed():
+                raise RuntimeError(f"no pack of {exp.name}: {portable_path(pack_path(exp.name, a.state))} is missing")
+            print(f"experiment {exp.name}: restored into {runner.dir}")
+            return 0
         if a.cmd == "check":
             print(describe(runner))
             return 0
@@ -184,6 +211,7 @@ def _command(a: argparse.Namespace, runs: Path) -> int:
             return 0
         if a.jobs != 1 and (a.jobs < 1 or a.fold is not None or exp.cv is None):
             raise SchemaError(f"--jobs {a.jobs}: needs N >= 1, an experiment with cv folds and no --fold")
+        runner.restore_if_packed()
         runner.start(read_raw(experiment_file(a.name, a.experiments)))
         if a.jobs != 1 and exp.cv is not None:
             run_folds(a, runner, exp.cv.folds)

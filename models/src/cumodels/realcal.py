@@ -2,7 +2,9 @@
 ``python -m cumodels.realcal NAME [--method isotonic|scaling] [--bootstrap N] [--final BUNDLE --out DIR]``.
 
 ``NAME`` is a finished cross-validated experiment (``python -m cumodels.experiment run NAME``):
-its folds' bundles and its pooled out-of-fold sidecars of every real frame (``RUN/oof``).
+its folds' bundles and its pooled out-of-fold sidecars of every real frame (``RUN/oof``). A
+missing run directory is restored from its committed pack (``models/state/NAME.tar.gz``,
+:mod:`cumodels.runpack`) first.
 
 Measured without leaking (nested by fold): for each fold ``k``, ``cu calibrate`` fits fold ``k``'s
 bundle on the out-of-fold sidecars of the *other* folds' frames (written by the other folds'
@@ -166,6 +168,7 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--final and --out go together")
     try:
         r = Runner(load_experiment(a.name), a.runs or runs_dir(), cu=a.cu)
+        r.restore_if_packed()  # a committed pack (models/state/NAME.tar.gz) where the run is missing
         out = nested(r, a.method, a.bootstrap, a.force, a.fit)
         summary = json.loads((out / "summary.json").read_text())
         sys.stdout.write(f"calibration of {a.name} ({a.method}, maps fitted {a.fit}), scored on held-out "
