@@ -163,11 +163,12 @@ def _command(a: argparse.Namespace, runs: Path) -> int:
                 except ExperimentError as e:
                     print(f"{p.stem:{width}s} INVALID: {e}")
                     continue
-                r = Runner(exp, runs, a.results, a.cu, experiments=a.experiments)
+                r = Runner(exp, runs, a.results, a.cu, experiments=a.experiments, state=a.state)
                 st = r.status() if (runs / exp.name).exists() else []
                 n = len(r.plan())
                 ndone = sum(1 for x in st if x[1] == "done")
-                print(f"{p.stem:{width}s} {ndone:3d}/{n:<3d} steps  {exp.description}")
+                packed = " (packed: restore it)" if not st and pack_path(exp.name, a.state).is_file() else ""
+                print(f"{p.stem:{width}s} {ndone:3d}/{n:<3d} steps{packed}  {exp.description}")
             return 0
         exp = load_experiment(a.name, a.experiments)
         runner = Runner(exp, runs, a.results, a.cu, experiments=a.experiments, state=a.state)
