@@ -404,7 +404,7 @@ def test_a_packed_run_is_restored_by_run_by_a_chained_init_and_by_restore(tmp_pa
             tar.add(tmp_path / "unpacked" / name, arcname=name, recursive=False)
     with pytest.raises(runpack.StateError, match=r"fold0-export/bundle exported again differs .* rcnn\.onnx"):
         runpack.restore(bad, run, sys.executable)
-    assert not run.exists()
+    assert not run.exists() and not list(runs.glob(".toy.restore-*"))
     # a pack of another version of the recipe is refused, naming the keys
     write(exps, "toy", {**spec, "seed": 2})
     assert E.main(base + ["run", "toy"]) == 2

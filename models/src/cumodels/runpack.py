@@ -27,7 +27,6 @@ machine that wrote them (``velodyne``, ``model.source``): nothing reads them bac
 
 from __future__ import annotations
 
-import hashlib
 import io
 import json
 import os
@@ -38,6 +37,7 @@ import time
 from pathlib import Path
 
 from .provenance import REPO
+from .runproc import StepLock
 
 STATE_DIR = REPO / "models" / "state"
 """Where committed packs are: ``models/state/NAME.tar.gz``."""
@@ -73,11 +73,9 @@ def _keep(rel: str) -> bool:
 
 
 def _sha256(p: Path) -> str:
-    h = hashlib.sha256()
-    with open(p, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+    from .export import sha256  # the digest the bundle's model.json records (torch is loaded lazily)
+
+    return sha256(p)
 
 
 def _bundles(run: Path) -> dict[str, dict[str, str]]:
@@ -97,7 +95,7 @@ def pack(run: Path, out: Path, name: str, git: str | None = None) -> dict:
         raise StateError(f"{run}: no experiment.json: not a run directory")
     if not list((run / "steps").glob("eval*.json")):
         raise StateError(f"{run}: no finished eval step: run the experiment to its end before packing it")
-    locks = [p.name for p in (run / "steps").glob("*.lock") if _held(p)]
+    locks = [p.name for p in (run / "steps").glob("*.lock") if StepLock.held(p)]
     if locks:
         raise StateError(f"{run}: steps {', '.join(locks)} are being run: pack it once they end")
     files = sorted(p for p in run.rglob("*") if p.is_file() and _keep(p.relative_to(run).as_posix()))
@@ -142,12 +140,6 @@ def pack(run: Path, out: Path, name: str, git: str | None = None) -> dict:
     return manifest
 
 
-def _held(lock: Path) -> bool:
-    from .runproc import StepLock
-
-    return StepLock.held(lock)
-
-
 def read_manifest(src: Path) -> tuple[dict, dict]:
     """The pack's manifest and its ``experiment.json``."""
     try:
@@ -185,7 +177,8 @@ def restore(src: Path, run: Path, python: str, env: dict | None = None) -> dict:
                 rc = subprocess.run([python, "-m", "cumodels.export", str(src_dir), "--out", str(bundle)],
                                     stdout=f, stderr=subprocess.STDOUT, env=env, cwd=REPO / "models").returncode
             if rc != 0:
-                raise StateError(f"{src}: exporting {rel} again failed (exit {rc}); its log {log} (kept in {work})")
+                tail = "\n".join(log.read_text(errors="replace").splitlines()[-15:])
+                raise StateError(f"{src}: exporting {rel} again failed (exit {rc}); the end of its log:\n{tail}")
             got = {f.name: _sha256(f) for f in sorted(bundle.iterdir()) if f.is_file()}
             if got != want:
                 bad = sorted(k for k in set(got) | set(want) if got.get(k) != want.get(k))
@@ -195,8 +188,7 @@ def restore(src: Path, run: Path, python: str, env: dict | None = None) -> dict:
                     "the restored run would not match them; run the experiment again instead")
         work.rename(run)
     except BaseException:
-        if work.exists() and not any(work.glob("*export*/export.out")):
-            shutil.rmtree(work, ignore_errors=True)
+        shutil.rmtree(work, ignore_errors=True)  # nothing half-restored is left behind
         raise
     return manifest
 
