@@ -62,7 +62,7 @@ def _keep(rel: str) -> bool:
     if top == "splits":
         return True
     if top == "steps":
-        return len(parts) == 2 and top == "steps" and rel.endswith(".json")
+        return len(parts) == 2 and rel.endswith(".json")
     if top.startswith("oof"):
         return True
     if "export" in top:
