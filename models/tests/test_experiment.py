@@ -120,6 +120,25 @@ def test_init_with_another_network_config_fails_naming_both(tmp_path):
     assert check_init_config(load_config("lite8k-roisize"), REPO / "models/lite8k-long/torch") is not None
 
 
+def test_an_init_may_change_only_how_many_points_a_set_abstraction_groups():
+    """sa32x8-roof-cv trains the default's weights with the RCNN's first set abstraction at 8
+    neighbours (16 before): no weight's shape depends on a level's centres or neighbours. Its
+    radius, its MLP, the number of levels, and the last level's "all points" stay checked."""
+    from cumodels.config import check_init_config, network_diff, replace
+
+    base = load_config("lite8k-roisize")
+    fast = load_config("lite8k-roisize-sa32x8")
+    assert fast.rcnn.sa[0].nsample == 8 and base.rcnn.sa[0].nsample == 16
+    assert network_diff(fast, base) == [] and network_diff(base, fast) == []
+    assert check_init_config(fast, REPO / "models/lite8k-roof5/torch") is not None
+    assert network_diff(replace(base, {"rpn.sa.1.npoint": 128, "rpn.sa.0.nsample": [32]}), base) == []
+    for change, key in [({"rcnn.sa.0.radius": 0.5}, "rcnn.sa"), ({"rcnn.sa.0.mlp": [64, 64, 64]}, "rcnn.sa"),
+                        ({"rcnn.sa.2.npoint": 4}, "rcnn.sa"), ({"rpn.sa.0.radius": [0.9]}, "rpn.sa")]:
+        assert [k for k, *_ in network_diff(replace(base, change), base)] == [key], change
+    with pytest.raises(InitConfigError, match=r"rcnn\.sa"):
+        check_init_config(replace(fast, {"rcnn.sa.0.radius": 0.5}), REPO / "models/lite8k-roof5/torch")
+
+
 def test_the_train_cli_reports_an_init_of_another_config_in_one_line(tmp_path, capsys):
     """As a new user would try it: the default bundle's weights with the plain lite8k config.
     One line naming both configs, exit 2, and no run directory written; a frozen RPN of another

@@ -370,8 +370,38 @@ def network_diff(run_cfg: NetConfig, init_cfg: NetConfig, only: tuple[str, ...] 
             continue
         if key == "rcnn.reg_roi_size" and mine and not theirs:
             continue  # the upgrade load_rcnn_init does
+        if key in ("rpn.sa", "rcnn.sa") and _sampling_only(mine, theirs):
+            continue
         bad.append((key, mine, theirs))
     return bad
+
+
+# Per set-abstraction level, the keys that only choose which points are grouped: how many
+# centres and how many neighbours each pools over (a max over neighbours, so no weight's shape
+# depends on either). A level's radius (the scale its offsets are read at) and its MLP are not.
+SA_SAMPLING_KEYS = frozenset({"npoint", "nsample"})
+
+
+def _sampling_only(mine: object, theirs: object) -> bool:
+    """Whether two ``sa`` lists differ only in :data:`SA_SAMPLING_KEYS`, with as many levels and,
+    per level, as many scales; a level that pools all its points (``npoint`` -1, the RCNN's
+    last) stays so."""
+    if not (isinstance(mine, list) and isinstance(theirs, list) and len(mine) == len(theirs)):
+        return False
+    for a, b in zip(mine, theirs):
+        if not (isinstance(a, dict) and isinstance(b, dict)) or set(a) != set(b):
+            return False
+        for k in a:
+            if k in SA_SAMPLING_KEYS:
+                va, vb = a[k], b[k]
+                if isinstance(va, list) != isinstance(vb, list):
+                    return False
+                la, lb = (va, vb) if isinstance(va, list) else ([va], [vb])
+                if len(la) != len(lb) or any((x is None or x < 1) != (y is None or y < 1) for x, y in zip(la, lb)):
+                    return False
+            elif a[k] != b[k]:
+                return False
+    return True
 
 
 def describe_diff(bad: list[tuple]) -> str:
