@@ -383,25 +383,17 @@ SA_SAMPLING_KEYS = frozenset({"npoint", "nsample"})
 
 
 def _sampling_only(mine: object, theirs: object) -> bool:
-    """Whether two ``sa`` lists differ only in :data:`SA_SAMPLING_KEYS`, with as many levels and,
-    per level, as many scales; a level that pools all its points (``npoint`` -1, the RCNN's
-    last) stays so."""
-    if not (isinstance(mine, list) and isinstance(theirs, list) and len(mine) == len(theirs)):
-        return False
-    for a, b in zip(mine, theirs):
-        if not (isinstance(a, dict) and isinstance(b, dict)) or set(a) != set(b):
-            return False
-        for k in a:
-            if k in SA_SAMPLING_KEYS:
-                va, vb = a[k], b[k]
-                if isinstance(va, list) != isinstance(vb, list):
-                    return False
-                la, lb = (va, vb) if isinstance(va, list) else ([va], [vb])
-                if len(la) != len(lb) or any((x is None or x < 1) != (y is None or y < 1) for x, y in zip(la, lb)):
-                    return False
-            elif a[k] != b[k]:
-                return False
-    return True
+    """Whether two ``sa`` lists differ only in :data:`SA_SAMPLING_KEYS`; a level that pools all
+    its points (``npoint`` -1, the RCNN's last) stays so."""
+
+    def fixed(levels: object) -> list | None:
+        if not (isinstance(levels, list) and all(isinstance(lv, dict) for lv in levels)):
+            return None
+        return [{**{k: v for k, v in lv.items() if k not in SA_SAMPLING_KEYS}, "all": lv.get("npoint") == -1}
+                for lv in levels]
+
+    a = fixed(mine)
+    return a is not None and a == fixed(theirs)
 
 
 def describe_diff(bad: list[tuple]) -> str:
