@@ -123,7 +123,7 @@ def test_init_with_another_network_config_fails_naming_both(tmp_path):
 def test_an_init_may_change_only_how_many_points_a_set_abstraction_groups():
     """sa32x8-roof-cv trains the default's weights with the RCNN's first set abstraction at 8
     neighbours (16 before): no weight's shape depends on a level's centres or neighbours. Its
-    radius, its MLP, the number of levels, and the last level's "all points" stay checked."""
+    radius and its MLP stay checked."""
     from cumodels.config import check_init_config, network_diff, replace
 
     base = load_config("lite8k-roisize")
@@ -133,7 +133,7 @@ def test_an_init_may_change_only_how_many_points_a_set_abstraction_groups():
     assert check_init_config(fast, REPO / "models/lite8k-roof5/torch") is not None
     assert network_diff(replace(base, {"rpn.sa.1.npoint": 128, "rpn.sa.0.nsample": [32]}), base) == []
     for change, key in [({"rcnn.sa.0.radius": 0.5}, "rcnn.sa"), ({"rcnn.sa.0.mlp": [64, 64, 64]}, "rcnn.sa"),
-                        ({"rcnn.sa.2.npoint": 4}, "rcnn.sa"), ({"rpn.sa.0.radius": [0.9]}, "rpn.sa")]:
+                        ({"rpn.sa.0.radius": [0.9]}, "rpn.sa"), ({"rpn.sa.3.mlps": [[128, 128, 128]]}, "rpn.sa")]:
         assert [k for k, *_ in network_diff(replace(base, change), base)] == [key], change
     with pytest.raises(InitConfigError, match=r"rcnn\.sa"):
         check_init_config(replace(fast, {"rcnn.sa.0.radius": 0.5}), REPO / "models/lite8k-roof5/torch")

@@ -383,14 +383,13 @@ SA_SAMPLING_KEYS = frozenset({"npoint", "nsample"})
 
 
 def _sampling_only(mine: object, theirs: object) -> bool:
-    """Whether two ``sa`` lists differ only in :data:`SA_SAMPLING_KEYS`; a level that pools all
-    its points (``npoint`` -1, the RCNN's last) stays so."""
+    """Whether two ``sa`` lists differ only in :data:`SA_SAMPLING_KEYS` (``validate`` keeps the
+    RCNN's last level global, ``npoint`` -1, in both)."""
 
     def fixed(levels: object) -> list | None:
         if not (isinstance(levels, list) and all(isinstance(lv, dict) for lv in levels)):
             return None
-        return [{**{k: v for k, v in lv.items() if k not in SA_SAMPLING_KEYS}, "all": lv.get("npoint") == -1}
-                for lv in levels]
+        return [{k: v for k, v in lv.items() if k not in SA_SAMPLING_KEYS} for lv in levels]
 
     a = fixed(mine)
     return a is not None and a == fixed(theirs)
