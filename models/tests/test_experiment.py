@@ -15,7 +15,7 @@ import torch
 from cumodels import experiment as E
 from cumodels import experiment_spec as S
 from cumodels import export, toydata, train
-from cumodels.config import InitConfigError, load_config
+from cumodels.config import InitConfigError, load_config, replace
 from tiny import tiny_cfg
 
 REPO = Path(__file__).resolve().parents[2]
@@ -124,7 +124,7 @@ def test_an_init_may_change_only_how_many_points_a_set_abstraction_groups():
     """sa32x8-roof-cv trains the default's weights with the RCNN's first set abstraction at 8
     neighbours (16 before): no weight's shape depends on a level's centres or neighbours. Its
     radius and its MLP stay checked."""
-    from cumodels.config import check_init_config, network_diff, replace
+    from cumodels.config import check_init_config, network_diff
 
     base = load_config("lite8k-roisize")
     fast = load_config("lite8k-roisize-sa32x8")
@@ -150,7 +150,8 @@ def test_the_train_cli_reports_an_init_of_another_config_in_one_line(tmp_path, c
     assert rc == 2 and len(err.strip().splitlines()) == 1 and not out.exists()
     assert "config 'lite8k-roisize'" in err and "this run's config is 'lite8k'" in err and "rcnn.reg_roi_size" in err
     cfgp = tmp_path / "tiny.json"
-    cfgp.write_text(json.dumps(tiny_cfg().to_dict()))
+    # another RPN network: its first level's radius (fewer centres alone would fit lite's weights)
+    cfgp.write_text(json.dumps(replace(tiny_cfg(), {"rpn.sa.0.radius": [0.5]}).to_dict()))
     rc = train.cli(["--data", str(tmp_path), "--config", str(cfgp), "--stage", "rcnn", "--out", str(out),
                     "--rpn", str(REPO / "models/lite8k-long/torch/rpn.pt")])
     err = capsys.readouterr().err
