@@ -382,17 +382,14 @@ def network_diff(run_cfg: NetConfig, init_cfg: NetConfig, only: tuple[str, ...] 
 SA_SAMPLING_KEYS = frozenset({"npoint", "nsample"})
 
 
-def _sampling_only(mine: object, theirs: object) -> bool:
-    """Whether two ``sa`` lists differ only in :data:`SA_SAMPLING_KEYS` (``validate`` keeps the
-    RCNN's last level global, ``npoint`` -1, in both)."""
+def _sampling_only(mine: list, theirs: list) -> bool:
+    """Whether two ``sa`` lists (every field, :func:`_full`) differ only in
+    :data:`SA_SAMPLING_KEYS` (``validate`` keeps the RCNN's last level global in both)."""
 
-    def fixed(levels: object) -> list | None:
-        if not (isinstance(levels, list) and all(isinstance(lv, dict) for lv in levels)):
-            return None
+    def fixed(levels: list) -> list:
         return [{k: v for k, v in lv.items() if k not in SA_SAMPLING_KEYS} for lv in levels]
 
-    a = fixed(mine)
-    return a is not None and a == fixed(theirs)
+    return fixed(mine) == fixed(theirs)
 
 
 def describe_diff(bad: list[tuple]) -> str:
