@@ -174,8 +174,6 @@ pub struct Detector {
     bundle: Bundle,
     graphs: Vec<Mutex<Graphs>>,
     score_threshold: f64,
-    /// Threads a frame's RPN index inputs may use (the sessions' intra-op threads).
-    intra_threads: usize,
 }
 
 fn rt_err(path: &Path, e: impl std::fmt::Display) -> InferError {
@@ -253,7 +251,6 @@ impl Detector {
             bundle,
             graphs,
             score_threshold,
-            intra_threads: opts.intra_threads.max(1),
         })
     }
 
@@ -296,16 +293,15 @@ impl Detector {
         let n_fov = fov.len();
         t.preprocess = t0.elapsed();
         let t1 = Instant::now();
-        let input =
-            pre::rpn_input_threads(cfg, &fov, &inten, self.intra_threads).ok_or_else(|| {
-                InferError::input(
-                    format!(
-                        "no point in the camera's field of view (of {} points)",
-                        scan.points.len()
-                    ),
-                    &scan.path,
-                )
-            })?;
+        let input = pre::rpn_input(cfg, &fov, &inten).ok_or_else(|| {
+            InferError::input(
+                format!(
+                    "no point in the camera's field of view (of {} points)",
+                    scan.points.len()
+                ),
+                &scan.path,
+            )
+        })?;
         t.rpn_indices = t1.elapsed();
 
         let t2 = Instant::now();

@@ -83,62 +83,112 @@ const FPS_SCAN_MAX: usize = 512;
 
 /// [`fps`]'s rule by the plain scan of every point at each step, after the first index
 /// (already in `out`).
+#[allow(clippy::float_cmp)] // the rule's ties are exact
 fn fps_scan(xyz: &[P3], m: usize, out: &mut Vec<i64>) {
-    let p: Vec<[f64; 3]> = xyz.iter().map(|q| q.map(f64::from)).collect();
-    let mut dist = vec![f64::INFINITY; p.len()];
+    let axis = |a: usize| -> Vec<f64> { xyz.iter().map(|q| f64::from(q[a])).collect() };
+    let (x, y, z) = (axis(0), axis(1), axis(2));
+    let mut dist = vec![f64::INFINITY; xyz.len()];
     let mut last = 0usize;
     for _ in 1..m {
-        let c = p[last];
-        let (mut best, mut arg) = (f64::NEG_INFINITY, 0usize);
-        for (i, (q, d_old)) in p.iter().zip(dist.iter_mut()).enumerate() {
-            let (dx, dy, dz) = (q[0] - c[0], q[1] - c[1], q[2] - c[2]);
-            let d = dx * dx + dy * dy + dz * dz;
-            if d < *d_old {
-                *d_old = d;
-            }
-            // strictly greater: the lowest index on a tie
-            if *d_old > best {
-                (best, arg) = (*d_old, i);
-            }
-        }
-        last = arg;
+        let c = [x[last], y[last], z[last]];
+        let best = lower_distances(&x, &y, &z, &mut dist, &c);
+        // the lowest index on a tie
+        last = dist.iter().position(|&v| v == best).unwrap_or(0);
         out.push(last as i64);
     }
 }
 
-/// Whether `(v, i)` comes before `(best, arg)` in FPS's order: the larger distance, on an exact
-/// tie the lower original index (distances are never NaN: finite points, or infinity).
-fn beats(v: f64, i: usize, best: f64, arg: usize) -> bool {
-    match v.total_cmp(&best) {
-        std::cmp::Ordering::Greater => true,
-        std::cmp::Ordering::Equal => i < arg,
-        std::cmp::Ordering::Less => false,
+/// Lowers each `dist[i]` to the squared distance from point `i` (`x`, `y`, `z`, the same
+/// lengths) to `c` where that is smaller; returns the largest `dist` afterwards (negative
+/// infinity when empty).
+#[inline]
+fn lower_distances(x: &[f64], y: &[f64], z: &[f64], dist: &mut [f64], c: &[f64; 3]) -> f64 {
+    let n = dist.len();
+    let (x, y, z) = (&x[..n], &y[..n], &z[..n]);
+    // four running maxima: independent lanes the compiler keeps in vector registers
+    let mut m = [f64::NEG_INFINITY; 4];
+    let mut i = 0;
+    while i + 4 <= n {
+        for l in 0..4 {
+            let (dx, dy, dz) = (x[i + l] - c[0], y[i + l] - c[1], z[i + l] - c[2]);
+            let d = dx * dx + dy * dy + dz * dz;
+            let v = if d < dist[i + l] { d } else { dist[i + l] };
+            dist[i + l] = v;
+            m[l] = if v > m[l] { v } else { m[l] };
+        }
+        i += 4;
     }
+    while i < n {
+        let (dx, dy, dz) = (x[i] - c[0], y[i] - c[1], z[i] - c[2]);
+        let d = dx * dx + dy * dy + dz * dz;
+        let v = if d < dist[i] { d } else { dist[i] };
+        dist[i] = v;
+        m[0] = if v > m[0] { v } else { m[0] };
+        i += 1;
+    }
+    let a = if m[0] > m[1] { m[0] } else { m[1] };
+    let b = if m[2] > m[3] { m[2] } else { m[3] };
+    if a > b { a } else { b }
 }
 
 /// Points per block of [`FpsBlocks`].
 const FPS_BLOCK: usize = 32;
 
+/// Blocks per super-block of [`FpsBlocks`].
+const FPS_SUPER: usize = 8;
+
+/// The gap from `c` to the interval `[lo, hi]` (`lo <= hi`): `lo - c` left of it, `c - hi`
+/// right of it, 0 inside; written as the larger of the three, the same value.
+#[inline]
+fn gap(lo: f64, hi: f64, c: f64) -> f64 {
+    let a = lo - c;
+    let b = c - hi;
+    let g = if a > b { a } else { b };
+    if g > 0.0 { g } else { 0.0 }
+}
+
+/// A box's squared gap to `c` (per axis [`gap`], summed x, y, z).
+#[inline]
+fn gap2(lo: &[f64; 3], hi: &[f64; 3], c: &[f64; 3]) -> f64 {
+    let (gx, gy, gz) = (
+        gap(lo[0], hi[0], c[0]),
+        gap(lo[1], hi[1], c[1]),
+        gap(lo[2], hi[2], c[2]),
+    );
+    gx * gx + gy * gy + gz * gz
+}
+
 /// [`fps`]'s state: the points in spatial order (cells of a coarse grid with about
-/// [`FPS_BLOCK`] points each), cut into blocks of [`FPS_BLOCK`]; per point its squared distance
-/// to the nearest chosen point, per block its bounding box, its largest distance and the lowest
-/// original index reaching it.
+/// [`FPS_BLOCK`] points each), cut into blocks of [`FPS_BLOCK`], and the blocks into
+/// super-blocks of [`FPS_SUPER`]; per point its squared distance to the nearest chosen point
+/// (coordinates and distances as separate arrays, so the per-point loop runs in vector lanes),
+/// per block and per super-block its bounding box and its largest distance.
 ///
-/// A step skips a block whose bounding box is at least the block's largest distance away from
-/// the new centre: every squared distance there is at least that bound (computed with the same
-/// monotone `f64` rounding), so no distance of the block can fall. The argmax over the blocks'
-/// maxima, lowest original index on a tie, is the first maximum of the sequential rule.
+/// A step skips a super-block, then a block, whose bounding box is at least its largest
+/// distance away from the new centre: every squared distance there is at least that bound
+/// (computed with the same monotone `f64` rounding; a block's box lies inside its
+/// super-block's, so its gap is no smaller), so no distance there can fall. The next centre
+/// is the largest distance, on an exact tie the lowest original index: the first maximum of
+/// the sequential rule.
 struct FpsBlocks {
-    /// Coordinates in spatial order, `f64`.
-    p: Vec<[f64; 3]>,
+    /// Coordinates in spatial order, `f64`, one array per axis.
+    x: Vec<f64>,
+    y: Vec<f64>,
+    z: Vec<f64>,
     /// Original index of each sorted point.
     orig: Vec<usize>,
     /// Sorted position of each original index.
     pos: Vec<usize>,
     /// Squared distance to the nearest chosen point, per sorted point.
     dist: Vec<f64>,
-    /// Per block: min corner, max corner, largest distance, its lowest original index.
-    blocks: Vec<([f64; 3], [f64; 3], f64, usize)>,
+    /// Per block: min corner, max corner.
+    bbox: Vec<([f64; 3], [f64; 3])>,
+    /// Per block: the largest distance.
+    bmax: Vec<f64>,
+    /// Per super-block: min corner, max corner.
+    sbox: Vec<([f64; 3], [f64; 3])>,
+    /// Per super-block: the largest distance of its blocks.
+    smax: Vec<f64>,
 }
 
 impl FpsBlocks {
@@ -165,62 +215,95 @@ impl FpsBlocks {
         for (t, &j) in orig.iter().enumerate() {
             pos[j] = t;
         }
-        let p: Vec<[f64; 3]> = orig.iter().map(|&j| xyz[j].map(f64::from)).collect();
-        let blocks = p
-            .chunks(FPS_BLOCK)
-            .map(|b| {
-                let (lo, hi) = bounds(b.iter().copied());
-                (lo, hi, f64::INFINITY, 0)
+        let axis = |a: usize| -> Vec<f64> { orig.iter().map(|&j| f64::from(xyz[j][a])).collect() };
+        let (x, y, z) = (axis(0), axis(1), axis(2));
+        let bbox: Vec<([f64; 3], [f64; 3])> = (0..n.div_ceil(FPS_BLOCK))
+            .map(|k| {
+                let r = k * FPS_BLOCK..((k + 1) * FPS_BLOCK).min(n);
+                bounds(r.map(|t| [x[t], y[t], z[t]]))
             })
             .collect();
+        let sbox = bbox
+            .chunks(FPS_SUPER)
+            .map(|b| {
+                let (lo, _) = bounds(b.iter().map(|q| q.0));
+                let (_, hi) = bounds(b.iter().map(|q| q.1));
+                (lo, hi)
+            })
+            .collect::<Vec<_>>();
         Self {
-            p,
+            x,
+            y,
+            z,
             orig,
             pos,
             dist: vec![f64::INFINITY; n],
-            blocks,
+            bmax: vec![f64::INFINITY; bbox.len()],
+            smax: vec![f64::INFINITY; sbox.len()],
+            bbox,
+            sbox,
         }
+    }
+
+    /// Lowers the distances of sorted points `t0..t1` by the distance to `c`; returns their
+    /// largest distance.
+    #[inline]
+    fn update(&mut self, t0: usize, t1: usize, c: &[f64; 3]) -> f64 {
+        lower_distances(
+            &self.x[t0..t1],
+            &self.y[t0..t1],
+            &self.z[t0..t1],
+            &mut self.dist[t0..t1],
+            c,
+        )
     }
 
     /// Lowers every distance by the distance to original point `last`; returns the next
     /// centre's original index.
+    #[allow(clippy::float_cmp)] // the rule's ties are exact
     fn step(&mut self, last: usize) -> usize {
-        let c = self.p[self.pos[last]];
-        for (k, (lo, hi, bmax, barg)) in self.blocks.iter_mut().enumerate() {
-            let gap = |a: usize| {
-                if lo[a] - c[a] > 0.0 {
-                    lo[a] - c[a]
-                } else if c[a] - hi[a] > 0.0 {
-                    c[a] - hi[a]
-                } else {
-                    0.0
-                }
-            };
-            let (gx, gy, gz) = (gap(0), gap(1), gap(2));
-            if gx * gx + gy * gy + gz * gz >= *bmax {
+        let t = self.pos[last];
+        let c = [self.x[t], self.y[t], self.z[t]];
+        let n = self.dist.len();
+        for s in 0..self.sbox.len() {
+            let (lo, hi) = self.sbox[s];
+            if gap2(&lo, &hi, &c) >= self.smax[s] {
                 continue;
             }
-            let (mut best, mut arg) = (f64::NEG_INFINITY, usize::MAX);
-            let t0 = k * FPS_BLOCK;
-            let t1 = (t0 + FPS_BLOCK).min(self.p.len());
-            for t in t0..t1 {
-                let q = self.p[t];
-                let (dx, dy, dz) = (q[0] - c[0], q[1] - c[1], q[2] - c[2]);
-                let d = dx * dx + dy * dy + dz * dz;
-                if d < self.dist[t] {
-                    self.dist[t] = d;
+            let b0 = s * FPS_SUPER;
+            let b1 = (b0 + FPS_SUPER).min(self.bbox.len());
+            let mut sm = f64::NEG_INFINITY;
+            for k in b0..b1 {
+                let (lo, hi) = self.bbox[k];
+                if gap2(&lo, &hi, &c) < self.bmax[k] {
+                    let t0 = k * FPS_BLOCK;
+                    self.bmax[k] = self.update(t0, (t0 + FPS_BLOCK).min(n), &c);
                 }
-                let v = self.dist[t];
-                if beats(v, self.orig[t], best, arg) {
-                    (best, arg) = (v, self.orig[t]);
-                }
+                sm = if self.bmax[k] > sm { self.bmax[k] } else { sm };
             }
-            (*bmax, *barg) = (best, arg);
+            self.smax[s] = sm;
         }
-        let (mut best, mut arg) = (f64::NEG_INFINITY, usize::MAX);
-        for &(_, _, v, i) in &self.blocks {
-            if beats(v, i, best, arg) {
-                (best, arg) = (v, i);
+        // the largest distance, then the lowest original index that has it
+        let best = self
+            .smax
+            .iter()
+            .fold(f64::NEG_INFINITY, |a, &v| if v > a { v } else { a });
+        let mut arg = usize::MAX;
+        for s in 0..self.smax.len() {
+            if self.smax[s] != best {
+                continue;
+            }
+            let b0 = s * FPS_SUPER;
+            for k in b0..(b0 + FPS_SUPER).min(self.bmax.len()) {
+                if self.bmax[k] != best {
+                    continue;
+                }
+                let t0 = k * FPS_BLOCK;
+                for t in t0..(t0 + FPS_BLOCK).min(n) {
+                    if self.dist[t] == best && self.orig[t] < arg {
+                        arg = self.orig[t];
+                    }
+                }
             }
         }
         arg
@@ -354,8 +437,7 @@ fn pooled(inside: &[usize], p: usize) -> (Vec<i64>, bool) {
 #[derive(Debug)]
 pub struct RoiPool<'a> {
     xyz: &'a [P3],
-    grid: Grid2,
-    found: Vec<usize>,
+    grid: Cells,
 }
 
 impl<'a> RoiPool<'a> {
@@ -363,13 +445,13 @@ impl<'a> RoiPool<'a> {
     pub fn new(xyz: &'a [P3]) -> Self {
         Self {
             xyz,
-            grid: Grid2::new(xyz, 1.0),
-            found: Vec::new(),
+            grid: Cells::new(xyz, 1.0),
         }
     }
 
-    /// [`roi_pool`]`(xyz, bbox, extra, p)`.
-    pub fn pool(&mut self, bbox: &[f64; 7], extra: f64, p: usize) -> (Vec<i64>, bool) {
+    /// [`roi_pool`]`(xyz, bbox, extra, p)`. It reads the grid only, so one `RoiPool` serves
+    /// many threads.
+    pub fn pool(&self, bbox: &[f64; 7], extra: f64, p: usize) -> (Vec<i64>, bool) {
         let b = as_box3(bbox);
         let t = BoxTest::new(&b, extra);
         let e = b.enlarged(extra);
@@ -390,19 +472,17 @@ impl<'a> RoiPool<'a> {
             cell(cz - reach, g.min[1], g.n[1]),
             cell(cz + reach, g.min[1], g.n[1]),
         );
-        self.found.clear();
+        let mut found = Vec::new();
         for x in x0..=x1 {
-            for z in z0..=z1 {
-                for &i in &g.cells[(x * g.n[1] + z) as usize] {
-                    let q = &self.xyz[i as usize];
-                    if t.contains_xyz(f64::from(q[0]), f64::from(q[1]), f64::from(q[2])) {
-                        self.found.push(i as usize);
-                    }
+            // the cells z0..=z1 of one column are contiguous in the grid's arrays
+            for k in g.cell_range(x, z0).start..g.cell_range(x, z1).end {
+                if t.contains_xyz(g.x[k], g.y[k], g.z[k]) {
+                    found.push(g.id[k] as usize);
                 }
             }
         }
-        self.found.sort_unstable();
-        pooled(&self.found, p)
+        found.sort_unstable();
+        pooled(&found, p)
     }
 }
 
@@ -455,18 +535,24 @@ pub fn subsample_points_range(depth: &[f64], n: usize, keep_beyond: f64) -> Vec<
     sel
 }
 
-/// A uniform grid over the x-z plane (camera rect: the ground plane) of a point set, for
-/// the fast forms of [`ball_query`] and [`three_nn`]. Cells hold point indices ascending.
+/// A uniform grid over the x-z plane of a point set, stored cell by cell: per cell the range
+/// of its points in `x`, `y`, `z` and `id` (the points' coordinates copied in cell order, so a
+/// cell's points are read contiguously), ascending original index within a cell.
 #[derive(Debug)]
-struct Grid2 {
+struct Cells {
     min: [f64; 2],
     inv: f64,
     cell: f64,
     n: [i64; 2],
-    cells: Vec<Vec<u32>>,
+    /// `start[k]..start[k + 1]`: cell `k`'s points (`k = cx * n[1] + cz`).
+    start: Vec<usize>,
+    x: Vec<f64>,
+    y: Vec<f64>,
+    z: Vec<f64>,
+    id: Vec<u32>,
 }
 
-impl Grid2 {
+impl Cells {
     /// A grid of cells at least `cell` wide (wider if there would be too many cells).
     fn new(xyz: &[P3], cell: f64) -> Self {
         let (mut lo, mut hi) = bounds_xz(xyz);
@@ -480,42 +566,62 @@ impl Grid2 {
             cell *= 2.0;
         }
         let n = [(ext[0] / cell) as i64 + 1, (ext[1] / cell) as i64 + 1];
-        let mut g = Self {
+        let inv = 1.0 / cell;
+        let ncell = (n[0] * n[1]) as usize;
+        let key: Vec<usize> = xyz
+            .iter()
+            .map(|p| {
+                let cx = ((f64::from(p[0]) - lo[0]) * inv).floor() as i64;
+                let cz = ((f64::from(p[2]) - lo[1]) * inv).floor() as i64;
+                (cx.clamp(0, n[0] - 1) * n[1] + cz.clamp(0, n[1] - 1)) as usize
+            })
+            .collect();
+        let mut start = vec![0usize; ncell + 1];
+        for &k in &key {
+            start[k + 1] += 1;
+        }
+        for k in 0..ncell {
+            start[k + 1] += start[k];
+        }
+        let mut fill = start[..ncell].to_vec();
+        let m = xyz.len();
+        let (mut x, mut y, mut z, mut id) =
+            (vec![0.0; m], vec![0.0; m], vec![0.0; m], vec![0u32; m]);
+        for (i, (p, &k)) in xyz.iter().zip(&key).enumerate() {
+            let t = fill[k];
+            fill[k] += 1;
+            (x[t], y[t], z[t], id[t]) =
+                (f64::from(p[0]), f64::from(p[1]), f64::from(p[2]), i as u32);
+        }
+        Self {
             min: lo,
-            inv: 1.0 / cell,
+            inv,
             cell,
             n,
-            cells: vec![Vec::new(); (n[0] * n[1]) as usize],
-        };
-        for (i, p) in xyz.iter().enumerate() {
-            let c = g.coord(p);
-            let k = g.index(c[0], c[1]);
-            g.cells[k].push(i as u32);
+            start,
+            x,
+            y,
+            z,
+            id,
         }
-        g
     }
-    fn coord(&self, p: &P3) -> [i64; 2] {
-        let cx = ((f64::from(p[0]) - self.min[0]) * self.inv).floor() as i64;
-        let cz = ((f64::from(p[2]) - self.min[1]) * self.inv).floor() as i64;
-        [cx, cz]
+
+    /// The cell of `p` (possibly outside the grid) and its position inside that cell, in
+    /// cells (each in `[0, 1)` up to rounding).
+    fn locate(&self, p: &P3) -> ([i64; 2], [f64; 2]) {
+        let fx = (f64::from(p[0]) - self.min[0]) * self.inv;
+        let fz = (f64::from(p[2]) - self.min[1]) * self.inv;
+        let c = [fx.floor() as i64, fz.floor() as i64];
+        (c, [fx - c[0] as f64, fz - c[1] as f64])
     }
-    fn index(&self, cx: i64, cz: i64) -> usize {
-        (cx.clamp(0, self.n[0] - 1) * self.n[1] + cz.clamp(0, self.n[1] - 1)) as usize
-    }
-    /// Cells at Chebyshev distance exactly `s` from cell `c` that lie in the grid.
-    fn ring(&self, c: [i64; 2], s: i64, mut f: impl FnMut(&[u32])) {
-        let inside = |x: i64, z: i64| x >= 0 && z >= 0 && x < self.n[0] && z < self.n[1];
-        for dx in -s..=s {
-            let edge = dx == -s || dx == s;
-            let mut dz = -s;
-            while dz <= s {
-                let (x, z) = (c[0] + dx, c[1] + dz);
-                if inside(x, z) {
-                    f(&self.cells[(x * self.n[1] + z) as usize]);
-                }
-                dz += if edge || s == 0 { 1 } else { 2 * s };
-            }
+
+    /// The points of cell `(cx, cz)`, empty outside the grid.
+    fn cell_range(&self, cx: i64, cz: i64) -> std::ops::Range<usize> {
+        if cx < 0 || cz < 0 || cx >= self.n[0] || cz >= self.n[1] {
+            return 0..0;
         }
+        let k = (cx * self.n[1] + cz) as usize;
+        self.start[k]..self.start[k + 1]
     }
 }
 
@@ -530,21 +636,23 @@ pub fn ball_query_grid(xyz: &[P3], centres: &[P3], r: f64, k: usize) -> Vec<i64>
     }
     // |dx| < r for every match (d2 < r2 implies dx*dx < r*r), so with cells a little wider
     // than r every match lies in the 3x3 cells around the centre's.
-    let g = Grid2::new(xyz, r * (1.0 + 1e-6));
+    let g = Cells::new(xyz, r * (1.0 + 1e-6));
     let mut found: Vec<u32> = Vec::new();
     for (c, row) in centres.iter().zip(out.chunks_exact_mut(k)) {
         found.clear();
-        let cc = g.coord(c);
+        let (cc, _) = g.locate(c);
+        let q = c.map(f64::from);
+        let (z0, z1) = ((cc[1] - 1).max(0), (cc[1] + 1).min(g.n[1] - 1));
         for dx in -1..=1 {
-            for dz in -1..=1 {
-                let (x, z) = (cc[0] + dx, cc[1] + dz);
-                if x < 0 || z < 0 || x >= g.n[0] || z >= g.n[1] {
-                    continue;
-                }
-                for &i in &g.cells[(x * g.n[1] + z) as usize] {
-                    if d2(&xyz[i as usize], c) < r2 {
-                        found.push(i);
-                    }
+            if z0 > z1 {
+                break;
+            }
+            // the (up to) three cells of one column are contiguous in `x/y/z/id`
+            let cols = g.cell_range(cc[0] + dx, z0).start..g.cell_range(cc[0] + dx, z1).end;
+            for t in cols {
+                let (ex, ey, ez) = (g.x[t] - q[0], g.y[t] - q[1], g.z[t] - q[2]);
+                if ex * ex + ey * ey + ez * ez < r2 {
+                    found.push(g.id[t]);
                 }
             }
         }
@@ -569,41 +677,52 @@ pub fn three_nn_grid(unknown: &[P3], known: &[P3]) -> Option<ThreeNn> {
     }
     let (lo, hi) = bounds_xz(known);
     let area = ((hi[0] - lo[0]) * (hi[1] - lo[1])).max(1e-6);
-    let g = Grid2::new(known, (2.0 * area / known.len() as f64).sqrt());
+    let g = Cells::new(
+        known,
+        (THREE_NN_PER_CELL * area / known.len() as f64).sqrt(),
+    );
     let max_ring = g.n[0].max(g.n[1]) + 1;
     let mut idx = Vec::with_capacity(unknown.len());
     let mut wts = Vec::with_capacity(unknown.len());
     for u in unknown {
         let mut best = [(f64::INFINITY, usize::MAX); 3];
-        let c = g.coord(u);
-        // The query may lie outside the known points' grid: unseen points are then at
-        // least (s - off) cells away after ring s, `off` = how far outside it is.
-        let off = (-c[0])
-            .max(c[0] - (g.n[0] - 1))
-            .max(-c[1])
-            .max(c[1] - (g.n[1] - 1))
-            .max(0);
-        let mut s = 0;
+        let (c, f) = g.locate(u);
+        let q = u.map(f64::from);
+        // How far u is from the sides of its own cell, in cells, less a margin for rounding.
+        let near = [f[0], 1.0 - f[0], f[1], 1.0 - f[1]].map(|v| (v - 1e-6).max(0.0));
+        let mut s = 0i64;
         loop {
-            g.ring(c, s, |cell| {
-                for &j in cell {
-                    let j = j as usize;
-                    let d = d2(u, &known[j]);
+            ring(&g, c, s, |range| {
+                for t in range {
+                    let (ex, ey, ez) = (q[0] - g.x[t], q[1] - g.y[t], q[2] - g.z[t]);
+                    let d = ex * ex + ey * ey + ez * ez;
+                    let j = g.id[t] as usize;
                     if (d, j) < best[2] {
-                        let mut t = 2;
-                        while t > 0 && (d, j) < best[t - 1] {
-                            best[t] = best[t - 1];
-                            t -= 1;
+                        let mut w = 2;
+                        while w > 0 && (d, j) < best[w - 1] {
+                            best[w] = best[w - 1];
+                            w -= 1;
                         }
-                        best[t] = (d, j);
+                        best[w] = (d, j);
                     }
                 }
             });
-            let reach = (s - off).max(0) as f64 * g.cell;
+            // Unseen points lie beyond one of the searched square's sides that still has
+            // cells past it: at least (s + near) cells away in x or z.
+            let open = [
+                c[0] - s > 0,
+                c[0] + s < g.n[0] - 1,
+                c[1] - s > 0,
+                c[1] + s < g.n[1] - 1,
+            ];
+            let reach = (0..4)
+                .filter(|&i| open[i])
+                .map(|i| (s as f64 + near[i]) * g.cell)
+                .fold(f64::INFINITY, f64::min);
             if best[2].1 != usize::MAX && best[2].0 < reach * reach * (1.0 - 1e-9) {
                 break;
             }
-            if s > max_ring + off {
+            if reach == f64::INFINITY || s > max_ring + c[0].abs().max(c[1].abs()) {
                 break;
             }
             s += 1;
@@ -614,6 +733,29 @@ pub fn three_nn_grid(unknown: &[P3], known: &[P3]) -> Option<ThreeNn> {
         wts.push(recip.map(|w| (w / norm) as f32));
     }
     Some((idx, wts))
+}
+
+/// Known points per cell that [`three_nn_grid`] aims at.
+const THREE_NN_PER_CELL: f64 = 2.0;
+
+/// The cells of `g` at Chebyshev distance exactly `s` from cell `c` that lie in the grid, each
+/// as its range of points (a ring's left and right columns as one range each).
+fn ring(g: &Cells, c: [i64; 2], s: i64, mut f: impl FnMut(std::ops::Range<usize>)) {
+    if s == 0 {
+        f(g.cell_range(c[0], c[1]));
+        return;
+    }
+    let (z0, z1) = ((c[1] - s).max(0), (c[1] + s).min(g.n[1] - 1));
+    for x in [c[0] - s, c[0] + s] {
+        if x >= 0 && x < g.n[0] && z0 <= z1 {
+            f(g.cell_range(x, z0).start..g.cell_range(x, z1).end);
+        }
+    }
+    for x in (c[0] - s + 1).max(0)..=(c[0] + s - 1).min(g.n[0] - 1) {
+        for z in [c[1] - s, c[1] + s] {
+            f(g.cell_range(x, z));
+        }
+    }
 }
 
 #[cfg(test)]
@@ -706,7 +848,7 @@ mod grid_tests {
     fn roi_pool_with_a_grid_equals_the_scan_of_every_point() {
         for seed in 0..6 {
             let xyz = cloud(3000, seed);
-            let mut pool = RoiPool::new(&xyz);
+            let pool = RoiPool::new(&xyz);
             let mut boxes: Vec<[f64; 7]> = Vec::new();
             for (n, &c) in fps(&xyz, 40).iter().enumerate() {
                 let q = xyz[c as usize];

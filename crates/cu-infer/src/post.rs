@@ -202,7 +202,7 @@ pub fn rcnn_input(cfg: &NetConfig, points: &[P3], props: &Proposals) -> RcnnInpu
         pooled_idx: Vec::new(),
         sa: vec![(Vec::new(), Vec::new()); local.len()],
     };
-    let mut pool = index_ops::RoiPool::new(points);
+    let pool = index_ops::RoiPool::new(points);
     for (i, b) in props.boxes.iter().enumerate() {
         let (idx, empty) = pool.pool(b, rc.pool_extra_width, p);
         if empty {

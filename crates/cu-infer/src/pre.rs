@@ -13,10 +13,11 @@ use cu_core::{Calib, Vec3};
 /// inside the configured `area_x/y/z` (inclusive).
 pub fn in_fov(cfg: &PointsConfig, calib: &Calib, p: &Vec3, image_size: (f64, f64)) -> bool {
     let inside = |x: f64, r: &[f64; 2]| x >= r[0] && x <= r[1];
-    calib.in_image(p, image_size)
+    // the area first: it is cheaper than the projection and rejects the points behind
+    inside(p.z, &cfg.area_z)
         && inside(p.x, &cfg.area_x)
         && inside(p.y, &cfg.area_y)
-        && inside(p.z, &cfg.area_z)
+        && calib.in_image(p, image_size)
 }
 
 /// The frame's points in the field of view, in file order: rect coordinates as `f32` and
@@ -77,19 +78,11 @@ pub struct RpnInput {
 
 /// The point budget and the RPN index inputs of a frame's FOV points (`cumodels.train.
 /// rpn_sample` with no RNG, then `pipeline.rpn_indices`). `None` when there is no point.
+///
+/// One thread: spreading these ops over the cores (the first FP step's three-NN, half the ROIs,
+/// half the crop on a second thread) made them about 0.5 ms faster but the ONNX graphs that
+/// follow slower, and the frame no faster (crates/cu-infer/README.md, "Speed").
 pub fn rpn_input(cfg: &NetConfig, fov: &[P3], intensity: &[f32]) -> Option<RpnInput> {
-    rpn_input_threads(cfg, fov, intensity, 1)
-}
-
-/// [`rpn_input`] on up to `threads` threads (1 or 2 are used): with 2, the first FP step's
-/// three-NN (the input points against the first level's centres, the largest index op after
-/// the first FPS) runs beside the rest of the levels. The result is the same.
-pub fn rpn_input_threads(
-    cfg: &NetConfig,
-    fov: &[P3],
-    intensity: &[f32],
-    threads: usize,
-) -> Option<RpnInput> {
     if fov.is_empty() {
         return None;
     }
@@ -116,32 +109,10 @@ pub fn rpn_input_threads(
     };
     let centers0 = index_ops::fps(&points, first.npoint);
     let level1: Vec<P3> = centers0.iter().map(|&c| points[c as usize]).collect();
-    let first_fp = || {
-        (!cfg.rpn.fp.is_empty())
-            .then(|| index_ops::three_nn_grid(&points, &level1))
-            .flatten()
-    };
-    let rest = || levels_after_first(cfg, &points, centers0, &level1);
-    let (rest, mut fp0) = if threads >= 2 {
-        std::thread::scope(|s| {
-            let fp0 = s.spawn(first_fp);
-            let rest = rest();
-            (
-                rest,
-                fp0.join().unwrap_or_else(|e| std::panic::resume_unwind(e)),
-            )
-        })
-    } else {
-        (rest(), first_fp())
-    };
-    let (sa, levels) = rest?;
+    let (sa, levels) = levels_after_first(cfg, &points, centers0, &level1)?;
     let mut fp = Vec::with_capacity(cfg.rpn.fp.len());
     for k in 0..cfg.rpn.fp.len() {
-        let (idx, weight) = if k == 0 {
-            fp0.take()?
-        } else {
-            index_ops::three_nn_grid(levels.get(k)?, levels.get(k + 1)?)?
-        };
+        let (idx, weight) = index_ops::three_nn_grid(levels.get(k)?, levels.get(k + 1)?)?;
         fp.push(FpIndices { idx, weight });
     }
     Some(RpnInput {
