@@ -534,6 +534,17 @@ def test_realcal_table_reads_the_recalibrated_report():
     assert "| y | 0.300 / 1.04 / 0.90 | 0.012 / 1.04 / 0.90 |" in t  # raw: the recovery before the map
     assert "| corner y | 0.200 / 1.04 / 0.90 | - |" in t
     assert "no recalibrated report" in realcal.table({})
+    assert "intervals" not in t
+    v = {"value": 0.0123, "interval": [0.01, 0.09]}
+    summary["recalibrated_interval"] = {
+        "bootstrap": {"resamples": 200, "units": 20, "unit": "group", "seed": 1}, "min_iou": 0.5,
+        "quantities": [{"name": "y", "raw_ece": v, "calibrated_ece": v,
+                        "calibrated_mean_z2": {"value": 1.04, "interval": [0.6, 1.9]},
+                        "calibrated_coverage_90": {"value": None, "interval": [None, None]}}]}
+    t = realcal.table(summary)
+    assert "200 resamples of 20 groups" in t
+    assert "| y | 0.012 [0.010, 0.090] | 0.012 [0.010, 0.090] | 1.04 [0.60, 1.90] | - |" in t
+    del summary["recalibrated_interval"]
     # --unmapped auto: a map no better than no map (y here is better; corner y has no calibrated
     # score, so it stays mapped; a tie counts as no better).
     assert realcal.no_better_than_raw(summary) == []

@@ -338,8 +338,9 @@ pub struct BootstrapArgs {
     /// with replacement. `cu eval` prints every AP with its 95 % percentile interval
     /// (`43.13 [35.6, 49.9]`; --json gets "interval" and "bootstrap" beside the usual keys);
     /// `cu explain` says of each of the paper's claims "holds", "does not hold" or "undecided
-    /// at this sample size" (summary.json gets "claims_interval"). Deterministic for a given
-    /// --seed.
+    /// at this sample size" (summary.json gets "claims_interval") and gives the calibration
+    /// scores of the matched boxes (ECE, mean z², 90 % coverage) with intervals
+    /// ("recalibrated_interval"). Deterministic for a given --seed.
     #[arg(long, value_name = "N")]
     pub bootstrap: Option<usize>,
     /// With --bootstrap: resample whole groups of frames, such as drives. FILE has lines

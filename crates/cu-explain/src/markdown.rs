@@ -3,7 +3,10 @@
 
 use cu_core::uncertainty_maps::Scores;
 use cu_eval::uncertainty::calibration::ParamCalibration;
-use cu_eval::uncertainty::recalibrated::{RecalibratedReport, ScoreSet, ThresholdScores};
+use cu_eval::uncertainty::claims_ci::StatInterval;
+use cu_eval::uncertainty::recalibrated::{
+    CalibrationIntervals, RecalibratedReport, ScoreSet, ThresholdScores,
+};
 use cu_eval::uncertainty::stats::{COMPONENTS, KLD_UD_HIGH, MeanStd};
 use cu_eval::uncertainty::summary::ExplainSummary;
 use std::fmt::Write as _;
@@ -166,6 +169,40 @@ fn recalibrated(o: &mut String, r: &RecalibratedReport) {
             let _ = writeln!(o, "\nPer distance bin (raw: `wls` for the parameters):\n");
             bin_table(o, t);
         }
+    }
+}
+
+/// A score and its interval as `0.052 [0.031, 0.089]` (`-` when undefined).
+fn with_interval(v: &StatInterval) -> String {
+    match v.value {
+        Some(x) => format!("{x:.3} [{:.3}, {:.3}]", v.interval[0], v.interval[1]),
+        None => "-".into(),
+    }
+}
+
+fn recalibrated_intervals(o: &mut String, ci: &CalibrationIntervals) {
+    let _ = writeln!(
+        o,
+        "
+### With intervals: 3D IoU >= {}, {} bootstrap resamples of {} {}s (95 % percentile intervals)
+",
+        ci.min_iou, ci.bootstrap.resamples, ci.bootstrap.units, ci.bootstrap.unit
+    );
+    let _ = writeln!(
+        o,
+        "| quantity | raw ECE | calibrated ECE | calibrated mean z² | calibrated 90 % coverage |"
+    );
+    let _ = writeln!(o, "|---|---|---|---|---|");
+    for q in &ci.quantities {
+        let _ = writeln!(
+            o,
+            "| {} | {} | {} | {} | {} |",
+            q.name,
+            with_interval(&q.raw_ece),
+            with_interval(&q.calibrated_ece),
+            with_interval(&q.calibrated_mean_z2),
+            with_interval(&q.calibrated_coverage_90)
+        );
     }
 }
 
@@ -361,6 +398,9 @@ pub fn to_markdown(s: &ExplainSummary) -> String {
         "mean σ, m / rad",
     );
     recalibrated(&mut o, &s.recalibrated);
+    if let Some(ci) = &s.recalibrated_interval {
+        recalibrated_intervals(&mut o, ci);
+    }
     let fg = &s.figures;
     let _ = writeln!(o, "\n## Figures\n");
     for (t, p) in [

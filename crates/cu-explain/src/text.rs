@@ -91,6 +91,31 @@ impl fmt::Display for Outcome<'_> {
                 )?;
             }
         }
+        if let Some(ci) = &s.recalibrated_interval {
+            let ece: Vec<String> = ci
+                .quantities
+                .iter()
+                .filter_map(|q| {
+                    let v = &q.calibrated_ece;
+                    v.value.map(|x| {
+                        format!(
+                            "{} {x:.3} [{:.3}, {:.3}]",
+                            q.name, v.interval[0], v.interval[1]
+                        )
+                    })
+                })
+                .collect();
+            if !ece.is_empty() {
+                writeln!(
+                    f,
+                    "  calibrated ECE at 3D IoU >= {} ({} {} resamples): {}",
+                    ci.min_iou,
+                    ci.bootstrap.resamples,
+                    ci.bootstrap.unit,
+                    ece.join("; ")
+                )?;
+            }
+        }
         writeln!(f, "summary: {}", out_dir.join("summary.md").display())?;
         if let Some(rrd) = &self.cfg.rrd {
             writeln!(

@@ -136,6 +136,23 @@ def table(summary: dict) -> str:
         return f"{s['ece']:.3f} / {s['mean_z2']:.2f} / {s['coverage_50_90_95'][1]:.2f}"
 
     rows += [f"| {name} | {cell(raw)} | {cell(cal)} |" for name, raw, cal in quantities]
+    ci = summary.get("recalibrated_interval")
+    if ci:
+        b = ci["bootstrap"]
+
+        def iv(v: dict, digits: int = 3) -> str:
+            if v.get("value") is None:
+                return "-"
+            lo, hi = v["interval"]
+            return f"{v['value']:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
+
+        rows += ["", f"with 95 % intervals ({b['resamples']} resamples of {b['units']} {b['unit']}s; an ECE's "
+                 "resamples lie mostly above it, as ECE >= 0 gains from noise):", "",
+                 "| quantity | raw ECE | calibrated ECE | calibrated mean z² | calibrated 90 % coverage |",
+                 "|---|---|---|---|---|"]
+        rows += [f"| {q['name']} | {iv(q['raw_ece'])} | {iv(q['calibrated_ece'])} | "
+                 f"{iv(q['calibrated_mean_z2'], 2)} | {iv(q['calibrated_coverage_90'], 2)} |"
+                 for q in ci["quantities"]]
     return "\n".join(rows) + "\n"
 
 

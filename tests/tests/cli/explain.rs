@@ -243,6 +243,23 @@ fn explain_writes_figures_and_a_summary_that_parses() {
     assert!(stdout.contains("frame resamples"), "{stdout}");
     let md = std::fs::read_to_string(out2.join("summary.md")).unwrap();
     assert!(md.contains("bootstrap resamples of 5 frames"), "{md}");
+    // ... and the calibration scores at the run's threshold with intervals, from the same
+    // resamples: each quantity's value inside or at the edge of a finite interval or, without
+    // calibrated values, undefined.
+    assert!(s.get("recalibrated_interval").is_none());
+    let ri = &s2["recalibrated_interval"];
+    assert_eq!(ri["bootstrap"]["resamples"], 50);
+    let qs = ri["quantities"].as_array().unwrap();
+    assert_eq!(qs.len(), 10, "{ri}");
+    assert_eq!(qs[0]["name"], "x");
+    let raw = &qs[0]["raw_ece"];
+    let (v, lo, hi) = (
+        raw["value"].as_f64().unwrap(),
+        raw["interval"][0].as_f64().unwrap(),
+        raw["interval"][1].as_f64().unwrap(),
+    );
+    assert!(lo <= hi && (0.0..=1.0).contains(&v), "{raw}");
+    assert!(md.contains("### With intervals: 3D IoU >="), "{md}");
     // A groups file that leaves out a frame of the split is an error naming it.
     let groups = tmp.path().join("groups.tsv");
     std::fs::write(&groups, "000000 a\n").unwrap();

@@ -51,8 +51,16 @@ impl Verdict {
 pub struct StatInterval {
     /// On the whole sample (`None`: undefined there).
     pub value: Option<f64>,
-    /// The central 95 % of the resamples where it is defined (NaN when it never is).
+    /// The central 95 % of the resamples where it is defined (NaN when it never is; JSON
+    /// writes NaN as `null`, which reads back as NaN).
+    #[serde(deserialize_with = "nan_from_null")]
     pub interval: [f64; 2],
+}
+
+/// `[f64; 2]` with `null` for NaN (as serde_json writes a NaN).
+fn nan_from_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<[f64; 2], D::Error> {
+    let v = <[Option<f64>; 2]>::deserialize(d)?;
+    Ok(v.map(|x| x.unwrap_or(f64::NAN)))
 }
 
 impl StatInterval {
@@ -301,5 +309,20 @@ mod tests {
         let c = claims_with_intervals(&[], &ids, &Units::frames(ids.len()), &CFG);
         assert_eq!(c.variance_falls_with_iou.verdict, Verdict::Undecided);
         assert!(c.variance_falls_with_iou.stats[0].1.value.is_none());
+    }
+
+    #[test]
+    fn an_undefined_interval_reads_back_from_json() {
+        let v = StatInterval {
+            value: None,
+            interval: [f64::NAN, f64::NAN],
+        };
+        let json = serde_json::to_string(&v).unwrap();
+        assert_eq!(json, r#"{"value":null,"interval":[null,null]}"#);
+        let back: StatInterval = serde_json::from_str(&json).unwrap();
+        assert!(back.value.is_none() && back.interval.iter().all(|x| x.is_nan()));
+        let w: StatInterval =
+            serde_json::from_str(r#"{"value":0.5,"interval":[0.25,1.0]}"#).unwrap();
+        assert_eq!(w.interval, [0.25, 1.0]);
     }
 }

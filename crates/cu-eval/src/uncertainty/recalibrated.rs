@@ -25,12 +25,15 @@
 //! for [`in_sample`]), overall and in distance bins of [`BIN_WIDTH`] metres. See
 //! [`MATCHING_RULE`] and [`HEADING_FLIP`].
 
+use super::claims_ci::StatInterval;
 use super::stats::DetectionRecord;
+use crate::bootstrap::{BootstrapConfig, BootstrapInfo, Units, interval, resample_counts};
 use cu_core::recovery::{self, PARAM_NAMES, SharedShare};
 use cu_core::uncertainty_maps::{
     Applied, CalibrationMethod, CalibrationSection, Calibrator, Family, Sample, Scores, score,
 };
 use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
 
 /// The matching thresholds reported (3D IoU), besides the run's own.
 pub const THRESHOLDS: [f64; 2] = [0.5, 0.3];
@@ -317,13 +320,7 @@ pub fn report(
     thresholds: &[f64],
     section: Option<&CalibrationSection>,
 ) -> RecalibratedReport {
-    let method = strict
-        .iter()
-        .chain(loose)
-        .find_map(|r| r.calibrated.map(|c| c.method));
-    let iso = section.filter(|s| {
-        s.method == CalibrationMethod::Isotonic && method == Some(CalibrationMethod::Isotonic)
-    });
+    let (method, iso) = sidecar_values(strict.iter().chain(loose), section);
     let scored_with = match (method, iso) {
         (None, _) => "no calibrated values".to_string(),
         (Some(CalibrationMethod::Scaling), _) => {
@@ -352,6 +349,134 @@ pub fn report(
         heading_flip: HEADING_FLIP.to_string(),
         scored_with,
         thresholds,
+    }
+}
+
+/// The sidecars' calibration method (of the first record with calibrated values) and the
+/// section whose isotonic maps score them, if they are isotonic and the section is given.
+fn sidecar_values<'r, 's>(
+    records: impl IntoIterator<Item = &'r DetectionRecord>,
+    section: Option<&'s CalibrationSection>,
+) -> (Option<CalibrationMethod>, Option<&'s CalibrationSection>) {
+    let method = records
+        .into_iter()
+        .find_map(|r| r.calibrated.map(|c| c.method));
+    let iso = section.filter(|s| {
+        s.method == CalibrationMethod::Isotonic && method == Some(CalibrationMethod::Isotonic)
+    });
+    (method, iso)
+}
+
+/// A score of [`report`]'s first threshold on the whole sample and its interval over the
+/// resamples ([`intervals`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct QuantityIntervals {
+    /// `x` ... `ry`, `corner x` ... `corner z`.
+    pub name: String,
+    /// ECE of the values before the map: for a box parameter the correlation-aware recovery
+    /// (`wls` where there is none), for a corner axis the raw scales.
+    pub raw_ece: StatInterval,
+    /// ECE of the calibrated values.
+    pub calibrated_ece: StatInterval,
+    /// Mean `z^2` of the calibrated values.
+    pub calibrated_mean_z2: StatInterval,
+    /// Coverage of the calibrated central 90 % interval.
+    pub calibrated_coverage_90: StatInterval,
+}
+
+/// The calibration scores of the matched boxes with bootstrap intervals (`summary.json`'s
+/// `recalibrated_interval`): what a sample of this size can tell of them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CalibrationIntervals {
+    /// How the resamples were drawn.
+    pub bootstrap: BootstrapInfo,
+    /// The matching threshold (3D IoU) of the scored boxes.
+    pub min_iou: f64,
+    /// Per box parameter then per corner axis.
+    pub quantities: Vec<QuantityIntervals>,
+}
+
+/// [`report`]'s scores of the boxes matched at `strict_iou` (`strict`, of the split's frames
+/// `ids`) with percentile intervals over `cfg.resamples` resamples of `units` (frames, or
+/// groups of frames such as drives): each resample draws units with replacement (the draws of
+/// `cu eval --bootstrap`) and scores the matched boxes of the drawn frames, repeated as often
+/// as drawn. Records of frames not in `ids` are ignored.
+pub fn intervals(
+    strict: &[DetectionRecord],
+    strict_iou: f64,
+    section: Option<&CalibrationSection>,
+    ids: &[String],
+    units: &Units,
+    cfg: &BootstrapConfig,
+) -> CalibrationIntervals {
+    let (_, iso) = sidecar_values(strict, section);
+    let values = Values::Sidecars(iso);
+    let pos: HashMap<&str, usize> = ids
+        .iter()
+        .enumerate()
+        .map(|(i, id)| (id.as_str(), i))
+        .collect();
+    let mut by_frame: Vec<Vec<&DetectionRecord>> = vec![Vec::new(); ids.len()];
+    for r in strict
+        .iter()
+        .filter(|r| r.matched_gt.is_some() && r.gt.is_some() && r.iou >= strict_iou)
+    {
+        if let Some(&i) = pos.get(r.frame.as_str()) {
+            by_frame[i].push(r);
+        }
+    }
+    // per quantity: raw ECE, calibrated ECE, mean z^2, 90 % coverage
+    let numbers = |m: &[&DetectionRecord]| -> Vec<[Option<f64>; 4]> {
+        let set = score_set(m, values);
+        set.params
+            .iter()
+            .chain(&set.corner_axes)
+            .map(|q| {
+                let c = q.calibrated.as_ref();
+                [
+                    q.recovered.as_ref().or(q.raw.as_ref()).map(|s| s.ece),
+                    c.map(|s| s.ece),
+                    c.map(|s| s.mean_z2),
+                    c.map(|s| s.coverage_50_90_95[1]),
+                ]
+            })
+            .collect()
+    };
+    let all: Vec<&DetectionRecord> = by_frame.iter().flatten().copied().collect();
+    let point = numbers(&all);
+    let samples: Vec<Vec<[Option<f64>; 4]>> = (0..cfg.resamples)
+        .map(|b| {
+            let counts = units.frame_counts(&resample_counts(units.len(), cfg.seed, b));
+            let mut drawn = Vec::with_capacity(all.len());
+            for (f, &n) in counts.iter().enumerate() {
+                for _ in 0..n {
+                    drawn.extend(by_frame[f].iter().copied());
+                }
+            }
+            numbers(&drawn)
+        })
+        .collect();
+    let names = PARAM_NAMES.iter().chain(CORNER_AXES.iter());
+    let quantities = names
+        .enumerate()
+        .map(|(q, name)| {
+            let si = |k: usize| StatInterval {
+                value: point[q][k],
+                interval: interval(samples.iter().map(|s| s[q][k].unwrap_or(f64::NAN))),
+            };
+            QuantityIntervals {
+                name: (*name).to_string(),
+                raw_ece: si(0),
+                calibrated_ece: si(1),
+                calibrated_mean_z2: si(2),
+                calibrated_coverage_90: si(3),
+            }
+        })
+        .collect();
+    CalibrationIntervals {
+        bootstrap: BootstrapInfo::new(cfg, units),
+        min_iou: strict_iou,
+        quantities,
     }
 }
 
@@ -494,5 +619,72 @@ mod tests {
         assert_eq!(r.method, None);
         assert!(r.thresholds[0].all.params[0].calibrated.is_none());
         assert!(r.thresholds[0].all.corner_axes[0].raw.is_some());
+    }
+
+    #[test]
+    fn intervals_contain_the_point_value_and_narrow_with_the_sample() {
+        // 40 frames of one box each; errors of x 0, +-0.1, +-0.2 m.
+        let strict: Vec<DetectionRecord> = (0..40)
+            .map(|i| {
+                let mut r = rec(0.6, true, 0.1 * ((i % 5) as f64 - 2.0), 5.0 + i as f64);
+                r.frame = format!("{i:06}");
+                r
+            })
+            .collect();
+        let ids: Vec<String> = strict.iter().map(|r| r.frame.clone()).collect();
+        let cfg = BootstrapConfig {
+            resamples: 300,
+            seed: 3,
+        };
+        let frames = Units::frames(ids.len());
+        let ci = intervals(&strict, 0.5, None, &ids, &frames, &cfg);
+        assert_eq!(ci.quantities.len(), 10);
+        assert_eq!(ci.quantities[0].name, "x");
+        assert_eq!(ci.quantities[9].name, "corner z");
+        assert_eq!(ci.bootstrap.resamples, 300);
+        // The point values are report's.
+        let r = report(&strict, 0.5, &strict, &[0.5], None);
+        let x = &ci.quantities[0];
+        let cal = r.thresholds[0].all.params[0].calibrated.as_ref().unwrap();
+        assert_eq!(x.calibrated_ece.value, Some(cal.ece));
+        assert_eq!(x.calibrated_mean_z2.value, Some(cal.mean_z2));
+        assert_eq!(
+            x.calibrated_coverage_90.value,
+            Some(cal.coverage_50_90_95[1])
+        );
+        let z2 = x.calibrated_mean_z2;
+        assert!(z2.interval[0] < 0.5 && 0.5 < z2.interval[1], "{z2:?}");
+        assert!(z2.interval[1] - z2.interval[0] > 0.05, "{z2:?}");
+        // Deterministic in the seed.
+        assert_eq!(ci, intervals(&strict, 0.5, None, &ids, &frames, &cfg));
+        // One group: every resample is the whole sample.
+        let text: String = ids.iter().map(|id| format!("{id} drive0\n")).collect();
+        let one = Units::parse_groups(&text, std::path::Path::new("g.tsv"), &ids).unwrap();
+        let ci1 = intervals(&strict, 0.5, None, &ids, &one, &cfg);
+        let v = ci1.quantities[0].calibrated_mean_z2;
+        assert!(
+            (v.interval[0] - 0.5).abs() < 1e-9 && (v.interval[1] - 0.5).abs() < 1e-9,
+            "{v:?}"
+        );
+        // Boxes matched below the threshold, or of frames outside the split, are not scored.
+        let mut extra = strict.clone();
+        extra.push(rec(0.4, true, 5.0, 10.0));
+        let mut stray = rec(0.6, true, 5.0, 10.0);
+        stray.frame = "999999".into();
+        extra.push(stray);
+        assert_eq!(intervals(&extra, 0.5, None, &ids, &frames, &cfg), ci);
+        // No calibrated values: the calibrated scores are undefined, the raw ones are not.
+        let plain: Vec<DetectionRecord> = strict
+            .iter()
+            .cloned()
+            .map(|mut r| {
+                r.calibrated = None;
+                r
+            })
+            .collect();
+        let p = intervals(&plain, 0.5, None, &ids, &frames, &cfg);
+        assert!(p.quantities[0].calibrated_ece.value.is_none());
+        assert!(p.quantities[0].calibrated_ece.interval[0].is_nan());
+        assert!(p.quantities[0].raw_ece.value.is_some());
     }
 }

@@ -368,8 +368,8 @@ pub fn analyse<V: FrameVisitor>(cfg: &ExplainConfig, visitor: &V) -> Result<Anal
 
     let bins = stats::distance_bins(&records, cfg.bin_width);
     let claims = stats::claims(&records);
-    let claims_interval = match &cfg.claims_bootstrap {
-        None => None,
+    let (claims_interval, recalibrated_interval) = match &cfg.claims_bootstrap {
+        None => (None, None),
         Some(b) => {
             let units = match &b.groups {
                 Some(g) => {
@@ -381,9 +381,19 @@ pub fn analyse<V: FrameVisitor>(cfg: &ExplainConfig, visitor: &V) -> Result<Anal
                 resamples: b.resamples,
                 seed: b.seed,
             };
-            Some(super::claims_ci::claims_with_intervals(
-                &records, &ids, &units, &bc,
-            ))
+            (
+                Some(super::claims_ci::claims_with_intervals(
+                    &records, &ids, &units, &bc,
+                )),
+                Some(recalibrated::intervals(
+                    &records,
+                    cfg.matching.min_iou,
+                    cfg.calibration.as_ref(),
+                    &ids,
+                    &units,
+                    &bc,
+                )),
+            )
         }
     };
     let cal = calibration(&records);
@@ -449,6 +459,7 @@ pub fn analyse<V: FrameVisitor>(cfg: &ExplainConfig, visitor: &V) -> Result<Anal
         claims_interval,
         calibration: cal,
         recalibrated: recal,
+        recalibrated_interval,
         figures: Figures::default(),
         samples,
     };

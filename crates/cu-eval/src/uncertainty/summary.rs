@@ -95,6 +95,10 @@ pub struct ExplainSummary {
     /// per distance bin (absent in summaries written before it: empty).
     #[serde(default)]
     pub recalibrated: super::recalibrated::RecalibratedReport,
+    /// Its scores at the run's matching threshold with bootstrap intervals (`cu explain
+    /// --bootstrap N`, the same resamples as the claims').
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub recalibrated_interval: Option<super::recalibrated::CalibrationIntervals>,
     /// The figures.
     pub figures: Figures,
     /// The sample views.
