@@ -10,7 +10,7 @@ use crate::runtime::Graphs;
 use cu_core::Calib;
 use cu_core::kitti::VeloPoint;
 use ort::session::{Session, SessionInputValue};
-use ort::value::Tensor;
+use ort::value::{DynValue, Tensor};
 use std::borrow::Cow;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -201,34 +201,53 @@ fn flat3(p: &[[f32; 3]]) -> Vec<f32> {
     p.iter().flatten().copied().collect()
 }
 
-/// Runs a graph and returns the named outputs, each checked to have the shape the contract
-/// gives for this run (`want`): a graph that disagrees with its model.json is an error
-/// naming the tensor, before any of its values is indexed.
+/// Checks that output `n` of a graph has the shape the contract gives for this run (`want`):
+/// a graph that disagrees with its model.json is an error naming the tensor, before any of
+/// its values is indexed.
+fn check_shape(v: &DynValue, n: &str, want: &[i64], p: &Path) -> Result<()> {
+    let (got, _) = v.try_extract_tensor::<f32>().map_err(|e| rt_err(p, e))?;
+    if got.to_vec() != want {
+        return Err(InferError::bundle(
+            format!(
+                "the graph's output {n} has shape {:?} on this frame, model.json implies {want:?}",
+                got.to_vec()
+            ),
+            p,
+        ));
+    }
+    Ok(())
+}
+
+/// Runs a graph and returns the named outputs, each checked ([`check_shape`]); `keep` names
+/// the outputs returned as ONNX Runtime's values (to feed another graph without a copy), the
+/// others are copied out as `f32`.
 fn run(
     s: &mut Session,
     inputs: Inputs,
     want: &[(&str, Vec<i64>)],
+    keep: &[&str],
     p: &Path,
-) -> Result<Vec<Vec<f32>>> {
-    let out = s.run(inputs).map_err(|e| rt_err(p, e))?;
-    want.iter()
-        .map(|(n, shape)| {
-            let v = out
-                .get(*n)
-                .ok_or_else(|| rt_err(p, format!("no output {n}")))?;
-            let (got, d) = v.try_extract_tensor::<f32>().map_err(|e| rt_err(p, e))?;
-            if got.to_vec() != *shape {
-                return Err(InferError::bundle(
-                    format!(
-                        "the graph's output {n} has shape {:?} on this frame, model.json implies {shape:?}",
-                        got.to_vec()
-                    ),
-                    p,
-                ));
-            }
-            Ok(d.to_vec())
+) -> Result<(Vec<Vec<f32>>, Vec<DynValue>)> {
+    let mut out = s.run(inputs).map_err(|e| rt_err(p, e))?;
+    let mut copied = Vec::new();
+    for (n, shape) in want {
+        let v = out
+            .get(*n)
+            .ok_or_else(|| rt_err(p, format!("no output {n}")))?;
+        check_shape(v, n, shape, p)?;
+        if !keep.contains(n) {
+            let (_, d) = v.try_extract_tensor::<f32>().map_err(|e| rt_err(p, e))?;
+            copied.push(d.to_vec());
+        }
+    }
+    let kept = keep
+        .iter()
+        .map(|n| {
+            out.remove(*n)
+                .ok_or_else(|| rt_err(p, format!("no output {n}")))
         })
-        .collect()
+        .collect::<Result<Vec<_>>>()?;
+    Ok((copied, kept))
 }
 
 fn n64(n: usize) -> i64 {
@@ -358,7 +377,9 @@ impl Detector {
         }
         let cf = n64(self.bundle.c_feat);
         let reg_c = n64(self.bundle.bins.channels);
-        let mut o = run(
+        // The point features (N x C, the largest output) go to the RCNN as ONNX Runtime's
+        // value, not copied out and back.
+        let (copied, kept) = run(
             &mut g.rpn,
             feeds,
             &[
@@ -366,10 +387,11 @@ impl Detector {
                 (c::RPN_CLS, vec![n]),
                 (c::RPN_REG, vec![n, reg_c]),
             ],
+            &[c::POINT_FEATURES],
             &rpn_path,
-        )?
-        .into_iter();
-        let (feat, cls, reg) = match (o.next(), o.next(), o.next()) {
+        )?;
+        let (mut o, mut k) = (copied.into_iter(), kept.into_iter());
+        let (feat, cls, reg) = match (k.next(), o.next(), o.next()) {
             (Some(a), Some(b), Some(cc)) => (a, b, cc),
             _ => return Err(rt_err(&rpn_path, "missing outputs")),
         };
@@ -395,7 +417,7 @@ impl Detector {
                 flat3(&input.points),
                 &p,
             )?;
-            push_f32(&mut feeds, c::POINT_FEATURES.into(), vec![n, cf], feat, &p)?;
+            feeds.push((Cow::Borrowed(c::POINT_FEATURES), feat.into()));
             let ps: Vec<f32> = cls.iter().map(|&x| post::sigmoid(x)).collect();
             push_f32(&mut feeds, c::POINT_SCORES.into(), vec![n], ps, &p)?;
             let rois: Vec<f32> = rin.rois.iter().flatten().map(|&v| v as f32).collect();
@@ -434,8 +456,10 @@ impl Detector {
                     (c::LOG_SCALES, vec![r, 24]),
                     (c::BOXES, vec![r, 7]),
                 ],
+                &[],
                 &p,
             )?
+            .0
             .into_iter();
             (rcnn_cls, rcnn_ls, rcnn_boxes) = match (o.next(), o.next(), o.next()) {
                 (Some(a), Some(b), Some(cc)) => (a, b, cc),
