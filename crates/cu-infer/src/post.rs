@@ -29,16 +29,25 @@ pub fn sigmoid(x: f32) -> f32 {
 /// assert_eq!(top_k(&[0.1], 3), [0]);
 /// ```
 pub fn top_k(scores: &[f32], k: usize) -> Vec<usize> {
-    let mut idx: Vec<usize> = (0..scores.len()).collect();
-    idx.sort_by(|&a, &b| {
+    // A total order (ties and NaNs by index), so selecting the first k and then sorting them
+    // gives what sorting everything would.
+    let order = |&a: &usize, &b: &usize| {
         let (sa, sb) = (scores[a], scores[b]);
         match (sa.is_nan(), sb.is_nan()) {
             (true, false) => std::cmp::Ordering::Greater,
             (false, true) => std::cmp::Ordering::Less,
             _ => sb.total_cmp(&sa).then(a.cmp(&b)),
         }
-    });
-    idx.truncate(k);
+    };
+    let mut idx: Vec<usize> = (0..scores.len()).collect();
+    if k == 0 {
+        return Vec::new();
+    }
+    if k < idx.len() {
+        idx.select_nth_unstable_by(k - 1, order);
+        idx.truncate(k);
+    }
+    idx.sort_unstable_by(order);
     idx
 }
 
@@ -337,6 +346,29 @@ mod tests {
         let s = [0.5, f32::NAN, 0.9, 0.5, 0.9, 0.1];
         assert_eq!(top_k(&s, 6), vec![2, 4, 0, 3, 5, 1]);
         assert_eq!(top_k(&s, 2), vec![2, 4]);
+        assert!(top_k(&s, 0).is_empty());
+        // The selection then sort equals the sort of everything, for every k: many ties
+        // (scores of 16 values), NaNs and infinities.
+        let mut v = 7u32;
+        let many: Vec<f32> = (0..600)
+            .map(|i| {
+                v = v.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                match i % 50 {
+                    0 => f32::NAN,
+                    1 => f32::INFINITY,
+                    _ => (v >> 28) as f32 / 16.0,
+                }
+            })
+            .collect();
+        let mut all: Vec<usize> = (0..many.len()).collect();
+        all.sort_by(|&a, &b| match (many[a].is_nan(), many[b].is_nan()) {
+            (true, false) => std::cmp::Ordering::Greater,
+            (false, true) => std::cmp::Ordering::Less,
+            _ => many[b].total_cmp(&many[a]).then(a.cmp(&b)),
+        });
+        for k in [1, 2, 17, 100, 599, 600, 601, 1000] {
+            assert_eq!(top_k(&many, k), all[..k.min(all.len())], "k {k}");
+        }
     }
 
     #[test]
