@@ -16,33 +16,6 @@ use cu_infer::{Bundle, pre};
 use std::path::PathBuf;
 use std::time::Instant;
 
-/// FPS as its rule is written: one scan of every point per step, the first maximum.
-fn fps_sequential(xyz: &[P3], m: usize) -> Vec<i64> {
-    let mut nearest = vec![f64::INFINITY; xyz.len()];
-    let (mut out, mut cur) = (Vec::new(), 0usize);
-    for _ in 0..m {
-        out.push(cur as i64);
-        let (mut best, mut best_d) = (0usize, f64::NEG_INFINITY);
-        for (i, p) in xyz.iter().enumerate() {
-            let c = xyz[cur];
-            let (dx, dy, dz) = (
-                f64::from(p[0]) - f64::from(c[0]),
-                f64::from(p[1]) - f64::from(c[1]),
-                f64::from(p[2]) - f64::from(c[2]),
-            );
-            let d = dx * dx + dy * dy + dz * dz;
-            if d < nearest[i] {
-                nearest[i] = d;
-            }
-            if nearest[i] > best_d {
-                (best, best_d) = (i, nearest[i]);
-            }
-        }
-        cur = best;
-    }
-    out
-}
-
 fn main() {
     let repo = std::env::var_os("CARGO_MANIFEST_DIR")
         .map_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")), PathBuf::from)
@@ -89,7 +62,7 @@ fn main() {
         for (k, l) in cfg.rpn.sa.iter().enumerate() {
             let cur = lv.last().unwrap().clone();
             let c = index_ops::fps(&cur, l.npoint);
-            if c != fps_sequential(&cur, l.npoint) {
+            if c != index_ops::fps_reference(&cur, l.npoint) {
                 eprintln!("{id}: level {k}: FPS differs from the sequential scan");
                 bad += 1;
             }

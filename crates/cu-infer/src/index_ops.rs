@@ -77,6 +77,38 @@ pub fn fps(xyz: &[P3], m: usize) -> Vec<i64> {
     out
 }
 
+/// The rule of [`fps`] as written, the reference its fast forms are tested against: one
+/// sequential scan of every point per step, a strictly greater distance replaces (`O(N M)`).
+///
+/// ```
+/// use cu_infer::index_ops::{fps, fps_reference};
+///
+/// let xyz: Vec<[f32; 3]> = (0..700).map(|i| [(i % 37) as f32, (i % 5) as f32, (i / 37) as f32]).collect();
+/// assert_eq!(fps(&xyz, 64), fps_reference(&xyz, 64));
+/// ```
+pub fn fps_reference(xyz: &[P3], m: usize) -> Vec<i64> {
+    if xyz.is_empty() {
+        return Vec::new();
+    }
+    let mut nearest = vec![f64::INFINITY; xyz.len()];
+    let (mut out, mut cur) = (Vec::new(), 0usize);
+    for _ in 0..m {
+        out.push(cur as i64);
+        let (mut best, mut best_d) = (0usize, f64::NEG_INFINITY);
+        for (i, p) in xyz.iter().enumerate() {
+            let d = d2(p, &xyz[cur]);
+            if d < nearest[i] {
+                nearest[i] = d;
+            }
+            if nearest[i] > best_d {
+                (best, best_d) = (i, nearest[i]);
+            }
+        }
+        cur = best;
+    }
+    out
+}
+
 /// Up to this many points [`fps`] scans every point at each step: the blocks' set-up (a sort
 /// and the bounding boxes) costs more than it saves on an ROI's 128 points.
 const FPS_SCAN_MAX: usize = 512;
@@ -789,30 +821,6 @@ mod grid_tests {
         v
     }
 
-    /// The rule of [`fps`] as written: one sequential scan, strictly greater replaces.
-    fn fps_sequential(xyz: &[P3], m: usize) -> Vec<i64> {
-        if xyz.is_empty() {
-            return Vec::new();
-        }
-        let mut nearest = vec![f64::INFINITY; xyz.len()];
-        let (mut out, mut cur) = (Vec::new(), 0usize);
-        for _ in 0..m {
-            out.push(cur as i64);
-            let (mut best, mut best_d) = (0usize, f64::NEG_INFINITY);
-            for (i, p) in xyz.iter().enumerate() {
-                let d = d2(p, &xyz[cur]);
-                if d < nearest[i] {
-                    nearest[i] = d;
-                }
-                if nearest[i] > best_d {
-                    (best, best_d) = (i, nearest[i]);
-                }
-            }
-            cur = best;
-        }
-        out
-    }
-
     /// Lane-wise [`fps`] equals the sequential scan, ties included: clouds with duplicates and
     /// points on planes, sizes that are and are not a multiple of the lane count, `m > n` (once
     /// every distance is 0 the rule repeats indices from 0).
@@ -822,7 +830,7 @@ mod grid_tests {
             for n in [1usize, 5, 8, 9, 64, 128, 512, 513, 1500, 1503] {
                 let xyz = cloud(n, seed);
                 for m in [1usize, 7, n.min(300), n + 3] {
-                    let want = fps_sequential(&xyz, m);
+                    let want = fps_reference(&xyz, m);
                     assert_eq!(fps(&xyz, m), want, "seed {seed} n {n} m {m}");
                     // both of fps's paths, whatever the size
                     let mut scan = vec![0];

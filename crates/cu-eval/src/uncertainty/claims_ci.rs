@@ -18,10 +18,10 @@
 //!
 //! Otherwise the verdict is undecided: the interval contains 0.
 
+use super::resample;
 use super::stats::{self, DetectionRecord};
-use crate::bootstrap::{BootstrapConfig, BootstrapInfo, Units, interval, resample_counts};
+use crate::bootstrap::{BootstrapConfig, BootstrapInfo, Units, interval};
 use serde::{Deserialize, Serialize};
-use std::collections::HashMap;
 
 /// What the intervals say about a claim.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -155,30 +155,11 @@ pub fn claims_with_intervals(
     units: &Units,
     cfg: &BootstrapConfig,
 ) -> ClaimsWithIntervals {
-    let pos: HashMap<&str, usize> = ids
-        .iter()
-        .enumerate()
-        .map(|(i, id)| (id.as_str(), i))
-        .collect();
-    let mut by_frame: Vec<Vec<&DetectionRecord>> = vec![Vec::new(); ids.len()];
-    for r in records {
-        if let Some(&i) = pos.get(r.frame.as_str()) {
-            by_frame[i].push(r);
-        }
-    }
+    let by_frame = resample::by_frame(records, ids);
     let all: Vec<&DetectionRecord> = by_frame.iter().flatten().copied().collect();
     let point = statistics(&all);
     let samples: Vec<[Option<f64>; 6]> = (0..cfg.resamples)
-        .map(|b| {
-            let counts = units.frame_counts(&resample_counts(units.len(), cfg.seed, b));
-            let mut drawn = Vec::with_capacity(all.len());
-            for (f, &n) in counts.iter().enumerate() {
-                for _ in 0..n {
-                    drawn.extend(by_frame[f].iter().copied());
-                }
-            }
-            statistics(&drawn)
-        })
+        .map(|b| statistics(&resample::drawn(&by_frame, units, cfg, b)))
         .collect();
     let si: [StatInterval; 6] = std::array::from_fn(|k| StatInterval {
         value: point[k],

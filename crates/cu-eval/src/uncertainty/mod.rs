@@ -18,6 +18,8 @@
 //!   bin) or as freshly fitted maps give them (`cu calibrate`'s in-sample check);
 //! - [`origin`]: which bundle wrote the sidecars, and whether its calibration maps apply;
 //! - [`recalibration`]: fitting the recalibration maps on one split's records;
+//! - `resample`: the bootstrap resamples of records that the claims' and the calibration
+//!   scores' intervals share;
 //! - [`summary`]: the typed summary (`summary.json`);
 //! - [`run`]: the whole analysis over a split ([`analyse`]), with a per-frame hook.
 //!
@@ -32,6 +34,7 @@ pub mod options;
 pub mod origin;
 pub mod recalibrated;
 pub mod recalibration;
+mod resample;
 pub mod run;
 pub mod stats;
 pub mod summary;

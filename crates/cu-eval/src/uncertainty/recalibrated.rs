@@ -26,14 +26,14 @@
 //! [`MATCHING_RULE`] and [`HEADING_FLIP`].
 
 use super::claims_ci::StatInterval;
+use super::resample;
 use super::stats::DetectionRecord;
-use crate::bootstrap::{BootstrapConfig, BootstrapInfo, Units, interval, resample_counts};
+use crate::bootstrap::{BootstrapConfig, BootstrapInfo, Units, interval};
 use cu_core::recovery::{self, PARAM_NAMES, SharedShare};
 use cu_core::uncertainty_maps::{
     Applied, CalibrationMethod, CalibrationSection, Calibrator, Family, Sample, Scores, score,
 };
 use serde::{Deserialize, Serialize};
-use std::collections::HashMap;
 
 /// The matching thresholds reported (3D IoU), besides the run's own.
 pub const THRESHOLDS: [f64; 2] = [0.5, 0.3];
@@ -411,20 +411,10 @@ pub fn intervals(
 ) -> CalibrationIntervals {
     let (_, iso) = sidecar_values(strict, section);
     let values = Values::Sidecars(iso);
-    let pos: HashMap<&str, usize> = ids
+    let matched = strict
         .iter()
-        .enumerate()
-        .map(|(i, id)| (id.as_str(), i))
-        .collect();
-    let mut by_frame: Vec<Vec<&DetectionRecord>> = vec![Vec::new(); ids.len()];
-    for r in strict
-        .iter()
-        .filter(|r| r.matched_gt.is_some() && r.gt.is_some() && r.iou >= strict_iou)
-    {
-        if let Some(&i) = pos.get(r.frame.as_str()) {
-            by_frame[i].push(r);
-        }
-    }
+        .filter(|r| r.matched_gt.is_some() && r.gt.is_some() && r.iou >= strict_iou);
+    let by_frame = resample::by_frame(matched, ids);
     // per quantity: raw ECE, calibrated ECE, mean z^2, 90 % coverage
     let numbers = |m: &[&DetectionRecord]| -> Vec<[Option<f64>; 4]> {
         let set = score_set(m, values);
@@ -445,16 +435,7 @@ pub fn intervals(
     let all: Vec<&DetectionRecord> = by_frame.iter().flatten().copied().collect();
     let point = numbers(&all);
     let samples: Vec<Vec<[Option<f64>; 4]>> = (0..cfg.resamples)
-        .map(|b| {
-            let counts = units.frame_counts(&resample_counts(units.len(), cfg.seed, b));
-            let mut drawn = Vec::with_capacity(all.len());
-            for (f, &n) in counts.iter().enumerate() {
-                for _ in 0..n {
-                    drawn.extend(by_frame[f].iter().copied());
-                }
-            }
-            numbers(&drawn)
-        })
+        .map(|b| numbers(&resample::drawn(&by_frame, units, cfg, b)))
         .collect();
     let names = PARAM_NAMES.iter().chain(CORNER_AXES.iter());
     let quantities = names
