@@ -539,11 +539,12 @@ def test_realcal_table_reads_the_recalibrated_report():
     summary["recalibrated_interval"] = {
         "bootstrap": {"resamples": 200, "units": 20, "unit": "group", "seed": 1}, "min_iou": 0.5,
         "quantities": [{"name": "y", "raw_ece": v, "calibrated_ece": v,
+                        "ece_change": {"value": -0.05, "interval": [-0.08, -0.01]},
                         "calibrated_mean_z2": {"value": 1.04, "interval": [0.6, 1.9]},
                         "calibrated_coverage_90": {"value": None, "interval": [None, None]}}]}
     t = realcal.table(summary)
     assert "200 resamples of 20 groups" in t
-    assert "| y | 0.012 [0.010, 0.090] | 0.012 [0.010, 0.090] | 1.04 [0.60, 1.90] | - |" in t
+    assert "| y | 0.012 [0.010, 0.090] | 0.012 [0.010, 0.090] | -0.050 [-0.080, -0.010] | 1.04 [0.60, 1.90] | - |" in t
     del summary["recalibrated_interval"]
     # --unmapped auto: a map no better than no map (y here is better; corner y has no calibrated
     # score, so it stays mapped; a tie counts as no better).

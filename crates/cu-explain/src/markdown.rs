@@ -190,16 +190,17 @@ fn recalibrated_intervals(o: &mut String, ci: &CalibrationIntervals) {
     );
     let _ = writeln!(
         o,
-        "| quantity | raw ECE | calibrated ECE | calibrated mean z² | calibrated 90 % coverage |"
+        "| quantity | raw ECE | calibrated ECE | calibrated − raw ECE (paired) | calibrated mean z² | calibrated 90 % coverage |"
     );
-    let _ = writeln!(o, "|---|---|---|---|---|");
+    let _ = writeln!(o, "|---|---|---|---|---|---|");
     for q in &ci.quantities {
         let _ = writeln!(
             o,
-            "| {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} | {} | {} |",
             q.name,
             with_interval(&q.raw_ece),
             with_interval(&q.calibrated_ece),
+            with_interval(&q.ece_change),
             with_interval(&q.calibrated_mean_z2),
             with_interval(&q.calibrated_coverage_90)
         );

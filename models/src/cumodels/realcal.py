@@ -148,9 +148,10 @@ def table(summary: dict) -> str:
 
         rows += ["", f"with 95 % intervals ({b['resamples']} resamples of {b['units']} {b['unit']}s; an ECE's "
                  "resamples lie mostly above it, as ECE >= 0 gains from noise):", "",
-                 "| quantity | raw ECE | calibrated ECE | calibrated mean z² | calibrated 90 % coverage |",
-                 "|---|---|---|---|---|"]
+                 "| quantity | raw ECE | calibrated ECE | calibrated - raw ECE (paired) | calibrated mean z² | "
+                 "calibrated 90 % coverage |", "|---|---|---|---|---|---|"]
         rows += [f"| {q['name']} | {iv(q['raw_ece'])} | {iv(q['calibrated_ece'])} | "
+                 f"{iv(q.get('ece_change') or {})} | "
                  f"{iv(q['calibrated_mean_z2'], 2)} | {iv(q['calibrated_coverage_90'], 2)} |"
                  for q in ci["quantities"]]
     return "\n".join(rows) + "\n"

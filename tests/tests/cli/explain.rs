@@ -259,6 +259,12 @@ fn explain_writes_figures_and_a_summary_that_parses() {
         raw["interval"][1].as_f64().unwrap(),
     );
     assert!(lo <= hi && (0.0..=1.0).contains(&v), "{raw}");
+    // the paired change is calibrated minus raw on the same resamples: defined only with both
+    let ch = &qs[0]["ece_change"];
+    assert!(
+        ch.get("value").is_some() && ch["interval"].as_array().unwrap().len() == 2,
+        "{ch}"
+    );
     assert!(md.contains("### With intervals: 3D IoU >="), "{md}");
     // A groups file that leaves out a frame of the split is an error naming it.
     let groups = tmp.path().join("groups.tsv");

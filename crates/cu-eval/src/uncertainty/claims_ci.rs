@@ -3,8 +3,9 @@
 //!
 //! A resample draws the split's frames (or whole groups of frames, e.g. drives, with
 //! [`Units::read_groups`]) with replacement, the same draws as `cu eval --bootstrap`
-//! ([`resample_counts`]); each claim's statistics are recomputed on the records of the drawn
-//! frames, repeated as often as drawn ([`stats::claims_of`]). The statistics and their rules:
+//! ([`crate::bootstrap::resample_counts`]); each claim's statistics are recomputed on the
+//! records of the drawn frames, repeated as often as drawn ([`stats::claims_of`]). The
+//! statistics and their rules:
 //!
 //! - claim 1, variance grows with distance beyond 10 m: the least-squares slope of each
 //!   component's variance (x, y, z) against distance. Holds when the interval of every slope

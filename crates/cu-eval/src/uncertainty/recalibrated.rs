@@ -382,6 +382,18 @@ pub struct QuantityIntervals {
     pub calibrated_mean_z2: StatInterval,
     /// Coverage of the calibrated central 90 % interval.
     pub calibrated_coverage_90: StatInterval,
+    /// Calibrated ECE minus the ECE before the map, paired: both on each resample's boxes.
+    /// An interval below 0 shows the map helps there, above 0 that it hurts.
+    #[serde(default = "undefined")]
+    pub ece_change: StatInterval,
+}
+
+/// An undefined [`StatInterval`] (for summaries written before a statistic existed).
+fn undefined() -> StatInterval {
+    StatInterval {
+        value: None,
+        interval: [f64::NAN; 2],
+    }
 }
 
 /// The calibration scores of the matched boxes with bootstrap intervals (`summary.json`'s
@@ -415,26 +427,29 @@ pub fn intervals(
         .iter()
         .filter(|r| r.matched_gt.is_some() && r.gt.is_some() && r.iou >= strict_iou);
     let by_frame = resample::by_frame(matched, ids);
-    // per quantity: raw ECE, calibrated ECE, mean z^2, 90 % coverage
-    let numbers = |m: &[&DetectionRecord]| -> Vec<[Option<f64>; 4]> {
+    // per quantity: raw ECE, calibrated ECE, mean z^2, 90 % coverage, calibrated - raw ECE
+    let numbers = |m: &[&DetectionRecord]| -> Vec<[Option<f64>; 5]> {
         let set = score_set(m, values);
         set.params
             .iter()
             .chain(&set.corner_axes)
             .map(|q| {
                 let c = q.calibrated.as_ref();
+                let raw = q.recovered.as_ref().or(q.raw.as_ref()).map(|s| s.ece);
+                let cal = c.map(|s| s.ece);
                 [
-                    q.recovered.as_ref().or(q.raw.as_ref()).map(|s| s.ece),
-                    c.map(|s| s.ece),
+                    raw,
+                    cal,
                     c.map(|s| s.mean_z2),
                     c.map(|s| s.coverage_50_90_95[1]),
+                    cal.zip(raw).map(|(a, b)| a - b),
                 ]
             })
             .collect()
     };
     let all: Vec<&DetectionRecord> = by_frame.iter().flatten().copied().collect();
     let point = numbers(&all);
-    let samples: Vec<Vec<[Option<f64>; 4]>> = (0..cfg.resamples)
+    let samples: Vec<Vec<[Option<f64>; 5]>> = (0..cfg.resamples)
         .map(|b| numbers(&resample::drawn(&by_frame, units, cfg, b)))
         .collect();
     let names = PARAM_NAMES.iter().chain(CORNER_AXES.iter());
@@ -451,6 +466,7 @@ pub fn intervals(
                 calibrated_ece: si(1),
                 calibrated_mean_z2: si(2),
                 calibrated_coverage_90: si(3),
+                ece_change: si(4),
             }
         })
         .collect();
@@ -667,5 +683,6 @@ mod tests {
         assert!(p.quantities[0].calibrated_ece.value.is_none());
         assert!(p.quantities[0].calibrated_ece.interval[0].is_nan());
         assert!(p.quantities[0].raw_ece.value.is_some());
+        assert!(p.quantities[0].ece_change.value.is_none());
     }
 }
