@@ -23,19 +23,17 @@ use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+mod common;
+
 fn main() {
-    // At run time (cargo sets it for `cargo run`), else the directory it was built from.
-    let repo = std::env::var_os("CARGO_MANIFEST_DIR")
-        .map_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")), PathBuf::from)
-        .join("../..");
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    let root = args
-        .first()
-        .map(PathBuf::from)
-        .unwrap_or_else(|| repo.join("../shared/kitti-sample"));
-    let split = args.get(1).cloned().unwrap_or_else(|| "val".into());
-    let reps: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(3);
-    let root = cu_core::KittiRoot::new(root);
+    let common::BenchArgs {
+        repo,
+        root,
+        split,
+        reps,
+        bundle_dir,
+        more,
+    } = common::bench_args(3);
     let ids = root.read_split(&split).unwrap();
     let jobs: Vec<FrameJob> = ids
         .iter()
@@ -44,13 +42,9 @@ fn main() {
             calib: root.calib(id),
         })
         .collect();
-    let bundle_dir = args
-        .get(3)
-        .map(PathBuf::from)
-        .unwrap_or_else(|| repo.join("models/lite8k-roof5"));
     let bundle = Bundle::load(&bundle_dir).unwrap();
-    let other = args
-        .get(4)
+    let other = more
+        .first()
         .map(|d| (PathBuf::from(d), Bundle::load(Path::new(d)).unwrap()));
     let size = {
         let p = &bundle.model.config.points;

@@ -13,25 +13,18 @@
 use cu_infer::files::{self, FrameJob};
 use cu_infer::index_ops::{self, P3};
 use cu_infer::{Bundle, pre};
-use std::path::PathBuf;
 use std::time::Instant;
 
+mod common;
+
 fn main() {
-    let repo = std::env::var_os("CARGO_MANIFEST_DIR")
-        .map_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")), PathBuf::from)
-        .join("../..");
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    let root = args
-        .first()
-        .map(PathBuf::from)
-        .unwrap_or_else(|| repo.join("../shared/kitti-sample"));
-    let split = args.get(1).cloned().unwrap_or_else(|| "val".into());
-    let reps: usize = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(5);
-    let bundle_dir = args
-        .get(3)
-        .map(PathBuf::from)
-        .unwrap_or_else(|| repo.join("models/lite8k-roof5"));
-    let root = cu_core::KittiRoot::new(root);
+    let common::BenchArgs {
+        root,
+        split,
+        reps,
+        bundle_dir,
+        ..
+    } = common::bench_args(5);
     let bundle = Bundle::load(&bundle_dir).unwrap();
     let cfg = &bundle.model.config;
     let size = (cfg.points.image_size[0], cfg.points.image_size[1]);
